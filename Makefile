@@ -1,0 +1,40 @@
+# Set-up and entry points. `make demo` and `make test` each do all set-up on a fresh
+# machine: create .venv, install the project with its test extras, build the FMUs.
+
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+INSTALLED := $(VENV)/.installed
+FMU_DIR := build/fmus
+FMU_STAMP := $(FMU_DIR)/.built
+FMU_INPUTS := $(wildcard fmu_src/*.py vehicle_models/*.py vehicle_models/data/*)
+
+.PHONY: all venv fmus test demo lint clean
+
+all: test
+
+venv: $(INSTALLED)
+
+$(INSTALLED): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $@
+
+fmus: $(FMU_STAMP)
+
+$(FMU_STAMP): $(INSTALLED) $(FMU_INPUTS)
+	$(BIN)/python -m fmu_src.build --dest $(FMU_DIR)
+	touch $@
+
+test: $(FMU_STAMP)
+	$(BIN)/python -m pytest -q
+
+demo: $(FMU_STAMP)
+	$(BIN)/python -m sim_harness.demo --fmus $(FMU_DIR) --out results/demo
+
+lint: $(INSTALLED)
+	$(BIN)/ruff check .
+
+clean:
+	rm -rf build results

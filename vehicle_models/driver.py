@@ -1,0 +1,191 @@
+"""Driver: open-loop steering profiles and a closed-loop double-lane-change path follower.
+
+Every manoeuvre keeps the speed at ``target_speed`` with a PI controller. The steering
+profiles give the handwheel angle ``theta`` (rad):
+
+- ``sine``: ``A sin(2 pi f (t - t0))`` for ``t >= t0`` (``sine_cycles`` periods, 0: endless);
+- ``step``: a ramp at ``step_rate`` from 0 to ``step_amplitude`` starting at ``step_time``;
+- ``steady_circle``: ISO 4138 constant-speed, slowly increasing steer,
+  ``ramp_rate (t - t0)`` for ``t >= t0`` up to ``ramp_max``;
+- ``csv``: a table with a header row and columns ``time`` and ``handwheel_angle``,
+  linearly interpolated and held at its ends;
+- ``dlc``: ISO 3888-1 double lane change, tracked by a pure-pursuit driver with a
+  look-ahead of ``max(preview_min_distance, preview_time u)``, understeer compensation
+  ``delta = (L + K_us u^2) kappa`` and a first-order neuromuscular lag.
+
+The ISO 3888-1 course (Sect. 1 15 m, Sect. 2 30 m, Sect. 3 25 m, Sect. 4 25 m, Sect. 5
+15 m, Sect. 6 15 m; lateral offset of the centre lines 3.5 m) starts at
+``x = course_start``; the reference path is the centre line of the lanes, joined in
+sections 2 and 4 by quintic (minimum-jerk) transitions.
+"""
+
+from __future__ import annotations
+
+import bisect
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from .params import default_set, quantity, validate
+
+_D = default_set("driver")
+_STEER = default_set("steering")
+_VEH = default_set("vehicle")
+
+MANEUVERS = ("dlc", "sine", "steady_circle", "step", "csv")
+
+ISO3888_SECTIONS = (15.0, 30.0, 25.0, 25.0, 15.0, 15.0)
+"""m, lengths of the six sections of the ISO 3888-1 course."""
+ISO3888_OFFSET = 3.5
+"""m, lateral offset between the centre lines of the outer lanes and the middle lane."""
+
+
+@dataclass(frozen=True)
+class DriverParameters:
+    """Manoeuvre definition and driver-model constants."""
+
+    maneuver: str = quantity("dlc", "-", "manoeuvre: dlc, sine, steady_circle, step or csv", choices=MANEUVERS)
+    target_speed: float = quantity(20.0, "m/s", "speed the driver keeps", low=0.0, high=100.0)
+    sine_frequency: float = quantity(1.0, "Hz", "frequency of the sine steer", low=0.0, high=20.0, low_open=True)
+    sine_amplitude: float = quantity(0.5, "rad", "handwheel amplitude of the sine steer", low=0.0, high=20.0)
+    sine_start_time: float = quantity(1.0, "s", "start of the sine steer", low=0.0, high=1e5)
+    sine_cycles: float = quantity(0.0, "1", "number of sine periods (0: endless)", low=0.0, high=1e6)
+    step_amplitude: float = quantity(0.5, "rad", "handwheel angle of the step", low=-20.0, high=20.0)
+    step_time: float = quantity(1.0, "s", "start of the step", low=0.0, high=1e5)
+    step_rate: float = quantity(10.0, "rad/s", "handwheel rate of the step ramp", low=0.0, high=1e3, low_open=True)
+    ramp_rate: float = quantity(0.05, "rad/s", "handwheel rate of the steady-circle ramp", low=0.0, high=10.0, low_open=True)
+    ramp_start_time: float = quantity(2.0, "s", "start of the steady-circle ramp", low=0.0, high=1e5)
+    ramp_max: float = quantity(6.0, "rad", "largest handwheel angle of the steady-circle ramp", low=0.0, high=20.0)
+    csv_path: str = quantity("", "-", "CSV file with columns time, handwheel_angle (maneuver csv)")
+    course_start: float = quantity(40.0, "m", "x where the ISO 3888-1 course begins", low=-1e4, high=1e4)
+    preview_time: float = quantity(_D["preview_time"], "s", "look-ahead time of the path follower", low=0.0, high=5.0, low_open=True)
+    preview_min_distance: float = quantity(_D["preview_min_distance"], "m", "shortest look-ahead distance", low=0.0, high=100.0, low_open=True)
+    driver_lag: float = quantity(_D["driver_lag"], "s", "neuromuscular lag of the steering", low=0.0, high=2.0)
+    driver_understeer_gradient: float = quantity(_D["driver_understeer_gradient"], "s2/m", "driver's internal understeer gradient", low=-1.0, high=1.0)
+    driver_wheelbase: float = quantity(_VEH["cg_to_front_axle"] + _VEH["cg_to_rear_axle"], "m", "driver's internal wheelbase", low=0.0, high=20.0, low_open=True)
+    driver_steering_ratio: float = quantity(_STEER["steering_ratio"], "1", "driver's internal steering ratio", low=1.0, high=100.0)
+    speed_gain: float = quantity(_D["speed_gain"], "1/s", "proportional gain of the speed controller", low=0.0, high=100.0)
+    speed_integral_gain: float = quantity(_D["speed_integral_gain"], "1/s2", "integral gain of the speed controller", low=0.0, high=100.0)
+    max_accel: float = quantity(_D["max_accel"], "m/s2", "limit of the acceleration demand", low=0.0, high=20.0)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+def _quintic(s: float) -> float:
+    """Minimum-jerk blend 0 -> 1 on s in [0, 1]."""
+    if s <= 0.0:
+        return 0.0
+    if s >= 1.0:
+        return 1.0
+    return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
+def dlc_path(x: float, course_start: float) -> float:
+    """Lateral position of the ISO 3888-1 reference line at longitudinal position ``x``, m."""
+    l1, l2, l3, l4 = ISO3888_SECTIONS[:4]
+    xi = x - course_start
+    if xi < l1 + l2 + l3:
+        return ISO3888_OFFSET * _quintic((xi - l1) / l2)
+    return ISO3888_OFFSET * (1.0 - _quintic((xi - l1 - l2 - l3) / l4))
+
+
+def read_steering_csv(path: str | Path) -> tuple[list[float], list[float]]:
+    """Read ``time``/``handwheel_angle`` columns; raise ValueError naming the file and row."""
+    times: list[float] = []
+    angles: list[float] = []
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        if reader.fieldnames is None or not {"time", "handwheel_angle"} <= set(reader.fieldnames):
+            raise ValueError(f"{path}: needs a header with columns 'time' and 'handwheel_angle'")
+        for row_no, row in enumerate(reader, start=2):
+            try:
+                t, a = float(row["time"]), float(row["handwheel_angle"])
+            except (TypeError, ValueError):
+                raise ValueError(f"{path}:{row_no}: not a number in {row}") from None
+            if not (math.isfinite(t) and math.isfinite(a)):
+                raise ValueError(f"{path}:{row_no}: non-finite value in {row}")
+            if times and t <= times[-1]:
+                raise ValueError(f"{path}:{row_no}: time must increase strictly")
+            times.append(t)
+            angles.append(a)
+    if not times:
+        raise ValueError(f"{path}: no data rows")
+    return times, angles
+
+
+class Driver:
+    """A driver executing one manoeuvre.
+
+    Parameters
+    ----------
+    params
+        Manoeuvre and driver constants.
+    """
+
+    def __init__(self, params: DriverParameters) -> None:
+        self.p = params
+        self.handwheel = 0.0
+        self.speed_integral = 0.0
+        self.table = read_steering_csv(params.csv_path) if params.maneuver == "csv" else None
+
+    def open_loop_angle(self, t: float) -> float:
+        """Handwheel angle of an open-loop manoeuvre at time ``t``, rad."""
+        p = self.p
+        if p.maneuver == "sine":
+            tau = t - p.sine_start_time
+            if tau < 0.0 or (p.sine_cycles > 0.0 and tau * p.sine_frequency > p.sine_cycles):
+                return 0.0
+            return p.sine_amplitude * math.sin(2.0 * math.pi * p.sine_frequency * tau)
+        if p.maneuver == "step":
+            ramp = max(0.0, t - p.step_time) * p.step_rate
+            return math.copysign(min(ramp, abs(p.step_amplitude)), p.step_amplitude)
+        if p.maneuver == "steady_circle":
+            return min(p.ramp_max, max(0.0, t - p.ramp_start_time) * p.ramp_rate)
+        if p.maneuver == "csv":
+            times, angles = self.table
+            if t <= times[0]:
+                return angles[0]
+            if t >= times[-1]:
+                return angles[-1]
+            k = bisect.bisect_right(times, t)
+            w = (t - times[k - 1]) / (times[k] - times[k - 1])
+            return angles[k - 1] + w * (angles[k] - angles[k - 1])
+        raise ValueError(f"no open-loop angle for maneuver {p.maneuver!r}")
+
+    def path_following_angle(self, x: float, y: float, yaw: float, speed: float) -> float:
+        """Pure-pursuit handwheel demand on the double-lane-change path, rad."""
+        p = self.p
+        look = max(p.preview_min_distance, p.preview_time * speed)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        # preview point: `look` ahead along the path's x axis from the car's front
+        xp = x + look * cy
+        yp = dlc_path(xp, p.course_start)
+        dx = (xp - x) * cy + (yp - y) * sy
+        dy = -(xp - x) * sy + (yp - y) * cy
+        kappa = 2.0 * dy / (dx * dx + dy * dy)
+        delta = (p.driver_wheelbase + p.driver_understeer_gradient * speed * speed) * kappa
+        return p.driver_steering_ratio * delta
+
+    def step(self, t: float, h: float, x: float, y: float, yaw: float, speed: float) -> tuple[float, float]:
+        """Advance by ``h`` s from time ``t`` with the measured pose and speed.
+
+        Returns
+        -------
+        handwheel_angle, accel_cmd
+            The commands for the interval (rad, m/s2).
+        """
+        p = self.p
+        if p.maneuver == "dlc":
+            demand = self.path_following_angle(x, y, yaw, speed)
+            w = 1.0 - math.exp(-h / p.driver_lag) if p.driver_lag > 0.0 else 1.0
+            self.handwheel += (demand - self.handwheel) * w
+        else:
+            self.handwheel = self.open_loop_angle(t + h)
+        err = p.target_speed - speed
+        accel = p.speed_gain * err + p.speed_integral_gain * self.speed_integral
+        if abs(accel) < p.max_accel:
+            self.speed_integral += err * h
+        accel = max(-p.max_accel, min(p.max_accel, accel))
+        return self.handwheel, accel

@@ -1,0 +1,58 @@
+"""Sensor models: each measurement is the true value plus scale error, bias and noise.
+
+Random draws come from a :class:`numpy.random.Generator` owned by the caller (one per
+FMU, seeded by its ``*_seed`` parameter), so a run is a pure function of its seeds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .params import default_set, quantity, validate
+
+_D = default_set("sensors")
+
+
+@dataclass(frozen=True)
+class VehicleSensorParameters:
+    """Noise and bias of the speed, yaw-rate and lateral-acceleration sensors."""
+
+    speed_noise: float = quantity(_D["speed_noise"], "m/s", "speed sensor noise (std per sample)", low=0.0, high=10.0)
+    speed_scale_error: float = quantity(_D["speed_scale_error"], "1", "speed sensor relative scale error", low=-0.5, high=0.5)
+    yaw_rate_noise: float = quantity(_D["yaw_rate_noise"], "rad/s", "yaw-rate sensor noise (std per sample)", low=0.0, high=1.0)
+    yaw_rate_bias: float = quantity(_D["yaw_rate_bias"], "rad/s", "yaw-rate sensor bias", low=-1.0, high=1.0)
+    lateral_accel_noise: float = quantity(_D["lateral_accel_noise"], "m/s2", "lateral-acceleration sensor noise (std per sample)", low=0.0, high=10.0)
+    lateral_accel_bias: float = quantity(_D["lateral_accel_bias"], "m/s2", "lateral-acceleration sensor bias", low=-10.0, high=10.0)
+    sensor_seed: int = quantity(0, "1", "seed of the vehicle sensors' noise", low=0, high=2**63 - 1)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+def measure(true_value: float, noise_draw: float, std: float, bias: float = 0.0, scale: float = 0.0) -> float:
+    """``true (1 + scale) + bias + std * noise_draw`` for a standard-normal ``noise_draw``."""
+    return true_value * (1.0 + scale) + bias + std * noise_draw
+
+
+def quantize(value: float, resolution: float) -> float:
+    """Round to the nearest multiple of ``resolution`` (no rounding if it is 0)."""
+    if resolution <= 0.0:
+        return value
+    return resolution * math.floor(value / resolution + 0.5)
+
+
+class GaussMarkov:
+    """First-order Gauss-Markov process with standard deviation ``std`` and correlation
+    time ``tau``, sampled exactly at step ``h``: ``x+ = phi x + std sqrt(1 - phi^2) w``."""
+
+    def __init__(self, std: float, tau: float, h: float) -> None:
+        self.phi = math.exp(-h / tau) if tau > 0.0 else 0.0
+        self.gain = std * math.sqrt(1.0 - self.phi * self.phi)
+        self.value = 0.0
+        self.h = h
+
+    def step(self, noise_draw: float) -> float:
+        """Advance one sample with a standard-normal ``noise_draw``; return the new value."""
+        self.value = self.phi * self.value + self.gain * noise_draw
+        return self.value
