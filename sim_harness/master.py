@@ -15,13 +15,13 @@ from __future__ import annotations
 import shutil
 import tempfile
 from collections.abc import Mapping, Sequence
-from ctypes import byref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from fmpy import extract, read_model_description
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
     FMU2Slave,
     fmi2CallbackAllocateMemoryTYPE,
@@ -29,8 +29,6 @@ from fmpy.fmi2 import (
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
 )
-from fmpy.fmi1 import calloc, free
-from fmpy.fmi2 import FMICallException
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
 
@@ -98,7 +96,7 @@ class _Instance:
             modelIdentifier=self.md.coSimulation.modelIdentifier,
             instanceName=comp.name,
         )
-        self.fmu.instantiate(callbacks=byref(self.callbacks), loggingOn=True)
+        self.fmu.instantiate(callbacks=self.callbacks, loggingOn=True)
         self.instantiated = True
 
     def variable(self, name: str):
@@ -117,7 +115,7 @@ class _Instance:
         elif v.type == "Boolean":
             self.fmu.setBoolean(vr, [bool(value)])
         elif v.type == "String":
-            self.fmu.setString(vr, [str(value).encode()])
+            self.fmu.setString(vr, [str(value)])
         else:
             raise TypeError(f"{self.name}.{name}: unsupported type {v.type}")
 
@@ -127,9 +125,10 @@ class _Instance:
                 self.fmu.terminate()
             except Exception:  # noqa: BLE001 - a failed FMU may refuse terminate
                 pass
-            self.fmu.freeInstance()
+            self.fmu.freeInstance()  # fmpy unloads the library here too
             self.instantiated = False
-        self.fmu.freeLibrary()
+        else:
+            self.fmu.freeLibrary()
 
 
 def simulate(

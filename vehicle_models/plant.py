@@ -50,7 +50,9 @@ class VehiclePlantModel:
         sensors: VehicleSensorParameters,
         settings: PlantSettings,
     ) -> None:
-        self.model = VehicleModel(vehicle, linkage, kingpin, tire, RoadProfile(road), road.mu)
+        self.model = VehicleModel(
+            vehicle, linkage, kingpin, tire, RoadProfile(road, track_width=vehicle.track_front), road.mu
+        )
         self.sensors = sensors
         self.settings = settings
         self.rng = np.random.default_rng(sensors.sensor_seed)

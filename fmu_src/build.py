@@ -1,0 +1,231 @@
+"""Build the bench's FMUs with pythonfmu, bundling the project packages they import.
+
+``python -m fmu_src.build [--dest DIR]`` builds ``VehiclePlant.fmu``, ``SbwRackActuator.fmu`` and
+``Driver.fmu`` into ``build/fmus/`` (scripts that do not exist yet are skipped with a message).
+
+Inside an FMU, pythonfmu's wrapper puts ``resources/`` first on ``sys.path`` and imports the
+script as a top-level module, so the project packages are laid out there as in the repository:
+``resources/fmu_src/{__init__,slave_base,...}.py`` (only the modules the script imports) and
+``resources/vehicle_models/`` (whole package with ``data/``), never ``__pycache__``. Every built
+modelDescription is checked with ``fmpy.validation.validate_fmu``; its GUID is a hash of the
+bundled sources (see ``SbwSlave._stable_guid``), so an unchanged model keeps its GUID. Set
+``SOURCE_DATE_EPOCH`` to also pin ``generationDateAndTime``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import importlib
+import shutil
+import sys
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+FMU_SRC = REPO_ROOT / "fmu_src"
+
+#: model identifier (the FMU's file name) -> script in fmu_src/
+FMU_SCRIPTS = {
+    "VehiclePlant": "vehicle_plant.py",
+    "SbwRackActuator": "sbw_rack_actuator.py",
+    "Driver": "driver.py",
+}
+
+_IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", "*.pyo")
+
+
+class FmuBuildError(RuntimeError):
+    """A build failed, or its modelDescription did not validate."""
+
+
+def _imported_modules(path: Path) -> set[str]:
+    """Dotted names of the modules a Python file imports (anywhere in it, absolute imports)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module)
+            names.update(f"{node.module}.{alias.name}" for alias in node.names)
+    return names
+
+
+def _local_dependencies(script: Path) -> tuple[set[str], set[str]]:
+    """The ``fmu_src`` modules and the other repository packages ``script`` needs, transitively.
+
+    Returns
+    -------
+    fmu_src_modules, packages
+        Module names inside ``fmu_src`` (e.g. ``{"slave_base"}``) and top-level repository
+        package names (e.g. ``{"vehicle_models"}``).
+    """
+    fmu_src_modules: set[str] = set()
+    packages: set[str] = set()
+    todo = [script]
+    seen: set[Path] = set()
+    while todo:
+        path = todo.pop()
+        if path in seen:
+            continue
+        seen.add(path)
+        for name in _imported_modules(path):
+            top, _, rest = name.partition(".")
+            if top == "fmu_src" and rest:
+                module = rest.split(".")[0]
+                if (FMU_SRC / f"{module}.py").is_file():
+                    fmu_src_modules.add(module)
+                    todo.append(FMU_SRC / f"{module}.py")
+            elif top != "fmu_src" and (REPO_ROOT / top / "__init__.py").is_file():
+                if top not in packages:
+                    packages.add(top)
+                    todo.extend((REPO_ROOT / top).rglob("*.py"))
+    return fmu_src_modules, packages
+
+
+def _stage(script: Path, project_files: Sequence[Path], stage: Path) -> list[Path]:
+    """Copy what the FMU needs under ``stage``; return the paths to hand to pythonfmu."""
+    modules, packages = _local_dependencies(script)
+    modules.add("slave_base")
+    fmu_src = stage / "fmu_src"
+    fmu_src.mkdir(parents=True)
+    shutil.copy2(FMU_SRC / "__init__.py", fmu_src / "__init__.py")
+    for module in sorted(modules):
+        shutil.copy2(FMU_SRC / f"{module}.py", fmu_src / f"{module}.py")
+    staged = [fmu_src]
+    names = {"fmu_src", script.name}
+    for package in sorted(packages):
+        shutil.copytree(REPO_ROOT / package, stage / package, ignore=_IGNORE)
+        staged.append(stage / package)
+        names.add(package)
+    for extra in map(Path, project_files):
+        if extra.name in names:
+            continue  # already bundled (e.g. vehicle_models/ given explicitly)
+        names.add(extra.name)
+        if extra.is_dir():
+            shutil.copytree(extra, stage / extra.name, ignore=_IGNORE)
+        elif extra.is_file():
+            shutil.copy2(extra, stage / extra.name)
+        else:
+            raise FmuBuildError(f"project file {extra} does not exist")
+        staged.append(stage / extra.name)
+    return staged
+
+
+def build_fmu(script: Path, dest_dir: Path, project_files: Sequence[Path] = ()) -> Path:
+    """Build one FMU from an :class:`~fmu_src.slave_base.SbwSlave` script.
+
+    Parameters
+    ----------
+    script
+        The model script; its module holds one SbwSlave subclass (named as the FMU).
+    dest_dir
+        Folder the FMU is written to (created if needed).
+    project_files
+        Extra files or folders to bundle at the top of ``resources/``. ``fmu_src/slave_base.py``,
+        the ``fmu_src`` modules the script imports and the repository packages it imports
+        (``vehicle_models/``) are bundled without being listed.
+
+    Returns
+    -------
+    Path
+        The built ``.fmu`` file.
+
+    Raises
+    ------
+    FmuBuildError
+        If pythonfmu fails or the modelDescription does not pass ``fmpy`` validation.
+    """
+    from pythonfmu import FmuBuilder
+
+    script = Path(script).resolve()
+    dest_dir = Path(dest_dir)
+    dest_dir.mkdir(parents=True, exist_ok=True)
+    added_root = str(REPO_ROOT) not in sys.path
+    if added_root:
+        sys.path.insert(0, str(REPO_ROOT))  # the script imports fmu_src and vehicle_models
+    try:
+        _import_from_repo(script)
+        with tempfile.TemporaryDirectory(prefix="sbw_fmu_stage_") as tmp:
+            staged = _stage(script, project_files, Path(tmp))
+            try:
+                fmu = FmuBuilder.build_FMU(
+                    script,
+                    dest=dest_dir,
+                    project_files=staged,
+                    canGetAndSetFMUstate=True,
+                    canSerializeFMUstate=True,
+                )
+            except Exception as exc:
+                raise FmuBuildError(f"building {script.name} failed: {exc}") from exc
+    finally:
+        if added_root:
+            sys.path.remove(str(REPO_ROOT))
+    _validate(Path(fmu))
+    return Path(fmu)
+
+
+def _import_from_repo(script: Path) -> None:
+    """Import the local packages from the repository before pythonfmu runs the script.
+
+    pythonfmu executes the script from a temporary copy with that copy first on ``sys.path``;
+    a package first imported then would point into a folder deleted after the build, and the
+    next build would not find its submodules.
+    """
+    _, packages = _local_dependencies(script)
+    for name in sorted(packages | {"fmu_src"}):
+        for key in [k for k in sys.modules if k == name or k.startswith(name + ".")]:
+            file = getattr(sys.modules[key], "__file__", None)
+            if file and not Path(file).resolve().is_relative_to(REPO_ROOT):
+                del sys.modules[key]  # a stale copy from an earlier build
+        importlib.import_module(name)
+
+
+def _validate(fmu: Path) -> None:
+    try:
+        from fmpy.validation import validate_fmu
+    except ImportError:
+        print(f"fmpy is not installed: {fmu.name} was not validated", file=sys.stderr)
+        return
+    problems = validate_fmu(str(fmu))
+    if problems:
+        raise FmuBuildError(f"{fmu.name} does not validate:\n- " + "\n- ".join(problems))
+
+
+def build_all(dest_dir: Path = Path("build/fmus")) -> list[Path]:
+    """Build every FMU of :data:`FMU_SCRIPTS` whose script exists; return the FMU paths."""
+    built = []
+    for identifier, script_name in FMU_SCRIPTS.items():
+        script = FMU_SRC / script_name
+        if not script.is_file():
+            print(f"skipping {identifier}.fmu: {script.relative_to(REPO_ROOT)} does not exist yet")
+            continue
+        fmu = build_fmu(script, dest_dir, [REPO_ROOT / "vehicle_models"])
+        if fmu.name != f"{identifier}.fmu":
+            raise FmuBuildError(
+                f"{script_name} built {fmu.name}; its SbwSlave subclass must be named {identifier}"
+            )
+        print(f"built {fmu}")
+        built.append(fmu)
+    return built
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: ``python -m fmu_src.build [--dest DIR]``."""
+    parser = argparse.ArgumentParser(
+        prog="python -m fmu_src.build", description="Build the bench's FMUs into a folder."
+    )
+    parser.add_argument("--dest", type=Path, default=Path("build/fmus"), help="output folder")
+    args = parser.parse_args(argv)
+    try:
+        build_all(args.dest)
+    except FmuBuildError as exc:
+        print(exc, file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
