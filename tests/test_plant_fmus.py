@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
-
 import fmpy
 import numpy as np
 import pytest
@@ -12,7 +10,6 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 from fmu_host import Host
 
-from fmu_src.build import build_all
 
 # name -> (causality, unit) of the published interface (fmu-interfaces.md): a public API
 INTERFACE = {
@@ -49,11 +46,6 @@ EXCITATION = {
 }
 PLANT_PARAMETERS = {"VehiclePlant": {"road_class": 3}, "SbwRackActuator": {}, "Driver": {}}
 NAMES = tuple(INTERFACE)
-
-
-@pytest.fixture(scope="session")
-def plant_fmus(tmp_path_factory) -> dict[str, Path]:
-    return {p.stem: p for p in build_all(tmp_path_factory.mktemp("plant_fmus"))}
 
 
 @pytest.fixture(scope="session")
