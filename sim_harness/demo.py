@@ -15,6 +15,7 @@ import numpy as np
 from vehicle_models.driver import ISO3888_OFFSET, ISO3888_SECTIONS
 
 from .bench import run_plant
+from .process import exit_now
 
 DEMO_SPEED = 80.0 / 3.6
 """m/s: the ISO 3888-1 test speed of 80 km/h."""
@@ -92,4 +93,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_now(main())

@@ -1,0 +1,26 @@
+"""Ending a process that has loaded pythonfmu FMUs.
+
+pythonfmu 0.7.0's binary cannot be unloaded (``dlclose`` leaves it mapped: it is a C++
+library with unique symbols), so its ELF destructor ``finalizePythonInterpreter`` runs at
+process exit, after the C++ static destructors have already freed the shared ``PyState``
+it resets: a use-after-free that writes into freed heap memory (valgrind: "Invalid read of
+size 4 ... in finalizePythonInterpreter ... block of size 128 free'd"). Depending on the
+heap layout the process then aborts with "corrupted double-linked list" in a later
+``free`` (seen with ``python -m sim_harness.demo``). A process that hosted such FMUs
+therefore leaves through :func:`exit_now`, which flushes Python's streams and skips the
+C exit handlers. Everything it writes is already closed (result files are written to a
+temporary name and renamed).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from typing import NoReturn
+
+
+def exit_now(code: int) -> NoReturn:
+    """Flush stdout and stderr and end the process with ``code``, skipping C exit handlers."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
