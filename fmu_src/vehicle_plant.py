@@ -27,7 +27,9 @@ class VehiclePlant(SbwSlave):
         self.add_input("accel_cmd", 0.0, "m/s2", "longitudinal acceleration demand from the driver")
         for name, unit, doc in _OUTPUTS:
             self.add_output(name, 0.0, unit, doc)
-        for cls in (VehicleParameters, SteeringLinkage, KingpinGeometry, RoadParameters, VehicleSensorParameters, PlantSettings):
+        parameter_sets = (VehicleParameters, SteeringLinkage, KingpinGeometry, RoadParameters,
+                          VehicleSensorParameters, PlantSettings)
+        for cls in parameter_sets:
             self.add_parameters_from(cls)
         self.add_parameters_from(default_tire(), prefix="tire_")
         self.add_parameter("tire_file", "", "-", "TIR file that replaces all tire_* coefficients (empty: use them)")

@@ -32,7 +32,7 @@ def test_dlc_path_follows_iso3888_sections() -> None:
     assert dlc_path(mid, start) == pytest.approx(0.5 * ISO3888_OFFSET)  # quintic is symmetric
     # smooth: no jump anywhere along the course
     ys = [dlc_path(start + 0.01 * k, start) for k in range(13000)]
-    assert max(abs(b - a) for a, b in zip(ys, ys[1:])) < 0.01
+    assert max(abs(b - a) for a, b in zip(ys, ys[1:], strict=False)) < 0.01
 
 
 def test_open_loop_profiles() -> None:

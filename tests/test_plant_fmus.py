@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import math
+
 import fmpy
 import numpy as np
 import pytest
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 from fmu_host import Host
-
 
 # name -> (causality, unit) of the published interface (fmu-interfaces.md): a public API
 INTERFACE = {
@@ -156,7 +156,9 @@ BAD_PARAMETERS = [
 
 
 @pytest.mark.parametrize(("name", "parameter", "value", "allowed"), BAD_PARAMETERS)
-def test_bad_parameter_fails_initialisation_with_a_message(plant_fmus, unzipped, name, parameter, value, allowed) -> None:
+def test_bad_parameter_fails_initialisation_with_a_message(
+    plant_fmus, unzipped, name, parameter, value, allowed
+) -> None:
     host = Host(plant_fmus[name], unzipped[name])
     try:
         host.fmu.setupExperiment(startTime=0.0)

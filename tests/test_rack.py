@@ -44,7 +44,8 @@ def test_equivalent_mass_by_free_acceleration() -> None:
     act = _actuator(position_kp=0.0, position_ki=0.0, position_kd=0.0, coulomb_friction=0.0,
                     static_friction=0.0, viscous_friction=0.0, cogging_torque=0.0)
     rp = act.rp
-    m_expected = rp.rack_mass + rp.motor_inertia * rp.motor_to_rack_ratio**2 + 2 * rp.wheel_steer_inertia / LINK.steering_arm**2
+    m_expected = (rp.rack_mass + rp.motor_inertia * rp.motor_to_rack_ratio**2
+                  + 2 * rp.wheel_steer_inertia / LINK.steering_arm**2)
     assert equivalent_mass(rp, LINK) == pytest.approx(m_expected, rel=1e-12)
     force, t_end = 1000.0, 0.2
     act.advance(0.0, force, t_end)

@@ -187,7 +187,6 @@ def test_sine_steer_agrees_with_commonroad_single_track_drift_model() -> None:
     speed, amp, freq, duration = 20.0, 0.02, 0.5, 6.0
     n = round(duration / H)
     t = np.arange(n + 1) * H
-    delta = amp * np.sin(2 * np.pi * freq * t)
     x = model.initial_state(speed)
     xc = init_std([0.0, 0.0, 0.0, speed, 0.0, 0.0, 0.0], p_cr)
     r_ours, r_cr = [0.0], [0.0]
@@ -197,8 +196,7 @@ def test_sine_steer_agrees_with_commonroad_single_track_drift_model() -> None:
         x = rk4_step(model.derivatives, x, H, d_mid, 0.0)
         # CommonRoad: steering rate input, steer angle as a state
         rate = amp * 2 * np.pi * freq * math.cos(2 * np.pi * freq * (t[k] + 0.5 * H))
-        f = lambda s: vehicle_dynamics_std(list(s), [rate, 0.0], p_cr)  # noqa: E731
-        xc = rk4_step(f, xc, H)
+        xc = rk4_step(lambda s, rate: vehicle_dynamics_std(list(s), [rate, 0.0], p_cr), xc, H, rate)
         r_ours.append(x[2])
         r_cr.append(xc[5])
     r_ours, r_cr = np.array(r_ours), np.array(r_cr)

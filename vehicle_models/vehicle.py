@@ -274,11 +274,11 @@ def _clamp(value: float, limit: float) -> float:
 def rk4_step(f, x: list[float], h: float, *args) -> list[float]:
     """One classical Runge-Kutta step of ``dx/dt = f(x, *args)`` with step ``h``."""
     k1 = f(x, *args)
-    x2 = [xi + 0.5 * h * ki for xi, ki in zip(x, k1)]
+    x2 = [xi + 0.5 * h * ki for xi, ki in zip(x, k1, strict=True)]
     k2 = f(x2, *args)
-    x3 = [xi + 0.5 * h * ki for xi, ki in zip(x, k2)]
+    x3 = [xi + 0.5 * h * ki for xi, ki in zip(x, k2, strict=True)]
     k3 = f(x3, *args)
-    x4 = [xi + h * ki for xi, ki in zip(x, k3)]
+    x4 = [xi + h * ki for xi, ki in zip(x, k3, strict=True)]
     k4 = f(x4, *args)
     h6 = h / 6.0
-    return [xi + h6 * (a + 2.0 * b + 2.0 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4)]
+    return [xi + h6 * (a + 2.0 * b + 2.0 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4, strict=True)]
