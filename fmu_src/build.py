@@ -10,6 +10,13 @@ script as a top-level module, so the project packages are laid out there as in t
 modelDescription is checked with ``fmpy.validation.validate_fmu``; its GUID is a hash of the
 bundled sources (see ``SbwSlave._stable_guid``), so an unchanged model keeps its GUID. Set
 ``SOURCE_DATE_EPOCH`` to also pin ``generationDateAndTime``.
+
+After pythonfmu, :func:`add_shim` compiles ``fmu_src/shim/fmi2_shim.c`` with ``gcc`` and makes it
+the FMU's Linux binary ``binaries/linux64/<modelIdentifier>.so``; pythonfmu's binary moves next
+to it as ``<modelIdentifier>_pythonfmu.so`` and every call is forwarded to it, with fmi2Fatal
+from a live instance turned into fmi2Error and NULL log categories replaced (see the comment
+at the top of the C file). Without ``gcc`` the build fails. The Windows binary
+(``binaries/win64``) is pythonfmu's own, unchanged: it still reports fmi2Fatal.
 """
 
 from __future__ import annotations
@@ -17,14 +24,18 @@ from __future__ import annotations
 import argparse
 import ast
 import importlib
+import os
 import shutil
+import subprocess
 import sys
 import tempfile
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 FMU_SRC = REPO_ROOT / "fmu_src"
+SHIM_SOURCE = FMU_SRC / "shim" / "fmi2_shim.c"
 
 #: model identifier (the FMU's file name) -> script in fmu_src/
 FMU_SCRIPTS = {
@@ -163,6 +174,7 @@ def build_fmu(script: Path, dest_dir: Path, project_files: Sequence[Path] = ()) 
     finally:
         if added_root:
             sys.path.remove(str(REPO_ROOT))
+    add_shim(Path(fmu))
     _validate(Path(fmu))
     return Path(fmu)
 
@@ -181,6 +193,66 @@ def _import_from_repo(script: Path) -> None:
             if file and not Path(file).resolve().is_relative_to(REPO_ROOT):
                 del sys.modules[key]  # a stale copy from an earlier build
         importlib.import_module(name)
+
+
+def compile_shim(out: Path) -> Path:
+    """Compile :data:`SHIM_SOURCE` into the shared library ``out`` with ``gcc``.
+
+    Raises
+    ------
+    FmuBuildError
+        If ``gcc`` is not on PATH or the compilation fails.
+    """
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        raise FmuBuildError(
+            f"gcc was not found on PATH: it is needed to compile the FMU shim "
+            f"{SHIM_SOURCE.relative_to(REPO_ROOT)} (install gcc, e.g. apt-get install gcc)"
+        )
+    command = [gcc, "-O2", "-fPIC", "-shared", "-pthread", "-Wall", "-o", str(out),
+               str(SHIM_SOURCE), "-ldl"]
+    done = subprocess.run(command, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        raise FmuBuildError(f"compiling the FMU shim failed:\n{' '.join(command)}\n{done.stderr}")
+    return out
+
+
+def add_shim(fmu: Path) -> None:
+    """Make the C shim the FMU's Linux binary, pythonfmu's binary the one it forwards to.
+
+    ``binaries/linux64/<id>.so`` becomes ``binaries/linux64/<id>_pythonfmu.so`` and the shim is
+    added as ``binaries/linux64/<id>.so`` (same timestamp, mode 755). The zip is rewritten to a
+    temporary file next to it, then renamed over it. Linux binaries only: ``binaries/win64`` is
+    left as pythonfmu built it.
+    """
+    identifier = fmu.stem  # pythonfmu names the FMU after its modelIdentifier
+    binary = f"binaries/linux64/{identifier}.so"
+    moved = f"binaries/linux64/{identifier}_pythonfmu.so"
+    with tempfile.TemporaryDirectory(prefix="sbw_fmu_shim_") as tmp:
+        shim = compile_shim(Path(tmp) / f"{identifier}.so").read_bytes()
+        handle, tmp_name = tempfile.mkstemp(prefix=f".{fmu.name}.", suffix=".tmp", dir=fmu.parent)
+        os.close(handle)
+        try:
+            with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(tmp_name, "w") as zout:
+                names = zin.namelist()
+                if binary not in names or moved in names:
+                    raise FmuBuildError(f"{fmu.name}: expected {binary} from pythonfmu and no "
+                                        f"{moved} (shim added twice?)")
+                for info in zin.infolist():
+                    data = zin.read(info)
+                    if info.filename != binary:
+                        zout.writestr(info, data)
+                        continue
+                    for name, content in ((moved, data), (binary, shim)):
+                        entry = zipfile.ZipInfo(name, date_time=info.date_time)
+                        entry.compress_type = info.compress_type
+                        entry.external_attr = 0o100755 << 16
+                        zout.writestr(entry, content)
+            os.chmod(tmp_name, fmu.stat().st_mode & 0o777)  # mkstemp made it 0600
+            os.replace(tmp_name, fmu)
+        except BaseException:
+            Path(tmp_name).unlink(missing_ok=True)
+            raise
 
 
 def _validate(fmu: Path) -> None:

@@ -166,7 +166,7 @@ def test_bad_parameter_fails_initialisation_with_a_message(
         host.fmu.enterInitializationMode()
         with pytest.raises(FMICallException) as info:
             host.fmu.exitInitializationMode()
-        assert info.value.status >= 3  # fmi2Error (or, through pythonfmu's wrapper, fmi2Fatal)
+        assert info.value.status == 3  # fmi2Error (the shim maps pythonfmu's fmi2Fatal of a live instance)
         text = host.log_text()
         assert f"'{parameter}'" in text
         assert allowed in text

@@ -1,0 +1,438 @@
+/*
+ * fmi2_shim.c - the FMU binary of the bench's pythonfmu FMUs (Linux).
+ *
+ * fmu_src/build.py compiles this file and puts it in the FMU as
+ * binaries/linux64/<modelIdentifier>.so; pythonfmu's own binary goes next to it as
+ * binaries/linux64/<modelIdentifier>_pythonfmu.so. The shim exports the FMI 2.0
+ * co-simulation API and forwards every call to the pythonfmu binary, fixing what pythonfmu
+ * 0.7.0 gets wrong for our hosts (see "Behaviour every FMU owes its host" in
+ * shared/design/fmu-interfaces.md):
+ *
+ * - pythonfmu reports every Python exception as fmi2Fatal, although the Python instance is
+ *   still alive and usable (the base class has already logged a message that names the
+ *   parameter, package or output). The shim returns fmi2Error instead, for every call on a
+ *   live instance, and logs pythonfmu's own "fatal" message with status fmi2Error too.
+ *   fmi2Instantiate returning NULL stays NULL.
+ * - pythonfmu calls the host's logger with category = NULL for its own messages; the shim's
+ *   logger passes "logStatusError" etc. instead (and never a NULL instance name or message).
+ * - The pythonfmu binary needs libpython's symbols from the host process. If it cannot be
+ *   loaded, fmi2Instantiate logs the file and dlerror() through the host's logger and returns
+ *   NULL instead of the host dying on an unresolved symbol.
+ * - A NULL (or already freed) component, or NULL arrays for a non-empty value-reference list,
+ *   get fmi2Error.
+ *
+ * The pythonfmu binary is opened once (RTLD_NOW | RTLD_LOCAL) on the first fmi2Instantiate
+ * and closed when the shim itself is unloaded, so it lives exactly as long as it did when the
+ * host loaded it directly. Each instance is a ShimInstance, which the host gets as its
+ * fmi2Component; it is allocated with calloc, not the host's allocateMemory.
+ *
+ * Build: gcc -O2 -fPIC -shared -pthread -o X.so fmi2_shim.c -ldl
+ */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <limits.h>
+#include <pthread.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2_types.h"
+
+#define SHIM_EXPORT __attribute__((visibility("default")))
+#define SHIM_MAGIC 0x53425753u /* "SBWS": tells a live ShimInstance from garbage */
+#define REAL_SUFFIX "_pythonfmu.so"
+
+/* Every function of the pythonfmu binary the shim forwards to: X(name). */
+#define SHIM_REAL_FUNCTIONS(X)                                                                 \
+    X(fmi2Instantiate) X(fmi2FreeInstance) X(fmi2SetDebugLogging) X(fmi2SetupExperiment)       \
+    X(fmi2EnterInitializationMode) X(fmi2ExitInitializationMode) X(fmi2Terminate)              \
+    X(fmi2Reset) X(fmi2GetReal) X(fmi2GetInteger) X(fmi2GetBoolean) X(fmi2GetString)          \
+    X(fmi2SetReal) X(fmi2SetInteger) X(fmi2SetBoolean) X(fmi2SetString) X(fmi2GetFMUstate)    \
+    X(fmi2SetFMUstate) X(fmi2FreeFMUstate) X(fmi2SerializedFMUstateSize)                      \
+    X(fmi2SerializeFMUstate) X(fmi2DeSerializeFMUstate) X(fmi2GetDirectionalDerivative)       \
+    X(fmi2SetRealInputDerivatives) X(fmi2GetRealOutputDerivatives) X(fmi2DoStep)              \
+    X(fmi2CancelStep) X(fmi2GetStatus) X(fmi2GetRealStatus) X(fmi2GetIntegerStatus)           \
+    X(fmi2GetBooleanStatus) X(fmi2GetStringStatus)
+
+typedef struct {
+#define X(name) name##TYPE *name;
+    SHIM_REAL_FUNCTIONS(X)
+#undef X
+} RealApi;
+
+typedef struct {
+    unsigned magic;
+    fmi2CallbackFunctions host;    /* the host's callbacks (a copy) */
+    fmi2CallbackFunctions wrapped; /* given to pythonfmu: componentEnvironment = this struct */
+    fmi2Component real;            /* pythonfmu's component; NULL during its fmi2Instantiate */
+    char *instance_name;
+} ShimInstance;
+
+static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
+static void *real_library; /* handle of <name>_pythonfmu.so, once loaded */
+static RealApi real;       /* its functions, set together with real_library */
+
+/* ---- logging ------------------------------------------------------------------------------ */
+
+static const char *category_of(fmi2Status status) {
+    switch (status) {
+    case fmi2OK: return "logAll";
+    case fmi2Warning: return "logStatusWarning";
+    case fmi2Discard: return "logStatusDiscard";
+    case fmi2Error: return "logStatusError";
+    case fmi2Fatal: return "logStatusFatal";
+    case fmi2Pending: return "logStatusPending";
+    }
+    return "logAll";
+}
+
+/* A live instance is never fatal to the host: see the top of this file. */
+static fmi2Status downgrade(fmi2Status status) {
+    return status == fmi2Fatal ? fmi2Error : status;
+}
+
+/* The logger pythonfmu gets. Its messages are already formatted (it passes no arguments), so
+ * the message is handed on unchanged, as pythonfmu would have done. */
+static void shim_logger(fmi2ComponentEnvironment env, fmi2String instanceName,
+                        fmi2Status status, fmi2String category, fmi2String message, ...) {
+    ShimInstance *s = env;
+    if (s == NULL || s->host.logger == NULL) return;
+    if (s->real != NULL) status = downgrade(status); /* NULL only inside fmi2Instantiate */
+    s->host.logger(s->host.componentEnvironment,
+                   instanceName != NULL ? instanceName : s->instance_name, status,
+                   category != NULL ? category : category_of(status),
+                   message != NULL ? message : "");
+}
+
+/* The shim's own messages (printf-style here, passed on formatted). */
+__attribute__((format(printf, 3, 4))) static void shim_log(const ShimInstance *s,
+                                                           fmi2Status status,
+                                                           const char *format, ...) {
+    char text[2 * PATH_MAX + 256];
+    va_list args;
+    if (s == NULL || s->host.logger == NULL) return;
+    va_start(args, format);
+    vsnprintf(text, sizeof text, format, args);
+    va_end(args);
+    s->host.logger(s->host.componentEnvironment, s->instance_name, status, category_of(status),
+                   text);
+}
+
+static void shim_step_finished(fmi2ComponentEnvironment env, fmi2Status status) {
+    ShimInstance *s = env;
+    if (s != NULL && s->host.stepFinished != NULL)
+        s->host.stepFinished(s->host.componentEnvironment, downgrade(status));
+}
+
+static void *shim_calloc(size_t nobj, size_t size) { return calloc(nobj, size); }
+static void shim_free(void *obj) { free(obj); }
+
+/* ---- loading the pythonfmu binary ------------------------------------------------------------ */
+
+/* <dir>/<name>_pythonfmu.so from this file's own path <dir>/<name>.so; 0 if it cannot. */
+static int real_library_path(char *path, size_t size) {
+    Dl_info info;
+    size_t len;
+    if (dladdr((void *)&real_library_path, &info) == 0 || info.dli_fname == NULL) return 0;
+    len = strlen(info.dli_fname);
+    if (len > 3 && strcmp(info.dli_fname + len - 3, ".so") == 0) len -= 3;
+    if (len + sizeof REAL_SUFFIX > size) return 0;
+    memcpy(path, info.dli_fname, len);
+    memcpy(path + len, REAL_SUFFIX, sizeof REAL_SUFFIX);
+    return 1;
+}
+
+/* Load the pythonfmu binary once per process; on failure log why (for s's host) and return 0. */
+static int load_real_library(const ShimInstance *s) {
+    char path[PATH_MAX];
+    void *handle;
+    RealApi api;
+    int ok = 0;
+
+    pthread_mutex_lock(&load_lock);
+    if (real_library != NULL) {
+        ok = 1;
+        goto done;
+    }
+    if (!real_library_path(path, sizeof path)) {
+        shim_log(s, fmi2Error, "FMU shim: cannot find its own file name to locate the pythonfmu "
+                               "binary (*" REAL_SUFFIX ")");
+        goto done;
+    }
+    dlerror();
+    handle = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (handle == NULL) {
+        const char *why = dlerror();
+        shim_log(s, fmi2Error,
+                 "FMU shim: cannot load the pythonfmu binary %s: %s (it needs libpython3 "
+                 "loaded in the host process)",
+                 path, why != NULL ? why : "unknown error");
+        goto done;
+    }
+#define X(name)                                                                                \
+    *(void **)&api.name = dlsym(handle, #name);                                                \
+    if (api.name == NULL) {                                                                    \
+        shim_log(s, fmi2Error, "FMU shim: %s does not export %s", path, #name);                \
+        dlclose(handle);                                                                       \
+        goto done;                                                                             \
+    }
+    SHIM_REAL_FUNCTIONS(X)
+#undef X
+    real = api;
+    real_library = handle;
+    ok = 1;
+done:
+    pthread_mutex_unlock(&load_lock);
+    return ok;
+}
+
+__attribute__((destructor)) static void unload_real_library(void) {
+    if (real_library != NULL) dlclose(real_library);
+    real_library = NULL;
+}
+
+/* ---- forwarding -------------------------------------------------------------------------------- */
+
+static ShimInstance *live(fmi2Component c) {
+    ShimInstance *s = c;
+    return s != NULL && s->magic == SHIM_MAGIC && s->real != NULL ? s : NULL;
+}
+
+/* Forward to pythonfmu's `name` with the real component and the given arguments. */
+#define FORWARD(name, ...)                                                                     \
+    do {                                                                                       \
+        ShimInstance *inst_ = live(c);                                                         \
+        if (inst_ == NULL) return fmi2Error;                                                   \
+        return downgrade(real.name(inst_->real, __VA_ARGS__));                                 \
+    } while (0)
+
+#define FORWARD0(name)                                                                         \
+    do {                                                                                       \
+        ShimInstance *inst_ = live(c);                                                         \
+        if (inst_ == NULL) return fmi2Error;                                                   \
+        return downgrade(real.name(inst_->real));                                              \
+    } while (0)
+
+/* Get/set of n values: NULL arrays for n > 0 are an error, not a crash. */
+#define FORWARD_VALUES(name)                                                                   \
+    do {                                                                                       \
+        if (nvr > 0 && (vr == NULL || value == NULL)) return fmi2Error;                        \
+        FORWARD(name, vr, nvr, value);                                                         \
+    } while (0)
+
+/* ---- the FMI 2.0 API ------------------------------------------------------------------------- */
+
+SHIM_EXPORT const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+
+SHIM_EXPORT const char *fmi2GetVersion(void) { return fmi2Version; }
+
+SHIM_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
+                                          fmi2String fmuGUID, fmi2String fmuResourceLocation,
+                                          const fmi2CallbackFunctions *functions,
+                                          fmi2Boolean visible, fmi2Boolean loggingOn) {
+    ShimInstance *s = calloc(1, sizeof *s);
+    if (s == NULL) return NULL;
+    if (functions != NULL) memcpy(&s->host, functions, sizeof s->host);
+    s->instance_name = strdup(instanceName != NULL ? instanceName : "");
+    if (s->instance_name == NULL) goto fail;
+    if (fmuGUID == NULL || fmuResourceLocation == NULL) {
+        shim_log(s, fmi2Error, "fmi2Instantiate: fmuGUID and fmuResourceLocation must not be NULL");
+        goto fail;
+    }
+    if (!load_real_library(s)) goto fail;
+    {
+        const fmi2CallbackFunctions wrapped = {
+            shim_logger,
+            s->host.allocateMemory != NULL ? s->host.allocateMemory : shim_calloc,
+            s->host.freeMemory != NULL ? s->host.freeMemory : shim_free,
+            s->host.stepFinished != NULL ? shim_step_finished : NULL,
+            s,
+        };
+        memcpy(&s->wrapped, &wrapped, sizeof wrapped);
+    }
+    s->magic = SHIM_MAGIC;
+    /* pythonfmu keeps the pointer to s->wrapped, which lives until fmi2FreeInstance. */
+    s->real = real.fmi2Instantiate(s->instance_name, fmuType, fmuGUID, fmuResourceLocation,
+                                   &s->wrapped, visible, loggingOn);
+    if (s->real == NULL) goto fail;
+    return s;
+fail:
+    s->magic = 0;
+    free(s->instance_name);
+    free(s);
+    return NULL;
+}
+
+SHIM_EXPORT void fmi2FreeInstance(fmi2Component c) {
+    ShimInstance *s = live(c);
+    if (s == NULL) return;
+    real.fmi2FreeInstance(s->real);
+    s->magic = 0;
+    s->real = NULL;
+    free(s->instance_name);
+    free(s);
+}
+
+SHIM_EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn,
+                                           size_t nCategories, const fmi2String categories[]) {
+    if (nCategories > 0 && categories == NULL) return fmi2Error;
+    FORWARD(fmi2SetDebugLogging, loggingOn, nCategories, categories);
+}
+
+SHIM_EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
+                                           fmi2Real tolerance, fmi2Real startTime,
+                                           fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
+    FORWARD(fmi2SetupExperiment, toleranceDefined, tolerance, startTime, stopTimeDefined,
+            stopTime);
+}
+
+SHIM_EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    FORWARD0(fmi2EnterInitializationMode);
+}
+
+SHIM_EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    FORWARD0(fmi2ExitInitializationMode);
+}
+
+SHIM_EXPORT fmi2Status fmi2Terminate(fmi2Component c) { FORWARD0(fmi2Terminate); }
+
+SHIM_EXPORT fmi2Status fmi2Reset(fmi2Component c) { FORWARD0(fmi2Reset); }
+
+SHIM_EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                   fmi2Real value[]) {
+    FORWARD_VALUES(fmi2GetReal);
+}
+
+SHIM_EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[],
+                                      size_t nvr, fmi2Integer value[]) {
+    FORWARD_VALUES(fmi2GetInteger);
+}
+
+SHIM_EXPORT fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[],
+                                      size_t nvr, fmi2Boolean value[]) {
+    FORWARD_VALUES(fmi2GetBoolean);
+}
+
+SHIM_EXPORT fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[],
+                                     size_t nvr, fmi2String value[]) {
+    FORWARD_VALUES(fmi2GetString);
+}
+
+SHIM_EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                   const fmi2Real value[]) {
+    FORWARD_VALUES(fmi2SetReal);
+}
+
+SHIM_EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[],
+                                      size_t nvr, const fmi2Integer value[]) {
+    FORWARD_VALUES(fmi2SetInteger);
+}
+
+SHIM_EXPORT fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[],
+                                      size_t nvr, const fmi2Boolean value[]) {
+    FORWARD_VALUES(fmi2SetBoolean);
+}
+
+SHIM_EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[],
+                                     size_t nvr, const fmi2String value[]) {
+    FORWARD_VALUES(fmi2SetString);
+}
+
+SHIM_EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    if (FMUstate == NULL) return fmi2Error;
+    FORWARD(fmi2GetFMUstate, FMUstate);
+}
+
+SHIM_EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
+    if (FMUstate == NULL) return fmi2Error;
+    FORWARD(fmi2SetFMUstate, FMUstate);
+}
+
+SHIM_EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    if (FMUstate == NULL) return fmi2Error;
+    if (*FMUstate == NULL) return live(c) != NULL ? fmi2OK : fmi2Error; /* nothing to free */
+    FORWARD(fmi2FreeFMUstate, FMUstate);
+}
+
+SHIM_EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate,
+                                                  size_t *size) {
+    if (FMUstate == NULL || size == NULL) return fmi2Error;
+    FORWARD(fmi2SerializedFMUstateSize, FMUstate, size);
+}
+
+SHIM_EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
+                                             fmi2Byte serializedState[], size_t size) {
+    if (FMUstate == NULL || (size > 0 && serializedState == NULL)) return fmi2Error;
+    FORWARD(fmi2SerializeFMUstate, FMUstate, serializedState, size);
+}
+
+SHIM_EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
+                                               const fmi2Byte serializedState[], size_t size,
+                                               fmi2FMUstate *FMUstate) {
+    if (FMUstate == NULL || (size > 0 && serializedState == NULL)) return fmi2Error;
+    FORWARD(fmi2DeSerializeFMUstate, serializedState, size, FMUstate);
+}
+
+SHIM_EXPORT fmi2Status fmi2GetDirectionalDerivative(fmi2Component c,
+                                                    const fmi2ValueReference vUnknown_ref[],
+                                                    size_t nUnknown,
+                                                    const fmi2ValueReference vKnown_ref[],
+                                                    size_t nKnown, const fmi2Real dvKnown[],
+                                                    fmi2Real dvUnknown[]) {
+    FORWARD(fmi2GetDirectionalDerivative, vUnknown_ref, nUnknown, vKnown_ref, nKnown, dvKnown,
+            dvUnknown);
+}
+
+SHIM_EXPORT fmi2Status fmi2SetRealInputDerivatives(fmi2Component c,
+                                                   const fmi2ValueReference vr[], size_t nvr,
+                                                   const fmi2Integer order[],
+                                                   const fmi2Real value[]) {
+    FORWARD(fmi2SetRealInputDerivatives, vr, nvr, order, value);
+}
+
+SHIM_EXPORT fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c,
+                                                    const fmi2ValueReference vr[], size_t nvr,
+                                                    const fmi2Integer order[],
+                                                    fmi2Real value[]) {
+    FORWARD(fmi2GetRealOutputDerivatives, vr, nvr, order, value);
+}
+
+SHIM_EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
+                                  fmi2Real communicationStepSize,
+                                  fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
+    FORWARD(fmi2DoStep, currentCommunicationPoint, communicationStepSize,
+            noSetFMUStatePriorToCurrentPoint);
+}
+
+SHIM_EXPORT fmi2Status fmi2CancelStep(fmi2Component c) { FORWARD0(fmi2CancelStep); }
+
+SHIM_EXPORT fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s,
+                                     fmi2Status *value) {
+    if (value == NULL) return fmi2Error;
+    FORWARD(fmi2GetStatus, s, value);
+}
+
+SHIM_EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s,
+                                         fmi2Real *value) {
+    if (value == NULL) return fmi2Error;
+    FORWARD(fmi2GetRealStatus, s, value);
+}
+
+SHIM_EXPORT fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s,
+                                            fmi2Integer *value) {
+    if (value == NULL) return fmi2Error;
+    FORWARD(fmi2GetIntegerStatus, s, value);
+}
+
+SHIM_EXPORT fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s,
+                                            fmi2Boolean *value) {
+    if (value == NULL) return fmi2Error;
+    FORWARD(fmi2GetBooleanStatus, s, value);
+}
+
+SHIM_EXPORT fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s,
+                                           fmi2String *value) {
+    if (value == NULL) return fmi2Error;
+    FORWARD(fmi2GetStringStatus, s, value);
+}
