@@ -28,6 +28,7 @@ $(FMU_STAMP): $(INSTALLED) $(FMU_INPUTS)
 	touch $@
 
 test: $(FMU_STAMP)
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
 demo: $(FMU_STAMP)
