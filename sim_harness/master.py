@@ -71,6 +71,17 @@ class RunResult:
         tmp.replace(path)
 
 
+def make_callbacks(logger) -> fmi2CallbackFunctions:
+    """FMI 2.0 callbacks with ``logger(component, instance_name, status, category, message)``
+    (bytes arguments) and the C allocator. Keep the returned object alive as long as the
+    instance: the FMU holds pointers into it."""
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    return callbacks
+
+
 class _Instance:
     """An extracted, instantiated FMU with a name -> (type, value reference) table."""
 
@@ -86,10 +97,7 @@ class _Instance:
             label = ("OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING")[status]
             log.append(f"[{label}] {instance_name.decode()}: {message.decode(errors='replace')}")
 
-        self.callbacks = fmi2CallbackFunctions()
-        self.callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self.callbacks = make_callbacks(logger)
         self.fmu = FMU2Slave(
             guid=self.md.guid,
             unzipDirectory=self.unzipdir,

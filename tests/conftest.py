@@ -1,12 +1,27 @@
-"""Shared fixtures: the plant FMUs, built once per test session from the working tree."""
+"""Shared fixtures: the test model's FMU and the plant FMUs, built once per session."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import fmpy
 import pytest
 
-from fmu_src.build import build_all
+from fmu_src.build import build_all, build_fmu
+
+
+@pytest.fixture(scope="session")
+def fmu_path(tmp_path_factory) -> Path:
+    """The first-order test model's FMU (tests/first_order_host.py), alone in its folder."""
+    from first_order_host import MODEL_SCRIPT
+
+    return build_fmu(MODEL_SCRIPT, tmp_path_factory.mktemp("first_order"))
+
+
+@pytest.fixture(scope="session")
+def model(fmu_path):
+    """(modelDescription, extracted folder) of the first-order test FMU."""
+    return fmpy.read_model_description(str(fmu_path)), fmpy.extract(str(fmu_path))
 
 
 @pytest.fixture(scope="session")

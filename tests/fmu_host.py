@@ -5,8 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import fmpy
-import fmpy.fmi2 as fmi2
 from fmpy.fmi2 import FMU2Slave
+
+from sim_harness.master import make_callbacks
 
 
 class Host:
@@ -18,10 +19,7 @@ class Host:
         self.logs: list[tuple[int, str]] = []
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=unzipdir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
-        self._callbacks = fmi2.fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2.fmi2CallbackLoggerTYPE(self._log)
-        self._callbacks.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
-        self._callbacks.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmi2.free)
+        self._callbacks = make_callbacks(self._log)
         self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks)
         self.n = 0
         self.h = 1e-3

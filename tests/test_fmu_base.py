@@ -12,12 +12,11 @@ import math
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import fmpy
-import fmpy.fmi2 as fmi2
 import numpy as np
 import pytest
+from first_order_host import FMI2_ERROR, GAIN, MODEL_SCRIPT, H, Instance, analytic_y
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
@@ -25,72 +24,6 @@ from pythonfmu import Fmi2Slave
 
 from fmu_src.build import build_fmu
 from fmu_src.slave_base import SbwSlave, unit_exponents
-
-MODEL_SCRIPT = Path(__file__).parent / "fmu_models" / "first_order.py"
-TAU, GAIN, U = 0.5, 2.0, 1.0  # the test model's defaults
-H = 1e-2
-FMI2_ERROR = 3  # fmi2Status.fmi2Error
-
-
-@pytest.fixture(scope="module")
-def fmu_path(tmp_path_factory) -> Path:
-    return build_fmu(MODEL_SCRIPT, tmp_path_factory.mktemp("fmus"))
-
-
-@pytest.fixture(scope="module")
-def model(fmu_path):
-    md = fmpy.read_model_description(str(fmu_path))
-    unzipdir = fmpy.extract(str(fmu_path))
-    return md, unzipdir
-
-
-class Instance:
-    """An fmpy FMU2Slave instance with a logger that records (status, category, message)."""
-
-    def __init__(self, model, name: str = "inst") -> None:
-        md, unzipdir = model
-        self.vr = {v.name: v.valueReference for v in md.modelVariables}
-        self.logs: list[tuple[int, str | None, str]] = []
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-        self._callbacks = fmi2.fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2.fmi2CallbackLoggerTYPE(self._log)
-        self._callbacks.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
-        self._callbacks.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmi2.free)
-        self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks)
-        self.time = 0.0
-        self.n = 0
-
-    def _log(self, env, instance, status, category, message) -> None:
-        self.logs.append((status, category.decode() if category else None, message.decode()))
-
-    def log_text(self) -> str:
-        return "\n".join(m for _, _, m in self.logs)
-
-    def init(self, **reals: float) -> None:
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        for name, value in reals.items():
-            self.fmu.setReal([self.vr[name]], [value])
-        self.fmu.exitInitializationMode()
-        self.n = 0
-
-    def step(self, count: int = 1) -> list[tuple[float, ...]]:
-        rows = []
-        for _ in range(count):
-            self.fmu.doStep(currentCommunicationPoint=self.n * H, communicationStepSize=H)
-            self.n += 1
-            rows.append(tuple(self.fmu.getReal([self.vr["y"], self.vr["y_measured"],
-                                                self.vr["p11"]])))
-        return rows
-
-    def free(self) -> None:
-        self.fmu.terminate()
-        self.fmu.freeInstance()
-
-
-def analytic_y(t: float, gain: float = GAIN, tau: float = TAU) -> float:
-    return gain * U * (1.0 - math.exp(-t / tau))
 
 
 def load_model_module():

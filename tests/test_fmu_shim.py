@@ -9,7 +9,6 @@ exact answer is y(t) = gain u (1 - exp(-t / tau)).
 
 from __future__ import annotations
 
-import math
 import os
 import shutil
 import subprocess
@@ -18,86 +17,18 @@ import sysconfig
 import zipfile
 from pathlib import Path
 
-import fmpy
-import fmpy.fmi2 as fmi2
-import numpy as np
 import pytest
+from first_order_host import FMI2_ERROR, FMI2_FATAL, H, Instance, analytic_y
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
 import fmu_src.build as build
-from fmu_src.build import FmuBuildError, build_fmu
+from fmu_src.build import FmuBuildError
 
-MODEL_SCRIPT = Path(__file__).parent / "fmu_models" / "first_order.py"
 SHIM_DIR = Path(build.__file__).parent / "shim"
 PYTHONFMU_BINARIES = Path(__import__("pythonfmu").__file__).parent / "resources" / "binaries"
-TAU, GAIN, U = 0.5, 2.0, 1.0  # the test model's defaults
-H = 1e-2
-FMI2_ERROR, FMI2_FATAL = 3, 4
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux shim")
-
-
-def analytic_y(t: float, gain: float = GAIN, tau: float = TAU) -> float:
-    return gain * U * (1.0 - math.exp(-t / tau))
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory) -> Path:
-    return tmp_path_factory.mktemp("shim_fmus")
-
-
-@pytest.fixture(scope="module")
-def fmu_path(fmu_dir) -> Path:
-    return build_fmu(MODEL_SCRIPT, fmu_dir)
-
-
-@pytest.fixture(scope="module")
-def model(fmu_path):
-    md = fmpy.read_model_description(str(fmu_path))
-    return md, fmpy.extract(str(fmu_path))
-
-
-class Instance:
-    """An fmpy FMU2Slave with a logger that records (status, category, message)."""
-
-    def __init__(self, model, name: str = "inst") -> None:
-        md, unzipdir = model
-        self.vr = {v.name: v.valueReference for v in md.modelVariables}
-        self.logs: list[tuple[int, str | None, str]] = []
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-        self._callbacks = fmi2.fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2.fmi2CallbackLoggerTYPE(self._log)
-        self._callbacks.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmi2.calloc)
-        self._callbacks.freeMemory = fmi2.fmi2CallbackFreeMemoryTYPE(fmi2.free)
-        self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks)
-        self.n = 0
-
-    def _log(self, env, instance, status, category, message) -> None:
-        self.logs.append((status, category.decode() if category else None, message.decode()))
-
-    def init(self, **reals: float) -> None:
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        for name, value in reals.items():
-            self.fmu.setReal([self.vr[name]], [value])
-        self.fmu.exitInitializationMode()
-        self.n = 0
-
-    def step(self, count: int = 1) -> list[tuple[float, ...]]:
-        rows = []
-        for _ in range(count):
-            self.fmu.doStep(currentCommunicationPoint=self.n * H, communicationStepSize=H)
-            self.n += 1
-            rows.append(tuple(self.fmu.getReal([self.vr["y"], self.vr["y_measured"],
-                                                self.vr["p11"]])))
-        return rows
-
-    def free(self) -> None:
-        self.fmu.terminate()
-        self.fmu.freeInstance()
 
 
 def call_status(call) -> int:
@@ -108,7 +39,8 @@ def call_status(call) -> int:
 
 # --- the built FMU ------------------------------------------------------------------------
 
-def test_zip_has_the_shim_and_the_pythonfmu_binary(fmu_path, fmu_dir):
+def test_zip_has_the_shim_and_the_pythonfmu_binary(fmu_path):
+    fmu_dir = fmu_path.parent
     with zipfile.ZipFile(fmu_path) as fmu:
         names = set(fmu.namelist())
         pythonfmu_so = fmu.read("binaries/linux64/FirstOrder_pythonfmu.so")
@@ -202,33 +134,6 @@ def test_failing_step_is_fmi2_error(model):
 
 
 # --- running through the shim -------------------------------------------------------------
-
-def test_simulate_default_experiment(fmu_path):
-    result = fmpy.simulate_fmu(str(fmu_path))
-    assert result["time"][-1] == pytest.approx(2.0)
-    expected = [analytic_y(t) for t in result["time"]]
-    np.testing.assert_allclose(result["y"], expected, rtol=0, atol=1e-12)
-
-
-def test_many_instantiate_free_cycles(model):
-    md, unzipdir = model
-    vr_y = next(v.valueReference for v in md.modelVariables if v.name == "y")
-    finals = []
-    for _ in range(100):
-        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName="cycle")
-        fmu.instantiate()
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-        for n in range(5):
-            fmu.doStep(currentCommunicationPoint=n * H, communicationStepSize=H)
-        finals.append(fmu.getReal([vr_y])[0])
-        fmu.terminate()
-        fmu.freeInstance()
-    assert len(set(finals)) == 1
-    assert finals[0] == pytest.approx(analytic_y(5 * H), abs=1e-12)
-
 
 def test_fmu_state_through_the_shim_is_bit_identical(model):
     inst = Instance(model)
