@@ -33,15 +33,10 @@ class Driver(SbwSlave):
         self.driver = DriverModel(self.collect(DriverParameters))
         self.handwheel_angle = 0.0
         self.accel_cmd = 0.0
-        self.path_lateral_reference = self._reference()
+        self.path_lateral_reference = self.driver.reference(self.x)
 
     def step_model(self, current_time: float, step_size: float) -> None:
         self.handwheel_angle, self.accel_cmd = self.driver.step(
             current_time, step_size, self.x, self.y, self.yaw, self.vehicle_speed
         )
-        self.path_lateral_reference = self._reference()
-
-    def _reference(self) -> float:
-        from vehicle_models.driver import dlc_path
-
-        return dlc_path(self.x, self.driver.p.course_start)
+        self.path_lateral_reference = self.driver.reference(self.x)

@@ -115,15 +115,10 @@ class _Instance:
 
     def set(self, name: str, value: Any) -> None:
         v = self.variable(name)
-        vr = [v.valueReference]
-        if v.type == "Real":
-            self.fmu.setReal(vr, [float(value)])
-        elif v.type in ("Integer", "Enumeration"):
-            self.fmu.setInteger(vr, [int(value)])
-        elif v.type == "Boolean":
-            self.fmu.setBoolean(vr, [bool(value)])
-        elif v.type == "String":
-            self.fmu.setString(vr, [str(value)])
+        if v.type == "String":
+            self.fmu.setString([v.valueReference], [str(value)])
+        elif v.type in ("Real", "Integer", "Enumeration", "Boolean"):
+            _put(self, v, value)
         else:
             raise TypeError(f"{self.name}.{name}: unsupported type {v.type}")
 
@@ -222,7 +217,7 @@ def _get(inst: _Instance, v) -> float:
 def _put(inst: _Instance, v, value: float) -> None:
     vr = [v.valueReference]
     if v.type == "Real":
-        inst.fmu.setReal(vr, [value])
+        inst.fmu.setReal(vr, [float(value)])
     elif v.type == "Boolean":
         inst.fmu.setBoolean(vr, [bool(value)])
     else:

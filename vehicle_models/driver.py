@@ -154,6 +154,10 @@ class Driver:
             return angles[k - 1] + w * (angles[k] - angles[k - 1])
         raise ValueError(f"no open-loop angle for maneuver {p.maneuver!r}")
 
+    def reference(self, x: float) -> float:
+        """Lateral position of the double-lane-change reference line at ``x``, m."""
+        return dlc_path(x, self.p.course_start)
+
     def path_following_angle(self, x: float, y: float, yaw: float, speed: float) -> float:
         """Pure-pursuit handwheel demand on the double-lane-change path, rad."""
         p = self.p
@@ -161,7 +165,7 @@ class Driver:
         cy, sy = math.cos(yaw), math.sin(yaw)
         # preview point: `look` ahead along the path's x axis from the car's front
         xp = x + look * cy
-        yp = dlc_path(xp, p.course_start)
+        yp = self.reference(xp)
         dx = (xp - x) * cy + (yp - y) * sy
         dy = -(xp - x) * sy + (yp - y) * cy
         kappa = 2.0 * dy / (dx * dx + dy * dy)

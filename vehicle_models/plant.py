@@ -58,8 +58,6 @@ class VehiclePlantModel:
         self.rng = np.random.default_rng(sensors.sensor_seed)
         self.state = self.model.initial_state(settings.speed_init)
         self.out = VehicleOutputs()
-        self.delta = 0.0
-        self.accel_cmd = 0.0
         self.model.derivatives(self.state, 0.0, 0.0, self.out)
         self.measured = (0.0, 0.0, 0.0)
         self._measure()
@@ -74,7 +72,6 @@ class VehiclePlantModel:
         for _ in range(n):
             x = rk4_step(f, x, h, delta, accel_cmd)
         self.state = x
-        self.delta, self.accel_cmd = delta, accel_cmd
         f(x, delta, accel_cmd, self.out)
         self._measure()
 
