@@ -13,9 +13,11 @@ from pathlib import Path
 
 import fmpy
 
+from fmu_src.build import FMU_SCRIPTS
+
 BEGIN, END = "<!-- fmu-tables:begin -->", "<!-- fmu-tables:end -->"
 ORDER = ("input", "output", "parameter")
-FMUS = ("VehiclePlant", "SbwRackActuator", "Driver")
+FMUS = tuple(FMU_SCRIPTS)
 
 
 def variable_tables(fmu_dir: str | Path, names=FMUS) -> str:
