@@ -1,36 +1,75 @@
 """A fixed-step co-simulation master for FMI 2.0 co-simulation FMUs, on fmpy.
 
-fmpy simulates one FMU; this couples several. Each FMU is extracted and instantiated
-once; every communication point is ``t = t0 + n h`` from a step counter (no drift); the
-FMUs step in Gauss-Seidel order (each sees the outputs its predecessors produced in the
-same macro step) or Jacobi order (all see the outputs of the previous macro step, so each
-connection adds one step of delay). Signals are recorded every ``output_interval``.
+fmpy simulates one FMU; this couples several, any FMI 2.0 co-simulation FMUs (not only this
+project's). Before any FMU is instantiated, everything is checked: each FMU archive (no entry
+may escape its folder), its modelDescription, every connection (known components and variables,
+output to input, same type, same unit, no input driven twice), every parameter and every
+recorded signal; all problems are reported together in one :class:`SystemDefinitionError`.
 
-A run that hits an FMU error stops, keeps the rows up to that point and reports the
-FMU's log messages in :attr:`RunResult.log` with ``complete = False``.
+Then each FMU is extracted and instantiated once. Every communication point is
+``t_n = t0 + n h`` from a step counter (no drift). The FMUs step in
+
+- **Gauss-Seidel** order (default): components step in the listed order, and each one's inputs
+  are set, just before its ``doStep``, from the outputs its sources have at that moment: a
+  source listed earlier has already stepped to ``t_{n+1}``, a source listed later has not
+  (still ``t_n``). Listed in signal-flow order, a chain has no delay; a feedback loop has one
+  step of delay on the connection that goes against the order;
+- **Jacobi** order: all inputs are set from the outputs at ``t_n``, then all FMUs step, so
+  every connection adds one step of delay (this is what libcosim's fixed-step algorithm does).
+
+After ``fmi2ExitInitializationMode`` every connection is transferred once, so the first step
+starts from consistent initial values. Values are exchanged with one batched ``fmi2Get*`` /
+``fmi2Set*`` call per FMU and type, into buffers allocated once. Signals are recorded every
+``output_interval``.
+
+A run in which an FMU call returns fmi2Error, fmi2Fatal or fmi2Discard stops; the result keeps
+the rows up to that point, ``complete = False``, and the FMU's log messages are in
+:attr:`RunResult.log` and the metadata.
 """
 
 from __future__ import annotations
 
+import hashlib
+import math
 import shutil
 import tempfile
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from fmpy import calloc, extract, free, read_model_description
+from fmpy import calloc, free, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
     FMU2Slave,
+    fmi2Boolean,
     fmi2CallbackAllocateMemoryTYPE,
     fmi2CallbackFreeMemoryTYPE,
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
+    fmi2Integer,
+    fmi2Real,
+    fmi2ValueReference,
 )
 
+from .archive import UnsafeArchiveError, check_archive, safe_extract
+
 ALGORITHMS = ("gauss-seidel", "jacobi")
+#: FMI 2.0 types the master exchanges through connections and records
+_CTYPES = {"Real": fmi2Real, "Integer": fmi2Integer, "Enumeration": fmi2Integer, "Boolean": fmi2Boolean}
+_FUNC = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean"}
+_STATUS = ("OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING")
+
+
+class SystemDefinitionError(ValueError):
+    """A system (components, connections, parameters, records) is invalid; ``problems`` lists
+    every problem found, each naming the element (and the file it came from, if any)."""
+
+    def __init__(self, problems: Sequence[str]) -> None:
+        self.problems = list(problems)
+        super().__init__("invalid system:\n  " + "\n  ".join(self.problems))
 
 
 @dataclass(frozen=True)
@@ -51,24 +90,29 @@ class Connection:
     target: str
     target_variable: str
 
+    def __str__(self) -> str:
+        return f"{self.source}.{self.source_variable} -> {self.target}.{self.target_variable}"
+
 
 @dataclass
 class RunResult:
-    """Recorded signals of a run: ``time`` and one column per ``component.variable``."""
+    """Recorded signals of a run: ``time`` and one column per ``component.variable``.
+
+    ``metadata`` describes the run (FMU hashes, parameters, seeds, package versions, grid,
+    algorithm, completeness, log); see :func:`simulate`.
+    """
 
     columns: dict[str, np.ndarray]
     complete: bool
     log: list[str]
     error: str | None = None
+    metadata: dict[str, Any] = field(default_factory=dict)
 
     def to_csv(self, path: str | Path) -> None:
-        """Write the columns to a CSV file (written to a temporary name, then renamed)."""
-        path = Path(path)
-        names = list(self.columns)
-        data = np.column_stack([self.columns[n] for n in names])
-        tmp = path.with_suffix(path.suffix + ".part")
-        np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
-        tmp.replace(path)
+        """Write the columns to a CSV file and the metadata beside it (see :mod:`.results`)."""
+        from .results import write_result
+
+        write_result(self, Path(path))
 
 
 def make_callbacks(logger) -> fmi2CallbackFunctions:
@@ -82,45 +126,251 @@ def make_callbacks(logger) -> fmi2CallbackFunctions:
     return callbacks
 
 
-class _Instance:
-    """An extracted, instantiated FMU with a name -> (type, value reference) table."""
+def variable_unit(v) -> str | None:
+    """The unit of an fmpy ModelVariable, from its own attribute or its declared type."""
+    if getattr(v, "unit", None):
+        return v.unit
+    dt = getattr(v, "declaredType", None)
+    return getattr(dt, "unit", None) if dt is not None else None
 
-    def __init__(self, comp: Component, workdir: Path, log: list[str]) -> None:
+
+def file_sha256(path: str | Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+# --- checking, before anything is instantiated --------------------------------------------
+
+def read_fmu_description(fmu: str | Path) -> tuple[Any, str | None]:
+    """``(modelDescription, None)`` of an FMI 2.0 co-simulation FMU, or ``(None, problem)`` if
+    the file is missing, unsafe to extract, unreadable or of another kind."""
+    fmu = Path(fmu)
+    if not fmu.is_file():
+        return None, f"FMU file {fmu} does not exist"
+    try:
+        check_archive(fmu)
+        md = read_model_description(str(fmu))
+    except UnsafeArchiveError as exc:
+        return None, str(exc)
+    except Exception as exc:  # noqa: BLE001 - fmpy raises plain Exception for bad FMUs
+        return None, f"cannot read the modelDescription of {fmu}: {exc}"
+    if md.fmiVersion != "2.0" or md.coSimulation is None:
+        return None, f"{fmu} is not an FMI 2.0 co-simulation FMU (fmiVersion {md.fmiVersion})"
+    return md, None
+
+
+@dataclass
+class _Plan:
+    """What :func:`simulate` checked: model descriptions and resolved variables."""
+
+    mds: dict[str, Any]
+    links: list[tuple[str, Any, str, Any]]  # (source name, source var, target name, target var)
+    records: list[tuple[str, str, Any]]  # (column, component name, var)
+    parameters: dict[str, dict[str, tuple[Any, Any]]]  # comp -> name -> (var, value)
+
+
+def _coerce(v, value: Any) -> Any:
+    """``value`` as the Python type of variable ``v``; ValueError naming the allowed values."""
+    t = v.type
+    if t == "Real":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{value!r} is not a number")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ValueError(f"{value!r} is not finite")
+        return value
+    if t in ("Integer", "Enumeration"):
+        if isinstance(value, bool) or not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())):
+            raise ValueError(f"{value!r} is not an integer")
+        value = int(value)
+        if not -(2**31) <= value < 2**31:
+            raise ValueError(f"{value} is outside the 32-bit range of an FMI Integer")
+        return value
+    if t == "Boolean":
+        if not isinstance(value, (bool, int)) or value not in (0, 1):
+            raise ValueError(f"{value!r} is not a Boolean (true/false)")
+        return bool(value)
+    if t == "String":
+        if not isinstance(value, str):
+            raise ValueError(f"{value!r} is not a string")
+        return value
+    raise ValueError(f"type {t} cannot be set")
+
+
+def check_system(components: Sequence[Component], connections: Sequence[Connection],
+                 record: Sequence[str] | None, where: str = "") -> _Plan:
+    """Check components, connections, parameters and records without instantiating anything.
+
+    ``record=None`` means every output of every component. ``where`` prefixes messages (a file
+    name). Raises :class:`SystemDefinitionError` listing every problem.
+    """
+    head = f"{where}: " if where else ""
+    problems: list[str] = []
+    mds: dict[str, Any] = {}
+    variables: dict[str, dict[str, Any]] = {}
+    seen_names: set[str] = set()
+    for comp in components:
+        if comp.name in seen_names:
+            problems.append(f"{head}component name '{comp.name}' is used twice")
+            continue
+        seen_names.add(comp.name)
+        if "." in comp.name or not comp.name:
+            problems.append(f"{head}component name '{comp.name}' must be non-empty without dots")
+        md, problem = read_fmu_description(comp.fmu)
+        if problem:
+            problems.append(f"{head}component '{comp.name}': {problem}")
+            continue
+        mds[comp.name] = md
+        variables[comp.name] = {v.name: v for v in md.modelVariables}
+
+    def lookup(comp: str, var: str, what: str):
+        if comp not in variables:
+            if comp not in [c.name for c in components]:
+                problems.append(f"{head}{what}: unknown component '{comp}' (have "
+                                f"{', '.join(c.name for c in components) or 'none'})")
+            return None
+        v = variables[comp].get(var)
+        if v is None:
+            problems.append(f"{head}{what}: component '{comp}' ({mds[comp].modelName}) has no variable '{var}'")
+        return v
+
+    links = []
+    driven: dict[tuple[str, str], Connection] = {}
+    for c in connections:
+        what = f"connection {c}"
+        sv = lookup(c.source, c.source_variable, what)
+        tv = lookup(c.target, c.target_variable, what)
+        key = (c.target, c.target_variable)
+        if key in driven:
+            problems.append(f"{head}{what}: input {c.target}.{c.target_variable} is already driven by "
+                            f"{driven[key]}")
+        driven[key] = c
+        if sv is None or tv is None:
+            continue
+        if sv.causality not in ("output", "calculatedParameter"):
+            problems.append(f"{head}{what}: source has causality '{sv.causality}', not output")
+        if tv.causality != "input":
+            problems.append(f"{head}{what}: target has causality '{tv.causality}', not input")
+        if sv.type != tv.type:
+            problems.append(f"{head}{what}: types differ ({sv.type} -> {tv.type})")
+        elif sv.type not in _CTYPES:
+            problems.append(f"{head}{what}: type {sv.type} cannot be connected (Real, Integer, Boolean)")
+        elif variable_unit(sv) != variable_unit(tv):
+            problems.append(f"{head}{what}: units differ ('{variable_unit(sv)}' -> '{variable_unit(tv)}'); "
+                            "no unit conversion is done")
+        links.append((c.source, sv, c.target, tv))
+
+    parameters: dict[str, dict[str, tuple[Any, Any]]] = {}
+    for comp in components:
+        parameters[comp.name] = {}
+        for name, value in dict(comp.parameters).items():
+            v = lookup(comp.name, name, f"parameter {comp.name}.{name}")
+            if v is None:
+                continue
+            if v.causality not in ("parameter", "input") or v.variability == "constant":
+                problems.append(f"{head}parameter {comp.name}.{name}: causality '{v.causality}', "
+                                f"variability '{v.variability}': cannot be set")
+                continue
+            try:
+                parameters[comp.name][name] = (v, _coerce(v, value))
+            except ValueError as exc:
+                problems.append(f"{head}parameter {comp.name}.{name} ({v.type}): {exc}")
+
+    records = []
+    if record is None:
+        record = [f"{comp.name}.{v.name}" for comp in components if comp.name in mds
+                  for v in mds[comp.name].modelVariables if v.causality == "output"]
+    seen = set()
+    for r in record:
+        comp_name, dot, var = r.partition(".")
+        if not dot or r in seen:
+            problems.append(f"{head}record '{r}': " + ("listed twice" if dot else "not of the form component.variable"))
+            continue
+        seen.add(r)
+        v = lookup(comp_name, var, f"record '{r}'")
+        if v is None:
+            continue
+        if v.type not in _CTYPES:
+            problems.append(f"{head}record '{r}': type {v.type} cannot be recorded (Real, Integer, Boolean)")
+            continue
+        records.append((r, comp_name, v))
+    if problems:
+        raise SystemDefinitionError(problems)
+    return _Plan(mds, links, records, parameters)
+
+
+# --- instances ----------------------------------------------------------------------------
+
+class _Buffer:
+    """A batch of variables of one type of one FMU: value references and values, allocated once."""
+
+    def __init__(self, inst: _Instance, typ: str, refs: Sequence[int]) -> None:
+        ctype = _CTYPES[typ]
+        self.n = len(refs)
+        self.vr = (fmi2ValueReference * self.n)(*refs)
+        self.values = (ctype * self.n)()
+        self.array = np.ctypeslib.as_array(self.values)
+        self.component = inst.fmu.component
+        self.get_fn = inst.fmu._functions["fmi2Get" + _FUNC[typ]]
+        self.set_fn = inst.fmu._functions["fmi2Set" + _FUNC[typ]]
+        self.typ = typ
+
+    def get(self) -> None:
+        status = self.get_fn(self.component, self.vr, self.n, self.values)
+        if status > 1:
+            raise FMICallException(f"fmi2Get{_FUNC[self.typ]}", status)
+
+    def set(self) -> None:
+        status = self.set_fn(self.component, self.vr, self.n, self.values)
+        if status > 1:
+            raise FMICallException(f"fmi2Set{_FUNC[self.typ]}", status)
+
+
+class _Instance:
+    """An extracted, instantiated FMU."""
+
+    def __init__(self, comp: Component, md, workdir: Path, log: list[str]) -> None:
         self.name = comp.name
-        self.md = read_model_description(str(comp.fmu))
-        if self.md.coSimulation is None:
-            raise ValueError(f"{comp.fmu}: not a co-simulation FMU")
-        self.unzipdir = extract(str(comp.fmu), unzipdir=str(workdir / comp.name))
-        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.md = md
+        self.unzipdir = safe_extract(comp.fmu, workdir / comp.name)
+        self.vars = {v.name: v for v in md.modelVariables}
 
         def logger(_component, instance_name, status, category, message):
-            label = ("OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING")[status]
-            log.append(f"[{label}] {instance_name.decode()}: {message.decode(errors='replace')}")
+            label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+            name = instance_name.decode(errors="replace") if instance_name else comp.name
+            text = message.decode(errors="replace") if message else ""
+            log.append(f"[{label}] {name}: {text}")
 
         self.callbacks = make_callbacks(logger)
         self.fmu = FMU2Slave(
-            guid=self.md.guid,
-            unzipDirectory=self.unzipdir,
-            modelIdentifier=self.md.coSimulation.modelIdentifier,
+            guid=md.guid,
+            unzipDirectory=str(self.unzipdir),
+            modelIdentifier=md.coSimulation.modelIdentifier,
             instanceName=comp.name,
         )
+        self.instantiated = False
         self.fmu.instantiate(callbacks=self.callbacks, loggingOn=True)
         self.instantiated = True
+        self.do_step = self.fmu._functions["fmi2DoStep"]
 
-    def variable(self, name: str):
-        try:
-            return self.vars[name]
-        except KeyError:
-            raise KeyError(f"{self.name}: no variable '{name}' in {self.md.modelName}") from None
-
-    def set(self, name: str, value: Any) -> None:
-        v = self.variable(name)
+    def set(self, v, value: Any) -> None:
+        vr = [v.valueReference]
         if v.type == "String":
-            self.fmu.setString([v.valueReference], [str(value)])
-        elif v.type in ("Real", "Integer", "Enumeration", "Boolean"):
-            _put(self, v, value)
+            self.fmu.setString(vr, [value])
+        elif v.type == "Real":
+            self.fmu.setReal(vr, [value])
+        elif v.type == "Boolean":
+            self.fmu.setBoolean(vr, [value])
         else:
-            raise TypeError(f"{self.name}.{name}: unsupported type {v.type}")
+            self.fmu.setInteger(vr, [value])
+
+    def step(self, t: float, h: float) -> None:
+        status = self.do_step(self.fmu.component, t, h, 1)
+        if status > 1:
+            raise FMICallException("fmi2DoStep", status)
 
     def free(self) -> None:
         if self.instantiated:
@@ -134,16 +384,48 @@ class _Instance:
             self.fmu.freeLibrary()
 
 
+def _buffers(inst: _Instance, variables: Sequence[Any]) -> list[_Buffer]:
+    by_type: dict[str, list[int]] = {}
+    for v in variables:
+        by_type.setdefault(v.type, []).append(v.valueReference)
+    return [_Buffer(inst, t, refs) for t, refs in by_type.items()]
+
+
+# --- the run ------------------------------------------------------------------------------
+
+def _grid(start_time: float, stop_time: float, step_size: float, output_interval: float | None) -> tuple[int, int]:
+    for name, value in (("start_time", start_time), ("stop_time", stop_time), ("step_size", step_size)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"{name} = {value!r}: allowed a finite number of seconds")
+    if not step_size > 0.0:
+        raise ValueError(f"step_size = {step_size!r} s: allowed (0, inf) s")
+    n_steps = int(round((stop_time - start_time) / step_size))
+    if n_steps < 1 or abs(start_time + n_steps * step_size - stop_time) > 1e-9 * max(1.0, abs(stop_time)):
+        raise ValueError(
+            f"stop_time - start_time = {stop_time - start_time!r} s is not a positive multiple of "
+            f"step_size = {step_size!r} s"
+        )
+    if output_interval is None:
+        return n_steps, 1
+    every = int(round(output_interval / step_size)) if output_interval > 0 else 0
+    if every < 1 or abs(every * step_size - output_interval) > 1e-9 * output_interval:
+        raise ValueError(f"output_interval = {output_interval!r} s: allowed a positive multiple of "
+                         f"step_size = {step_size!r} s")
+    return n_steps, every
+
+
 def simulate(
     components: Sequence[Component],
     connections: Sequence[Connection],
     stop_time: float,
     step_size: float,
-    record: Sequence[str],
+    record: Sequence[str] | None = None,
     *,
     start_time: float = 0.0,
     output_interval: float | None = None,
     algorithm: str = "gauss-seidel",
+    where: str = "",
+    metadata: Mapping[str, Any] | None = None,
 ) -> RunResult:
     """Co-simulate ``components`` coupled by ``connections``.
 
@@ -156,122 +438,265 @@ def simulate(
     stop_time, step_size, start_time
         Time grid, s: ``t_n = start_time + n step_size`` up to ``stop_time``.
     record
-        Signals to record, as ``"component.variable"``.
+        Signals to record, as ``"component.variable"``; None: every output of every FMU.
     output_interval
         Recording interval, s (a multiple of ``step_size``; default: every step).
     algorithm
         ``"gauss-seidel"`` (default) or ``"jacobi"``.
+    where
+        Where the system came from (a file name), for error messages and the metadata.
+    metadata
+        Extra entries for :attr:`RunResult.metadata` (e.g. the scenario).
+
+    Returns
+    -------
+    RunResult
+        With metadata: ``algorithm``, ``start_time``, ``stop_time``, ``step_size``,
+        ``output_interval``, ``components`` (FMU file, SHA-256, GUID, parameters set),
+        ``connections``, ``seeds`` (every parameter whose name ends in ``seed``), ``versions``
+        (Python and packages), ``complete``, ``error``, ``log``, ``rows``, ``wall_time_s``.
+
+    Raises
+    ------
+    SystemDefinitionError
+        Any problem with the FMUs, connections, parameters or records, before instantiation.
+    ValueError
+        An invalid time grid or algorithm.
     """
     if algorithm not in ALGORITHMS:
-        raise ValueError(f"algorithm {algorithm!r}: allowed {', '.join(ALGORITHMS)}")
-    if not (step_size > 0.0) or not np.isfinite(step_size):
-        raise ValueError(f"step_size {step_size!r}: allowed (0, inf) s")
-    n_steps = int(round((stop_time - start_time) / step_size))
-    if n_steps < 1 or abs(start_time + n_steps * step_size - stop_time) > 1e-9 * max(1.0, abs(stop_time)):
-        raise ValueError(
-            f"stop_time - start_time = {stop_time - start_time!r} s is not a positive multiple of "
-            f"step_size {step_size!r} s"
-        )
-    every = 1 if output_interval is None else int(round(output_interval / step_size))
-    if every < 1 or abs(every * step_size - (output_interval or step_size)) > 1e-9:
-        raise ValueError(f"output_interval {output_interval!r} s is not a multiple of step_size")
-
+        raise ValueError(f"algorithm = {algorithm!r}: allowed {', '.join(ALGORITHMS)}")
+    n_steps, every = _grid(start_time, stop_time, step_size, output_interval)
+    plan = check_system(components, connections, record, where)
+    meta: dict[str, Any] = {
+        "system": where or None,
+        "algorithm": algorithm,
+        "start_time": start_time,
+        "stop_time": stop_time,
+        "step_size": step_size,
+        "output_interval": step_size * every,
+        "components": {
+            c.name: {
+                "fmu": str(Path(c.fmu).resolve()),
+                "sha256": file_sha256(c.fmu),
+                "guid": plan.mds[c.name].guid,
+                "model_name": plan.mds[c.name].modelName,
+                "generation_tool": plan.mds[c.name].generationTool,
+                "parameters": {k: val for k, (_, val) in plan.parameters[c.name].items()},
+            }
+            for c in components
+        },
+        "connections": [str(c) for c in connections],
+        "seeds": {f"{c}.{k}": val for c, ps in plan.parameters.items() for k, (_, val) in ps.items()
+                  if k.endswith("seed")},
+        "versions": package_versions(),
+    }
+    meta.update(metadata or {})
     log: list[str] = []
     workdir = Path(tempfile.mkdtemp(prefix="sbw_cosim_"))
     instances: dict[str, _Instance] = {}
+    wall = time.perf_counter()
     try:
-        for comp in components:
-            if comp.name in instances:
-                raise ValueError(f"component name '{comp.name}' used twice")
-            instances[comp.name] = _Instance(comp, workdir, log)
-        links = []
-        for c in connections:
-            src, dst = instances[c.source], instances[c.target]
-            sv, tv = src.variable(c.source_variable), dst.variable(c.target_variable)
-            if sv.type != tv.type:
-                raise TypeError(f"{c.source}.{c.source_variable} ({sv.type}) -> "
-                                f"{c.target}.{c.target_variable} ({tv.type}): types differ")
-            links.append((src, sv, dst, tv))
-        rec = []
-        for r in record:
-            comp_name, _, var = r.partition(".")
-            inst = instances[comp_name]
-            rec.append((r, inst, inst.variable(var)))
-        return _run(components, instances, links, rec, start_time, step_size, n_steps, every,
-                    algorithm, log)
+        error = None
+        try:
+            for comp in components:
+                instances[comp.name] = _Instance(comp, plan.mds[comp.name], workdir, log)
+        except Exception as exc:  # noqa: BLE001 - instantiation failures are FMU errors
+            error = f"instantiating: {exc}"
+        if error is None:
+            result = _run(components, instances, plan, start_time, step_size, n_steps, every, algorithm, log)
+        else:
+            result = RunResult(columns={"time": np.empty(0)} | {r: np.empty(0) for r, _, _ in plan.records},
+                               complete=False, log=log, error=error)
     finally:
         for inst in instances.values():
             inst.free()
         shutil.rmtree(workdir, ignore_errors=True)
+    meta.update(complete=result.complete, error=result.error, log=list(log),
+                rows=len(result.columns["time"]), wall_time_s=time.perf_counter() - wall)
+    result.metadata = meta
+    return result
 
 
-def _get(inst: _Instance, v) -> float:
-    vr = [v.valueReference]
-    if v.type == "Real":
-        return inst.fmu.getReal(vr)[0]
-    if v.type == "Boolean":
-        return float(inst.fmu.getBoolean(vr)[0])
-    return float(inst.fmu.getInteger(vr)[0])
+def simulate_system(
+    system,
+    stop_time: float | None = None,
+    step_size: float | None = None,
+    *,
+    record: Sequence[str] | None = None,
+    algorithm: str = "gauss-seidel",
+    output_interval: float | None = None,
+    parameters: Mapping[str, Any] | None = None,
+    metadata: Mapping[str, Any] | None = None,
+) -> RunResult:
+    """Co-simulate a :class:`sim_harness.ssp.System` (see :func:`sim_harness.ssp.load_system`).
+
+    ``stop_time`` defaults to the system's DefaultExperiment, ``step_size`` to the smallest
+    default step of its FMUs. ``parameters`` maps ``"component.variable"`` to a value and
+    overrides the system's parameter bindings. Everything else is as :func:`simulate`.
+    """
+    names = system.names
+    overrides: dict[str, dict[str, Any]] = {n: {} for n in names}
+    problems = []
+    for key, value in dict(parameters or {}).items():
+        comp, dot, var = key.partition(".")
+        if not dot or comp not in overrides:
+            problems.append(f"{system.path}: parameter override '{key}': unknown component '{comp}' "
+                            f"(have {', '.join(names)}; write component.variable)")
+            continue
+        overrides[comp][var] = value
+    if problems:
+        raise SystemDefinitionError(problems)
+    components = [
+        Component(c.name, c.fmu, {**{k: pv.value for k, pv in c.parameters.items()}, **overrides[c.name]})
+        for c in system.components
+    ]
+    start = system.start_time or 0.0
+    if stop_time is None:
+        stop_time = system.stop_time
+        if stop_time is None:
+            raise ValueError(f"{system.path}: no stop time given and no DefaultExperiment stopTime in the system")
+    if step_size is None:
+        steps = []
+        for c in components:
+            md, _ = read_fmu_description(c.fmu)
+            if md is not None and md.defaultExperiment is not None and md.defaultExperiment.stepSize:
+                steps.append(float(md.defaultExperiment.stepSize))
+        if not steps:
+            raise ValueError(f"{system.path}: no step size given and no FMU declares a default step")
+        step_size = min(steps)
+    return simulate(components, system.connections, stop_time, step_size, record, start_time=start,
+                    output_interval=output_interval, algorithm=algorithm, where=str(system.path),
+                    metadata=metadata)
 
 
-def _put(inst: _Instance, v, value: float) -> None:
-    vr = [v.valueReference]
-    if v.type == "Real":
-        inst.fmu.setReal(vr, [float(value)])
-    elif v.type == "Boolean":
-        inst.fmu.setBoolean(vr, [bool(value)])
-    else:
-        inst.fmu.setInteger(vr, [int(value)])
+def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, log) -> RunResult:
+    names = [c.name for c in components]
+    order = [instances[n] for n in names]
+    # outputs each instance provides to links, inputs each one takes
+    out_vars: dict[str, list] = {n: [] for n in names}
+    in_vars: dict[str, list] = {n: [] for n in names}
+    for src, sv, dst, tv in plan.links:
+        if sv not in out_vars[src]:
+            out_vars[src].append(sv)
+        in_vars[dst].append(tv)
+    out_bufs = {n: _buffers(instances[n], out_vars[n]) for n in names}
+    in_bufs = {n: _buffers(instances[n], in_vars[n]) for n in names}
 
+    def position(bufs, v):
+        for b in bufs:
+            if b.typ == v.type:
+                refs = list(b.vr)
+                if v.valueReference in refs:
+                    return b, refs.index(v.valueReference)
+        raise AssertionError(v.name)
 
-def _run(components, instances, links, rec, t0, h, n_steps, every, algorithm, log) -> RunResult:
+    # copies[n]: (input buffer, index, output buffer, index) feeding instance n
+    copies: dict[str, list] = {n: [] for n in names}
+    for src, sv, dst, tv in plan.links:
+        ib, ii = position(in_bufs[dst], tv)
+        ob, oi = position(out_bufs[src], sv)
+        copies[dst].append((ib.values, ii, ob.values, oi))
+
+    def transfer(n: str) -> None:
+        for iv, ii, ov, oi in copies[n]:
+            iv[ii] = ov[oi]
+        for b in in_bufs[n]:
+            b.set()
+
+    rec_bufs = []  # (buffer, row indices into data)
+    by_inst: dict[str, list] = {}
+    for j, (_, comp, v) in enumerate(plan.records):
+        by_inst.setdefault(comp, []).append((j, v))
+    for comp, items in by_inst.items():
+        for b in _buffers(instances[comp], [v for _, v in items]):
+            refs = list(b.vr)
+            rows = [j for j, v in items if v.type == b.typ]
+            # order rows as the buffer's value references
+            rows = sorted(rows, key=lambda j: refs.index(plan.records[j][2].valueReference))
+            rec_bufs.append((b, np.array(rows, dtype=np.intp)))
+
     n_rows = n_steps // every + 1
     times = np.full(n_rows, np.nan)
-    data = np.full((len(rec), n_rows), np.nan)
+    data = np.full((len(plan.records), n_rows), np.nan)
     row = 0
     error = None
-    inbound: dict[str, list] = {name: [] for name in instances}
-    for link in links:
-        inbound[link[2].name].append(link)
 
     def sample(t: float) -> None:
         nonlocal row
+        for b, _ in rec_bufs:
+            b.get()
+        for b, rows in rec_bufs:
+            data[rows, row] = b.array
         times[row] = t
-        for j, (_, inst, v) in enumerate(rec):
-            data[j, row] = _get(inst, v)
         row += 1
 
+    phase, t = "initialising", t0
     try:
         for comp in components:
             inst = instances[comp.name]
             inst.fmu.setupExperiment(startTime=t0)
-            for name, value in comp.parameters.items():
-                inst.set(name, value)
+            for _, (v, value) in plan.parameters[comp.name].items():
+                inst.set(v, value)
             inst.fmu.enterInitializationMode()
-        for comp in components:
-            instances[comp.name].fmu.exitInitializationMode()
-        for src, sv, dst, tv in links:
-            _put(dst, tv, _get(src, sv))
+        for inst in order:
+            inst.fmu.exitInitializationMode()
+        for n in names:
+            for b in out_bufs[n]:
+                b.get()
+        for n in names:
+            transfer(n)
         sample(t0)
-        for n in range(n_steps):
-            t = t0 + n * h
-            if algorithm == "jacobi":
-                values = [(dst, tv, _get(src, sv)) for src, sv, dst, tv in links]
-                for dst, tv, value in values:
-                    _put(dst, tv, value)
-                for comp in components:
-                    instances[comp.name].fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-            else:
-                for comp in components:
-                    inst = instances[comp.name]
-                    for src, sv, dst, tv in inbound[comp.name]:
-                        _put(dst, tv, _get(src, sv))
-                    inst.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-            if (n + 1) % every == 0:
-                sample(t0 + (n + 1) * h)
+        phase = "stepping"
+        if algorithm == "jacobi":
+            for k in range(n_steps):
+                t = t0 + k * h
+                for inst in order:
+                    inst.step(t, h)
+                for n in names:
+                    for b in out_bufs[n]:
+                        b.get()
+                for n in names:
+                    transfer(n)
+                if (k + 1) % every == 0:
+                    sample(t0 + (k + 1) * h)
+        else:
+            plan_gs = [(instances[n], n, out_bufs[n]) for n in names]
+            for k in range(n_steps):
+                t = t0 + k * h
+                for inst, n, obufs in plan_gs:
+                    if copies[n]:
+                        transfer(n)
+                    inst.step(t, h)
+                    for b in obufs:
+                        b.get()
+                if (k + 1) % every == 0:
+                    sample(t0 + (k + 1) * h)
     except FMICallException as exc:
-        error = f"{exc}"
-    columns = {"time": times[:row]}
-    for j, (r, _, _) in enumerate(rec):
-        columns[r] = data[j, :row]
+        last = [m for m in log if m.startswith(("[ERROR]", "[FATAL]", "[DISCARD]"))]
+        at = f" the step from t = {t:.9g} s" if phase == "stepping" else ""
+        error = f"{phase}{at}: {exc}" + (f" -- {last[-1]}" if last else "")
+    columns = {"time": times[:row].copy()}
+    for j, (r, _, _) in enumerate(plan.records):
+        columns[r] = data[j, :row].copy()
     return RunResult(columns=columns, complete=error is None, log=log, error=error)
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of Python and of the packages a run depends on (absent ones are skipped)."""
+    import platform
+    from importlib import metadata as im
+
+    out = {"python": platform.python_version()}
+    for pkg in ("sbw-fusion", "fmpy", "pythonfmu", "numpy", "scipy", "filterpy", "pyarrow", "libcosimpy"):
+        try:
+            out[pkg] = im.version(pkg)
+        except im.PackageNotFoundError:
+            continue
+    return out
+
+
+__all__ = [
+    "ALGORITHMS", "Component", "Connection", "RunResult", "SystemDefinitionError", "check_system",
+    "file_sha256", "make_callbacks", "package_versions", "read_fmu_description", "simulate", "simulate_system",
+    "variable_unit",
+]
