@@ -453,8 +453,9 @@ def simulate(
     RunResult
         With metadata: ``algorithm``, ``start_time``, ``stop_time``, ``step_size``,
         ``output_interval``, ``components`` (FMU file, SHA-256, GUID, parameters set),
-        ``connections``, ``seeds`` (every parameter whose name ends in ``seed``), ``versions``
-        (Python and packages), ``complete``, ``error``, ``log``, ``rows``, ``wall_time_s``.
+        ``connections``, ``units`` (of every column, "1" when the FMU declares none),
+        ``seeds`` (every parameter whose name ends in ``seed``), ``versions`` (Python and packages),
+        ``complete``, ``error``, ``log``, ``rows``, ``wall_time_s``.
 
     Raises
     ------
@@ -486,6 +487,7 @@ def simulate(
             for c in components
         },
         "connections": [str(c) for c in connections],
+        "units": {"time": "s"} | {r: variable_unit(v) or "1" for r, _, v in plan.records},
         "seeds": {f"{c}.{k}": val for c, ps in plan.parameters.items() for k, (_, val) in ps.items()
                   if k.endswith("seed")},
         "versions": package_versions(),

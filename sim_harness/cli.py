@@ -1,0 +1,222 @@
+"""``sbw-fusion``: build, validate and co-simulate the steer-by-wire bench's FMUs.
+
+Commands::
+
+    sbw-fusion build [--dest build/fmus]
+    sbw-fusion validate [FMU_OR_FOLDER ...]                 (default: build/fmus)
+    sbw-fusion simulate SYSTEM.ssd|.ssp --output FILE.csv|.parquet
+                        [--stop-time T] [--step H] [--output-interval DT]
+                        [--algorithm gauss-seidel|jacobi] [--record comp.var ...]
+                        [--set comp.var=VALUE ...]
+    sbw-fusion run SCENARIO.toml --out DIR [--no-report]
+    sbw-fusion report DIR
+    sbw-fusion host-env [--shell sh|fish]
+
+Exit status: 0 success; 1 a run stopped early (its rows are written, marked incomplete);
+2 bad input (the message names the file, the element and what is allowed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+
+EXIT_INCOMPLETE = 1
+EXIT_BAD_INPUT = 2
+
+
+def _value(text: str):
+    """A ``--set`` value: a TOML literal (number, true/false, "string"), else a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _parse_sets(items: Sequence[str]) -> dict:
+    out = {}
+    for item in items:
+        key, eq, text = item.partition("=")
+        if not eq or "." not in key:
+            raise ValueError(f"--set {item!r}: write component.variable=VALUE")
+        out[key.strip()] = _value(text.strip())
+    return out
+
+
+def _cmd_build(args) -> int:
+    from fmu_src.build import build_all
+
+    build_all(Path(args.dest))
+    return 0
+
+
+def _cmd_validate(args) -> int:
+    from fmpy.validation import validate_fmu
+
+    targets = [Path(p) for p in (args.paths or ["build/fmus"])]
+    fmus: list[Path] = []
+    for p in targets:
+        if p.is_dir():
+            fmus += sorted(p.glob("*.fmu"))
+        elif p.is_file():
+            fmus.append(p)
+        else:
+            raise FileNotFoundError(f"{p}: no such FMU or folder")
+    if not fmus:
+        raise FileNotFoundError(f"no .fmu files in {', '.join(map(str, targets))} (run `sbw-fusion build`)")
+    bad = 0
+    for fmu in fmus:
+        problems = validate_fmu(str(fmu))
+        if problems:
+            bad += 1
+            print(f"{fmu}: {len(problems)} problem(s)")
+            for problem in problems:
+                print(f"  - {problem}")
+        else:
+            print(f"{fmu}: valid")
+    return 1 if bad else 0
+
+
+def _report_run(result, written: Sequence[Path]) -> int:
+    for path in written:
+        print(f"wrote {path}")
+    rows = len(result.columns["time"])
+    wall = result.metadata.get("wall_time_s", float("nan"))
+    if not result.complete:
+        print(f"sbw-fusion: the run stopped early: {result.error}", file=sys.stderr)
+        print(f"sbw-fusion: {rows} rows written and marked incomplete in the metadata", file=sys.stderr)
+        return EXIT_INCOMPLETE
+    t = result.columns["time"]
+    print(f"{rows} rows, {t[-1] - t[0]:.6g} s simulated in {wall:.3g} s wall")
+    return 0
+
+
+def _cmd_simulate(args) -> int:
+    from .master import simulate_system
+    from .results import FORMATS, meta_path, write_result
+    from .ssp import load_system
+
+    out = Path(args.output)
+    if out.suffix.lower() not in FORMATS:
+        raise ValueError(f"--output {out}: extension '{out.suffix}' is not supported; allowed {', '.join(FORMATS)}")
+    with load_system(args.system) as system:
+        result = simulate_system(system, args.stop_time, args.step, record=args.record or None,
+                                 algorithm=args.algorithm, output_interval=args.output_interval,
+                                 parameters=_parse_sets(args.set))
+    write_result(result, out)
+    written = [out] + ([meta_path(out)] if out.suffix.lower() == ".csv" else [])
+    return _report_run(result, written)
+
+
+def _cmd_run(args) -> int:
+    from .report import write_report
+    from .scenario import load_scenario, run_scenario
+
+    scenario = load_scenario(args.scenario)
+    out = Path(args.out)
+    result = run_scenario(scenario, out)
+    written = [out / "result.parquet", out / "result.csv", out / "result.meta.json"]
+    if not args.no_report:
+        written.append(write_report(out))
+    return _report_run(result, written)
+
+
+def _cmd_report(args) -> int:
+    from .report import write_report
+
+    print(f"wrote {write_report(Path(args.dir))}")
+    return 0
+
+
+def _cmd_host_env(args) -> int:
+    from .hostenv import format_environment, host_environment
+
+    print(format_environment(host_environment(), shell=args.shell))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sbw-fusion", description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog="\n".join(__doc__.splitlines()[2:]))
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("build", help="build the FMUs")
+    p.add_argument("--dest", default="build/fmus", help="output folder (default build/fmus)")
+    p.set_defaults(func=_cmd_build)
+
+    p = sub.add_parser("validate", help="validate FMUs with fmpy's validator")
+    p.add_argument("paths", nargs="*", help="FMU files or folders (default build/fmus)")
+    p.set_defaults(func=_cmd_validate)
+
+    p = sub.add_parser("simulate", help="co-simulate an SSP system (.ssd or .ssp)")
+    p.add_argument("system", help="the .ssd file (FMUs beside it, as its sources say) or .ssp archive")
+    p.add_argument("--output", "-o", required=True, help="result file, .csv or .parquet")
+    p.add_argument("--stop-time", type=float, default=None, help="s (default: the system's DefaultExperiment)")
+    p.add_argument("--step", type=float, default=None, help="communication step, s (default: the FMUs' smallest)")
+    p.add_argument("--output-interval", type=float, default=None, help="s, a multiple of --step (default: every step)")
+    p.add_argument("--algorithm", default="gauss-seidel", choices=("gauss-seidel", "jacobi"))
+    p.add_argument("--record", nargs="+", default=None, metavar="COMP.VAR",
+                   help="signals to record (default: every output of every FMU)")
+    p.add_argument("--set", action="append", default=[], metavar="COMP.VAR=VALUE",
+                   help="override a parameter (repeatable); VALUE is a TOML literal or a bare string")
+    p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("run", help="run a scenario file into a folder")
+    p.add_argument("scenario", help="scenario .toml file")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--no-report", action="store_true", help="do not write report.md")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("report", help="write report.md (figures, metrics) for a run folder")
+    p.add_argument("dir", help="a folder written by `sbw-fusion run`")
+    p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("host-env", help="print the environment a host without Python needs for our FMUs")
+    p.add_argument("--shell", default="sh", choices=("sh", "fish"))
+    p.set_defaults(func=_cmd_host_env)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status (see the module docstring)."""
+    from .master import SystemDefinitionError
+    from .scenario import ScenarioError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (SystemDefinitionError, ScenarioError, ValueError, FileNotFoundError, KeyError) as exc:
+        text = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+        print(f"sbw-fusion {args.command}: error: {text}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except Exception as exc:  # noqa: BLE001 - any other failure: a message, not a traceback dump
+        from fmu_src.build import FmuBuildError
+
+        if isinstance(exc, FmuBuildError):
+            print(f"sbw-fusion {args.command}: error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        raise
+
+
+def console_main() -> None:
+    """Entry point: leaves through :func:`sim_harness.process.exit_now` (FMUs were hosted)."""
+    from .process import exit_now
+
+    try:
+        code = main()
+    except SystemExit as exc:  # argparse
+        code = exc.code if isinstance(exc.code, int) else 2
+    except BaseException:  # noqa: BLE001 - print it, then still leave through exit_now
+        import traceback
+
+        traceback.print_exc()
+        code = 3
+    exit_now(code)
+
+
+if __name__ == "__main__":
+    console_main()
