@@ -11,18 +11,12 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from .master import Component, Connection, RunResult, simulate
+from .master import Component, RunResult, simulate
+from .ssp import load_system
 
-PLANT_CONNECTIONS = (
-    Connection("driver", "handwheel_angle", "rack", "handwheel_angle"),
-    Connection("vehicle", "rack_force", "rack", "rack_force"),
-    Connection("rack", "steer_angle", "vehicle", "steer_angle"),
-    Connection("driver", "accel_cmd", "vehicle", "accel_cmd"),
-    Connection("vehicle", "x", "driver", "x"),
-    Connection("vehicle", "y", "driver", "y"),
-    Connection("vehicle", "yaw", "driver", "yaw"),
-    Connection("vehicle", "vehicle_speed", "driver", "vehicle_speed"),
-)
+#: the bench's SSP system; its connections are the bench's (one definition of the wiring)
+SYSTEM_FILE = Path(__file__).resolve().parents[1] / "systems" / "sbw_hil.ssd"
+PLANT_CONNECTIONS = tuple(load_system(SYSTEM_FILE, check_fmus=False).connections)
 
 DEFAULT_RECORD = (
     "vehicle.x", "vehicle.y", "vehicle.yaw", "vehicle.vehicle_speed", "vehicle.yaw_rate",
