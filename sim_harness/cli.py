@@ -69,7 +69,10 @@ def _cmd_validate(args) -> int:
         raise FileNotFoundError(f"no .fmu files in {', '.join(map(str, targets))} (run `sbw-fusion build`)")
     bad = 0
     for fmu in fmus:
-        problems = validate_fmu(str(fmu))
+        try:
+            problems = validate_fmu(str(fmu))
+        except Exception as exc:  # noqa: BLE001 - fmpy's validator raises on unreadable archives
+            problems = [f"cannot read {fmu.name}: {exc}"]
         if problems:
             bad += 1
             print(f"{fmu}: {len(problems)} problem(s)")

@@ -676,7 +676,7 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
     except FMICallException as exc:
         last = [m for m in log if m.startswith(("[ERROR]", "[FATAL]", "[DISCARD]"))]
         at = f" the step from t = {t:.9g} s" if phase == "stepping" else ""
-        error = f"{phase}{at}: {exc}" + (f" -- {last[-1]}" if last else "")
+        error = f"{phase}{at}: {exc}" + "".join(f" -- {m}" for m in last[-3:])
     columns = {"time": times[:row].copy()}
     for j, (r, _, _) in enumerate(plan.records):
         columns[r] = data[j, :row].copy()

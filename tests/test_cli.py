@@ -1,0 +1,212 @@
+"""The ``sbw-fusion`` command line, run as a user runs it (a subprocess), and its result files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim_harness.master import file_sha256
+from sim_harness.results import read_result
+
+REPO = Path(__file__).resolve().parents[1]
+ENTRY = Path(sys.executable).parent / "sbw-fusion"
+
+
+def cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    command = [str(ENTRY)] if ENTRY.is_file() else [sys.executable, "-m", "sim_harness.cli"]
+    done = subprocess.run(command + [str(a) for a in args], capture_output=True, text=True, timeout=300,
+                          cwd=cwd or REPO)
+    print(done.stdout, done.stderr)
+    assert done.returncode >= 0, f"killed by signal {-done.returncode}"
+    return done
+
+
+def test_entry_point_is_installed():
+    assert ENTRY.is_file(), "pip install -e . should install the sbw-fusion script"
+
+
+def test_simulate_writes_csv_and_parquet_with_metadata(plant_ssd, plant_fmus, tmp_path):
+    rec = ["vehicle.yaw_rate", "rack.steer_angle", "driver.handwheel_angle"]
+    args = ["simulate", plant_ssd, "--stop-time", "0.2", "--step", "0.001", "--record", *rec,
+            "--set", "driver.maneuver=sine", "--set", "driver.sine_amplitude=0.5", "--set", "driver.sine_start_time=0"]
+    done = cli(*args, "--output", tmp_path / "r.csv")
+    assert done.returncode == 0
+    assert "201 rows, 0.2 s simulated" in done.stdout
+    assert (tmp_path / "r.csv").read_text().splitlines()[0] == "time," + ",".join(rec)
+    csv_cols, meta = read_result(tmp_path / "r.csv")
+    assert meta["complete"] is True and meta["error"] is None
+    assert meta["columns"] == ["time", *rec]
+    assert meta["units"]["vehicle.yaw_rate"] == "rad/s" and meta["units"]["time"] == "s"
+    assert meta["seeds"] == {"rack.noise_seed": 2, "vehicle.sensor_seed": 1, "vehicle.road_seed": 3}
+    assert meta["components"]["driver"]["parameters"] == {"maneuver": "sine", "sine_amplitude": 0.5,
+                                                          "sine_start_time": 0.0}
+    for name, fmu in (("vehicle", "VehiclePlant"), ("rack", "SbwRackActuator"), ("driver", "Driver")):
+        assert meta["components"][name]["sha256"] == file_sha256(plant_fmus[fmu])
+    assert {"fmpy", "numpy", "pythonfmu", "python"} <= set(meta["versions"])
+    np.testing.assert_array_equal(csv_cols["time"], np.arange(201) * 1e-3)
+
+    done = cli(*args, "--output", tmp_path / "r.parquet")
+    assert done.returncode == 0
+    pq_cols, pq_meta = read_result(tmp_path / "r.parquet")
+    assert list(pq_cols) == ["time", *rec]
+    for k in pq_cols:  # same inputs and seeds -> the same numbers, and CSV keeps all 17 digits
+        np.testing.assert_array_equal(pq_cols[k], csv_cols[k])
+    assert np.ptp(pq_cols["driver.handwheel_angle"]) > 0.1
+    assert pq_meta["components"] == meta["components"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.csv", "r.meta.json", "r.parquet"]  # no temp files
+
+
+def test_simulate_defaults_come_from_the_system_and_the_fmus(plant_ssd, tmp_path):
+    done = cli("simulate", plant_ssd, "--stop-time", "0.05", "--output", tmp_path / "r.parquet")
+    assert done.returncode == 0
+    cols, meta = read_result(tmp_path / "r.parquet")
+    assert meta["step_size"] == 0.001  # the FMUs' default experiment step
+    assert "vehicle.feedback_torque_true" in cols and "rack.motor_current" in cols  # every output
+    assert len(cols["time"]) == 51
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--output", "r.txt"], "--output r.txt: extension '.txt' is not supported; allowed .csv, .parquet"),
+    (["--output", "r.csv", "--step", "0"], "step_size = 0.0 s: allowed (0, inf) s"),
+    (["--output", "r.csv", "--stop-time", "0.0105"], "is not a positive multiple of step_size"),
+    (["--output", "r.csv", "--set", "vehicle.mu=-1"], "parameter 'mu' = -1"),
+    (["--output", "r.csv", "--set", "vehicle.mu"], "--set 'vehicle.mu': write component.variable=VALUE"),
+    (["--output", "r.csv", "--record", "vehicle.nothing"], "record 'vehicle.nothing': component 'vehicle'"),
+])  # fmt: skip
+def test_simulate_bad_input_is_a_message_and_exit_2(plant_ssd, tmp_path, args, message):
+    done = cli("simulate", plant_ssd, "--stop-time", "0.02", *args, cwd=tmp_path)
+    if "mu=-1" in " ".join(args):  # a bad value the FMU itself refuses at initialisation
+        assert done.returncode == 1
+        assert "allowed" in done.stderr or message in done.stderr
+        _, meta = read_result(tmp_path / "r.csv")
+        assert meta["complete"] is False and any(message in m for m in meta["log"]), meta["log"]
+        return
+    assert done.returncode == 2, done.stderr
+    assert message in done.stderr
+    assert not (tmp_path / "r.csv").exists()
+
+
+def test_bad_system_names_the_file_and_writes_nothing(plant_ssd, tmp_path):
+    bad = tmp_path / "bad.ssd"
+    bad.write_text(plant_ssd.read_text().replace('endConnector="rack_force"', 'endConnector="rack_farce"'))
+    done = cli("simulate", bad, "--stop-time", "0.01", "--output", tmp_path / "r.csv")
+    assert done.returncode == 2
+    assert f"{bad}:" in done.stderr and "component 'rack' has no connector 'rack_farce'" in done.stderr
+    assert not (tmp_path / "r.csv").exists()
+
+
+def test_missing_system_file(tmp_path):
+    done = cli("simulate", tmp_path / "absent.ssd", "--output", tmp_path / "r.csv")
+    assert done.returncode == 2 and f"system file {tmp_path}/absent.ssd does not exist" in done.stderr
+
+
+def test_fmu_error_mid_run_keeps_the_rows_and_marks_them_incomplete(cfmus, tmp_path):
+    """A C ramp FMU fails deliberately in the step from 0.05 s: 51 rows (0 ... 0.05 s) stay."""
+    ssd = tmp_path / "fail.ssd"
+    ssd.write_text(f"""<?xml version="1.0" encoding="UTF-8"?>
+<ssd:SystemStructureDescription version="1.0" name="fail"
+    xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
+    xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"
+    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues">
+  <ssd:System name="fail">
+    <ssd:Elements>
+      <ssd:Component name="src" source="{cfmus['ramp']}">
+        <ssd:Connectors><ssd:Connector name="y" kind="output"><ssc:Real unit="1"/></ssd:Connector></ssd:Connectors>
+        <ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>
+          <ssv:ParameterSet version="1.0" name="p"><ssv:Parameters>
+            <ssv:Parameter name="fail_at"><ssv:Real value="0.0505"/></ssv:Parameter>
+          </ssv:Parameters></ssv:ParameterSet>
+        </ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>
+      </ssd:Component>
+      <ssd:Component name="lag" source="{cfmus['first_order']}">
+        <ssd:Connectors><ssd:Connector name="u" kind="input"><ssc:Real unit="1"/></ssd:Connector></ssd:Connectors>
+      </ssd:Component>
+    </ssd:Elements>
+    <ssd:Connections>
+      <ssd:Connection startElement="src" startConnector="y" endElement="lag" endConnector="u"/>
+    </ssd:Connections>
+  </ssd:System>
+  <ssd:Units><ssc:Unit name="1"><ssc:BaseUnit/></ssc:Unit></ssd:Units>
+</ssd:SystemStructureDescription>
+""")
+    for out in ("r.csv", "r.parquet"):
+        done = cli("simulate", ssd, "--stop-time", "1", "--step", "0.001", "--output", tmp_path / out)
+        assert done.returncode == 1
+        assert "the run stopped early" in done.stderr and "deliberate failure" in done.stderr
+        cols, meta = read_result(tmp_path / out)
+        assert meta["complete"] is False and meta["rows"] == 51
+        assert len(cols["time"]) == 51 and cols["time"][-1] == pytest.approx(0.05)
+        np.testing.assert_allclose(cols["src.y"], cols["time"], rtol=0, atol=1e-15)  # slope 1
+        assert "the step from t = 0.05 s" in meta["error"] and "deliberate failure" in meta["error"]
+        assert any("src: deliberate failure at t = " in m for m in meta["log"]), meta["log"]
+
+
+@pytest.fixture(scope="module")
+def cfmus(tmp_path_factory):
+    from cfmu_builder import CFmuBuildError, build_block_fmu
+
+    dest = tmp_path_factory.mktemp("cfmu_cli")
+    try:
+        return {k: build_block_fmu(k, dest) for k in ("ramp", "first_order")}
+    except CFmuBuildError as exc:
+        pytest.skip(str(exc))
+
+
+def test_run_and_report(plant_ssd, tmp_path):
+    scenario = tmp_path / "sc.toml"
+    scenario.write_text(f"""name = "cli_sine"
+description = "a short open-loop sine"
+system = "{plant_ssd}"
+stop_time = 0.4
+output_interval = 0.01
+[parameters]
+"driver.maneuver" = "sine"
+"driver.sine_amplitude" = 0.5
+"driver.sine_start_time" = 0.0
+[seeds]
+"vehicle.sensor_seed" = 11
+[metrics]
+truth = "vehicle.feedback_torque_true"
+settle_time = 0.1
+""")
+    out = tmp_path / "run"
+    done = cli("run", scenario, "--out", out)
+    assert done.returncode == 0
+    assert {"result.parquet", "result.csv", "result.meta.json", "scenario.toml", "report.md", "signals.png"} <= \
+        {p.name for p in out.iterdir()}
+    cols, meta = read_result(out / "result.parquet")
+    assert meta["scenario"]["name"] == "cli_sine" and meta["seeds"]["vehicle.sensor_seed"] == 11
+    assert meta["output_interval"] == pytest.approx(0.01) and len(cols["time"]) == 41
+    report = (out / "report.md").read_text()
+    assert report.startswith("# Run report: cli_sine") and "vehicle.sensor_seed = 11" in report
+    assert "INCOMPLETE" not in report
+    (out / "report.md").unlink()
+    done = cli("report", out)
+    assert done.returncode == 0 and (out / "report.md").read_text() == report
+
+
+def test_report_of_a_folder_without_results(tmp_path):
+    done = cli("report", tmp_path)
+    assert done.returncode == 2 and "no result.parquet or result.csv" in done.stderr
+
+
+def test_validate(plant_fmus, tmp_path):
+    done = cli("validate", plant_fmus["VehiclePlant"].parent)
+    assert done.returncode == 0
+    assert done.stdout.count(": valid") == 3
+    broken = tmp_path / "Broken.fmu"
+    broken.write_bytes(b"not a zip")
+    done = cli("validate", broken)
+    assert done.returncode == 1 and "Broken.fmu: 1 problem(s)" in done.stdout
+
+
+def test_metadata_json_is_valid_json(plant_ssd, tmp_path):
+    done = cli("simulate", plant_ssd, "--stop-time", "0.01", "--output", tmp_path / "r.csv")
+    assert done.returncode == 0
+    meta = json.loads((tmp_path / "r.meta.json").read_text())
+    assert meta["algorithm"] == "gauss-seidel" and meta["rows"] == 11
