@@ -116,13 +116,11 @@ def read_result(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]
         meta = json.loads(raw) if raw else {}
         return {n: table.column(n).to_numpy() for n in table.column_names}, meta
     if fmt == ".csv":
-        with open(path, encoding="utf-8") as fh:
-            names = fh.readline().strip().split(",")
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        lines = path.read_text(encoding="utf-8").splitlines()
+        names = lines[0].split(",") if lines else []
+        data = np.loadtxt(lines[1:], delimiter=",", ndmin=2) if len(lines) > 1 else np.empty((0, len(names)))
         mp = meta_path(path)
         meta = json.loads(mp.read_text(encoding="utf-8")) if mp.is_file() else {}
-        if data.size == 0:
-            data = np.empty((0, len(names)))
         return {n: data[:, j] for j, n in enumerate(names)}, meta
     raise ValueError(f"result file {path}: extension '{path.suffix}' is not supported; "
                      f"allowed {', '.join(FORMATS)}")
