@@ -1,0 +1,561 @@
+/*
+ * blocks.c - plain C FMI 2.0 co-simulation FMUs for testing the co-simulation master
+ * (sim_harness/master.py) against analytic answers. Nothing here uses pythonfmu or the
+ * project's FMU base class: these FMUs are written directly against the FMI 2.0 C API.
+ *
+ * One source, four blocks; tests/cfmu_builder.py chooses the block and its variable table
+ * with preprocessor definitions on the gcc command line:
+ *
+ *   BLOCK_KIND    BLOCK_RAMP, BLOCK_PASSTHROUGH, BLOCK_GAIN or BLOCK_FIRST_ORDER
+ *   MODEL_GUID    the guid of the modelDescription.xml written with it (a string literal)
+ *   N_REALS       number of Real variables; their value references are 0 .. N_REALS - 1
+ *   REAL_KINDS    {V_INDEPENDENT, V_OUTPUT, ...}: the causality of each value reference
+ *   REAL_STARTS   {0.0, INFINITY, ...}: the start value of each value reference
+ *   VR_<name>     the value reference of each variable the block's equations use
+ *
+ * so the builder's table is the only place where value references and start values are
+ * written down. Every block has time (independent, s), the output y, and the parameter
+ * fail_at (s, default +inf).
+ *
+ * What each block does in fmi2DoStep(t, h), i.e. on the communication step [t, t + h]:
+ *
+ *   ramp         y(t + h) = slope (t + h) + offset          (a source: no input)
+ *   passthrough  y(t + h) = u                                 (u: the input as set before the step)
+ *   gain         y(t + h) = k u
+ *   first_order  y' = (k u - y) / tau with u held over the step; exact discretisation
+ *                y(t + h) = k u + (y(t) - k u) exp(-h / tau)
+ *
+ * What "a pass-through" means in co-simulation. An FMU only sees its input at the
+ * communication points: doStep(t, h) holds u, as the master set it before the call, constant
+ * over [t, t + h] (zero-order hold) and reports the output at t + h. A pass-through is then a
+ * sample-and-hold: after doStep(t, h), y = the u that was set before that doStep. Setting u
+ * again at t + h does not change y until the next doStep, so the output has no direct
+ * feedthrough at a communication point (FMI 2.0: the Outputs dependency list is empty; only
+ * the ramp's output depends on a known there, the independent variable time). Whether a
+ * chain of such blocks looks instantaneous or delayed is decided by the master: Gauss-Seidel
+ * in signal-flow order sets u to the upstream output at t + h before this block's doStep(t, h)
+ * (no delay); Jacobi sets the upstream output at t (one communication step per connection).
+ * The same holds for gain and first_order. In Initialization Mode the outputs are calculated
+ * from the current inputs and parameters (ModelStructure/InitialUnknowns), and frozen by
+ * fmi2ExitInitializationMode until the first doStep.
+ *
+ * fail_at: a doStep(t, h) whose end t + h would pass fail_at (by more than 1e-9 h, so a step
+ * that ends on fail_at up to rounding succeeds) logs "<instance>: deliberate failure at t = ..."
+ * with category logStatusError through the host's logger and returns fmi2Error; the instance is
+ * then in the FMI 2.0 error state, where only getters, fmi2Reset and fmi2FreeInstance are
+ * allowed.
+ *
+ * The FMUs check the FMI 2.0 calling sequence (a call out of order gets fmi2Error and a log
+ * message naming the call and the state), value references, the communication point and step
+ * size of fmi2DoStep, and their parameters (at fmi2ExitInitializationMode, messages name the
+ * parameter and the allowed range). canGetAndSetFMUstate is false: the FMU state functions
+ * return fmi2Error. Instances are allocated with the host's allocateMemory and independent of
+ * each other (no global state).
+ *
+ * Build (see tests/cfmu_builder.py):
+ *   gcc -std=c11 -O2 -fPIC -shared -fvisibility=hidden -I fmu_src/shim <definitions>
+ *       -o <modelIdentifier>.so tests/cfmu/blocks.c -lm
+ */
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "fmi2_types.h"
+
+#define BLOCK_RAMP 1
+#define BLOCK_PASSTHROUGH 2
+#define BLOCK_GAIN 3
+#define BLOCK_FIRST_ORDER 4
+
+#if !defined(BLOCK_KIND) || !defined(MODEL_GUID) || !defined(N_REALS) || !defined(REAL_KINDS) \
+    || !defined(REAL_STARTS) || !defined(VR_time) || !defined(VR_y) || !defined(VR_fail_at)
+#error "define BLOCK_KIND, MODEL_GUID, N_REALS, REAL_KINDS, REAL_STARTS, VR_time, VR_y, VR_fail_at"
+#endif
+
+#define FMI2_EXPORT __attribute__((visibility("default")))
+
+/* Causality of a Real variable, which decides when fmi2SetReal may change it. */
+typedef enum { V_INDEPENDENT, V_OUTPUT, V_INPUT, V_PARAMETER } VarKind;
+
+static const VarKind real_kinds[N_REALS] = REAL_KINDS;
+static const fmi2Real real_starts[N_REALS] = REAL_STARTS;
+
+/* The FMI 2.0 co-simulation states this FMU distinguishes. */
+typedef enum { ST_INSTANTIATED, ST_INIT_MODE, ST_STEP_COMPLETE, ST_TERMINATED, ST_ERROR } State;
+
+static const char *const state_names[] = {"instantiated", "initialization mode", "step complete",
+                                          "terminated", "error"};
+
+typedef struct {
+    fmi2CallbackLogger logger;
+    fmi2CallbackFreeMemory free_memory;
+    fmi2ComponentEnvironment environment;
+    char *name;       /* the instance name, a copy */
+    State state;
+    fmi2Real r[N_REALS]; /* every Real variable, indexed by value reference */
+} Block;
+
+/* ---- logging ------------------------------------------------------------------------------ */
+
+/* Log a message through the host's logger. The logger takes a printf format: '%' in the
+ * formatted text (e.g. from an instance name) is doubled so that it prints as itself. */
+static void log_message(const Block *b, fmi2Status status, const char *category, const char *fmt,
+                        ...) {
+    char text[512], escaped[1024];
+    va_list args;
+    va_start(args, fmt);
+    vsnprintf(text, sizeof text, fmt, args);
+    va_end(args);
+    size_t j = 0;
+    for (size_t i = 0; text[i] != '\0' && j + 2 < sizeof escaped; i++) {
+        if (text[i] == '%') escaped[j++] = '%';
+        escaped[j++] = text[i];
+    }
+    escaped[j] = '\0';
+    if (b->logger != NULL) b->logger(b->environment, b->name, status, category, escaped);
+}
+
+/* Log an error, put the instance in the error state and return fmi2Error. */
+#define FAIL(b, ...)                                                                              \
+    do {                                                                                          \
+        log_message((b), fmi2Error, "logStatusError", __VA_ARGS__);                               \
+        (b)->state = ST_ERROR;                                                                    \
+        return fmi2Error;                                                                         \
+    } while (0)
+
+/* Reject a call that the FMI 2.0 state machine does not allow in the current state: log it and
+ * return fmi2Error, leaving the state as it was (the call had no effect). */
+static fmi2Status wrong_state(const Block *b, const char *call) {
+    log_message(b, fmi2Error, "logStatusError", "%s: %s is not allowed in state %s", b->name, call,
+                state_names[b->state]);
+    return fmi2Error;
+}
+
+/* ---- the block's equations ---------------------------------------------------------------- */
+
+/* Outputs in Initialization Mode, from the current inputs and parameters (InitialUnknowns). */
+static void calculate_initial_outputs(Block *b) {
+    fmi2Real *r = b->r;
+#if BLOCK_KIND == BLOCK_RAMP
+    r[VR_y] = r[VR_slope] * r[VR_time] + r[VR_offset];
+#elif BLOCK_KIND == BLOCK_PASSTHROUGH
+    r[VR_y] = r[VR_u];
+#elif BLOCK_KIND == BLOCK_GAIN
+    r[VR_y] = r[VR_k] * r[VR_u];
+#elif BLOCK_KIND == BLOCK_FIRST_ORDER
+    r[VR_y] = r[VR_y_start];
+#else
+#error "unknown BLOCK_KIND"
+#endif
+}
+
+/* Advance the output over [t, end] with the input held at the value set before the step. */
+static void advance(Block *b, fmi2Real h, fmi2Real end) {
+    fmi2Real *r = b->r;
+#if BLOCK_KIND == BLOCK_RAMP
+    (void)h;
+    r[VR_y] = r[VR_slope] * end + r[VR_offset];
+#elif BLOCK_KIND == BLOCK_PASSTHROUGH
+    (void)h;
+    (void)end;
+    r[VR_y] = r[VR_u];
+#elif BLOCK_KIND == BLOCK_GAIN
+    (void)h;
+    (void)end;
+    r[VR_y] = r[VR_k] * r[VR_u];
+#elif BLOCK_KIND == BLOCK_FIRST_ORDER
+    (void)end;
+    const fmi2Real target = r[VR_k] * r[VR_u];
+    r[VR_y] = target + (r[VR_y] - target) * exp(-h / r[VR_tau]);
+#endif
+}
+
+/* The parameters' allowed ranges: log the first one out of range and return fmi2Error. */
+static fmi2Status check_parameters(Block *b) {
+    const fmi2Real *r = b->r;
+    if (isnan(r[VR_fail_at]) || r[VR_fail_at] == -INFINITY)
+        FAIL(b, "%s: fail_at = %g s: allowed (-inf, inf] s", b->name, r[VR_fail_at]);
+#if BLOCK_KIND == BLOCK_RAMP
+    if (!isfinite(r[VR_slope])) FAIL(b, "%s: slope = %g 1/s: allowed (-inf, inf) 1/s", b->name, r[VR_slope]);
+    if (!isfinite(r[VR_offset])) FAIL(b, "%s: offset = %g: allowed (-inf, inf)", b->name, r[VR_offset]);
+#endif
+#if BLOCK_KIND == BLOCK_GAIN || BLOCK_KIND == BLOCK_FIRST_ORDER
+    if (!isfinite(r[VR_k])) FAIL(b, "%s: k = %g: allowed (-inf, inf)", b->name, r[VR_k]);
+#endif
+#if BLOCK_KIND == BLOCK_FIRST_ORDER
+    if (!(r[VR_tau] > 0.0) || !isfinite(r[VR_tau]))
+        FAIL(b, "%s: tau = %g s: allowed (0, inf) s", b->name, r[VR_tau]);
+    if (!isfinite(r[VR_y_start]))
+        FAIL(b, "%s: y_start = %g: allowed (-inf, inf)", b->name, r[VR_y_start]);
+#endif
+    return fmi2OK;
+}
+
+/* ---- the FMI 2.0 API ---------------------------------------------------------------------- */
+
+/* Declared with the standard's function types, so that the compiler checks each signature. */
+FMI2_EXPORT fmi2GetTypesPlatformTYPE fmi2GetTypesPlatform;
+FMI2_EXPORT fmi2GetVersionTYPE fmi2GetVersion;
+FMI2_EXPORT fmi2SetDebugLoggingTYPE fmi2SetDebugLogging;
+FMI2_EXPORT fmi2InstantiateTYPE fmi2Instantiate;
+FMI2_EXPORT fmi2FreeInstanceTYPE fmi2FreeInstance;
+FMI2_EXPORT fmi2SetupExperimentTYPE fmi2SetupExperiment;
+FMI2_EXPORT fmi2EnterInitializationModeTYPE fmi2EnterInitializationMode;
+FMI2_EXPORT fmi2ExitInitializationModeTYPE fmi2ExitInitializationMode;
+FMI2_EXPORT fmi2TerminateTYPE fmi2Terminate;
+FMI2_EXPORT fmi2ResetTYPE fmi2Reset;
+FMI2_EXPORT fmi2GetRealTYPE fmi2GetReal;
+FMI2_EXPORT fmi2GetIntegerTYPE fmi2GetInteger;
+FMI2_EXPORT fmi2GetBooleanTYPE fmi2GetBoolean;
+FMI2_EXPORT fmi2GetStringTYPE fmi2GetString;
+FMI2_EXPORT fmi2SetRealTYPE fmi2SetReal;
+FMI2_EXPORT fmi2SetIntegerTYPE fmi2SetInteger;
+FMI2_EXPORT fmi2SetBooleanTYPE fmi2SetBoolean;
+FMI2_EXPORT fmi2SetStringTYPE fmi2SetString;
+FMI2_EXPORT fmi2GetFMUstateTYPE fmi2GetFMUstate;
+FMI2_EXPORT fmi2SetFMUstateTYPE fmi2SetFMUstate;
+FMI2_EXPORT fmi2FreeFMUstateTYPE fmi2FreeFMUstate;
+FMI2_EXPORT fmi2SerializedFMUstateSizeTYPE fmi2SerializedFMUstateSize;
+FMI2_EXPORT fmi2SerializeFMUstateTYPE fmi2SerializeFMUstate;
+FMI2_EXPORT fmi2DeSerializeFMUstateTYPE fmi2DeSerializeFMUstate;
+FMI2_EXPORT fmi2GetDirectionalDerivativeTYPE fmi2GetDirectionalDerivative;
+FMI2_EXPORT fmi2SetRealInputDerivativesTYPE fmi2SetRealInputDerivatives;
+FMI2_EXPORT fmi2GetRealOutputDerivativesTYPE fmi2GetRealOutputDerivatives;
+FMI2_EXPORT fmi2DoStepTYPE fmi2DoStep;
+FMI2_EXPORT fmi2CancelStepTYPE fmi2CancelStep;
+FMI2_EXPORT fmi2GetStatusTYPE fmi2GetStatus;
+FMI2_EXPORT fmi2GetRealStatusTYPE fmi2GetRealStatus;
+FMI2_EXPORT fmi2GetIntegerStatusTYPE fmi2GetIntegerStatus;
+FMI2_EXPORT fmi2GetBooleanStatusTYPE fmi2GetBooleanStatus;
+FMI2_EXPORT fmi2GetStringStatusTYPE fmi2GetStringStatus;
+
+/* The component as a Block, or NULL (the caller returns fmi2Error: there is no logger). */
+#define BLOCK_OR_RETURN(c)                                                                        \
+    Block *b = (Block *)(c);                                                                      \
+    if (b == NULL) return fmi2Error
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+                               const fmi2String categories[]) {
+    BLOCK_OR_RETURN(c);
+    for (size_t i = 0; i < nCategories; i++) {
+        if (categories == NULL || categories[i] == NULL || strcmp(categories[i], "logStatusError") != 0) {
+            log_message(b, fmi2Error, "logStatusError", "%s: fmi2SetDebugLogging: unknown log category "
+                        "'%s': allowed logStatusError", b->name,
+                        categories && categories[i] ? categories[i] : "(null)");
+            return fmi2Error;
+        }
+    }
+    (void)loggingOn; /* the only category, logStatusError, is always logged */
+    return fmi2OK;
+}
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
+                              fmi2Boolean visible, fmi2Boolean loggingOn) {
+    (void)fmuResourceLocation;
+    (void)visible;
+    if (functions == NULL || functions->allocateMemory == NULL || functions->freeMemory == NULL)
+        return NULL; /* no way to allocate, and maybe no logger to say so */
+    Block probe = {.logger = functions->logger, .environment = functions->componentEnvironment,
+                   .name = (char *)(instanceName ? instanceName : "(null)")};
+    if (instanceName == NULL || instanceName[0] == '\0') {
+        log_message(&probe, fmi2Error, "logStatusError", "fmi2Instantiate: the instance name is empty");
+        return NULL;
+    }
+    if (fmuType != fmi2CoSimulation) {
+        log_message(&probe, fmi2Error, "logStatusError",
+                    "%s: fmi2Instantiate: this FMU supports co-simulation only", instanceName);
+        return NULL;
+    }
+    if (fmuGUID == NULL || strcmp(fmuGUID, MODEL_GUID) != 0) {
+        log_message(&probe, fmi2Error, "logStatusError", "%s: fmi2Instantiate: guid %s does not match "
+                    "the binary's %s", instanceName, fmuGUID ? fmuGUID : "(null)", MODEL_GUID);
+        return NULL;
+    }
+    Block *b = functions->allocateMemory(1, sizeof *b);
+    char *name = functions->allocateMemory(strlen(instanceName) + 1, 1);
+    if (b == NULL || name == NULL) {
+        log_message(&probe, fmi2Error, "logStatusError", "%s: fmi2Instantiate: out of memory", instanceName);
+        functions->freeMemory(b);
+        functions->freeMemory(name);
+        return NULL;
+    }
+    strcpy(name, instanceName);
+    b->logger = functions->logger;
+    b->free_memory = functions->freeMemory;
+    b->environment = functions->componentEnvironment;
+    b->name = name;
+    (void)loggingOn;
+    b->state = ST_INSTANTIATED;
+    memcpy(b->r, real_starts, sizeof b->r);
+    return b;
+}
+
+void fmi2FreeInstance(fmi2Component c) {
+    Block *b = (Block *)c;
+    if (b == NULL) return;
+    fmi2CallbackFreeMemory free_memory = b->free_memory;
+    free_memory(b->name);
+    free_memory(b);
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
+                               fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
+    (void)toleranceDefined;
+    (void)tolerance;
+    BLOCK_OR_RETURN(c);
+    if (b->state != ST_INSTANTIATED) return wrong_state(b, "fmi2SetupExperiment");
+    if (!isfinite(startTime)) FAIL(b, "%s: startTime = %g s: allowed (-inf, inf) s", b->name, startTime);
+    if (stopTimeDefined && !(stopTime >= startTime))
+        FAIL(b, "%s: stopTime = %g s: allowed [startTime, inf) s", b->name, stopTime);
+    b->r[VR_time] = startTime;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    BLOCK_OR_RETURN(c);
+    if (b->state != ST_INSTANTIATED) return wrong_state(b, "fmi2EnterInitializationMode");
+    b->state = ST_INIT_MODE;
+    return fmi2OK;
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    BLOCK_OR_RETURN(c);
+    if (b->state != ST_INIT_MODE) return wrong_state(b, "fmi2ExitInitializationMode");
+    if (check_parameters(b) != fmi2OK) return fmi2Error;
+    calculate_initial_outputs(b);
+    b->state = ST_STEP_COMPLETE;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Terminate(fmi2Component c) {
+    BLOCK_OR_RETURN(c);
+    if (b->state != ST_STEP_COMPLETE) return wrong_state(b, "fmi2Terminate");
+    b->state = ST_TERMINATED;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Reset(fmi2Component c) {
+    BLOCK_OR_RETURN(c);
+    memcpy(b->r, real_starts, sizeof b->r);
+    b->state = ST_INSTANTIATED;
+    return fmi2OK;
+}
+
+/* Check a value-reference list: non-NULL arrays for a non-empty list, each reference known. */
+static fmi2Status check_refs(const Block *b, const char *call, const fmi2ValueReference vr[], size_t nvr,
+                             const void *values, size_t n_known) {
+    if (nvr > 0 && (vr == NULL || values == NULL)) {
+        log_message(b, fmi2Error, "logStatusError", "%s: %s: NULL array for %zu value references", b->name,
+                    call, nvr);
+        return fmi2Error;
+    }
+    for (size_t i = 0; i < nvr; i++) {
+        if (vr[i] >= n_known) {
+            if (n_known == 0)
+                log_message(b, fmi2Error, "logStatusError", "%s: %s: value reference %u: this FMU has no "
+                            "variables of this type", b->name, call, vr[i]);
+            else
+                log_message(b, fmi2Error, "logStatusError", "%s: %s: value reference %u: allowed 0 .. %zu",
+                            b->name, call, vr[i], n_known - 1);
+            return fmi2Error;
+        }
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
+    BLOCK_OR_RETURN(c);
+    if (b->state == ST_INSTANTIATED) return wrong_state(b, "fmi2GetReal");
+    if (check_refs(b, "fmi2GetReal", vr, nvr, value, N_REALS) != fmi2OK) return fmi2Error;
+    if (b->state == ST_INIT_MODE) calculate_initial_outputs(b);
+    for (size_t i = 0; i < nvr; i++) value[i] = b->r[vr[i]];
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
+    BLOCK_OR_RETURN(c);
+    if (b->state == ST_TERMINATED || b->state == ST_ERROR) return wrong_state(b, "fmi2SetReal");
+    if (check_refs(b, "fmi2SetReal", vr, nvr, value, N_REALS) != fmi2OK) return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) {
+        const VarKind kind = real_kinds[vr[i]];
+        const int allowed = kind == V_INPUT || (kind == V_PARAMETER && b->state != ST_STEP_COMPLETE);
+        if (!allowed) {
+            log_message(b, fmi2Error, "logStatusError", "%s: fmi2SetReal: value reference %u is %s and "
+                        "cannot be set in state %s", b->name, vr[i],
+                        kind == V_PARAMETER ? "a fixed parameter" : kind == V_OUTPUT ? "an output" : "time",
+                        state_names[b->state]);
+            return fmi2Error;
+        }
+    }
+    for (size_t i = 0; i < nvr; i++) b->r[vr[i]] = value[i];
+    return fmi2OK;
+}
+
+/* The blocks have no Integer, Boolean or String variables: only empty lists are accepted. */
+#define NO_VARIABLES_OF_THIS_TYPE(call, nvr, vr, value)                                           \
+    BLOCK_OR_RETURN(c);                                                                           \
+    return check_refs(b, call, vr, nvr, value, 0)
+
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
+    NO_VARIABLES_OF_THIS_TYPE("fmi2GetInteger", nvr, vr, value);
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
+    NO_VARIABLES_OF_THIS_TYPE("fmi2GetBoolean", nvr, vr, value);
+}
+
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
+    NO_VARIABLES_OF_THIS_TYPE("fmi2GetString", nvr, vr, value);
+}
+
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Integer value[]) {
+    NO_VARIABLES_OF_THIS_TYPE("fmi2SetInteger", nvr, vr, value);
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Boolean value[]) {
+    NO_VARIABLES_OF_THIS_TYPE("fmi2SetBoolean", nvr, vr, value);
+}
+
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
+    NO_VARIABLES_OF_THIS_TYPE("fmi2SetString", nvr, vr, value);
+}
+
+/* Capabilities the modelDescription does not claim: a logged fmi2Error, no state change. */
+#define NOT_SUPPORTED(call, why)                                                                  \
+    BLOCK_OR_RETURN(c);                                                                           \
+    log_message(b, fmi2Error, "logStatusError", "%s: %s is not supported (%s)", b->name, call, why); \
+    return fmi2Error
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    (void)FMUstate;
+    NOT_SUPPORTED("fmi2GetFMUstate", "canGetAndSetFMUstate is false");
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
+    (void)FMUstate;
+    NOT_SUPPORTED("fmi2SetFMUstate", "canGetAndSetFMUstate is false");
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    (void)FMUstate;
+    NOT_SUPPORTED("fmi2FreeFMUstate", "canGetAndSetFMUstate is false");
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
+    (void)FMUstate;
+    (void)size;
+    NOT_SUPPORTED("fmi2SerializedFMUstateSize", "canSerializeFMUstate is false");
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[],
+                                 size_t size) {
+    (void)FMUstate;
+    (void)serializedState;
+    (void)size;
+    NOT_SUPPORTED("fmi2SerializeFMUstate", "canSerializeFMUstate is false");
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+                                   fmi2FMUstate *FMUstate) {
+    (void)serializedState;
+    (void)size;
+    (void)FMUstate;
+    NOT_SUPPORTED("fmi2DeSerializeFMUstate", "canSerializeFMUstate is false");
+}
+
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],
+                                        size_t nUnknown, const fmi2ValueReference vKnown_ref[], size_t nKnown,
+                                        const fmi2Real dvKnown[], fmi2Real dvUnknown[]) {
+    (void)vUnknown_ref;
+    (void)nUnknown;
+    (void)vKnown_ref;
+    (void)nKnown;
+    (void)dvKnown;
+    (void)dvUnknown;
+    NOT_SUPPORTED("fmi2GetDirectionalDerivative", "providesDirectionalDerivative is false");
+}
+
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                       const fmi2Integer order[], const fmi2Real value[]) {
+    (void)vr;
+    (void)nvr;
+    (void)order;
+    (void)value;
+    NOT_SUPPORTED("fmi2SetRealInputDerivatives", "canInterpolateInputs is false");
+}
+
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                        const fmi2Integer order[], fmi2Real value[]) {
+    (void)vr;
+    (void)nvr;
+    (void)order;
+    (void)value;
+    NOT_SUPPORTED("fmi2GetRealOutputDerivatives", "maxOutputDerivativeOrder is 0");
+}
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
+                      fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
+    (void)noSetFMUStatePriorToCurrentPoint;
+    BLOCK_OR_RETURN(c);
+    const fmi2Real t = currentCommunicationPoint, h = communicationStepSize, now = b->r[VR_time];
+    if (b->state != ST_STEP_COMPLETE) return wrong_state(b, "fmi2DoStep");
+    if (!(h > 0.0) || !isfinite(h))
+        FAIL(b, "%s: fmi2DoStep: communicationStepSize = %g s: allowed (0, inf) s", b->name, h);
+    if (!(fabs(t - now) <= 1e-9 * fmax(fabs(now), h)))
+        FAIL(b, "%s: fmi2DoStep: currentCommunicationPoint = %.17g s, but the FMU is at t = %.17g s: "
+             "allowed: the end of the previous step", b->name, t, now);
+    const fmi2Real end = t + h;
+    if (end > b->r[VR_fail_at] + 1e-9 * h)
+        FAIL(b, "%s: deliberate failure at t = %.15g s: the step to %.15g s would pass fail_at = %.15g s",
+             b->name, t, end, b->r[VR_fail_at]);
+    advance(b, h, end);
+    b->r[VR_time] = end;
+    return fmi2OK;
+}
+
+fmi2Status fmi2CancelStep(fmi2Component c) {
+    NOT_SUPPORTED("fmi2CancelStep", "canRunAsynchronuously is false");
+}
+
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
+    (void)s;
+    (void)value;
+    BLOCK_OR_RETURN(c);
+    return fmi2Discard; /* doStep never returns fmi2Pending */
+}
+
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
+    BLOCK_OR_RETURN(c);
+    if (s != fmi2LastSuccessfulTime || value == NULL) return fmi2Discard;
+    *value = b->r[VR_time];
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
+    (void)s;
+    (void)value;
+    BLOCK_OR_RETURN(c);
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
+    BLOCK_OR_RETURN(c);
+    if (s != fmi2Terminated || value == NULL) return fmi2Discard;
+    *value = fmi2False; /* the FMU never asks to end the simulation */
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
+    (void)s;
+    (void)value;
+    BLOCK_OR_RETURN(c);
+    return fmi2Discard;
+}
