@@ -179,8 +179,8 @@ def _coerce(v, value: Any) -> Any:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(f"{value!r} is not a number")
         value = float(value)
-        if not math.isfinite(value):
-            raise ValueError(f"{value!r} is not finite")
+        if math.isnan(value):
+            raise ValueError("NaN is not a value")
         return value
     if t in ("Integer", "Enumeration"):
         if isinstance(value, bool) or not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())):
@@ -304,6 +304,15 @@ def check_system(components: Sequence[Component], connections: Sequence[Connecti
 
 # --- instances ----------------------------------------------------------------------------
 
+class _FmuCallError(FMICallException):
+    """An FMU call of instance ``instance`` returned ``status`` > fmi2Warning."""
+
+    def __init__(self, instance: _Instance, function: str, status: int) -> None:
+        super().__init__(function, status)
+        self.instance = instance
+        instance.failed = True
+
+
 class _Buffer:
     """A batch of variables of one type of one FMU: value references and values, allocated once."""
 
@@ -317,16 +326,17 @@ class _Buffer:
         self.get_fn = inst.fmu._functions["fmi2Get" + _FUNC[typ]]
         self.set_fn = inst.fmu._functions["fmi2Set" + _FUNC[typ]]
         self.typ = typ
+        self.inst = inst
 
     def get(self) -> None:
         status = self.get_fn(self.component, self.vr, self.n, self.values)
         if status > 1:
-            raise FMICallException(f"fmi2Get{_FUNC[self.typ]}", status)
+            raise _FmuCallError(self.inst, f"fmi2Get{_FUNC[self.typ]}", status)
 
     def set(self) -> None:
         status = self.set_fn(self.component, self.vr, self.n, self.values)
         if status > 1:
-            raise FMICallException(f"fmi2Set{_FUNC[self.typ]}", status)
+            raise _FmuCallError(self.inst, f"fmi2Set{_FUNC[self.typ]}", status)
 
 
 class _Instance:
@@ -351,33 +361,42 @@ class _Instance:
             modelIdentifier=md.coSimulation.modelIdentifier,
             instanceName=comp.name,
         )
-        self.instantiated = False
+        self.instantiated = self.failed = False
         self.fmu.instantiate(callbacks=self.callbacks, loggingOn=True)
         self.instantiated = True
         self.do_step = self.fmu._functions["fmi2DoStep"]
 
+    def call(self, method: str, *args, **kwargs) -> None:
+        """An fmpy call (``setupExperiment``, ...); a failure is tagged with this instance."""
+        try:
+            getattr(self.fmu, method)(*args, **kwargs)
+        except FMICallException as exc:
+            raise _FmuCallError(self, exc.function, exc.status) from None
+
     def set(self, v, value: Any) -> None:
         vr = [v.valueReference]
         if v.type == "String":
-            self.fmu.setString(vr, [value])
+            self.call("setString", vr, [value])
         elif v.type == "Real":
-            self.fmu.setReal(vr, [value])
+            self.call("setReal", vr, [value])
         elif v.type == "Boolean":
-            self.fmu.setBoolean(vr, [value])
+            self.call("setBoolean", vr, [value])
         else:
-            self.fmu.setInteger(vr, [value])
+            self.call("setInteger", vr, [value])
 
     def step(self, t: float, h: float) -> None:
         status = self.do_step(self.fmu.component, t, h, 1)
         if status > 1:
-            raise FMICallException("fmi2DoStep", status)
+            raise _FmuCallError(self, "fmi2DoStep", status)
 
     def free(self) -> None:
+        """Terminate (unless the FMU failed: FMI 2.0 then allows only reset or free) and free."""
         if self.instantiated:
-            try:
-                self.fmu.terminate()
-            except Exception:  # noqa: BLE001 - a failed FMU may refuse terminate
-                pass
+            if not self.failed:
+                try:
+                    self.fmu.terminate()
+                except Exception:  # noqa: BLE001 - a failing terminate must not stop the freeing
+                    pass
             self.fmu.freeInstance()  # fmpy unloads the library here too
             self.instantiated = False
         else:
@@ -632,16 +651,29 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
         times[row] = t
         row += 1
 
-    phase, t = "initialising", t0
+    # sources feeding each component, for the transfers in Initialization Mode
+    sources = {n: sorted({src for src, _, dst, _ in plan.links if dst == n}, key=names.index) for n in names}
+
+    phase, t = "initialisation", t0
     try:
         for comp in components:
             inst = instances[comp.name]
-            inst.fmu.setupExperiment(startTime=t0)
+            inst.call("setupExperiment", startTime=t0)
             for _, (v, value) in plan.parameters[comp.name].items():
                 inst.set(v, value)
-            inst.fmu.enterInitializationMode()
+            inst.call("enterInitializationMode")
+        # In Initialization Mode, outputs may depend on inputs (InitialUnknowns): propagate the
+        # connections in the listed order, once per component, so that a chain of any length
+        # (in any order) starts consistent.
+        for _ in names:
+            for n in names:
+                if copies[n]:
+                    for src in sources[n]:
+                        for b in out_bufs[src]:
+                            b.get()
+                    transfer(n)
         for inst in order:
-            inst.fmu.exitInitializationMode()
+            inst.call("exitInitializationMode")
         for n in names:
             for b in out_bufs[n]:
                 b.get()
@@ -675,8 +707,9 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
                     sample(t0 + (k + 1) * h)
     except FMICallException as exc:
         last = [m for m in log if m.startswith(("[ERROR]", "[FATAL]", "[DISCARD]"))]
-        at = f" the step from t = {t:.9g} s" if phase == "stepping" else ""
-        error = f"{phase}{at}: {exc}" + "".join(f" -- {m}" for m in last[-3:])
+        at = f"in the step from t = {t:.9g} s" if phase == "stepping" else "during initialisation"
+        who = f"{exc.instance.name}: " if isinstance(exc, _FmuCallError) else ""
+        error = f"{at}: {who}{exc}" + "".join(f" -- {m}" for m in last[-3:])
     columns = {"time": times[:row].copy()}
     for j, (r, _, _) in enumerate(plan.records):
         columns[r] = data[j, :row].copy()

@@ -393,9 +393,6 @@ def test_fmu_error_stops_the_run_and_keeps_the_rows_before_it(fmus, algorithm, f
 
 # --- what looks wrong in the master -------------------------------------------------------
 
-@pytest.mark.xfail(strict=True, reason="master.py sets connected inputs only after fmi2ExitInitializationMode, "
-                   "so outputs calculated from inputs in Initialization Mode (InitialUnknowns) start from the "
-                   "inputs' start values, not from the connected outputs")
 @pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
 def test_initial_outputs_are_consistent_with_the_connections(fmus, algorithm):
     result = run_chain(fmus, PT_CHAIN, PT_LINKS, PT_PARAMETERS, algorithm=algorithm)
@@ -404,8 +401,6 @@ def test_initial_outputs_are_consistent_with_the_connections(fmus, algorithm):
     assert row0 == {"time": 0.0, "ramp.y": r0, "pt1.y": r0, "pt2.y": r0, "gain.y": K_GAIN * r0}
 
 
-@pytest.mark.xfail(strict=True, reason="master.py calls fmi2Terminate on an FMU that returned fmi2Error; FMI 2.0 "
-                   "allows only fmi2Reset or fmi2FreeInstance (and getters) in the error state")
 def test_a_failed_fmu_is_freed_without_fmi2terminate(fmus):
     result = simulate([Component("ramp", fmus["ramp"], {"fail_at": 0.25})], [], 1.0, 0.1, ["ramp.y"])
     assert not result.complete
