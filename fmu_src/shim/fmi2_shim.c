@@ -21,10 +21,51 @@
  * - A NULL (or already freed) component, or NULL arrays for a non-empty value-reference list,
  *   get fmi2Error.
  *
+ * - A host without a Python interpreter of its own (a C program that dlopens this file, with
+ *   libpython preloaded: see sim_harness/hostenv.py) can load, step and free the FMU and then
+ *   exit normally. See "Interpreter lifetime" below.
+ *
  * The pythonfmu binary is opened once (RTLD_NOW | RTLD_LOCAL) on the first fmi2Instantiate
  * and closed when the shim itself is unloaded, so it lives exactly as long as it did when the
  * host loaded it directly. Each instance is a ShimInstance, which the host gets as its
  * fmi2Component; it is allocated with calloc, not the host's allocateMemory.
+ *
+ * Interpreter lifetime. Left alone, pythonfmu 0.7.0 initialises Python itself when the host
+ * has not (on a worker thread owned by a global std::shared_ptr<PyState>) and finalises it
+ * when that shared_ptr dies. The binary cannot be unloaded (it has STB_GNU_UNIQUE symbols, so
+ * dlclose leaves it mapped), so that happens inside exit(), and goes wrong twice:
+ *   1. exit() runs the C++ static destructor of the shared_ptr (registered with __cxa_atexit
+ *      when the binary was loaded): ~PyState joins the worker thread, which calls
+ *      Py_FinalizeEx. Extension modules imported later registered their own static
+ *      destructors later, so those have already run. scipy's _uarray (loaded by scipy.stats,
+ *      filterpy.common, filterpy.kalman) has dropped its reference to BackendNotImplementedError
+ *      (a plain static py_ref) without clearing the pointer; its module free function drops it
+ *      again during Py_FinalizeEx, and the type is freed while still referenced (SIGSEGV or
+ *      heap corruption in the garbage collection of finalize_modules).
+ *   2. Then _dl_fini runs the binary's ELF destructor finalizePythonInterpreter(), which
+ *      assigns nullptr to the already destroyed shared_ptr: it decrements the use count in
+ *      the freed 128-byte control block (valgrind: invalid read in finalizePythonInterpreter,
+ *      block freed in __run_exit_handlers), corrupting the heap, and a later free() aborts
+ *      (seen in the finaliser of numpy's bundled libgfortran: SIGABRT).
+ * Whether a given run crashes depends on the heap layout; both are there every time.
+ *
+ * The shim therefore owns the interpreter when the host has none. Before loading pythonfmu's
+ * binary it initialises Python with Py_InitializeEx(0) (the host's signal dispositions stay as
+ * they are, e.g. SIGPIPE is not ignored; importing Python's signal module later still
+ * installs its SIGINT handler), makes sys.stdout and sys.stderr line-buffered and releases the
+ * GIL, so pythonfmu's PyState finds an initialised interpreter and never finalises it. The
+ * shim deliberately never finalises it either: the interpreter lives until the process ends,
+ * which the C API allows, and the host can instantiate the FMU again (numpy and scipy cannot
+ * be imported into a second interpreter after Py_Finalize). Python-level atexit handlers
+ * therefore do not run in such a host. And the shim calls pythonfmu's exported
+ * finalizePythonInterpreter() itself before pythonfmu's static destructor runs: from an atexit
+ * handler registered after the binary was loaded (so it runs first), or from the shim's own
+ * destructor if the shim is unloaded before exit. The shared_ptr is then empty, and its
+ * destructor and the ELF destructor do nothing. In a host that has its own Python (fmpy
+ * in-process) the interpreter is the host's, as before; only the exit-time use-after-free (2)
+ * is gone there.
+ * Limitation: in a process without Python, the first fmi2Instantiate of one FMU must not run
+ * concurrently with the first fmi2Instantiate of another (each shim has its own lock).
  *
  * Build: gcc -O2 -fPIC -shared -pthread -o X.so fmi2_shim.c -ldl
  */
@@ -72,6 +113,11 @@ typedef struct {
 static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
 static void *real_library; /* handle of <name>_pythonfmu.so, once loaded */
 static RealApi real;       /* its functions, set together with real_library */
+/* pythonfmu's finalizePythonInterpreter(): drops its PyState (see the top of this file);
+ * NULL once called, or if the binary does not export it. Read and cleared atomically (it is
+ * called at exit, when another thread might hold load_lock). */
+static void (*real_release)(void);
+static int release_registered; /* release_pythonfmu_state is registered with atexit */
 
 /* ---- logging ------------------------------------------------------------------------------ */
 
@@ -143,8 +189,60 @@ static int real_library_path(char *path, size_t size) {
     return 1;
 }
 
-/* Load the pythonfmu binary once per process; on failure log why (for s's host) and return 0. */
-static int load_real_library(const ShimInstance *s) {
+/* ---- the Python interpreter (see "Interpreter lifetime" at the top of this file) ----------- */
+
+/* Run in the new interpreter: print() output must not wait for a Py_Finalize that never comes. */
+#define LINE_BUFFERED_STDIO                                                                    \
+    "import sys\n"                                                                             \
+    "for _stream in (sys.stdout, sys.stderr):\n"                                               \
+    "    if _stream is not None and hasattr(_stream, 'reconfigure'):\n"                        \
+    "        _stream.reconfigure(line_buffering=True)\n"                                       \
+    "del sys, _stream\n"
+
+/* Initialise Python if the process has libpython but no interpreter yet, and release the GIL.
+ * Returns 0 (after logging why) only if that was needed and failed. Without libpython in the
+ * process it does nothing: loading the pythonfmu binary then fails with a readable message. */
+static int ensure_interpreter(const ShimInstance *s, int verbose) {
+    int (*is_initialized)(void);
+    void (*initialize_ex)(int);
+    int (*run_simple_string)(const char *);
+    void *(*save_thread)(void);
+    Dl_info info;
+
+    *(void **)&is_initialized = dlsym(RTLD_DEFAULT, "Py_IsInitialized");
+    if (is_initialized == NULL || is_initialized()) return 1; /* no libpython, or the host's */
+    *(void **)&initialize_ex = dlsym(RTLD_DEFAULT, "Py_InitializeEx");
+    *(void **)&run_simple_string = dlsym(RTLD_DEFAULT, "PyRun_SimpleString");
+    *(void **)&save_thread = dlsym(RTLD_DEFAULT, "PyEval_SaveThread");
+    if (initialize_ex == NULL || run_simple_string == NULL || save_thread == NULL) {
+        shim_log(s, fmi2Error, "FMU shim: the libpython in this process lacks Py_InitializeEx, "
+                               "PyRun_SimpleString or PyEval_SaveThread");
+        return 0;
+    }
+    if (dladdr((void *)is_initialized, &info) == 0 || info.dli_fname == NULL)
+        info.dli_fname = "?";
+    if (verbose)
+        shim_log(s, fmi2OK,
+                 "FMU shim: the host has no Python interpreter: initialising the one of %s "
+                 "(PYTHONHOME=%s); it stays alive until the process exits",
+                 info.dli_fname,
+                 getenv("PYTHONHOME") != NULL ? getenv("PYTHONHOME") : "(unset)");
+    initialize_ex(0); /* 0: do not install Python's signal handlers (nor ignore SIGPIPE) */
+    if (run_simple_string(LINE_BUFFERED_STDIO) != 0)
+        shim_log(s, fmi2Warning, "FMU shim: could not make Python's stdout line-buffered");
+    save_thread(); /* release the GIL: pythonfmu takes it with PyGILState_Ensure per call */
+    return 1;
+}
+
+/* Empty pythonfmu's shared_ptr<PyState> while it is still alive (at most once). */
+static void release_pythonfmu_state(void) {
+    void (*release)(void) = __atomic_exchange_n(&real_release, NULL, __ATOMIC_ACQ_REL);
+    if (release != NULL) release();
+}
+
+/* Load the pythonfmu binary once per process; on failure log why (for s's host) and return 0.
+ * verbose: the host's loggingOn (for the shim's fmi2OK message). */
+static int load_real_library(const ShimInstance *s, int verbose) {
     char path[PATH_MAX];
     void *handle;
     RealApi api;
@@ -155,6 +253,7 @@ static int load_real_library(const ShimInstance *s) {
         ok = 1;
         goto done;
     }
+    if (!ensure_interpreter(s, verbose)) goto done;
     if (!real_library_path(path, sizeof path)) {
         shim_log(s, fmi2Error, "FMU shim: cannot find its own file name to locate the pythonfmu "
                                "binary (*" REAL_SUFFIX ")");
@@ -181,13 +280,29 @@ static int load_real_library(const ShimInstance *s) {
 #undef X
     real = api;
     real_library = handle;
+    /* Registered after dlopen ran the binary's static constructors, so it runs before the
+     * shared_ptr's static destructor at exit (atexit handlers run in reverse order). */
+    {
+        void (*release)(void);
+        *(void **)&release = dlsym(handle, "finalizePythonInterpreter");
+        __atomic_store_n(&real_release, release, __ATOMIC_RELEASE);
+    }
+    if (real_release != NULL && !release_registered) {
+        if (atexit(release_pythonfmu_state) == 0)
+            release_registered = 1;
+        else
+            shim_log(s, fmi2Warning, "FMU shim: atexit failed: the process may crash at exit");
+    }
     ok = 1;
 done:
     pthread_mutex_unlock(&load_lock);
     return ok;
 }
 
+/* Unloading the shim (dlclose, or exit): drop pythonfmu's PyState first, while its binary is
+ * certainly mapped (this shim's atexit handler runs later when the shim is dlclosed). */
 __attribute__((destructor)) static void unload_real_library(void) {
+    release_pythonfmu_state();
     if (real_library != NULL) dlclose(real_library);
     real_library = NULL;
 }
@@ -240,7 +355,7 @@ SHIM_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
         shim_log(s, fmi2Error, "fmi2Instantiate: fmuGUID and fmuResourceLocation must not be NULL");
         goto fail;
     }
-    if (!load_real_library(s)) goto fail;
+    if (!load_real_library(s, loggingOn)) goto fail;
     {
         const fmi2CallbackFunctions wrapped = {
             shim_logger,
