@@ -339,13 +339,38 @@ class _Buffer:
             raise _FmuCallError(self.inst, f"fmi2Set{_FUNC[self.typ]}", status)
 
 
-class _Instance:
-    """An extracted, instantiated FMU."""
+_EXTRACTED: dict[str, Path] = {}  # SHA-256 of an FMU file -> its folder, for this process
+_EXTRACT_ROOT: list[Path] = []
 
-    def __init__(self, comp: Component, md, workdir: Path, log: list[str]) -> None:
+
+def extracted(fmu: str | Path, sha256: str) -> Path:
+    """The folder ``fmu`` is extracted to, once per process and FMU content.
+
+    Kept until the process ends (removed by an ``atexit`` handler), not per run: FMUs whose
+    code runs in this process's Python (pythonfmu) import their modules from it, and Python
+    keeps those modules for the life of the process, so a later FMU (or run) must still find
+    the files they came from.
+    """
+    folder = _EXTRACTED.get(sha256)
+    if folder is not None and folder.is_dir():
+        return folder
+    if not _EXTRACT_ROOT:
+        import atexit
+
+        _EXTRACT_ROOT.append(Path(tempfile.mkdtemp(prefix="sbw_fmus_")))
+        atexit.register(shutil.rmtree, _EXTRACT_ROOT[0], True)
+    folder = safe_extract(fmu, _EXTRACT_ROOT[0] / sha256[:20])
+    _EXTRACTED[sha256] = folder
+    return folder
+
+
+class _Instance:
+    """An instantiated FMU (from its extracted folder)."""
+
+    def __init__(self, comp: Component, md, unzipdir: Path, log: list[str]) -> None:
         self.name = comp.name
         self.md = md
-        self.unzipdir = safe_extract(comp.fmu, workdir / comp.name)
+        self.unzipdir = unzipdir
         self.vars = {v.name: v for v in md.modelVariables}
 
         def logger(_component, instance_name, status, category, message):
@@ -513,14 +538,14 @@ def simulate(
     }
     meta.update(metadata or {})
     log: list[str] = []
-    workdir = Path(tempfile.mkdtemp(prefix="sbw_cosim_"))
     instances: dict[str, _Instance] = {}
     wall = time.perf_counter()
     try:
         error = None
         try:
             for comp in components:
-                instances[comp.name] = _Instance(comp, plan.mds[comp.name], workdir, log)
+                folder = extracted(comp.fmu, meta["components"][comp.name]["sha256"])
+                instances[comp.name] = _Instance(comp, plan.mds[comp.name], folder, log)
         except Exception as exc:  # noqa: BLE001 - instantiation failures are FMU errors
             error = f"instantiating: {exc}"
         if error is None:
@@ -531,7 +556,6 @@ def simulate(
     finally:
         for inst in instances.values():
             inst.free()
-        shutil.rmtree(workdir, ignore_errors=True)
     meta.update(complete=result.complete, error=result.error, log=list(log),
                 rows=len(result.columns["time"]), wall_time_s=time.perf_counter() - wall)
     result.metadata = meta

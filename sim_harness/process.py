@@ -20,7 +20,11 @@ from typing import NoReturn
 
 
 def exit_now(code: int) -> NoReturn:
-    """Flush stdout and stderr and end the process with ``code``, skipping C exit handlers."""
+    """Run Python's exit handlers (``atexit``: e.g. removing extracted FMUs), flush stdout and
+    stderr and end the process with ``code``, skipping the C exit handlers."""
+    import atexit
+
+    atexit._run_exitfuncs()
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)

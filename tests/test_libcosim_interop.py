@@ -17,10 +17,10 @@ Difference by design, pinned below: libcosim keeps time as integer nanoseconds a
 differs from ``h`` by an ulp from the step at 8 ms on (0.0009999999999999992 s,
 0.0010000000000000009 s, ...). Our master passes ``h`` itself every step (``t_n = t0 + n h``
 from a step counter). The FMUs integrate over the step size they are given, so the plant
-differs by ~1e-15 relative; but the rack's current sensor rebuilds its Gauss-Markov noise
-filter (and so resets its coloured-noise state) whenever the sample period differs from the
-last one in any bit (``vehicle_models.rack.RackActuator.measure_current``), so under libcosim
-``rack.motor_current`` has a different noise realisation from row 9 on.
+differs by ~1e-15 relative. (The rack's current sensor used to rebuild its coloured-noise
+filter, resetting it, whenever the sample period changed in any bit, which made
+``rack.motor_current`` differ under libcosim; it now treats steps equal to a relative 1e-9 as
+the same step, ``vehicle_models.sensors.GaussMarkov.same_step``.)
 """
 
 from __future__ import annotations
@@ -43,7 +43,6 @@ SSD = Path(__file__).resolve().parents[1] / "systems" / "sbw_hil.ssd"
 STOP, H = 6.0, 1e-3
 RTOL = 1e-9
 FLOOR = 1e-3  # of each signal's peak
-NOISY = "rack.motor_current"  # differs by design (see the module docstring)
 RECORD = (
     "vehicle.x", "vehicle.y", "vehicle.yaw", "vehicle.vehicle_speed", "vehicle.yaw_rate",
     "vehicle.lateral_accel", "vehicle.rack_force", "vehicle.feedback_torque_true",
@@ -115,7 +114,7 @@ def test_libcosim_matches_our_jacobi_master(libcosim, jacobi) -> None:
     n = round(STOP / H) + 1
     assert libcosim["time"].shape == jacobi["time"].shape == (n,)
     assert np.max(np.abs(libcosim["time"] - jacobi["time"])) <= 1e-15  # a few ulps of t
-    errors = {name: relative_error(libcosim[name], jacobi[name]) for name in RECORD if name != NOISY}
+    errors = {name: relative_error(libcosim[name], jacobi[name]) for name in RECORD}
     worst = max(errors, key=errors.get)
     assert errors[worst] <= RTOL, f"{worst}: relative difference {errors[worst]:.3g} > {RTOL}"
 
@@ -147,36 +146,6 @@ def test_libcosim_step_sizes_are_differences_of_nanosecond_time_points(libcosim)
     assert h[8] == 0.0009999999999999992 and h[9] == 0.0010000000000000009
     assert np.all(np.abs(h - H) <= np.spacing(libcosim["time"][1:]))  # within an ulp of t
     assert np.count_nonzero(h != H) > 0.9 * h.size  # almost every step from 8 ms on
-
-
-def test_motor_current_noise_differs_only_through_the_step_size(libcosim, jacobi) -> None:
-    """Replay the rack actuator offline with each run's recorded inputs: with libcosim's step
-    sizes it reproduces libcosim's rack.motor_current bit for bit, with h ours; the noise
-    filter is rebuilt once per change of the sample period."""
-    from vehicle_models.rack import CurrentSensorParameters, RackActuator, RackParameters
-    from vehicle_models.steering import SteeringLinkage
-
-    def replay(run, steps):
-        act = RackActuator(RackParameters(), CurrentSensorParameters(noise_seed=2), SteeringLinkage())
-        out, filters, last = [0.0], 0, None
-        for k, h in enumerate(steps):  # step k uses the inputs recorded at row k (Jacobi)
-            act.advance(run["driver.handwheel_angle"][k], run["vehicle.rack_force"][k], h)
-            out.append(act.measure_current(h))
-            if act.colored is not last:
-                filters, last = filters + 1, act.colored
-        return np.array(out), filters
-
-    h_lc = np.diff(libcosim["time"])
-    mine, n_ours = replay(jacobi, np.full(h_lc.size, H))
-    theirs, n_theirs = replay(libcosim, h_lc)
-    assert np.array_equal(mine, jacobi[NOISY])
-    assert np.array_equal(theirs, libcosim[NOISY])
-    assert n_ours == 1
-    assert n_theirs == 1 + np.count_nonzero(h_lc[1:] != h_lc[:-1]) > 1000
-    differs = np.flatnonzero(libcosim[NOISY] != jacobi[NOISY])
-    assert differs[0] == first_odd_step(libcosim["time"]) + 1  # the row after that step
-    # the true current, which the noise is added to, still agrees
-    assert relative_error(libcosim["rack.motor_current_true"], jacobi["rack.motor_current_true"]) <= RTOL
 
 
 def test_gauss_seidel_and_jacobi_differ_by_a_small_first_order_delay_error(ssd, jacobi, gauss_seidel) -> None:
@@ -224,8 +193,8 @@ def test_run_libcosim_options(ssd, libcosim) -> None:
     mine = simulate_system(load_system(ssd), 0.05, H, record=record, algorithm="jacobi", parameters=overrides)
     assert theirs["vehicle.vehicle_speed_true"][0] == 15.0
     assert relative_error(theirs["vehicle.vehicle_speed_true"], mine.columns["vehicle.vehicle_speed_true"]) <= RTOL
-    assert np.array_equal(theirs["rack.motor_current"][:9], mine.columns["rack.motor_current"][:9])
-    assert not np.array_equal(theirs["rack.motor_current"][:9], libcosim["rack.motor_current"][:9])
+    assert relative_error(theirs["rack.motor_current"], mine.columns["rack.motor_current"]) <= RTOL
+    assert not np.array_equal(theirs["rack.motor_current"][:9], libcosim["rack.motor_current"][:9])  # seed 7
 
 
 def test_run_libcosim_reports_bad_input(ssd, tmp_path) -> None:

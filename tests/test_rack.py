@@ -142,3 +142,28 @@ def test_bad_rack_parameter_names_itself(name: str, value: float) -> None:
     with pytest.raises(ParameterError, match=name) as info:
         dataclasses.replace(RackParameters(), **{name: value})
     assert "allowed" in str(info.value)
+
+
+def test_current_noise_ignores_step_jitter_and_keeps_its_state_across_a_step_change() -> None:
+    """A host that keeps time in integer nanoseconds (libcosim) passes steps that differ from
+    1 ms in the last bit: the noise must be the same as with exact 1 ms steps. A real change of
+    the step re-discretises the Gauss-Markov process without resetting its value."""
+    from vehicle_models.sensors import GaussMarkov
+
+    def run(steps):
+        act = RackActuator(RackParameters(), CurrentSensorParameters(noise_seed=3), SteeringLinkage())
+        return [act.measure_current(h) for h in steps]
+
+    h = 1e-3
+    jitter = [h * (1.0 + s * 2.2e-16) for s in np.tile([1.0, -1.0, 3.0, 0.0], 50)]
+    assert run(jitter) == run([h] * 200)
+
+    gm = GaussMarkov(0.3, 0.02, h)
+    for w in (1.0, -0.5, 2.0):
+        gm.step(w)
+    before = gm.value
+    gm.resample(2e-3)
+    assert gm.value == before and gm.h == 2e-3
+    assert gm.phi == pytest.approx(math.exp(-2e-3 / 0.02), rel=1e-15)
+    assert gm.gain == pytest.approx(0.3 * math.sqrt(1.0 - math.exp(-4e-3 / 0.02)), rel=1e-15)
+    assert gm.same_step(2e-3 * (1 + 1e-12)) and not gm.same_step(2.0001e-3)

@@ -155,8 +155,10 @@ class RackActuator:
     def measure_current(self, sample_period: float) -> float:
         """One sample of the current sensor, A (draws from the actuator's generator)."""
         sp, rp = self.sp, self.rp
-        if self.colored is None or self.colored.h != sample_period:
+        if self.colored is None:
             self.colored = GaussMarkov(sp.current_colored_noise, sp.current_colored_time_constant, sample_period)
+        elif not self.colored.same_step(sample_period):
+            self.colored.resample(sample_period)
         w_white, w_col = self.rng.standard_normal(2)
         electrical_angle = rp.motor_pole_pairs * rp.motor_to_rack_ratio * self.position
         ripple = sp.commutation_ripple * abs(self.current) * math.cos(6.0 * electrical_angle)

@@ -47,10 +47,20 @@ class GaussMarkov:
     time ``tau``, sampled exactly at step ``h``: ``x+ = phi x + std sqrt(1 - phi^2) w``."""
 
     def __init__(self, std: float, tau: float, h: float) -> None:
-        self.phi = math.exp(-h / tau) if tau > 0.0 else 0.0
-        self.gain = std * math.sqrt(1.0 - self.phi * self.phi)
+        self.std, self.tau = std, tau
         self.value = 0.0
+        self.resample(h)
+
+    def resample(self, h: float) -> None:
+        """Change the sample step to ``h`` (the process keeps its present value)."""
+        self.phi = math.exp(-h / self.tau) if self.tau > 0.0 else 0.0
+        self.gain = self.std * math.sqrt(1.0 - self.phi * self.phi)
         self.h = h
+
+    def same_step(self, h: float) -> bool:
+        """Whether ``h`` is this process's step up to rounding (a relative 1e-9): hosts that keep
+        time in integer nanoseconds (libcosim) pass steps that differ in the last bits."""
+        return abs(h - self.h) <= 1e-9 * self.h
 
     def step(self, noise_draw: float) -> float:
         """Advance one sample with a standard-normal ``noise_draw``; return the new value."""
