@@ -210,3 +210,13 @@ def test_metadata_json_is_valid_json(plant_ssd, tmp_path):
     assert done.returncode == 0
     meta = json.loads((tmp_path / "r.meta.json").read_text())
     assert meta["algorithm"] == "gauss-seidel" and meta["rows"] == 11
+
+
+def test_host_env_prints_what_host_environment_returns():
+    from sim_harness.hostenv import host_environment
+
+    done = cli("host-env")
+    assert done.returncode == 0
+    for name, value in host_environment().items():
+        assert f"export {name}=" in done.stdout and value in done.stdout
+    assert done.stdout.lstrip().startswith("#")  # a usage header
