@@ -159,9 +159,8 @@ def main(argv: list[str] | None = None) -> int:
 
     a, b = ours_system("jacobi")(steps[0]), libcosim_system(steps[0])
     worst = max(float(np.max(np.abs(a[r] - b[r]))) / max(float(np.max(np.abs(a[r]))), 1e-300)
-                for r in rec if r != "rack.motor_current")
-    print(f"\ncheck: ours (Jacobi) and libcosim on {args.ssd.name} agree to {worst:.1e} of each signal's peak "
-          "(rack.motor_current aside: its noise filter sees libcosim's ulp-varying step sizes)")
+                for r in rec)
+    print(f"\ncheck: ours (Jacobi) and libcosim on {args.ssd.name} agree to {worst:.1e} of each signal's peak")
     system_times = measure({"ours, Jacobi (simulate_system)": ours_system("jacobi"),
                             "ours, Gauss-Seidel (simulate_system)": ours_system("gauss-seidel"),
                             LIBCOSIM: libcosim_system,
