@@ -1,0 +1,1 @@
+"""The steering-feedback-torque estimators (pure Python, no FMI)."""
