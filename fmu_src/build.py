@@ -42,6 +42,7 @@ FMU_SCRIPTS = {
     "VehiclePlant": "vehicle_plant.py",
     "SbwRackActuator": "sbw_rack_actuator.py",
     "Driver": "driver.py",
+    "SbwTorqueEstimator": "sbw_torque_estimator.py",
 }
 
 _IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", "*.pyo")
@@ -274,7 +275,7 @@ def build_all(dest_dir: Path = Path("build/fmus")) -> list[Path]:
         if not script.is_file():
             print(f"skipping {identifier}.fmu: {script.relative_to(REPO_ROOT)} does not exist yet")
             continue
-        fmu = build_fmu(script, dest_dir, [REPO_ROOT / "vehicle_models"])
+        fmu = build_fmu(script, dest_dir)  # the packages it imports are found and bundled
         if fmu.name != f"{identifier}.fmu":
             raise FmuBuildError(
                 f"{script_name} built {fmu.name}; its SbwSlave subclass must be named {identifier}"

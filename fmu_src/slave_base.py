@@ -332,12 +332,12 @@ class SbwSlave(Fmi2Slave):
         self._add(name, start, unit, description, "output", tuple(depends_on))
 
     def add_parameters_from(self, cls: type, prefix: str = "") -> None:
-        """Register one parameter per :func:`vehicle_models.params.quantity` field of ``cls``.
+        """Register one parameter per :func:`sbw_common.params.quantity` field of ``cls``.
 
         Names are ``prefix + field``; default, unit and meaning come from the field; the allowed
         range is appended to the description.
         """
-        from vehicle_models.params import allowed_range, parameter_fields
+        from sbw_common.params import allowed_range, parameter_fields
 
         for field in parameter_fields(cls):
             default = field.default
@@ -352,7 +352,7 @@ class SbwSlave(Fmi2Slave):
 
         Raises ParameterError naming ``prefix + field`` and its allowed range.
         """
-        from vehicle_models.params import from_mapping, parameter_fields
+        from sbw_common.params import from_mapping, parameter_fields
 
         values = {prefix + f.name: getattr(self, prefix + f.name) for f in parameter_fields(cls)}
         return from_mapping(cls, values, prefix)

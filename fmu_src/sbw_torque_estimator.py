@@ -1,0 +1,75 @@
+"""SbwTorqueEstimator.fmu: the product, the fusion estimator of steering feedback torque.
+
+Runs :class:`sbw_estimator.estimator.FusionEstimator` (DR, DO, Kalman fusion) once per
+communication step on the inputs set before the step; the outputs after ``doStep(t, h)`` are
+the estimates from the samples at ``t`` (fmu-interfaces.md). Parameters are the fields of
+:class:`sbw_estimator.params.EstimatorParameters`, with the calibrated defaults shipped in
+the FMU (``resources/sbw_estimator/data/``). It does not import the plant models.
+"""
+
+from pythonfmu.default_experiment import DefaultExperiment
+
+from fmu_src.slave_base import SbwSlave
+
+
+class SbwTorqueEstimator(SbwSlave):
+    """Steering-feedback-torque estimator: dynamics reconstruction, disturbance observer and
+    their Kalman fusion."""
+
+    description = (
+        "Steering feedback torque estimator for steer-by-wire (Kalman fusion of a dynamics-"
+        "reconstruction estimate and a rack disturbance-observer estimate)"
+    )
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=2.0, step_size=1e-3)
+
+    def define_variables(self) -> None:
+        from sbw_estimator.params import EstimatorParameters
+
+        for name, unit, doc in _INPUTS:
+            self.add_input(name, 0.0, unit, doc)
+        for name, start, unit, doc in _OUTPUTS:
+            self.add_output(name, start, unit, doc)
+        self.add_parameters_from(EstimatorParameters)
+
+    def initialize_model(self) -> None:
+        from sbw_estimator.estimator import FusionEstimator
+        from sbw_estimator.params import EstimatorParameters
+
+        self.estimator = FusionEstimator(self.collect(EstimatorParameters))
+        self._publish()
+
+    def step_model(self, current_time: float, step_size: float) -> None:
+        self.estimator.step(step_size, self.steer_angle, self.vehicle_speed, self.yaw_rate, self.lateral_accel,
+                            self.motor_current, self.rack_position)
+        self._publish()
+
+    def _publish(self) -> None:
+        o = self.estimator.out
+        self.torque_dr = o.torque_dr
+        self.torque_do = o.torque_do
+        self.torque_fusion = o.torque_fusion
+        self.saturation_active = o.saturation_active
+        self.input_fault = o.input_fault
+        self.model_active = o.model_active
+        self.keq = o.keq
+        self.delta_e = o.delta_e
+
+
+_INPUTS = (
+    ("steer_angle", "rad", "measured road-wheel angle"),
+    ("vehicle_speed", "m/s", "measured longitudinal speed"),
+    ("yaw_rate", "rad/s", "measured yaw rate"),
+    ("lateral_accel", "m/s2", "measured lateral acceleration"),
+    ("motor_current", "A", "measured steering-motor current"),
+    ("rack_position", "m", "measured rack displacement"),
+)
+_OUTPUTS = (
+    ("torque_dr", 0.0, "N.m", "dynamics-reconstruction estimate of the steering feedback torque"),
+    ("torque_do", 0.0, "N.m", "disturbance-observer estimate of the steering feedback torque"),
+    ("torque_fusion", 0.0, "N.m", "Kalman fusion estimate of the steering feedback torque (the main output)"),
+    ("saturation_active", False, "-", "the DR saturation logic is on channel 2 (tire taken as saturated)"),
+    ("input_fault", False, "-", "the last inputs were rejected (NaN, inf or out of range); outputs held"),
+    ("model_active", False, "-", "speed >= min_speed: DR and the fusion run (else the output is the DO's)"),
+    ("keq", 0.0, "N/rad", "equivalent cornering stiffness used in the last step"),
+    ("delta_e", 0.0, "rad", "road-wheel angle passed on by the saturation logic"),
+)

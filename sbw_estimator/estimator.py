@@ -1,0 +1,104 @@
+"""The whole estimator, one sample at a time: DR, DO and their Kalman fusion.
+
+:class:`FusionEstimator` is what SbwTorqueEstimator.fmu runs, and what the calibration
+commands and the tests run on recorded signals (same code, so the FMU's outputs equal the
+package's on the same inputs).
+
+Each :meth:`FusionEstimator.step` takes the six measured inputs of fmu-interfaces.md:
+
+- **faulty inputs**: a NaN, an infinity or a value outside the plausible ranges of the
+  parameters (``max_steer_angle``, ...) rejects the whole sample: no state advances, the
+  outputs hold their last valid values and ``input_fault`` is True. The next valid sample
+  restarts the difference quotients (the gap is not differentiated) and the filters go on
+  from where they stopped, so the outputs are back on track within a few observer time
+  constants (``1/L``, tens of ms);
+- **low speed**: below ``min_speed`` the model-based parts stand down (no division by u):
+  ``torque_dr`` is 0, the Kalman state and covariance are reset to zero, and
+  ``torque_fusion`` is the DO torque. Above it the fusion starts again from x = 0, P = 0.
+
+No output is ever NaN: every output is computed from inputs checked to be finite and in range.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .do import DisturbanceObserver
+from .dr import DynamicsReconstruction
+from .fusion import KalmanFusion
+from .params import EstimatorParameters
+
+
+@dataclass
+class Outputs:
+    """The estimator's outputs (fmu-interfaces.md) and diagnostics."""
+
+    torque_dr: float = 0.0  # N.m
+    torque_do: float = 0.0  # N.m
+    torque_fusion: float = 0.0  # N.m
+    saturation_active: bool = False
+    input_fault: bool = False
+    model_active: bool = False  # speed >= min_speed: DR and the fusion are running
+    keq: float = 0.0  # N/rad, the stiffness used this sample
+    delta_e: float = 0.0  # rad, the angle the saturation logic passed on
+
+
+class FusionEstimator:
+    """DR + DO + Kalman fusion on one stream of samples."""
+
+    def __init__(self, p: EstimatorParameters | None = None) -> None:
+        self.p = p or EstimatorParameters()
+        self.dr = DynamicsReconstruction(self.p)
+        self.do = DisturbanceObserver(self.p)
+        self.fusion = KalmanFusion(self.p)
+        self.out = Outputs()
+        self.last_steer: float | None = None
+        self._gap = False
+
+    def fault(self, steer_angle: float, vehicle_speed: float, yaw_rate: float, lateral_accel: float,
+              motor_current: float, rack_position: float) -> str | None:
+        """Why a sample is rejected (None if it is valid)."""
+        p = self.p
+        checks = (
+            ("steer_angle", steer_angle, p.max_steer_angle, -p.max_steer_angle),
+            ("vehicle_speed", vehicle_speed, p.max_speed, -1.0),
+            ("yaw_rate", yaw_rate, p.max_yaw_rate, -p.max_yaw_rate),
+            ("lateral_accel", lateral_accel, p.max_lateral_accel, -p.max_lateral_accel),
+            ("motor_current", motor_current, p.max_motor_current, -p.max_motor_current),
+            ("rack_position", rack_position, p.max_rack_position, -p.max_rack_position),
+        )
+        for name, value, high, low in checks:
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and low <= value <= high):
+                return f"{name} = {value!r} outside [{low:g}, {high:g}]"
+        return None
+
+    def step(self, dt: float, steer_angle: float, vehicle_speed: float, yaw_rate: float, lateral_accel: float,
+             motor_current: float, rack_position: float) -> Outputs:
+        """Advance one sample of ``dt`` s (> 0) and return the outputs."""
+        out = self.out
+        if self.fault(steer_angle, vehicle_speed, yaw_rate, lateral_accel, motor_current, rack_position):
+            out.input_fault = True
+            self._gap = True
+            return out
+        if self._gap:
+            self.do.restart()
+            self.dr.logic.restart()
+            self._gap = False
+        out.input_fault = False
+        out.torque_do = self.do.update(motor_current, rack_position, dt)
+        rec = self.dr.reconstruct(steer_angle, vehicle_speed, yaw_rate, lateral_accel, dt)
+        if rec is None:
+            self.fusion.reset()
+            out.torque_dr, out.torque_fusion = 0.0, out.torque_do
+            out.saturation_active, out.model_active = False, False
+            out.keq, out.delta_e = 0.0, steer_angle
+        else:
+            prev = steer_angle if self.last_steer is None or not out.model_active else self.last_steer
+            out.torque_dr = rec.torque
+            out.torque_fusion = self.fusion.step(prev, vehicle_speed, rec.keq, rec.delta_e, out.torque_do, dt)
+            out.saturation_active = self.dr.logic.saturated
+            out.model_active = True
+            out.keq, out.delta_e = rec.keq, rec.delta_e
+        self.last_steer = steer_angle
+        return out

@@ -1,0 +1,107 @@
+"""The estimator's parameters: one frozen dataclass, every field with a unit and a range.
+
+Defaults come from two data files in ``sbw_estimator/data/``: ``vehicle.toml`` (nominal data
+sheet values of the vehicle and steering machine) and ``calibration.toml`` (what
+``sbw-fusion calibrate`` measured and tuned). Each FMU parameter of SbwTorqueEstimator.fmu is
+one field here, same name and unit.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sbw_common.params import ParameterError, quantity, validate
+
+DATA_DIR = Path(__file__).resolve().parent / "data"
+VEHICLE_FILE = DATA_DIR / "vehicle.toml"
+CALIBRATION_FILE = DATA_DIR / "calibration.toml"
+
+
+def _table(path: Path, *sections: str) -> dict[str, Any]:
+    with open(path, "rb") as fh:
+        data = tomllib.load(fh)
+    out: dict[str, Any] = {}
+    for s in sections:
+        out.update(data[s])
+    return out
+
+
+_V = _table(VEHICLE_FILE, "vehicle", "steering", "rack")
+_C = _table(CALIBRATION_FILE, "dr", "tuning")
+
+
+def parse_keq_table(text: str, name: str = "keq_table") -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """``"ay:k, ay:k, ..."`` -> (|a_y| points in m/s2, increasing; k_eq in N/rad, > 0).
+
+    Raises
+    ------
+    ParameterError
+        For anything else, naming the parameter and the allowed form.
+    """
+    allowed = "'ay:k, ay:k, ...' with ay >= 0 m/s2 strictly increasing and k > 0 N/rad (at least one pair)"
+    ays, ks = [], []
+    try:
+        for item in str(text).split(","):
+            ay, k = (float(p) for p in item.split(":"))
+            ays.append(ay)
+            ks.append(k)
+    except ValueError:
+        raise ParameterError(name, text, allowed) from None
+    ok = ays and all(math.isfinite(a) and a >= 0 for a in ays) and all(math.isfinite(k) and k > 0 for k in ks)
+    if not ok or any(b <= a for a, b in zip(ays, ays[1:], strict=False)):
+        raise ParameterError(name, text, allowed)
+    return tuple(ays), tuple(ks)
+
+
+def format_keq_table(ays, ks) -> str:
+    return ", ".join(f"{a:.6g}:{k:.6g}" for a, k in zip(ays, ks, strict=True))
+
+
+@dataclass(frozen=True)
+class EstimatorParameters:
+    """Everything the three estimators need (see method.md for the symbols)."""
+
+    # vehicle and steering (data sheet)
+    mass: float = quantity(_V["mass"], "kg", "vehicle mass m", low=0.0, high=1e5, low_open=True)
+    yaw_inertia: float = quantity(_V["yaw_inertia"], "kg.m2", "yaw moment of inertia I_z", low=0.0, high=1e6, low_open=True)
+    cg_to_front_axle: float = quantity(_V["cg_to_front_axle"], "m", "a: CG to front axle", low=0.0, high=10.0, low_open=True)
+    cg_to_rear_axle: float = quantity(_V["cg_to_rear_axle"], "m", "b: CG to rear axle", low=0.0, high=10.0, low_open=True)
+    steering_ratio: float = quantity(_V["steering_ratio"], "1", "i_s: handwheel angle per road-wheel angle", low=1.0, high=100.0)
+    steering_arm: float = quantity(_V["steering_arm"], "m", "l_arm: rack travel per road-wheel angle", low=0.0, high=1.0, low_open=True)
+    # rack (data sheet)
+    rack_equivalent_mass: float = quantity(_V["rack_equivalent_mass"], "kg", "M: rack plus reflected motor and wheel inertia", low=0.0, high=1e5, low_open=True)
+    motor_to_rack_ratio: float = quantity(_V["motor_to_rack_ratio"], "rad/m", "G: motor angle per rack displacement", low=0.0, high=1e6, low_open=True)
+    motor_torque_constant: float = quantity(_V["motor_torque_constant"], "N.m/A", "K: motor torque per current", low=0.0, high=10.0, low_open=True)
+    coulomb_friction: float = quantity(_V["coulomb_friction"], "N", "Coulomb friction of the friction model", low=0.0, high=1e5)
+    viscous_friction: float = quantity(_V["viscous_friction"], "N.s/m", "viscous friction of the friction model", low=0.0, high=1e6)
+    friction_velocity: float = quantity(0.002, "m/s", "velocity of the tanh in the friction compensation", low=0.0, high=1.0, low_open=True)
+    # dynamics reconstruction (calibrated)
+    total_trail: float = quantity(_C["total_trail"], "m", "t: caster plus pneumatic trail", low=0.0, high=1.0)
+    keq_table: str = quantity(_C["keq_table"], "-", "equivalent cornering stiffness table '|a_y| m/s2 : k_eq N/rad, ...'")
+    saturation_logic: bool = quantity(True, "-", "use the saturation logic of the paper's Fig. 4", choices=(True, False))
+    derivative_time_constant: float = quantity(0.02, "s", "low-pass time constant of the steer-rate and jerk estimates", low=0.0, high=1.0, low_open=True)
+    steer_rate_dead_band: float = quantity(0.005, "rad/s", "|steer rate| below which the logic holds its channel", low=0.0, high=10.0)
+    lateral_jerk_dead_band: float = quantity(0.2, "m/s3", "jerk along the steer rate below which a_y counts as not following", low=0.0, high=100.0)
+    # disturbance observer (tuned)
+    observer_bandwidth: float = quantity(_C["observer_bandwidth"], "rad/s", "L: bandwidth of the disturbance observer (time constant 1/L)", low=0.0, high=1e4, low_open=True)
+    velocity_time_constant: float = quantity(0.002, "s", "low-pass time constant of the rack velocity estimate", low=0.0, high=1.0, low_open=True)
+    # Kalman fusion (tuned)
+    process_noise_v: float = quantity(_C["process_noise_v"], "m2/s3", "Q: spectral density of the lateral-velocity process noise", low=0.0, high=1e6)
+    process_noise_r: float = quantity(_C["process_noise_r"], "rad2/s3", "Q: spectral density of the yaw-rate process noise", low=0.0, high=1e6)
+    measurement_noise: float = quantity(_C["measurement_noise"], "N2.m2", "R: variance of the DO torque as a measurement", low=0.0, high=1e6, low_open=True)
+    min_speed: float = quantity(2.0, "m/s", "below this speed the model-based parts stand down", low=0.1, high=50.0)
+    # input plausibility (a value outside is a fault)
+    max_steer_angle: float = quantity(1.0, "rad", "largest plausible |road-wheel angle|", low=0.0, high=10.0, low_open=True)
+    max_speed: float = quantity(100.0, "m/s", "largest plausible speed (and -1 m/s the lowest)", low=0.0, high=1e3, low_open=True)
+    max_yaw_rate: float = quantity(5.0, "rad/s", "largest plausible |yaw rate|", low=0.0, high=100.0, low_open=True)
+    max_lateral_accel: float = quantity(30.0, "m/s2", "largest plausible |lateral acceleration|", low=0.0, high=1e3, low_open=True)
+    max_motor_current: float = quantity(1000.0, "A", "largest plausible |motor current|", low=0.0, high=1e5, low_open=True)
+    max_rack_position: float = quantity(0.3, "m", "largest plausible |rack position|", low=0.0, high=10.0, low_open=True)
+
+    def __post_init__(self) -> None:
+        validate(self)
+        parse_keq_table(self.keq_table)
