@@ -78,5 +78,6 @@ class KalmanFusion:
         return self.kf.x
 
     @property
-    def P(self) -> np.ndarray:
+    def covariance(self) -> np.ndarray:
+        """P, the state covariance."""
         return self.kf.P
