@@ -10,6 +10,7 @@ Commands::
                         [--set comp.var=VALUE ...]
     sbw-fusion run SCENARIO.toml --out DIR [--no-report]
     sbw-fusion report DIR
+    sbw-fusion calibrate [--out results/calibration] [--install]
     sbw-fusion host-env [--shell sh|fish]
 
 Exit status: 0 success; 1 a run stopped early (its rows are written, marked incomplete);
@@ -134,6 +135,13 @@ def _cmd_report(args) -> int:
     return 0
 
 
+def _cmd_calibrate(args) -> int:
+    from .calibrate import calibrate
+
+    print(f"wrote {calibrate(Path(args.out), install=args.install)}")
+    return 0
+
+
 def _cmd_host_env(args) -> int:
     from .hostenv import format_environment, host_environment
 
@@ -177,6 +185,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="write report.md (figures, metrics) for a run folder")
     p.add_argument("dir", help="a folder written by `sbw-fusion run`")
     p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("calibrate", help="run the calibration manoeuvres and fit the estimator's table, Q, R, L")
+    p.add_argument("--out", default="results/calibration", help="output folder (default results/calibration)")
+    p.add_argument("--install", action="store_true",
+                   help="also make the result the estimator's defaults (sbw_estimator/data/calibration.toml)")
+    p.set_defaults(func=_cmd_calibrate)
 
     p = sub.add_parser("host-env", help="print the environment a host without Python needs for our FMUs")
     p.add_argument("--shell", default="sh", choices=("sh", "fish"))
