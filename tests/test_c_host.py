@@ -22,9 +22,11 @@ from pathlib import Path
 import fmpy
 import pytest
 from first_order_host import H, analytic_y
+from test_estimator_fmu import EXCITATION as ESTIMATOR_INPUTS
 
 import fmu_src.build as build
 from fmu_src.build import build_fmu
+from sbw_estimator.estimator import FusionEstimator
 from sim_harness import hostenv
 from sim_harness.hostenv import (
     HostEnvironmentError,
@@ -40,12 +42,13 @@ SHIM_DIR = Path(build.__file__).parent / "shim"
 C_HOST = r"""
 /* A host without Python: loads an FMU's linux64 binary with dlopen and runs it.
  *
- * usage: host FMU.so RESOURCE_URI GUID OUTPUT_VR STEPS STEP_SIZE ROUNDS [STRING_VR VALUE]
+ * usage: host FMU.so RESOURCE_URI GUID OUTPUT_VR STEPS STEP_SIZE ROUNDS [s:VR=TEXT | r:VR=NUMBER]...
  *
- * Each round dlopens the binary, instantiates, sets the String variable (if given), sets up,
- * initialises, prints the output, does STEPS steps, prints it again, terminates, frees and
- * dlcloses. Exit codes: 0 every round stepped and freed, 1 usage, 2 a NULL log category,
- * 3 a symbol is missing, 4 dlopen failed, 10 fmi2Instantiate returned NULL, 20.. a call failed.
+ * Each round dlopens the binary, instantiates, sets the String (s:) and Real (r:) variables
+ * given, in order, sets up, initialises, prints the output, does STEPS steps, prints it again,
+ * terminates, frees and dlcloses. Exit codes: 0 every round stepped and freed, 1 usage,
+ * 2 a NULL log category, 3 a symbol is missing, 4 dlopen failed, 10 fmi2Instantiate returned
+ * NULL, 20.. a call failed.
  */
 #include <dlfcn.h>
 #include <stdio.h>
@@ -64,12 +67,27 @@ static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status sta
     if (name == NULL) { printf("missing %s\n", #name); return 3; }
 #define CHECK(call, code) if ((call) != fmi2OK) { printf("%s failed\n", #call); return code; }
 
+/* "s:VR=TEXT" or "r:VR=NUMBER" -> kind 's' or 'r', VR and the text after '='; 0 if malformed. */
+static int parse_assignment(const char *arg, char *kind, fmi2ValueReference *vr, const char **text) {
+    char *end = NULL;
+    if ((arg[0] != 's' && arg[0] != 'r') || arg[1] != ':') return 0;
+    *kind = arg[0];
+    *vr = (fmi2ValueReference)strtoul(arg + 2, &end, 10);
+    if (end == arg + 2 || *end != '=') return 0;
+    *text = end + 1;
+    if (*kind == 'r') {
+        strtod(*text, &end);
+        if (end == *text || *end != '\0') return 0;
+    }
+    return 1;
+}
+
 static int run_round(int round, int argc, char **argv) {
     void *lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
     if (lib == NULL) { printf("dlopen failed: %s\n", dlerror()); return 4; }
     LOAD(fmi2Instantiate) LOAD(fmi2FreeInstance) LOAD(fmi2SetupExperiment)
     LOAD(fmi2EnterInitializationMode) LOAD(fmi2ExitInitializationMode) LOAD(fmi2DoStep)
-    LOAD(fmi2GetReal) LOAD(fmi2SetString) LOAD(fmi2Terminate)
+    LOAD(fmi2GetReal) LOAD(fmi2SetReal) LOAD(fmi2SetString) LOAD(fmi2Terminate)
     fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
     fmi2Component c = fmi2Instantiate("chost", fmi2CoSimulation, argv[3], argv[2], &cb,
                                       fmi2False, fmi2True);
@@ -77,10 +95,17 @@ static int run_round(int round, int argc, char **argv) {
     fmi2ValueReference vr = (fmi2ValueReference)atoi(argv[4]), bad = 9999;
     int steps = atoi(argv[5]);
     fmi2Real h = atof(argv[6]), y = -1.0;
-    if (argc == 10) {
-        fmi2ValueReference svr = (fmi2ValueReference)atoi(argv[8]);
-        fmi2String value = argv[9];
-        CHECK(fmi2SetString(c, &svr, 1, &value), 26)
+    for (int i = 8; i < argc; i++) {
+        char kind = 0;
+        fmi2ValueReference svr = 0;
+        fmi2String text = "";
+        parse_assignment(argv[i], &kind, &svr, &text); /* checked in main */
+        if (kind == 's') {
+            CHECK(fmi2SetString(c, &svr, 1, &text), 26)
+        } else {
+            fmi2Real value = strtod(text, NULL);
+            CHECK(fmi2SetReal(c, &svr, 1, &value), 27)
+        }
     }
     CHECK(fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0), 20)
     CHECK(fmi2EnterInitializationMode(c), 21)
@@ -101,9 +126,14 @@ static int run_round(int round, int argc, char **argv) {
 }
 
 int main(int argc, char **argv) {
-    if (argc != 8 && argc != 10) {
+    char kind = 0;
+    fmi2ValueReference vr = 0;
+    fmi2String text = "";
+    int ok = argc >= 8;
+    for (int i = 8; ok && i < argc; i++) ok = parse_assignment(argv[i], &kind, &vr, &text);
+    if (!ok) {
         fprintf(stderr, "usage: host FMU.so RESOURCE_URI GUID OUTPUT_VR STEPS STEP_SIZE ROUNDS "
-                        "[STRING_VR VALUE]\n");
+                        "[s:VR=TEXT | r:VR=NUMBER]...\n");
         return 1;
     }
     for (int round = 1; round <= atoi(argv[7]); round++) {
@@ -166,12 +196,15 @@ class HostRun:
 
 
 def run_host(exe: Path, fmu: ExtractedFmu, env: dict[str, str], output: str, steps: int,
-             step_size: float, rounds: int = 1, string: tuple[str, str] | None = None) -> HostRun:
-    """Run the C host on ``fmu`` with exactly the environment ``env``."""
+             step_size: float, rounds: int = 1, string: tuple[str, str] | None = None,
+             reals: dict[str, float] | None = None) -> HostRun:
+    """Run the C host on ``fmu`` with exactly the environment ``env``; ``string`` (name, text)
+    and ``reals`` (name -> value) are set after fmi2Instantiate."""
     args = [str(exe), str(fmu.binary), fmu.resources.as_uri(), fmu.guid, str(fmu.vr[output]),
             str(steps), repr(step_size), str(rounds)]
     if string is not None:
-        args += [str(fmu.vr[string[0]]), string[1]]
+        args.append(f"s:{fmu.vr[string[0]]}={string[1]}")
+    args += [f"r:{fmu.vr[name]}={float(value)!r}" for name, value in (reals or {}).items()]
     done = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300,
                           check=False)
     print(done.returncode, done.stdout, done.stderr)  # what happened (pytest -s)
@@ -318,6 +351,64 @@ def test_vehicle_plant_without_the_environment_fails_readably(c_host, vehicle_pl
             f"VehiclePlant_pythonfmu.so") in run.stdout
     assert "undefined symbol: " in run.stdout  # dlerror()
     assert "it needs libpython3 loaded in the host process" in run.stdout
+
+
+# --- the estimator (the product) in a C host -----------------------------------------------
+
+@pytest.fixture(scope="module")
+def estimator(plant_fmus, tmp_path_factory) -> ExtractedFmu:
+    unzipdir = tmp_path_factory.mktemp("estimator")
+    return ExtractedFmu.of(fmpy.extract(str(plant_fmus["SbwTorqueEstimator"]), str(unzipdir)))
+
+
+def test_estimator_runs_in_a_c_host_and_exits_0(c_host, estimator):
+    """Two rounds of load, instantiate, set the six inputs, 200 steps of 1 ms, free, unload;
+    the C host's fusion output is the package's FusionEstimator on the same samples."""
+    steps, h = 200, 1e-3
+    run = run_host(c_host, estimator, host_environment(), "torque_fusion", steps, h, rounds=2,
+                   reals=ESTIMATOR_INPUTS)
+    assert_clean_exit(run, rounds=2)
+    assert "the host has no Python interpreter: initialising" in run.stdout
+    reference = FusionEstimator()
+    for _ in range(steps):
+        expected = reference.step(h, *ESTIMATOR_INPUTS.values()).torque_fusion
+    assert reference.out.model_active and not reference.out.input_fault
+    assert abs(expected) > 0.1  # the inputs make the estimator work
+    assert run.values("start") == [0.0, 0.0]
+    assert run.values("end") == [pytest.approx(expected, rel=0, abs=1e-12)] * 2
+
+
+def python_path_without(package: str, root: Path) -> str:
+    """host_environment()'s PYTHONPATH with ``package`` hidden: every entry that holds it is
+    replaced by a folder under ``root`` of symbolic links to everything else in that entry."""
+    entries = []
+    for i, entry in enumerate(host_environment()["PYTHONPATH"].split(os.pathsep)):
+        items = sorted(Path(entry).iterdir())
+        hidden = [p for p in items if p.name in (package, f"{package}.py") or p.name.startswith(f"{package}-")]
+        if not hidden:
+            entries.append(entry)
+            continue
+        mirror = root / f"site_{i}"
+        mirror.mkdir()
+        for item in items:
+            if item not in hidden:
+                (mirror / item.name).symlink_to(item)
+        entries.append(str(mirror))
+    return os.pathsep.join(entries)
+
+
+def test_estimator_without_filterpy_in_a_c_host_is_a_readable_error(c_host, estimator, tmp_path):
+    """filterpy missing from the Python path: the FMU instantiates (its variables need only the
+    standard library), fmi2ExitInitializationMode fails with a message that names filterpy, and
+    the host ends with an exit code of its own, not a signal."""
+    env = host_environment() | {"PYTHONPATH": python_path_without("filterpy", tmp_path)}
+    assert not any((Path(entry) / "filterpy").exists() for entry in env["PYTHONPATH"].split(os.pathsep))
+    run = run_host(c_host, estimator, env, "torque_fusion", 10, 1e-3, reals=ESTIMATOR_INPUTS)
+    assert run.returncode >= 0, run.explain()  # not killed by a signal
+    assert run.returncode == 22, run.explain()  # fmi2ExitInitializationMode failed
+    assert "NULL CATEGORY" not in run.stdout
+    assert "missing Python package 'filterpy'" in run.stdout, run.explain()
+    assert "logStatusError" in run.stdout
 
 
 # --- the test model in a C host -------------------------------------------------------------
