@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 INSTALLED := $(VENV)/.installed
 FMU_DIR := build/fmus
 FMU_STAMP := $(FMU_DIR)/.built
-FMU_INPUTS := $(wildcard fmu_src/*.py fmu_src/shim/* vehicle_models/*.py vehicle_models/data/*)
+FMU_INPUTS := $(wildcard fmu_src/*.py fmu_src/shim/* vehicle_models/*.py vehicle_models/data/* sbw_estimator/*.py sbw_estimator/data/* sbw_common/*.py)
 
 .PHONY: all venv fmus test demo lint clean
 

@@ -31,6 +31,10 @@ from .do import DisturbanceObserver
 from .estimator import FusionEstimator
 from .params import EstimatorParameters, format_keq_table
 
+#: where the Q, R search starts (engineering guesses), so that the result depends on the
+#: calibration's inputs only, not on the calibration file installed before it
+TUNING_START = {"process_noise_v": 0.05, "process_noise_r": 0.005, "measurement_noise": 0.25}
+
 #: recorded column names the calibration reads (the bench's, see systems/sbw_hil.ssd)
 SIGNALS = {
     "steer_angle": "rack.steer_angle",
@@ -184,6 +188,8 @@ def tune(recordings: Sequence[Mapping[str, np.ndarray]], p: EstimatorParameters,
     """Tune L, then Q and R, on ``recordings`` (see the module docstring); return the tuned
     parameters and a record of the search (objective values, evaluations)."""
     from scipy.optimize import minimize
+
+    p = dataclasses.replace(p, **TUNING_START)
 
     def with_l(log_l: float) -> EstimatorParameters:
         return dataclasses.replace(p, observer_bandwidth=float(math.exp(log_l)))
