@@ -37,6 +37,7 @@ class DisturbanceObserver:
         self.reset()
 
     def reset(self) -> None:
+        self._dt = self._beta = self._alpha = 0.0  # the last dt and its exp() factors
         self.z: float | None = None
         self.velocity = 0.0
         self.last_position: float | None = None
@@ -54,8 +55,11 @@ class DisturbanceObserver:
     def update(self, motor_current: float, rack_position: float, dt: float) -> float:
         """Advance one sample of ``dt`` s; return T_do, N.m."""
         p = self.p
+        if dt != self._dt:
+            self._dt = dt
+            self._beta, self._alpha = math.exp(-dt / p.velocity_time_constant), math.exp(-self.L * dt)
         if self.last_position is not None and dt > 0.0:
-            beta = math.exp(-dt / p.velocity_time_constant)
+            beta = self._beta
             self.velocity = beta * self.velocity + (1.0 - beta) * (rack_position - self.last_position) / dt
         self.last_position = rack_position
         u = self.force_per_amp * motor_current
@@ -63,7 +67,7 @@ class DisturbanceObserver:
         if self.z is None:  # start at the steady state of the present force: d = u
             self.z = -u - lmv
         else:
-            alpha = math.exp(-self.L * dt)
+            alpha = self._alpha
             self.z = alpha * self.z - (1.0 - alpha) * (u + lmv)
         self.disturbance = -(self.z + lmv)
         self.load_force = self.disturbance - self.friction(self.velocity)

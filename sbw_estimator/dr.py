@@ -47,10 +47,13 @@ class _RateFilter:
         self.tau = tau
         self.previous: float | None = None
         self.rate = 0.0
+        self._dt, self._beta = 0.0, 0.0  # exp(-dt / tau) of the last dt
 
     def update(self, value: float, dt: float) -> float:
         if self.previous is not None and dt > 0.0:
-            beta = math.exp(-dt / self.tau)
+            if dt != self._dt:
+                self._dt, self._beta = dt, math.exp(-dt / self.tau)
+            beta = self._beta
             self.rate = beta * self.rate + (1.0 - beta) * (value - self.previous) / dt
         self.previous = value
         return self.rate

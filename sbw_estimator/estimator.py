@@ -76,8 +76,14 @@ class FusionEstimator:
     def step(self, dt: float, steer_angle: float, vehicle_speed: float, yaw_rate: float, lateral_accel: float,
              motor_current: float, rack_position: float) -> Outputs:
         """Advance one sample of ``dt`` s (> 0) and return the outputs."""
-        out = self.out
-        if self.fault(steer_angle, vehicle_speed, yaw_rate, lateral_accel, motor_current, rack_position):
+        out, p = self.out, self.p
+        # (comparisons with NaN are False, so a NaN fails every range test)
+        valid = (-p.max_steer_angle <= steer_angle <= p.max_steer_angle and -1.0 <= vehicle_speed <= p.max_speed
+                 and -p.max_yaw_rate <= yaw_rate <= p.max_yaw_rate
+                 and -p.max_lateral_accel <= lateral_accel <= p.max_lateral_accel
+                 and -p.max_motor_current <= motor_current <= p.max_motor_current
+                 and -p.max_rack_position <= rack_position <= p.max_rack_position)
+        if not valid:
             out.input_fault = True
             self._gap = True
             return out

@@ -13,8 +13,15 @@ Measurement: the DO torque, written as a linear function of the state,
 
     z = T_do - (t k / i_s) δ_e = H x,     H = -(t k / i_s) [1/u, a/u],
 
-variance ``R``. Update: filterpy's ``KalmanFilter.update`` (gain ``P Hᵀ (H P Hᵀ + R)⁻¹`` and the
-Joseph form ``P = (I - K H) P (I - K H)ᵀ + K R Kᵀ``; not the paper's misprinted Eqs. 11, 13).
+variance ``R``. Update: gain ``K = P Hᵀ (H P Hᵀ + R)⁻¹`` and the Joseph form
+``P = (I - K H) P (I - K H)ᵀ + K R Kᵀ`` (not the paper's misprinted Eqs. 11, 13).
+
+The filter is written out in scalar arithmetic for the 2-state, 1-measurement case: filterpy's
+``KalmanFilter`` does the same predict and update (the Joseph form is its update), but its
+numpy calls on 2x2 arrays cost ~45 us per sample, ten times a whole trivial FMU step, and the
+estimator FMU's step budget is a few of those. ``tests/test_estimator_fusion.py`` holds this
+filter against filterpy's ``KalmanFilter`` (state, covariance and gain) to 1e-12 over long
+random sequences, so filterpy stays the reference implementation.
 Output ``T_fusion = H x + (t k / i_s) δ_e``. Φ, Γ, H are rebuilt every sample from u and
 k_eq(a_y).
 
@@ -25,59 +32,115 @@ does not lock the filter onto the model.
 
 from __future__ import annotations
 
-import numpy as np
-from filterpy.kalman import KalmanFilter
-
 from .params import EstimatorParameters
 
 
 class KalmanFusion:
-    """The fusion filter (see the module docstring)."""
+    """The fusion filter (see the module docstring). State ``x = (v, r)``, covariance
+    ``P = [[p11, p12], [p12, p22]]``, last gain ``K = (k1, k2)``."""
 
     def __init__(self, p: EstimatorParameters) -> None:
         self.p = p
-        self.kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
-        self.kf.R = np.array([[p.measurement_noise]])
-        self._q = np.array([p.process_noise_v, p.process_noise_r])
+        self.R = p.measurement_noise
+        self.q_v, self.q_r = p.process_noise_v, p.process_noise_r
+        a, b, m, iz = p.cg_to_front_axle, p.cg_to_rear_axle, p.mass, p.yaw_inertia
+        # A = k/u * [[a11, a12'], [a21, a22]] - [[0, u], [0, 0]], B = k * [b1, b2]
+        self._a = (-2.0 / m, -(a - b) / m, -(a - b) / iz, -(a * a + b * b) / iz)
+        self._b = (1.0 / m, a / iz)
+        self._c = p.total_trail / p.steering_ratio
+        self._front = a
         self.reset()
 
     def reset(self) -> None:
         """x = 0, P = 0."""
-        self.kf.x = np.zeros((2, 1))
-        self.kf.P = np.zeros((2, 2))
+        self.x1 = self.x2 = 0.0
+        self.p11 = self.p12 = self.p22 = 0.0
+        self.k1 = self.k2 = 0.0
 
-    def matrices(self, speed: float, keq: float, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(Φ, Γ, H) at speed ``u`` (> 0) m/s and stiffness ``keq`` N/rad over ``dt`` s."""
-        p = self.p
-        m, iz, a, b = p.mass, p.yaw_inertia, p.cg_to_front_axle, p.cg_to_rear_axle
-        k, u = keq, speed
-        A = np.array([[-2.0 * k / (m * u), -(a - b) * k / (m * u) - u],
-                      [-(a - b) * k / (iz * u), -(a * a + b * b) * k / (iz * u)]])
-        B = np.array([[k / m], [a * k / iz]])
-        Ad = A * dt
-        phi = np.eye(2) + Ad + 0.5 * Ad @ Ad
-        gamma = (np.eye(2) * dt + 0.5 * Ad * dt) @ B
-        c = p.total_trail * k / p.steering_ratio
-        H = np.array([[-c / u, -c * a / u]])
-        return phi, gamma, H
+    def _phi_gamma_h(self, speed: float, keq: float, dt: float):
+        a11, a12, a21, a22 = self._a
+        ku = keq / speed
+        # A dt
+        e11, e12, e21, e22 = a11 * ku * dt, (a12 * ku - speed) * dt, a21 * ku * dt, a22 * ku * dt
+        # (A dt)^2 / 2
+        s11 = 0.5 * (e11 * e11 + e12 * e21)
+        s12 = 0.5 * (e11 * e12 + e12 * e22)
+        s21 = 0.5 * (e21 * e11 + e22 * e21)
+        s22 = 0.5 * (e21 * e12 + e22 * e22)
+        phi = (1.0 + e11 + s11, e12 + s12, e21 + s21, 1.0 + e22 + s22)
+        b1, b2 = self._b[0] * keq, self._b[1] * keq
+        # (I dt + A dt^2 / 2) B
+        gamma = (dt * (b1 + 0.5 * (e11 * b1 + e12 * b2)), dt * (b2 + 0.5 * (e21 * b1 + e22 * b2)))
+        c = self._c * keq
+        h = (-c / speed, -c * self._front / speed)
+        return phi, gamma, h
+
+    def matrices(self, speed: float, keq: float, dt: float):
+        """(Φ, Γ, H) as numpy arrays (2x2, 2x1, 1x2) at speed u (> 0) m/s, stiffness keq N/rad
+        over ``dt`` s."""
+        import numpy as np
+
+        phi, gamma, h = self._phi_gamma_h(speed, keq, dt)
+        return (np.array([[phi[0], phi[1]], [phi[2], phi[3]]]), np.array([[gamma[0]], [gamma[1]]]),
+                np.array([[h[0], h[1]]]))
 
     def step(self, steer_angle_prev: float, speed: float, keq: float, delta_e: float, torque_do: float,
              dt: float) -> float:
         """Predict over ``dt`` with the previous sample's δ, update with T_do; return T_fusion, N.m."""
-        phi, gamma, H = self.matrices(speed, keq, dt)
-        kf = self.kf
-        kf.F, kf.B, kf.H = phi, gamma, H
-        kf.Q = np.diag(self._q * dt)
-        kf.predict(u=np.array([[steer_angle_prev]]))
-        c = self.p.total_trail * keq / self.p.steering_ratio
-        kf.update(np.array([[torque_do - c * delta_e]]))
-        return float((H @ kf.x)[0, 0]) + c * delta_e
+        (f11, f12, f21, f22), (g1, g2), (h1, h2) = self._phi_gamma_h(speed, keq, dt)
+        # predict: x = F x + G u, P = F P F' + Q dt
+        x1 = f11 * self.x1 + f12 * self.x2 + g1 * steer_angle_prev
+        x2 = f21 * self.x1 + f22 * self.x2 + g2 * steer_angle_prev
+        p11, p12, p22 = self.p11, self.p12, self.p22
+        fp11, fp12 = f11 * p11 + f12 * p12, f11 * p12 + f12 * p22
+        fp21, fp22 = f21 * p11 + f22 * p12, f21 * p12 + f22 * p22
+        p11 = fp11 * f11 + fp12 * f12 + self.q_v * dt
+        p12 = fp11 * f21 + fp12 * f22
+        p22 = fp21 * f21 + fp22 * f22 + self.q_r * dt
+        # update with z = T_do - c delta_e
+        c = self._c * keq
+        y = torque_do - c * delta_e - (h1 * x1 + h2 * x2)
+        ph1, ph2 = p11 * h1 + p12 * h2, p12 * h1 + p22 * h2
+        s = h1 * ph1 + h2 * ph2 + self.R
+        k1, k2 = ph1 / s, ph2 / s
+        x1 += k1 * y
+        x2 += k2 * y
+        # Joseph form: P = M P M' + R K K', M = I - K H
+        m11, m12, m21, m22 = 1.0 - k1 * h1, -k1 * h2, -k2 * h1, 1.0 - k2 * h2
+        mp11, mp12 = m11 * p11 + m12 * p12, m11 * p12 + m12 * p22
+        mp21, mp22 = m21 * p11 + m22 * p12, m21 * p12 + m22 * p22
+        r = self.R
+        self.p11 = mp11 * m11 + mp12 * m12 + r * k1 * k1
+        self.p12 = mp11 * m21 + mp12 * m22 + r * k1 * k2
+        self.p22 = mp21 * m21 + mp22 * m22 + r * k2 * k2
+        self.x1, self.x2, self.k1, self.k2 = x1, x2, k1, k2
+        return h1 * x1 + h2 * x2 + c * delta_e
+
+    # numpy views, for tests and diagnostics
 
     @property
-    def x(self) -> np.ndarray:
-        return self.kf.x
+    def x(self):
+        """The state (v, r) as a 2x1 array."""
+        import numpy as np
+
+        return np.array([[self.x1], [self.x2]])
 
     @property
-    def covariance(self) -> np.ndarray:
-        """P, the state covariance."""
-        return self.kf.P
+    def covariance(self):
+        """P as a 2x2 array."""
+        import numpy as np
+
+        return np.array([[self.p11, self.p12], [self.p12, self.p22]])
+
+    @property
+    def gain(self):
+        """The last update's gain K as a 2x1 array."""
+        import numpy as np
+
+        return np.array([[self.k1], [self.k2]])
+
+    def set_state(self, x, covariance) -> None:
+        """Set x (2 values) and P (2x2, symmetric: its upper triangle is used)."""
+        self.x1, self.x2 = float(x[0][0] if hasattr(x[0], "__len__") else x[0]), \
+            float(x[1][0] if hasattr(x[1], "__len__") else x[1])
+        self.p11, self.p12, self.p22 = float(covariance[0][0]), float(covariance[0][1]), float(covariance[1][1])

@@ -378,13 +378,14 @@ def test_estimator_runs_in_a_c_host_and_exits_0(c_host, estimator):
     assert run.values("end") == [pytest.approx(expected, rel=0, abs=1e-12)] * 2
 
 
-def python_path_without(package: str, root: Path) -> str:
-    """host_environment()'s PYTHONPATH with ``package`` hidden: every entry that holds it is
+def python_path_without(packages: str | tuple[str, ...], root: Path) -> str:
+    """host_environment()'s PYTHONPATH with ``packages`` hidden: every entry that holds one is
     replaced by a folder under ``root`` of symbolic links to everything else in that entry."""
+    names = (packages,) if isinstance(packages, str) else packages
     entries = []
     for i, entry in enumerate(host_environment()["PYTHONPATH"].split(os.pathsep)):
         items = sorted(Path(entry).iterdir())
-        hidden = [p for p in items if p.name in (package, f"{package}.py") or p.name.startswith(f"{package}-")]
+        hidden = [p for p in items if any(p.name in (n, f"{n}.py") or p.name.startswith(f"{n}-") for n in names)]
         if not hidden:
             entries.append(entry)
             continue
@@ -397,18 +398,16 @@ def python_path_without(package: str, root: Path) -> str:
     return os.pathsep.join(entries)
 
 
-def test_estimator_without_filterpy_in_a_c_host_is_a_readable_error(c_host, estimator, tmp_path):
-    """filterpy missing from the Python path: the FMU instantiates (its variables need only the
-    standard library), fmi2ExitInitializationMode fails with a message that names filterpy, and
-    the host ends with an exit code of its own, not a signal."""
-    env = host_environment() | {"PYTHONPATH": python_path_without("filterpy", tmp_path)}
-    assert not any((Path(entry) / "filterpy").exists() for entry in env["PYTHONPATH"].split(os.pathsep))
-    run = run_host(c_host, estimator, env, "torque_fusion", 10, 1e-3, reals=ESTIMATOR_INPUTS)
-    assert run.returncode >= 0, run.explain()  # not killed by a signal
-    assert run.returncode == 22, run.explain()  # fmi2ExitInitializationMode failed
-    assert "NULL CATEGORY" not in run.stdout
-    assert "missing Python package 'filterpy'" in run.stdout, run.explain()
-    assert "logStatusError" in run.stdout
+def test_estimator_needs_no_package_beyond_its_fmu(c_host, estimator, tmp_path):
+    """The estimator's code needs only the standard library and what its FMU carries
+    (sbw_estimator, sbw_common, pythonfmu): with numpy and filterpy gone from the Python path it
+    still steps, and the host exits 0. (A package an FMU does need and cannot find is a logged
+    error naming it and a failed call, never a crash: test_python_error_in_a_c_host_is_readable.)"""
+    env = host_environment() | {"PYTHONPATH": python_path_without(("numpy", "filterpy"), tmp_path)}
+    for package in ("numpy", "filterpy"):
+        assert not any((Path(entry) / package).exists() for entry in env["PYTHONPATH"].split(os.pathsep))
+    run = run_host(c_host, estimator, env, "torque_fusion", 200, 1e-3, reals=ESTIMATOR_INPUTS)
+    assert_clean_exit(run)
 
 
 # --- the test model in a C host -------------------------------------------------------------

@@ -265,7 +265,7 @@ def test_restored_state_reproduces_the_run_bit_for_bit(plant_fmus, unzipdirs) ->
 
         # the comparison sees a lost covariance and a lost logic mode
         without_p = copy.deepcopy(saved)
-        without_p.fusion.kf.P = np.zeros((2, 2))
+        without_p.fusion.set_state(without_p.fusion.x, np.zeros((2, 2)))
         without_mode = copy.deepcopy(saved)
         without_mode.dr.logic.saturated, without_mode.dr.logic.delta_emax = False, 0.0
         fusion = REALS.index("torque_fusion")
