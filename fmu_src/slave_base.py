@@ -667,8 +667,12 @@ class SbwSlave(Fmi2Slave):
             name = node.get("name")
             index[name] = i
             info = self._sbw_info[name]
+            real = node.find("Real")
             if info.kind is float and info.unit:
-                node.find("Real").set("unit", info.unit)
+                real.set("unit", info.unit)
+            if real is not None and real.get("start") is not None:
+                # pythonfmu writes '{:.16g}', which does not round-trip every double
+                real.set("start", repr(float(getattr(self, name))))
 
         structure = root.find("ModelStructure")
         for child in list(structure):

@@ -8,7 +8,8 @@ disturbance observer, for a disturbance that opposes the force)
 
 gives ``d/dt d̂ = L (d - d̂)``: the estimate follows the disturbance through a first-order lag
 with time constant ``1/L`` (``L`` = ``observer_bandwidth``), without differentiating the
-velocity. ``z`` is integrated exactly over each sample with ``u + L M v`` taken at the sample.
+velocity. ``z`` is integrated exactly over each sample with ``u`` the mean of the sample's two
+ends and ``L M v`` at its end.
 The velocity comes from the measured rack position through a first-order filtered difference
 (time constant ``velocity_time_constant``). Friction is compensated with the model
 ``F̂_f(v) = F_c tanh(v / v_f) + c_v v`` and the load force turned into torque by virtual work:
@@ -39,6 +40,7 @@ class DisturbanceObserver:
     def reset(self) -> None:
         self._dt = self._beta = self._alpha = 0.0  # the last dt and its exp() factors
         self.z: float | None = None
+        self.last_force = 0.0
         self.velocity = 0.0
         self.last_position: float | None = None
         self.disturbance = 0.0
@@ -67,8 +69,11 @@ class DisturbanceObserver:
         if self.z is None:  # start at the steady state of the present force: d = u
             self.z = -u - lmv
         else:
+            # the force over the sample: the mean of its two ends (the current is a sampled
+            # continuous signal; the end value alone would lead by half a sample)
             alpha = self._alpha
-            self.z = alpha * self.z - (1.0 - alpha) * (u + lmv)
+            self.z = alpha * self.z - (1.0 - alpha) * (0.5 * (u + self.last_force) + lmv)
+        self.last_force = u
         self.disturbance = -(self.z + lmv)
         self.load_force = self.disturbance - self.friction(self.velocity)
         return self.load_force * self.torque_per_newton

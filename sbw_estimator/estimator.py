@@ -6,8 +6,8 @@ package's on the same inputs).
 
 Each :meth:`FusionEstimator.step` takes the six measured inputs of fmu-interfaces.md:
 
-- **faulty inputs**: a NaN, an infinity or a value outside the plausible ranges of the
-  parameters (``max_steer_angle``, ...) rejects the whole sample: no state advances, the
+- **faulty inputs**: a NaN, an infinity, a non-number, a value outside the plausible ranges of
+  the parameters (``max_steer_angle``, ...) or a step outside (0, 1] s rejects the whole sample: no state advances, the
   outputs hold their last valid values and ``input_fault`` is True. The next valid sample
   restarts the difference quotients (the gap is not differentiated) and the filters go on
   from where they stopped, so the outputs are back on track within a few observer time
@@ -75,18 +75,33 @@ class FusionEstimator:
 
     def step(self, dt: float, steer_angle: float, vehicle_speed: float, yaw_rate: float, lateral_accel: float,
              motor_current: float, rack_position: float) -> Outputs:
-        """Advance one sample of ``dt`` s (> 0) and return the outputs."""
-        out, p = self.out, self.p
-        # (comparisons with NaN are False, so a NaN fails every range test)
-        valid = (-p.max_steer_angle <= steer_angle <= p.max_steer_angle and -1.0 <= vehicle_speed <= p.max_speed
-                 and -p.max_yaw_rate <= yaw_rate <= p.max_yaw_rate
-                 and -p.max_lateral_accel <= lateral_accel <= p.max_lateral_accel
-                 and -p.max_motor_current <= motor_current <= p.max_motor_current
-                 and -p.max_rack_position <= rack_position <= p.max_rack_position)
+        """Advance one sample of ``dt`` s and return the outputs (the same :class:`Outputs` object
+        every call, updated in place: copy it to keep a sample). A ``dt`` outside (0, 1] s is
+        rejected like a faulty input."""
+        out = self.out
+        # (comparisons with NaN are False, so a NaN fails every range test; a non-number raises)
+        try:
+            valid = self._valid(dt, steer_angle, vehicle_speed, yaw_rate, lateral_accel, motor_current, rack_position)
+        except TypeError:
+            valid = False
         if not valid:
             out.input_fault = True
             self._gap = True
             return out
+        return self._advance(dt, steer_angle, vehicle_speed, yaw_rate, lateral_accel, motor_current, rack_position)
+
+    def _valid(self, dt, steer_angle, vehicle_speed, yaw_rate, lateral_accel, motor_current, rack_position) -> bool:
+        p = self.p
+        return (0.0 < dt <= 1.0
+                and -p.max_steer_angle <= steer_angle <= p.max_steer_angle and -1.0 <= vehicle_speed <= p.max_speed
+                and -p.max_yaw_rate <= yaw_rate <= p.max_yaw_rate
+                and -p.max_lateral_accel <= lateral_accel <= p.max_lateral_accel
+                and -p.max_motor_current <= motor_current <= p.max_motor_current
+                and -p.max_rack_position <= rack_position <= p.max_rack_position)
+
+    def _advance(self, dt, steer_angle, vehicle_speed, yaw_rate, lateral_accel, motor_current,
+                 rack_position) -> Outputs:
+        out = self.out
         if self._gap:
             self.do.restart()
             self.dr.logic.restart()

@@ -19,7 +19,7 @@ variance ``R``. Update: gain ``K = P Hᵀ (H P Hᵀ + R)⁻¹`` and the Joseph f
 The filter is written out in scalar arithmetic for the 2-state, 1-measurement case: filterpy's
 ``KalmanFilter`` does the same predict and update (the Joseph form is its update), but its
 numpy calls on 2x2 arrays cost ~45 us per sample, ten times a whole trivial FMU step, and the
-estimator FMU's step budget is a few of those. ``tests/test_estimator_fusion.py`` holds this
+estimator FMU's step budget is a few of those. ``tests/test_fusion_filterpy.py`` holds this
 filter against filterpy's ``KalmanFilter`` (state, covariance and gain) to 1e-12 over long
 random sequences, so filterpy stays the reference implementation.
 Output ``T_fusion = H x + (t k / i_s) δ_e``. Φ, Γ, H are rebuilt every sample from u and

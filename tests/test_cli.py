@@ -198,7 +198,7 @@ def test_report_of_a_folder_without_results(tmp_path):
 def test_validate(plant_fmus, tmp_path):
     done = cli("validate", plant_fmus["VehiclePlant"].parent)
     assert done.returncode == 0
-    assert done.stdout.count(": valid") == 3
+    assert done.stdout.count(": valid") == len(plant_fmus)
     broken = tmp_path / "Broken.fmu"
     broken.write_bytes(b"not a zip")
     done = cli("validate", broken)

@@ -287,10 +287,6 @@ def test_fuzz_never_gives_nan() -> None:
     assert 2000 < faults < 5000
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError, reason=(
-    "FusionEstimator.step's range test (chained comparisons) raises TypeError for a non-numeric input (None, "
-    "a str, a complex, a list) instead of rejecting the sample as a fault; FusionEstimator.fault() still "
-    "rejects them (its isinstance test), so step() and fault() disagree."))
 @pytest.mark.parametrize("garbage", [None, "0.1", 1j, [0.1]], ids=repr)
 def test_non_numeric_inputs_are_rejected(reference, garbage) -> None:
     p, signals, _, outs, snapshot = reference
@@ -303,10 +299,6 @@ def test_non_numeric_inputs_are_rejected(reference, garbage) -> None:
         assert_same_state(state(e), before, skip_out=("input_fault",))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "FusionEstimator.step does not check dt: one sample with dt = NaN gives torque_do = torque_fusion = NaN "
-    "(DisturbanceObserver: exp(-L dt) = NaN makes z NaN), and every later output of the DO and the fusion stays "
-    "NaN for good, against the module's 'No output is ever NaN'. (dt = 0 and dt < 0 give finite values.)"))
 def test_a_nan_time_step_does_not_poison_the_outputs(reference) -> None:
     p, signals, _, _, snapshot = reference
     e = copy.deepcopy(snapshot)

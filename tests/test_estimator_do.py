@@ -104,14 +104,6 @@ def test_load_step_on_a_position_controlled_rack(bandwidth: float, viscous: floa
 
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "DO step response on the closed-loop rack is faster than the designed 1/L, and not first order: the 63 % "
-    "time is 0.942/L at L = 40 rad/s (23.6 ms instead of 25 ms) and 0.899/L at L = 80 rad/s (least-squares "
-    "first-order fit: 0.967/L and 0.936/L). Sources: z is integrated with the current at the end of each "
-    "sample held over the whole sample (a lead of about half a sample for a sampled continuous current; "
-    "under prescribed motion alone the 63 % time is 0.96-0.98/L at L = 40 and 0.92-0.96/L at L = 80, "
-    "depending on where the step falls in the sample), and the 2 ms velocity filter delays the L M v term "
-    "(a reference observer with the trapezoidal current and no velocity lag gives 0.996/L and 0.998/L)."))
 @pytest.mark.parametrize("bandwidth", [40.0, 80.0])
 def test_closed_loop_63_percent_time_is_one_over_l(bandwidth: float) -> None:
     p = params(observer_bandwidth=bandwidth)

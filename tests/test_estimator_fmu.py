@@ -105,11 +105,6 @@ def test_parameters_are_the_packages_fields(plant_fmus) -> None:
             assert v.start.lower() == str(f.default).lower(), f.name
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "pythonfmu 0.7.0 writes Real start values with 16 significant digits ('{:.16g}'), which do "
-    "not round-trip every double: the default mass 1093.2952334674046 kg is declared as "
-    "1093.295233467405 (2 ulp more), yaw_inertia likewise; a host that sets the declared start "
-    "values runs another estimator than the FMU's defaults. Fix: write repr(value) in SbwSlave.to_xml."))
 def test_declared_parameter_starts_are_the_defaults_exactly(plant_fmus) -> None:
     md = fmpy.read_model_description(str(plant_fmus[NAME]))
     declared = {v.name: float(v.start) for v in md.modelVariables if v.causality == "parameter" and v.type == "Real"}
