@@ -7,7 +7,9 @@ From the measured road-wheel angle δ, speed u, yaw rate r and lateral accelerat
 - lateral velocity from the lateral equation with C_f = C_r = k_eq:
   ``v/u = (δ - (a - b) r/u - m a_y / k_eq) / 2``;
 - front slip angle ``α_f = δ_e - v/u - a r/u`` and torque ``T_dr = (t / i_s) k_eq α_f``, where
-  δ_e is the angle the saturation logic (:class:`SaturationLogic`) passes on.
+  δ_e is the angle the saturation logic (:class:`SaturationLogic`) passes on; the front force
+  ``k_eq α_f`` is bounded by ``m b / L`` times the table's largest |a_y| (the most the axle
+  carried in the circular test), so a spin cannot drive T_dr to hundreds of N.m.
 
 Below ``min_speed`` the reconstruction stands down (``reconstruct`` returns None): the
 equations divide by u.
@@ -136,6 +138,13 @@ class DynamicsReconstruction:
         self.table = KeqTable(p.keq_table)
         self.logic = SaturationLogic(p)
         self.torque_gain = p.total_trail / p.steering_ratio  # T = (t / i_s) k alpha
+        # The front axle cannot carry more lateral force than at the largest steady a_y the
+        # table was measured to (F_yf = m a_y b / L in a steady turn): beyond the limit (a spin,
+        # heavy countersteer) k alpha_f of the linear model grows without bound.
+        # A one-point table (a constant k_eq, a linear tire) has no measured limit: no bound.
+        wheelbase = p.cg_to_front_axle + p.cg_to_rear_axle
+        top = self.table.ay[-1]
+        self.force_limit = p.mass * p.cg_to_rear_axle / wheelbase * top if top > 0.0 else float("inf")
 
     def reconstruct(self, steer_angle: float, speed: float, yaw_rate: float, lateral_accel: float,
                     dt: float) -> Reconstruction | None:
@@ -150,4 +159,5 @@ class DynamicsReconstruction:
         r_over_u = yaw_rate / speed
         v_over_u = 0.5 * (steer_angle - (a - b) * r_over_u - p.mass * lateral_accel / k)
         alpha_f = delta_e - v_over_u - a * r_over_u
-        return Reconstruction(k, v_over_u, delta_e, alpha_f, self.torque_gain * k * alpha_f)
+        force = min(max(k * alpha_f, -self.force_limit), self.force_limit)
+        return Reconstruction(k, v_over_u, delta_e, alpha_f, self.torque_gain * force)

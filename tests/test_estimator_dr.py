@@ -281,3 +281,23 @@ def test_slow_linear_ramp_at_low_speed_stays_in_channel_1() -> None:
         errors.append(rec.torque - p.total_trail / p.steering_ratio * k * (d - (v + p.cg_to_front_axle * r) / u))
     assert not any(saturated)
     assert max(abs(e) for e in errors) < 1e-9
+
+
+def test_front_force_is_bounded_by_the_table_limit() -> None:
+    """Beyond the limit (a spin: large yaw rate and countersteer) k alpha_f of the linear model
+    grows without bound; the DR bounds the front force by m b / L times the table's largest
+    |a_y|, the most the axle carried in the circular test."""
+    import dataclasses
+
+    from sbw_estimator.dr import DynamicsReconstruction
+    from sbw_estimator.params import EstimatorParameters
+
+    p = dataclasses.replace(EstimatorParameters(), keq_table="0:100000, 7:20000", saturation_logic=False)
+    dr = DynamicsReconstruction(p)
+    limit = p.total_trail / p.steering_ratio * p.mass * p.cg_to_rear_axle / (p.cg_to_front_axle + p.cg_to_rear_axle) * 7
+    for delta, r in ((-0.3, 1.2), (0.3, -1.2), (0.5, 0.0)):
+        rec = dr.reconstruct(delta, 22.0, r, 4.0, 1e-3)
+        assert abs(rec.torque) == pytest.approx(limit, rel=1e-12)
+    rec = dr.reconstruct(0.01, 22.0, 0.05, 1.0, 1e-3)  # linear: untouched
+    assert abs(rec.torque) < limit and rec.torque == pytest.approx(p.total_trail / p.steering_ratio * rec.keq
+                                                                     * rec.alpha_f, rel=1e-15)
