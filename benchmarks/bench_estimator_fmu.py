@@ -48,7 +48,7 @@ from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2ValueReference  # noqa: E402
 from fmu_src.build import FMU_SRC, build_fmu  # noqa: E402
 from sbw_estimator.estimator import FusionEstimator  # noqa: E402
 from sim_harness.master import make_callbacks  # noqa: E402
-from sim_harness.process import exit_now  # noqa: E402
+from sim_harness.process import run_then_exit  # noqa: E402
 
 H = 1e-3
 GOAL = 4.0  # estimator doStep / trivial doStep, at most
@@ -233,13 +233,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    try:
-        status = main()
-    except SystemExit as exc:  # argparse: --help, bad arguments
-        status = exc.code if isinstance(exc.code, int) else 1
-    except BaseException:  # noqa: BLE001 - report, then leave without the C exit handlers
-        import traceback
-
-        traceback.print_exc()
-        status = 1
-    exit_now(status)
+    run_then_exit(main)

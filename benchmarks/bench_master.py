@@ -50,7 +50,7 @@ import vehicle_models  # noqa: E402, F401
 from sim_harness.bench import DEFAULT_RECORD  # noqa: E402
 from sim_harness.libcosim import run_libcosim  # noqa: E402
 from sim_harness.master import Component, simulate, simulate_system  # noqa: E402
-from sim_harness.process import exit_now  # noqa: E402
+from sim_harness.process import run_then_exit  # noqa: E402
 from sim_harness.ssp import load_system  # noqa: E402
 
 H = 1e-3
@@ -181,13 +181,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    try:
-        status = main()
-    except SystemExit as exc:  # argparse: --help, bad arguments
-        status = exc.code if isinstance(exc.code, int) else 1
-    except BaseException:  # noqa: BLE001 - report, then leave without the C exit handlers
-        import traceback
-
-        traceback.print_exc()
-        status = 1
-    exit_now(status)
+    run_then_exit(main)

@@ -221,18 +221,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def console_main() -> None:
     """Entry point: leaves through :func:`sim_harness.process.exit_now` (FMUs were hosted)."""
-    from .process import exit_now
+    from .process import run_then_exit
 
-    try:
-        code = main()
-    except SystemExit as exc:  # argparse
-        code = exc.code if isinstance(exc.code, int) else 2
-    except BaseException:  # noqa: BLE001 - print it, then still leave through exit_now
-        import traceback
-
-        traceback.print_exc()
-        code = 3
-    exit_now(code)
+    run_then_exit(main, usage_status=2, crash_status=3)
 
 
 if __name__ == "__main__":

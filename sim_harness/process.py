@@ -28,3 +28,19 @@ def exit_now(code: int) -> NoReturn:
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
+
+
+def run_then_exit(main, *, usage_status: int = 1, crash_status: int = 1) -> NoReturn:
+    """Run ``main()`` (returns an exit status) and leave through :func:`exit_now`: a
+    ``SystemExit`` (argparse) keeps its code, or ``usage_status`` if it has none that is an int;
+    any other exception is printed and ends with ``crash_status``."""
+    try:
+        status = main()
+    except SystemExit as exc:  # argparse: --help, bad arguments
+        status = exc.code if isinstance(exc.code, int) else usage_status
+    except BaseException:  # noqa: BLE001 - report, then still leave through exit_now
+        import traceback
+
+        traceback.print_exc()
+        status = crash_status
+    exit_now(status)
