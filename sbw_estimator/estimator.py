@@ -53,22 +53,28 @@ class FusionEstimator:
         self.do = DisturbanceObserver(self.p)
         self.fusion = KalmanFusion(self.p)
         self.out = Outputs()
+        self._bounds = tuple(self.bounds.values())
         self.last_steer: float | None = None
         self._gap = False
+
+    @property
+    def bounds(self) -> dict[str, tuple[float, float]]:
+        """The plausible range of each input, from the parameters (``max_steer_angle``, ...)."""
+        p = self.p
+        return {
+            "steer_angle": (-p.max_steer_angle, p.max_steer_angle),
+            "vehicle_speed": (-1.0, p.max_speed),
+            "yaw_rate": (-p.max_yaw_rate, p.max_yaw_rate),
+            "lateral_accel": (-p.max_lateral_accel, p.max_lateral_accel),
+            "motor_current": (-p.max_motor_current, p.max_motor_current),
+            "rack_position": (-p.max_rack_position, p.max_rack_position),
+        }
 
     def fault(self, steer_angle: float, vehicle_speed: float, yaw_rate: float, lateral_accel: float,
               motor_current: float, rack_position: float) -> str | None:
         """Why a sample is rejected (None if it is valid)."""
-        p = self.p
-        checks = (
-            ("steer_angle", steer_angle, p.max_steer_angle, -p.max_steer_angle),
-            ("vehicle_speed", vehicle_speed, p.max_speed, -1.0),
-            ("yaw_rate", yaw_rate, p.max_yaw_rate, -p.max_yaw_rate),
-            ("lateral_accel", lateral_accel, p.max_lateral_accel, -p.max_lateral_accel),
-            ("motor_current", motor_current, p.max_motor_current, -p.max_motor_current),
-            ("rack_position", rack_position, p.max_rack_position, -p.max_rack_position),
-        )
-        for name, value, high, low in checks:
+        values = (steer_angle, vehicle_speed, yaw_rate, lateral_accel, motor_current, rack_position)
+        for (name, (low, high)), value in zip(self.bounds.items(), values, strict=True):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and low <= value <= high):
                 return f"{name} = {value!r} outside [{low:g}, {high:g}]"
         return None
@@ -91,13 +97,11 @@ class FusionEstimator:
         return self._advance(dt, steer_angle, vehicle_speed, yaw_rate, lateral_accel, motor_current, rack_position)
 
     def _valid(self, dt, steer_angle, vehicle_speed, yaw_rate, lateral_accel, motor_current, rack_position) -> bool:
-        p = self.p
-        return (0.0 < dt <= 1.0
-                and -p.max_steer_angle <= steer_angle <= p.max_steer_angle and -1.0 <= vehicle_speed <= p.max_speed
-                and -p.max_yaw_rate <= yaw_rate <= p.max_yaw_rate
-                and -p.max_lateral_accel <= lateral_accel <= p.max_lateral_accel
-                and -p.max_motor_current <= motor_current <= p.max_motor_current
-                and -p.max_rack_position <= rack_position <= p.max_rack_position)
+        # the same ranges as fault(), unrolled: this runs every sample
+        (s0, s1), (u0, u1), (r0, r1), (a0, a1), (i0, i1), (x0, x1) = self._bounds
+        return (0.0 < dt <= 1.0 and s0 <= steer_angle <= s1 and u0 <= vehicle_speed <= u1
+                and r0 <= yaw_rate <= r1 and a0 <= lateral_accel <= a1 and i0 <= motor_current <= i1
+                and x0 <= rack_position <= x1)
 
     def _advance(self, dt, steer_angle, vehicle_speed, yaw_rate, lateral_accel, motor_current,
                  rack_position) -> Outputs:
