@@ -22,7 +22,7 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
-from .results import _atomic_write
+from .results import atomic_write
 
 REPO = Path(__file__).resolve().parents[1]
 CALIBRATION_DIR = REPO / "scenarios" / "calibration"
@@ -82,17 +82,17 @@ def calibrate(out_dir: str | Path, *, install: bool = False, log=print) -> Path:
                       "fusion mean RMSE on the tuning manoeuvres (N.m)": f"{info['fusion_rmse']:.4f}",
                       "tuning evaluations": info["evaluations"]}
         text = calibration_toml(tuned, provenance)
-        _atomic_write(cached, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+        atomic_write(cached, lambda tmp: tmp.write_text(text, encoding="utf-8"))
         rows = "\n".join(f"| {pt.lateral_accel:.2f} | {pt.steer_angle:.4f} | {pt.yaw_rate:.4f} | {pt.keq:.0f} | "
                          f"{pt.torque:.3f} |" for pt in points)
         report = (f"# Calibration\n\nInputs key `{key}`.\n\n## Steady-state circular test\n\n"
                   "| a_y (m/s2) | steer angle (rad) | yaw rate (rad/s) | k_eq (N/rad) | torque (N.m) |\n"
                   f"|---|---|---|---|---|\n{rows}\n\nTotal trail: {p.total_trail * 1e3:.2f} mm.\n\n"
                   f"## Tuning\n\n```\n{text}```\n")
-        _atomic_write(out / "calibration.md", lambda tmp: tmp.write_text(report, encoding="utf-8"))
-    _atomic_write(target, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+        atomic_write(out / "calibration.md", lambda tmp: tmp.write_text(report, encoding="utf-8"))
+    atomic_write(target, lambda tmp: tmp.write_text(text, encoding="utf-8"))
     if install:
-        _atomic_write(CALIBRATION_FILE, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+        atomic_write(CALIBRATION_FILE, lambda tmp: tmp.write_text(text, encoding="utf-8"))
         log(f"installed {CALIBRATION_FILE} (rebuild the FMUs to ship it: make fmus)")
     return target
 

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .results import _atomic_write, read_result
+from .results import atomic_write, read_result
 
 #: signals plotted in signals.png when recorded (after the truth), in this order
 BENCH_SIGNALS = (
@@ -51,7 +51,7 @@ def _save(fig, path: Path) -> None:
     def write(tmp: Path) -> None:
         fig.savefig(tmp, dpi=100, format="png")
 
-    _atomic_write(path, write)
+    atomic_write(path, write)
     plt.close(fig)
 
 
@@ -200,7 +200,7 @@ def write_report(run_dir: str | Path) -> Path:
         lines += ["Fewer than two rows were recorded: no figures.", ""]
     text = "\n".join(lines)
     path = run_dir / "report.md"
-    _atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+    atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
     return path
 
 
@@ -210,5 +210,5 @@ def _write_metrics_csv(rows: list[dict[str, Any]], path: Path, scenario: str) ->
     writer.writerow(["scenario", *METRIC_COLUMNS])
     for r in rows:
         writer.writerow([scenario, *[("" if r.get(c) is None else r.get(c)) for c in METRIC_COLUMNS]])
-    _atomic_write(path, lambda tmp: tmp.write_text(buf.getvalue(), encoding="utf-8"))
+    atomic_write(path, lambda tmp: tmp.write_text(buf.getvalue(), encoding="utf-8"))
 

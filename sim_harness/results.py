@@ -47,7 +47,9 @@ def metadata_json(metadata: dict[str, Any]) -> str:
     return json.dumps(_jsonable(metadata), indent=2, sort_keys=False)
 
 
-def _atomic_write(path: Path, write) -> None:
+def atomic_write(path: Path, write) -> None:
+    """Call ``write(tmp)`` on a temporary name beside ``path``, then rename it to ``path``; on
+    failure the temporary file is removed and ``path`` is left as it was."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
     try:
         write(tmp)
@@ -89,7 +91,7 @@ def write_result(result, path: str | Path) -> Path:
 
         table = pa.table({n: np.asarray(result.columns[n], dtype=np.float64) for n in names})
         table = table.replace_schema_metadata({META_KEY: text.encode()})
-        _atomic_write(path, lambda tmp: pq.write_table(table, tmp))
+        atomic_write(path, lambda tmp: pq.write_table(table, tmp))
     else:
         data = np.column_stack([np.asarray(result.columns[n], dtype=np.float64) for n in names]) \
             if names else np.empty((0, 0))
@@ -99,8 +101,8 @@ def write_result(result, path: str | Path) -> Path:
                 fh.write(",".join(names) + "\n")
                 np.savetxt(fh, data, delimiter=",", fmt="%.17g")
 
-        _atomic_write(path, write_csv)
-        _atomic_write(meta_path(path), lambda tmp: tmp.write_text(text + "\n", encoding="utf-8"))
+        atomic_write(path, write_csv)
+        atomic_write(meta_path(path), lambda tmp: tmp.write_text(text + "\n", encoding="utf-8"))
     return path
 
 
