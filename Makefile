@@ -31,8 +31,12 @@ test: $(FMU_STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
+# the paper's evaluation on the bench: results/paper/{report.md,metrics.csv,*.png,runs/}
 demo: $(FMU_STAMP)
-	$(BIN)/python -m sim_harness.demo --fmus $(FMU_DIR) --out results/demo
+	@start=$$(date +%s%N); \
+	$(BIN)/sbw-fusion paper --out results/paper; status=$$?; \
+	ms=$$(( ($$(date +%s%N) - start) / 1000000 )); \
+	echo "make demo: wall time $$((ms / 1000)).$$(printf %03d $$((ms % 1000))) s"; exit $$status
 
 lint: $(INSTALLED)
 	$(BIN)/ruff check .

@@ -5,7 +5,7 @@
 (a) VehiclePlant.fmu alone, ``--steps`` steps of 1 ms, recording all its Real outputs every
     step: ``sim_harness.master.simulate`` against ``fmpy.simulate_fmu`` (co-simulation,
     ``output_interval`` = the step, ``validate=False``).
-(b) systems/sbw_hil.ssd (three FMUs), ``--steps`` macro steps of 1 ms, recording the bench's
+(b) systems/sbw_plant.ssd (three FMUs), ``--steps`` macro steps of 1 ms, recording the bench's
     17 default signals every step: ``sim_harness.master.simulate_system`` (Jacobi, libcosim's
     algorithm, and Gauss-Seidel) against ``sim_harness.libcosim.run_libcosim`` on the same
     ``.ssd`` file, unchanged (libcosim's default worker-thread pool), and, for reference, on a
@@ -104,7 +104,7 @@ def ratio_line(label: str, ours: tuple, theirs: tuple, goal: str | None, met: bo
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--fmus", type=Path, default=ROOT / "build" / "fmus", help="folder of the built FMUs")
-    parser.add_argument("--ssd", type=Path, default=ROOT / "systems" / "sbw_hil.ssd", help="the SSP system")
+    parser.add_argument("--ssd", type=Path, default=ROOT / "systems" / "sbw_plant.ssd", help="the SSP system")
     parser.add_argument("--steps", type=int, default=2000, help="steps of the long runs (default 2000)")
     parser.add_argument("--repeats", type=int, default=7, help="runs per contender and length (default 7)")
     args = parser.parse_args(argv)

@@ -15,7 +15,7 @@ from .master import Component, RunResult, simulate
 from .ssp import load_system
 
 #: the bench's SSP system; its connections are the bench's (one definition of the wiring)
-SYSTEM_FILE = Path(__file__).resolve().parents[1] / "systems" / "sbw_hil.ssd"
+SYSTEM_FILE = Path(__file__).resolve().parents[1] / "systems" / "sbw_plant.ssd"
 PLANT_CONNECTIONS = tuple(load_system(SYSTEM_FILE, check_fmus=False).connections)
 
 DEFAULT_RECORD = (

@@ -12,14 +12,17 @@ The calibration set of ../shared/design/scenarios.md, as scenario files in
 The result is ``DIR/calibration.toml`` (and ``DIR/calibration.md``, what was found); with
 ``--install`` it also replaces ``sbw_estimator/data/calibration.toml``, the estimator's (and so
 the FMU's) defaults, which a rebuild of the FMUs then ships. A run is cached in
-``DIR/cache/<key>.toml`` under the SHA-256 of its inputs (scenario files, FMU files, the
-estimator's sources and nominal data): the same inputs give the cached result without
-simulating.
+``DIR/cache/<key>.toml`` under the SHA-256 of its inputs (scenario files, the plant system, the
+GUIDs of its FMUs, which are hashes of their bundled sources and so do not change from one build
+to the next, the estimator's sources and nominal data): the same inputs give the cached result
+without simulating. The installed file records its key too, so :func:`ensure_calibrated`
+(``sbw-fusion paper``) recalibrates only when an input changed.
 """
 
 from __future__ import annotations
 
 import hashlib
+import re
 from pathlib import Path
 
 from .results import atomic_write
@@ -30,18 +33,55 @@ CIRCLE = "steady_circle"
 TUNING = ("slalom_mu08", "slalom_mu05", "step_mu05")
 
 
+SYSTEM = REPO / "systems" / "sbw_plant.ssd"
+_KEY_LINE = re.compile(r"^# inputs key \(sha256\): ([0-9a-f]{64})$", re.MULTILINE)
+
+
 def inputs_key(fmu_files: list[Path]) -> str:
-    """SHA-256 over everything the calibration result depends on."""
-    from .master import file_sha256
+    """SHA-256 over everything the calibration result depends on (FMUs by their GUIDs)."""
+    from .master import read_fmu_description
 
     h = hashlib.sha256()
     files = sorted(CALIBRATION_DIR.glob("*.toml")) + sorted((REPO / "sbw_estimator").glob("*.py"))
-    files += [REPO / "sbw_estimator" / "data" / "vehicle.toml", REPO / "systems" / "sbw_hil.ssd"]
+    files += [REPO / "sbw_estimator" / "data" / "vehicle.toml", SYSTEM]
     for f in files:
         h.update(f.name.encode() + b"\0" + f.read_bytes())
-    for f in sorted(fmu_files):
-        h.update(file_sha256(f).encode())
+    for f in sorted(fmu_files, key=lambda f: f.name):
+        md, problem = read_fmu_description(f)
+        if md is None:
+            raise FileNotFoundError(f"calibration: {problem} (build the FMUs: make fmus)")
+        h.update(f.name.encode() + b"\0" + md.guid.encode())
     return h.hexdigest()
+
+
+def current_key() -> str:
+    """:func:`inputs_key` of the plant system's FMUs as built now."""
+    from .ssp import load_system
+
+    with load_system(SYSTEM) as system:
+        return inputs_key([c.fmu for c in system.components])
+
+
+def installed_key() -> str | None:
+    """The inputs key recorded in the installed ``sbw_estimator/data/calibration.toml``."""
+    from sbw_estimator.params import CALIBRATION_FILE
+
+    found = _KEY_LINE.search(CALIBRATION_FILE.read_text(encoding="utf-8"))
+    return found.group(1) if found else None
+
+
+def ensure_calibrated(out_dir: str | Path, *, log=print) -> bool:
+    """Recalibrate and install when the installed calibration's key is not the inputs' key.
+
+    Returns True when a new calibration was installed (the estimator FMU must be rebuilt).
+    """
+    key = current_key()
+    if installed_key() == key:
+        log(f"calibration: installed sbw_estimator/data/calibration.toml matches the inputs (key {key[:16]})")
+        return False
+    log("calibration: inputs changed since the installed calibration; recalibrating")
+    calibrate(out_dir, install=True, log=log)
+    return True
 
 
 def calibrate(out_dir: str | Path, *, install: bool = False, log=print) -> Path:
@@ -50,13 +90,10 @@ def calibrate(out_dir: str | Path, *, install: bool = False, log=print) -> Path:
     from sbw_estimator.params import CALIBRATION_FILE, EstimatorParameters
 
     from .scenario import load_scenario, run_scenario
-    from .ssp import load_system
 
     out = Path(out_dir)
     (out / "cache").mkdir(parents=True, exist_ok=True)
-    with load_system(REPO / "systems" / "sbw_hil.ssd") as system:
-        fmus = [c.fmu for c in system.components]
-    key = inputs_key(fmus)
+    key = current_key()
     cached = out / "cache" / f"{key[:32]}.toml"
     target = out / "calibration.toml"
     if cached.is_file():

@@ -11,6 +11,7 @@ Commands::
     sbw-fusion run SCENARIO.toml --out DIR [--no-report]
     sbw-fusion report DIR
     sbw-fusion calibrate [--out results/calibration] [--install]
+    sbw-fusion paper --out DIR [--workers N] [--no-oracle]
     sbw-fusion host-env [--shell sh|fish]
 
 Exit status: 0 success; 1 a run stopped early (its rows are written, marked incomplete);
@@ -142,6 +143,19 @@ def _cmd_calibrate(args) -> int:
     return 0
 
 
+def _cmd_paper(args) -> int:
+    from .paper import run_paper
+
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers {args.workers}: allowed an integer >= 1")
+    result = run_paper(Path(args.out), workers=args.workers, oracle=not args.no_oracle)
+    print(f"wrote {Path(args.out) / 'report.md'} and {Path(args.out) / 'metrics.csv'}")
+    for name in result.failed:
+        print(f"FAILED {name}: {result.runs[name]['error']}", file=sys.stderr)
+    print(f"paper: {len(result.runs)} scenarios, wall time {result.wall_time_s:.1f} s")
+    return EXIT_INCOMPLETE if result.failed else 0
+
+
 def _cmd_host_env(args) -> int:
     from .hostenv import format_environment, host_environment
 
@@ -191,6 +205,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--install", action="store_true",
                    help="also make the result the estimator's defaults (sbw_estimator/data/calibration.toml)")
     p.set_defaults(func=_cmd_calibrate)
+
+    p = sub.add_parser("paper", help="reproduce the paper: every evaluation scenario, metrics.csv, report.md, figures")
+    p.add_argument("--out", required=True, help="output folder (make demo: results/paper)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
+    p.add_argument("--no-oracle", action="store_true", help="skip the oracle (the slowest part)")
+    p.set_defaults(func=_cmd_paper)
 
     p = sub.add_parser("host-env", help="print the environment a host without Python needs for our FMUs")
     p.add_argument("--shell", default="sh", choices=("sh", "fish"))

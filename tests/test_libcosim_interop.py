@@ -1,7 +1,7 @@
-"""Our master against libcosim on systems/sbw_hil.ssd, and Gauss-Seidel against Jacobi.
+"""Our master against libcosim on systems/sbw_plant.ssd, and Gauss-Seidel against Jacobi.
 
-Both masters run a byte-identical copy of ``systems/sbw_hil.ssd`` laid out next to freshly
-built FMUs (``<tmp>/systems/sbw_hil.ssd`` with ``../build/fmus/*.fmu``), so libcosim resolves
+Both masters run a byte-identical copy of ``systems/sbw_plant.ssd`` laid out next to freshly
+built FMUs (``<tmp>/systems/sbw_plant.ssd`` with ``../build/fmus/*.fmu``), so libcosim resolves
 the ``../`` sources exactly as it does in the repository. Same step (1 ms), same seeds (the
 ssd's parameter bindings), 6 s: long enough for the double lane change to steer (the driver
 starts turning at about 2.03 s), so the whole closed loop is excited.
@@ -39,7 +39,7 @@ from sim_harness.libcosim import run_libcosim
 from sim_harness.master import simulate_system
 from sim_harness.ssp import load_system
 
-SSD = Path(__file__).resolve().parents[1] / "systems" / "sbw_hil.ssd"
+SSD = Path(__file__).resolve().parents[1] / "systems" / "sbw_plant.ssd"
 STOP, H = 6.0, 1e-3
 RTOL = 1e-9
 FLOOR = 1e-3  # of each signal's peak
@@ -58,8 +58,8 @@ LONGITUDINAL = ("vehicle.x", "vehicle.vehicle_speed_true")
 
 @pytest.fixture(scope="module")
 def ssd(plant_fmus, tmp_path_factory) -> Path:
-    """A byte-identical copy of systems/sbw_hil.ssd with the session's FMUs at ../build/fmus."""
-    root = tmp_path_factory.mktemp("sbw_hil")
+    """A byte-identical copy of systems/sbw_plant.ssd with the session's FMUs at ../build/fmus."""
+    root = tmp_path_factory.mktemp("sbw_plant")
     (root / "systems").mkdir()
     fmus = root / "build" / "fmus"
     fmus.mkdir(parents=True)

@@ -1,4 +1,4 @@
-"""SSP systems: reading systems/sbw_hil.ssd and .ssp archives, and refusing bad ones.
+"""SSP systems: reading systems/sbw_plant.ssd and .ssp archives, and refusing bad ones.
 
 Every bad system must be refused before any FMU is instantiated, with a message that names the
 file (and line) and the element; ``no_instances`` makes instantiation fail the test.

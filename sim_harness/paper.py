@@ -1,0 +1,226 @@
+"""``sbw-fusion paper``: the paper's evaluation on the co-simulation bench.
+
+:func:`run_paper` builds the FMUs if they are missing, makes sure the installed calibration is
+that of the current inputs (:func:`sim_harness.calibrate.ensure_calibrated`: it recalibrates and
+rebuilds only when an input changed), then runs every evaluation scenario of
+``scenarios/evaluation/`` on ``systems/sbw_hil.ssd`` (the plant with SbwTorqueEstimator.fmu in
+the loop), in parallel over worker processes, and writes into ``DIR``:
+
+- ``runs/<scenario>/result.parquet`` (the co-simulation, every recorded signal with units and
+  the run's metadata) and ``runs/<scenario>/offline.parquet`` (the bench-side methods, below);
+- ``metrics.csv``: one row per scenario and method, RMSE and maximum error (N.m), lag (ms, and %
+  of the period for sine tests), amplitude error (N.m); see :mod:`sim_harness.paper_report`;
+- ``report.md`` and its figures (:func:`sim_harness.paper_report.write_paper_report`).
+
+Methods: ``dr``, ``do`` and ``fusion`` are the estimator FMU's outputs in the co-simulation;
+``dr_nologic`` is the same DR with the saturation logic off and ``oracle`` the UKF on the plant's
+own model (:mod:`sim_harness.oracle`), both computed by the bench on the recorded sensor
+signals. The logic-off DR is the estimator package replayed on those signals with one parameter
+changed; the replay with the shipped parameters is checked against the FMU's own outputs
+(``replay_difference``, N.m: zero when the FMU is the package with the installed calibration).
+
+An evaluation scenario must not set an estimator parameter (one tuned set serves all):
+:func:`evaluation_scenarios` refuses one that does.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import multiprocessing
+import os
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .results import atomic_write
+from .scenario import Scenario, ScenarioError, load_scenario
+
+REPO = Path(__file__).resolve().parents[1]
+EVALUATION_DIR = REPO / "scenarios" / "evaluation"
+SYSTEM = REPO / "systems" / "sbw_hil.ssd"
+ESTIMATOR = "estimator"
+#: metrics.csv columns, in order (units: N.m, N.m, ms, % of the period, N.m)
+COLUMNS = ("scenario", "method", "rmse", "max_error", "lag_ms", "lag_percent", "amplitude_error")
+#: methods in the order of the tables
+METHODS = ("dr", "dr_nologic", "do", "fusion", "oracle")
+#: FMU outputs recorded per method, and the sensor signals the bench-side methods read
+FMU_METHODS = {"dr": "estimator.torque_dr", "do": "estimator.torque_do", "fusion": "estimator.torque_fusion"}
+
+
+def estimator_overrides(scenario: Scenario) -> list[str]:
+    """The scenario's parameter and seed keys that address the estimator component."""
+    return sorted(k for k in scenario.overrides if k.split(".", 1)[0] == ESTIMATOR)
+
+
+def evaluation_scenarios(directory: Path = EVALUATION_DIR) -> list[Scenario]:
+    """The evaluation scenarios, checked: kind "evaluation", the bench with the estimator, no
+    estimator parameter set. Raises :class:`ScenarioError` naming the file and the key."""
+    scenarios = []
+    for path in sorted(Path(directory).glob("*.toml")):
+        s = load_scenario(path)
+        if s.kind != "evaluation":
+            raise ScenarioError(f"{path}: kind must be 'evaluation' in {directory}, found {s.kind!r}")
+        touched = estimator_overrides(s)
+        if touched:
+            raise ScenarioError(f"{path}: an evaluation scenario must not set an estimator parameter "
+                                f"(one tuned set serves every scenario), found {', '.join(touched)}")
+        if s.metrics is None or set(s.metrics.estimates) != set(FMU_METHODS):
+            raise ScenarioError(f"{path}: [metrics.estimates] must name exactly {', '.join(FMU_METHODS)}")
+        scenarios.append(s)
+    if not scenarios:
+        raise ScenarioError(f"{directory}: no scenario files (*.toml)")
+    return scenarios
+
+
+def _plant_overrides(scenario: Scenario) -> tuple[float, dict[str, Any]]:
+    """(mu, the other plant parameters) of a scenario, under the plant FMUs' names, for the oracle."""
+    plant = {}
+    for key, value in scenario.overrides.items():
+        component, name = key.split(".", 1)
+        if component in ("vehicle", "rack"):
+            plant[name] = value
+    mu = float(plant.pop("mu", 1.0))
+    return mu, plant
+
+
+def run_evaluation(path: str, out_dir: str, oracle: bool = True) -> dict[str, Any]:
+    """Worker: one evaluation scenario, co-simulated and scored. Never raises: a failure is
+    returned as ``{"scenario", "error"}``, with the rows of what completed."""
+    start = time.perf_counter()
+    name = Path(path).stem
+    try:
+        import dataclasses
+
+        import numpy as np
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        from sbw_estimator.calibration import run_estimator
+        from sbw_estimator.params import EstimatorParameters
+
+        from .metrics import evaluate
+        from .oracle import run_oracle
+        from .scenario import run_scenario
+
+        scenario = load_scenario(path)
+        name = scenario.name
+        run_dir = Path(out_dir) / "runs" / name
+        result = run_scenario(scenario, run_dir, formats=(".parquet",))
+        if not result.complete:
+            return {"scenario": name, "error": f"the co-simulation stopped early: {result.error}",
+                    "wall_time_s": time.perf_counter() - start}
+        c = result.columns
+        shipped = EstimatorParameters()
+        replay = run_estimator(c, shipped)
+        difference = max(float(np.max(np.abs(replay[f"torque_{m}"] - c[sig]))) for m, sig in FMU_METHODS.items())
+        offline = {"time": np.asarray(c["time"]),
+                   "dr_nologic": run_estimator(c, dataclasses.replace(shipped, saturation_logic=False))["torque_dr"]}
+        if oracle:
+            mu, plant = _plant_overrides(scenario)
+            offline["oracle"] = run_oracle(c, mu, **plant)
+        table = pa.table({k: pa.array(v, type=pa.float64()) for k, v in offline.items()})
+        table = table.replace_schema_metadata({"units": "time: s, others: N.m"})
+        atomic_write(run_dir / "offline.parquet", lambda tmp: pq.write_table(table, tmp))
+        spec = scenario.metrics
+        estimates = {m: c[sig] for m, sig in FMU_METHODS.items()}
+        estimates.update({m: offline[m] for m in ("dr_nologic", "oracle") if m in offline})
+        rows = evaluate(c["time"], c[spec.truth], {m: estimates[m] for m in METHODS if m in estimates},
+                        settle=spec.settle_time, frequency=spec.frequency)
+        for row in rows:
+            row["scenario"] = name
+        return {"scenario": name, "rows": rows, "replay_difference": difference,
+                "saturation_fraction": float(np.mean(np.asarray(c["estimator.saturation_active"], dtype=float))),
+                "input_faults": int(np.sum(np.asarray(c["estimator.input_fault"], dtype=float) > 0.5)),
+                "peak_lateral_accel": float(np.max(np.abs(c["vehicle.lateral_accel"]))),
+                "peak_truth": float(np.max(np.abs(c[spec.truth]))),
+                "simulated_s": float(c["time"][-1]),
+                "cosim_wall_time_s": float(result.metadata.get("wall_time_s", 0.0)),
+                "wall_time_s": time.perf_counter() - start}
+    except Exception as exc:  # noqa: BLE001 - reported per scenario; the others go on
+        return {"scenario": name, "error": f"{type(exc).__name__}: {exc}",
+                "traceback": traceback.format_exc(), "wall_time_s": time.perf_counter() - start}
+
+
+@dataclass
+class PaperResult:
+    """What :func:`run_paper` produced."""
+
+    out: Path
+    runs: dict[str, dict[str, Any]] = field(default_factory=dict)
+    wall_time_s: float = 0.0
+
+    @property
+    def failed(self) -> list[str]:
+        return [n for n, r in self.runs.items() if "error" in r]
+
+
+def _ensure_fmus(scenarios: list[Scenario], log) -> None:
+    from fmu_src.build import build_all
+
+    from .ssp import load_system
+
+    missing = set()
+    for s in scenarios:
+        with load_system(s.system, check_fmus=False) as system:
+            missing |= {str(c.fmu) for c in system.components if not c.fmu.is_file()}
+    if missing:
+        dest = Path(sorted(missing)[0]).parent
+        log(f"paper: building the FMUs into {dest} ({len(missing)} missing)")
+        build_all(dest)
+
+
+def write_metrics_csv(rows: list[dict[str, Any]], path: Path) -> None:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(COLUMNS)
+    for r in rows:
+        writer.writerow(["" if r.get(c) is None else r.get(c) for c in COLUMNS])
+    atomic_write(path, lambda tmp: tmp.write_text(buf.getvalue(), encoding="utf-8"))
+
+
+def run_paper(out_dir: str | Path, *, workers: int | None = None, oracle: bool = True,
+              scenario_dir: Path = EVALUATION_DIR, calibration_dir: str | Path | None = None,
+              log=print) -> PaperResult:
+    """Run the paper's evaluation into ``out_dir`` (see the module docstring)."""
+    from .calibrate import ensure_calibrated
+
+    start = time.perf_counter()
+    out = Path(out_dir)
+    scenarios = evaluation_scenarios(scenario_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    _ensure_fmus(scenarios, log)
+    if ensure_calibrated(calibration_dir or REPO / "results" / "calibration", log=log):
+        from fmu_src.build import build_all
+
+        dest = next(iter(scenarios)).system.parent.parent / "build" / "fmus"
+        log(f"paper: rebuilding the FMUs with the new calibration into {dest}")
+        build_all(dest)
+    # the longest first, so two workers finish together
+    order = sorted(scenarios, key=lambda s: -s.stop_time)
+    n = max(1, min(workers or os.cpu_count() or 1, len(order)))
+    log(f"paper: {len(order)} evaluation scenarios on {n} worker process{'es' if n > 1 else ''}")
+    result = PaperResult(out)
+    context = multiprocessing.get_context("spawn")  # a clean interpreter per worker: no FMU state forked
+    with ProcessPoolExecutor(max_workers=n, mp_context=context) as pool:
+        futures = {pool.submit(run_evaluation, str(s.path), str(out), oracle): s.name for s in order}
+        for future in as_completed(futures):
+            name = futures[future]
+            try:
+                run = future.result()
+            except Exception as exc:  # noqa: BLE001 - a worker died (BrokenProcessPool): report it
+                run = {"scenario": name, "error": f"worker process failed: {type(exc).__name__}: {exc}"}
+            result.runs[name] = run
+            status = run.get("error") or f"{run['simulated_s']:.1f} s simulated in {run['wall_time_s']:.1f} s"
+            log(f"  {name}: {status}")
+    result.runs = {s.name: result.runs[s.name] for s in scenarios}
+    rows = [row for run in result.runs.values() for row in run.get("rows", [])]
+    result.wall_time_s = time.perf_counter() - start
+    from .paper_report import write_paper_report
+
+    write_metrics_csv(rows, out / "metrics.csv")
+    write_paper_report(out, scenarios, result)
+    return result

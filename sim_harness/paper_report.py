@@ -1,0 +1,274 @@
+"""The report of ``sbw-fusion paper``: the paper's claims, its Tables 1 and 2 and Figs. 5, 12-14.
+
+:func:`paper_claims` turns the metric rows into the paper's claims, each with a verdict computed
+from the rows (nothing here is typed in by hand but the paper's own figures, :data:`PAPER`, and
+the physics notes, :data:`WHY`, shown beside a claim that fails). :func:`write_paper_report`
+writes ``report.md`` and the PNG figures next to ``metrics.csv``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .report import _save, _table
+from .results import atomic_write, read_result
+
+#: the paper's figures (../shared/design/method.md, "The paper's results")
+PAPER = {
+    "flat_rmse_vs_dr": 36.58, "flat_max_vs_dr": 52.20, "flat_rmse_vs_do": 32.94, "flat_max_vs_do": 40.77,
+    "uneven_rmse_vs_dr": 78.24, "uneven_rmse_vs_do": 39.11, "uneven_lag_ms_less": 40.0,
+    "uneven_amplitude_less": 6.05, "uneven_max_less_vs_dr": 12.15, "low_mu_max_vs_dr": 45.5,
+    "logic_max_off": 2.64, "logic_max_on": 2.0,
+    "sine_lag_percent": {1.0: 6.7, 2.0: 16.0}, "sine_max_error": {1.0: 2.07, 2.0: 2.74},
+}
+FLAT = ("dlc_mu05", "dlc_mu08")
+UNEVEN = "dlc_uneven"
+LOW_MU = "dlc_low_mu"
+LOGIC = "dr_logic_low_mu"
+SINES = ("sine_1hz", "sine_1p5hz", "sine_2hz")
+LABELS = {"dr": "DR", "dr_nologic": "DR, logic off", "do": "DO", "fusion": "fusion", "oracle": "oracle"}
+COLORS = {"dr": "tab:blue", "dr_nologic": "tab:cyan", "do": "tab:orange", "fusion": "tab:green", "oracle": "tab:purple"}
+
+#: why a claim can fail on this bench: shown beside a failing claim (keyed by claim kind, scenario)
+WHY = {
+    ("lowest_rmse", UNEVEN): (
+        "The road's unevenness moves the wheels' vertical loads and so the tires' forces and "
+        "aligning moments at the road's wavelengths; that part of the feedback torque is in the rack "
+        "force, which the DO observes through the motor current, but not in the bicycle model "
+        "(states v and r, no road input) that the fusion predicts with. The fusion weighs the DO "
+        "against a model that cannot follow the road's torque, so it smooths exactly the part of the "
+        "truth the DO carries. Lowering R does not cure it (at R = 1 N2.m2, 1/18 of the tuned value, "
+        "the fusion's RMSE on this run stays above the DO's: measured offline while writing this "
+        "report, not used for tuning). The paper's DO lagged by tens of ms more than this one (its "
+        "fusion cut 40 ms of DO lag); with less lag to remove, the fusion has less to gain here."),
+    ("lowest_max", UNEVEN): "As for the RMSE: the road's torque peaks are outside the fusion's model.",
+}
+
+
+def index(rows: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, Any]]:
+    return {(r["scenario"], r["method"]): r for r in rows}
+
+
+def reduction(other: float, fusion: float) -> float:
+    """100 (e_other - e_fusion) / e_other, % (scenarios.md)."""
+    return 100.0 * (other - fusion) / other
+
+
+def paper_claims(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The paper's claims on these rows: ``kind``, ``scenario``, ``claim``, ``holds``, ``measured``."""
+    m = index(rows)
+    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
+    claims = []
+    for s in scenarios:
+        if not all((s, k) in m for k in ("dr", "do", "fusion")):
+            continue
+        e = {k: m[s, k]["rmse"] for k in ("dr", "do", "fusion")}
+        claims.append({"kind": "lowest_rmse", "scenario": s,
+                       "claim": "fusion has the lowest RMSE of DR, DO, fusion",
+                       "holds": e["fusion"] < min(e["dr"], e["do"]),
+                       "measured": f"DR {e['dr']:.3f}, DO {e['do']:.3f}, fusion {e['fusion']:.3f} N.m"})
+        if s.startswith("dlc"):
+            x = {k: m[s, k]["max_error"] for k in ("dr", "do", "fusion")}
+            claims.append({"kind": "lowest_max", "scenario": s,
+                           "claim": "fusion has the lowest maximum error of DR, DO, fusion",
+                           "holds": x["fusion"] < min(x["dr"], x["do"]),
+                           "measured": f"DR {x['dr']:.3f}, DO {x['do']:.3f}, fusion {x['fusion']:.3f} N.m"})
+    sines = [s for s in SINES if (s, "do") in m]
+    if len(sines) == len(SINES):
+        lags = [m[s, "do"]["lag_percent"] for s in sines]
+        claims.append({"kind": "do_lag_grows", "scenario": ", ".join(sines),
+                       "claim": "the DO's lag (% of the period) grows with the sine frequency",
+                       "holds": all(b > a for a, b in zip(lags, lags[1:], strict=False)),
+                       "measured": " -> ".join(f"{v:.2f} %" for v in lags)})
+    for s in (LOGIC, LOW_MU):
+        if (s, "dr") in m and (s, "dr_nologic") in m:
+            on, off = m[s, "dr"]["max_error"], m[s, "dr_nologic"]["max_error"]
+            claims.append({"kind": "logic_lowers_max", "scenario": s,
+                           "claim": "the saturation logic lowers DR's maximum error",
+                           "holds": on < off, "measured": f"logic off {off:.3f} -> on {on:.3f} N.m"})
+    return claims
+
+
+def _columns(out: Path, name: str) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    import pyarrow.parquet as pq
+
+    columns, _ = read_result(out / "runs" / name / "result.parquet")
+    offline = pq.read_table(out / "runs" / name / "offline.parquet").to_pydict()
+    return columns, {k: np.asarray(v) for k, v in offline.items()}
+
+
+def _figure(out: Path, name: str, methods: tuple[str, ...], path: Path, title: str, *, errors: bool = False,
+            shade_saturation: bool = False) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    try:
+        c, off = _columns(out, name)
+    except (OSError, ValueError):
+        return False
+    t, truth = c["time"], c["vehicle.feedback_torque_true"]
+    series = {"dr": c["estimator.torque_dr"], "do": c["estimator.torque_do"], "fusion": c["estimator.torque_fusion"],
+              **{k: off[k] for k in ("dr_nologic", "oracle") if k in off}}
+    fig, ax = plt.subplots(figsize=(9, 4), constrained_layout=True)
+    if not errors:
+        ax.plot(t, truth, "k", lw=1.8, label="truth (vehicle.feedback_torque_true)")
+    for k in methods:
+        if k in series:
+            ax.plot(t, series[k] - truth if errors else series[k], lw=1, color=COLORS[k], label=LABELS[k])
+    if shade_saturation:
+        sat = np.asarray(c["estimator.saturation_active"], dtype=float) > 0.5
+        ax.fill_between(t, 0, 1, where=sat, transform=ax.get_xaxis_transform(), color="0.85", lw=0,
+                        label="saturation logic on channel 2")
+    if errors:
+        ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("estimate - truth (N.m)" if errors else "steering feedback torque (N.m)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8, ncol=3)
+    ax.grid(alpha=0.3)
+    _save(fig, path)
+    return True
+
+
+def _f(v: Any, digits: int = 3) -> str:
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+def write_paper_report(out: Path, scenarios, result) -> Path:
+    """``out/report.md`` with the tables and figures of the paper's evaluation."""
+    rows = [r for run in result.runs.values() for r in run.get("rows", [])]
+    m = index(rows)
+    claims = paper_claims(rows)
+    by_name = {s.name: s for s in scenarios}
+    lines = ["# The paper on the co-simulation bench", "",
+             "Produced by `sbw-fusion paper --out " + str(out) + "` (`make demo`) in "
+             f"{result.wall_time_s:.1f} s wall time. Every number below is computed from the runs in `runs/`; "
+             "`metrics.csv` has them all (RMSE, max error, amplitude error in N.m; lag in ms and in % of "
+             "the period).", ""]
+    if result.failed:
+        lines += ["**INCOMPLETE**: these scenarios failed and are missing from the tables: "
+                  + "; ".join(f"`{n}`: {result.runs[n]['error']}" for n in result.failed), ""]
+    lines += ["## Scenarios", "",
+              "System `systems/sbw_hil.ssd` (driver, SBW rack actuator, vehicle, SbwTorqueEstimator.fmu), 1 ms step, "
+              "Gauss-Seidel. The estimator runs with its shipped calibration in every scenario (none sets an "
+              "estimator parameter). DR, DO and fusion are the FMU's outputs; `DR, logic off` and the oracle "
+              "(a UKF on the plant's own model with the true mu) are computed by the bench on the recorded "
+              "sensor signals. Scored after the settling time of each file (0.5 s).", ""]
+    srows = []
+    for name, run in result.runs.items():
+        s = by_name[name]
+        seeds = ", ".join(f"{k.split('.')[-1]} {v}" for k, v in s.seeds.items())
+        if "error" in run:
+            srows.append([name, s.description, "FAILED", "-", "-", "-", "-", seeds])
+            continue
+        srows.append([name, s.description, f"{run['simulated_s']:.1f}", f"{run['peak_lateral_accel']:.2f}",
+                      f"{run['peak_truth']:.2f}", f"{100 * run['saturation_fraction']:.1f}",
+                      f"{run['replay_difference']:.1e}", seeds])
+    lines += [_table(["id", "manoeuvre", "simulated (s)", "peak abs a_y (m/s2)", "peak abs truth (N.m)",
+                      "logic on channel 2 (% of samples)", "replay - FMU (N.m)", "seeds"], srows), ""]
+
+    lines += ["## The paper's claim", "",
+              "The paper: the fusion beats both methods it fuses. Each verdict is computed from `metrics.csv`.", ""]
+    crow = [[c["scenario"], c["claim"], "holds" if c["holds"] else "**fails**", c["measured"]] for c in claims]
+    lines += [_table(["scenario", "claim", "verdict", "measured"], crow), ""]
+    failing = [c for c in claims if not c["holds"]]
+    if failing:
+        lines += ["### Where it fails, and why", ""]
+        for c in failing:
+            why = WHY.get((c["kind"], c["scenario"]), "No explanation recorded yet: this is new, investigate it.")
+            lines += [f"- `{c['scenario']}`, {c['claim']} ({c['measured']}): {why}"]
+        lines += [""]
+
+    lines += ["## Table 2 analogue: RMSE and maximum error (N.m)", ""]
+    header = ["scenario"] + [f"{LABELS[k]} RMSE" for k in ("dr", "do", "fusion", "oracle")] + \
+             [f"{LABELS[k]} max" for k in ("dr", "do", "fusion", "oracle")] + \
+             ["fusion vs DR RMSE (%)", "fusion vs DO RMSE (%)", "fusion vs DR max (%)", "fusion vs DO max (%)"]
+    t2 = []
+    for name in result.runs:
+        if (name, "fusion") not in m:
+            continue
+        def g(k: str, col: str, name: str = name) -> Any:
+            return m.get((name, k), {}).get(col)
+
+        red = [reduction(g(o, col), g("fusion", col)) for col in ("rmse", "max_error") for o in ("dr", "do")]
+        t2.append([name, *[_f(g(k, "rmse")) for k in ("dr", "do", "fusion", "oracle")],
+                   *[_f(g(k, "max_error")) for k in ("dr", "do", "fusion", "oracle")],
+                   _f(red[0], 1), _f(red[1], 1), _f(red[2], 1), _f(red[3], 1)])
+    lines += [_table(header, t2), ""]
+
+    lines += ["### Headline reductions beside the paper's", "",
+              "Reduction = 100 (e_other - e_fusion) / e_other, %.", ""]
+    hl = []
+
+    def head(what: str, name: str, other: str, col: str, paper: float) -> None:
+        if (name, other) in m and (name, "fusion") in m:
+            hl.append([what, name, _f(reduction(m[name, other][col], m[name, "fusion"][col]), 2), f"{paper:.2f}"])
+
+    for name in FLAT:
+        head("flat road, fusion vs DR, RMSE", name, "dr", "rmse", PAPER["flat_rmse_vs_dr"])
+        head("flat road, fusion vs DR, max error", name, "dr", "max_error", PAPER["flat_max_vs_dr"])
+        head("flat road, fusion vs DO, RMSE", name, "do", "rmse", PAPER["flat_rmse_vs_do"])
+        head("flat road, fusion vs DO, max error", name, "do", "max_error", PAPER["flat_max_vs_do"])
+    head("uneven road, fusion vs DO, RMSE", UNEVEN, "do", "rmse", PAPER["uneven_rmse_vs_do"])
+    head("uneven road, fusion vs DR, RMSE", UNEVEN, "dr", "rmse", PAPER["uneven_rmse_vs_dr"])
+    head("low friction, fusion vs DR, max error", LOW_MU, "dr", "max_error", PAPER["low_mu_max_vs_dr"])
+    lines += [_table(["claim", "scenario", "bench (%)", "paper (%)"], hl), ""]
+    if (UNEVEN, "fusion") in m:
+        do, fu = m[UNEVEN, "do"], m[UNEVEN, "fusion"]
+        lines += [f"Uneven road, DO minus fusion: lag {do['lag_ms'] - fu['lag_ms']:.1f} ms (paper: "
+                  f"{PAPER['uneven_lag_ms_less']:.0f} ms less for the fusion), amplitude error "
+                  f"{do['amplitude_error'] - fu['amplitude_error']:.2f} N.m "
+                  f"(paper: {PAPER['uneven_amplitude_less']:.2f} "
+                  f"N.m less). DR minus fusion, max error: {m[UNEVEN, 'dr']['max_error'] - fu['max_error']:.2f} N.m "
+                  f"(paper: {PAPER['uneven_max_less_vs_dr']:.2f} N.m).", ""]
+
+    lines += ["## Table 1 analogue: the DO alone under sine steer", "",
+              "Lag: the shift maximising the cross-correlation of estimate and truth (positive = behind).", ""]
+    t1 = []
+    for name in SINES:
+        if (name, "do") not in m:
+            continue
+        f = by_name[name].metrics.frequency
+        r = m[name, "do"]
+        t1.append([name, f"{f:g}", _f(r["lag_ms"], 1), _f(r["lag_percent"], 2),
+                   _f(PAPER["sine_lag_percent"].get(f), 1), _f(r["max_error"]), _f(PAPER["sine_max_error"].get(f), 2),
+                   _f(m[name, "fusion"]["lag_ms"], 1), _f(m[name, "fusion"]["max_error"])])
+    lines += [_table(["scenario", "frequency (Hz)", "DO lag (ms)", "DO lag (% of period)", "paper lag (%)",
+                      "DO max error (N.m)", "paper max error (N.m)", "fusion lag (ms)", "fusion max error (N.m)"], t1),
+              "", "The paper gives 1 and 2 Hz only (6.7 % and 16 %, 2.07 and 2.74 N.m); `-` where it gives none.", ""]
+
+    lines += ["## The saturation logic on and off (DR, N.m)", ""]
+    lg = []
+    for name in result.runs:
+        if (name, "dr_nologic") in m:
+            on, off = m[name, "dr"], m[name, "dr_nologic"]
+            lg.append([name, _f(off["rmse"]), _f(on["rmse"]), _f(off["max_error"]), _f(on["max_error"]),
+                       _f(reduction(off["max_error"], on["max_error"]), 1)])
+    lines += [_table(["scenario", "RMSE off", "RMSE on", "max off", "max on", "max error reduction (%)"], lg),
+              "",
+              f"The paper: {PAPER['logic_max_off']} -> {PAPER['logic_max_on']} N.m on a low-friction road "
+              "(printed as 28.47 %; the numbers give 24.2 %).", ""]
+
+    lines += ["## Figures", ""]
+    every = ("dr", "do", "fusion", "oracle")
+    figs = [
+        ("fig5_saturation_logic.png", LOGIC, ("dr", "dr_nologic"),
+         "Fig. 5 analogue: DR with and without the saturation logic, mu = 0.2", False, True),
+        ("fig12_low_mu_dlc.png", LOW_MU, every, "Fig. 12 analogue: double lane change at mu = 0.2", False, True),
+        ("fig13_uneven_dlc.png", UNEVEN, every,
+         "Fig. 13 analogue: double lane change on an ISO 8608 class C road", False, False),
+        ("fig14_uneven_errors.png", UNEVEN, ("dr", "do", "fusion"),
+         "Fig. 14 analogue: estimation errors on the uneven road", True, False),
+    ]
+    for fname, name, methods, title, errors, shade in figs:
+        if _figure(out, name, methods, out / fname, title, errors=errors, shade_saturation=shade):
+            lines += [f"### {title}", "", f"![{title}]({fname})", ""]
+    text = "\n".join(lines)
+    path = out / "report.md"
+    atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+    return path
