@@ -129,16 +129,29 @@ def _inputs(columns: Mapping[str, np.ndarray]) -> list[np.ndarray]:
             ("steer_angle", "vehicle_speed", "yaw_rate", "lateral_accel", "motor_current", "rack_position")]
 
 
-def run_estimator(columns: Mapping[str, np.ndarray], p: EstimatorParameters) -> dict[str, np.ndarray]:
+def run_estimator(columns: Mapping[str, np.ndarray], p: EstimatorParameters,
+                  step: float | None = None) -> dict[str, np.ndarray]:
     """The estimator run offline over recorded columns (1 sample per row): torque_dr, torque_do,
-    torque_fusion (N.m) and saturation_active."""
+    torque_fusion (N.m) and saturation_active.
+
+    Aligned as SbwTorqueEstimator.fmu runs in the bench (last in the Gauss-Seidel order): row 0
+    holds the outputs after initialisation (no step), row k >= 1 the outputs of one step of
+    ``t_k - t_(k-1)`` (or ``step``, s, the run's communication step: what the FMU was given, where
+    the recorded times differ from multiples of it in the last bit) with row k's inputs. The
+    bench's FMU outputs equal this replay with ``step`` exactly (``tests/test_estimator_fmu.py``,
+    and ``replay_difference`` in ``sbw-fusion paper``).
+    """
     t = np.asarray(columns["time"], dtype=float)
-    dts = np.diff(t, prepend=t[0] - (t[1] - t[0]))
+    dts = np.diff(t, prepend=t[0]) if step is None else np.full(t.size, float(step))
     est = FusionEstimator(p)
     n = t.size
     out = {k: np.empty(n) for k in ("torque_dr", "torque_do", "torque_fusion", "saturation_active")}
     d, u, r, ay, cur, x = _inputs(columns)
-    for i in range(n):
+    if n:
+        o = est.out
+        out["torque_dr"][0], out["torque_do"][0], out["torque_fusion"][0] = o.torque_dr, o.torque_do, o.torque_fusion
+        out["saturation_active"][0] = o.saturation_active
+    for i in range(1, n):
         o = est.step(dts[i], d[i], u[i], r[i], ay[i], cur[i], x[i])
         out["torque_dr"][i], out["torque_do"][i], out["torque_fusion"][i] = o.torque_dr, o.torque_do, o.torque_fusion
         out["saturation_active"][i] = o.saturation_active

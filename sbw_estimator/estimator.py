@@ -121,7 +121,8 @@ class FusionEstimator:
         else:
             prev = steer_angle if self.last_steer is None or not out.model_active else self.last_steer
             out.torque_dr = rec.torque
-            out.torque_fusion = self.fusion.step(prev, vehicle_speed, rec.keq, rec.delta_e, out.torque_do, dt)
+            # the fusion's measurement equation takes the measured δ: the saturation logic is DR's
+            out.torque_fusion = self.fusion.step(prev, vehicle_speed, rec.keq, steer_angle, out.torque_do, dt)
             out.saturation_active = self.dr.logic.saturated
             out.model_active = True
             out.keq, out.delta_e = rec.keq, rec.delta_e

@@ -23,7 +23,10 @@ estimator FMU's step budget is a few of those. ``tests/test_fusion_filterpy.py``
 filter against filterpy's ``KalmanFilter`` (state, covariance and gain) to 1e-12 over long
 random sequences, so filterpy stays the reference implementation.
 Output ``T_fusion = H x + (t k / i_s) δ_e``. Φ, Γ, H are rebuilt every sample from u and
-k_eq(a_y).
+k_eq(a_y). :class:`sbw_estimator.estimator.FusionEstimator` passes the measured δ as ``δ_e``:
+the saturation logic is DR's (paper Sect. 2); with its held δ_emax in this measurement
+equation the tuned fusion's mean RMSE on the calibration manoeuvres was 0.912 N.m, with δ
+0.781 N.m (the filter's state already follows the saturated tire through the DO).
 
 Start-up, as the paper says: ``x = 0`` and ``P = 0`` (a vehicle at rest). The first prediction
 adds ``Q Δt`` to ``P``, so the first update already weighs the DO by ``P / (P + R)``: a zero P

@@ -10,6 +10,8 @@ the loop), in parallel over worker processes, and writes into ``DIR``:
   the run's metadata) and ``runs/<scenario>/offline.parquet`` (the bench-side methods, below);
 - ``metrics.csv``: one row per scenario and method, RMSE and maximum error (N.m), lag (ms, and %
   of the period for sine tests), amplitude error (N.m); see :mod:`sim_harness.paper_report`;
+- ``runs.json``: per scenario the wall time, the replay check, peak |a_y| and truth, the share of
+  samples the saturation logic spent in channel 2, or the error of a failed run;
 - ``report.md`` and its figures (:func:`sim_harness.paper_report.write_paper_report`).
 
 Methods: ``dr``, ``do`` and ``fusion`` are the estimator FMU's outputs in the co-simulation;
@@ -27,6 +29,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import multiprocessing
 import os
 import time
@@ -115,10 +118,11 @@ def run_evaluation(path: str, out_dir: str, oracle: bool = True) -> dict[str, An
                     "wall_time_s": time.perf_counter() - start}
         c = result.columns
         shipped = EstimatorParameters()
-        replay = run_estimator(c, shipped)
+        replay = run_estimator(c, shipped, step=scenario.step_size)
         difference = max(float(np.max(np.abs(replay[f"torque_{m}"] - c[sig]))) for m, sig in FMU_METHODS.items())
         offline = {"time": np.asarray(c["time"]),
-                   "dr_nologic": run_estimator(c, dataclasses.replace(shipped, saturation_logic=False))["torque_dr"]}
+                   "dr_nologic": run_estimator(c, dataclasses.replace(shipped, saturation_logic=False),
+                                                step=scenario.step_size)["torque_dr"]}
         if oracle:
             mu, plant = _plant_overrides(scenario)
             offline["oracle"] = run_oracle(c, mu, **plant)
@@ -158,9 +162,21 @@ class PaperResult:
         return [n for n, r in self.runs.items() if "error" in r]
 
 
-def _ensure_fmus(scenarios: list[Scenario], log) -> None:
-    from fmu_src.build import build_all
+def build_fmus(dest: Path, log) -> None:
+    """``python -m fmu_src.build --dest DEST`` in a child process (as ``make fmus`` does): a build
+    after FMUs were loaded in this process would see pythonfmu's state from the loaded ones."""
+    import subprocess
+    import sys
 
+    log(f"paper: building the FMUs into {dest}")
+    done = subprocess.run([sys.executable, "-m", "fmu_src.build", "--dest", str(dest)], cwd=REPO,
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"building the FMUs into {dest} failed:\n{done.stdout[-2000:]}{done.stderr[-2000:]}")
+    (dest / ".built").touch()
+
+
+def _ensure_fmus(scenarios: list[Scenario], log) -> None:
     from .ssp import load_system
 
     missing = set()
@@ -168,9 +184,7 @@ def _ensure_fmus(scenarios: list[Scenario], log) -> None:
         with load_system(s.system, check_fmus=False) as system:
             missing |= {str(c.fmu) for c in system.components if not c.fmu.is_file()}
     if missing:
-        dest = Path(sorted(missing)[0]).parent
-        log(f"paper: building the FMUs into {dest} ({len(missing)} missing)")
-        build_all(dest)
+        build_fmus(Path(sorted(missing)[0]).parent, log)
 
 
 def write_metrics_csv(rows: list[dict[str, Any]], path: Path) -> None:
@@ -184,8 +198,12 @@ def write_metrics_csv(rows: list[dict[str, Any]], path: Path) -> None:
 
 def run_paper(out_dir: str | Path, *, workers: int | None = None, oracle: bool = True,
               scenario_dir: Path = EVALUATION_DIR, calibration_dir: str | Path | None = None,
-              log=print) -> PaperResult:
-    """Run the paper's evaluation into ``out_dir`` (see the module docstring)."""
+              calibrate: bool = True, log=print) -> PaperResult:
+    """Run the paper's evaluation into ``out_dir`` (see the module docstring).
+
+    ``calibrate=False`` skips the check of the installed calibration (tests, which must not
+    rewrite the repository, check it on their own).
+    """
     from .calibrate import ensure_calibrated
 
     start = time.perf_counter()
@@ -193,12 +211,12 @@ def run_paper(out_dir: str | Path, *, workers: int | None = None, oracle: bool =
     scenarios = evaluation_scenarios(scenario_dir)
     out.mkdir(parents=True, exist_ok=True)
     _ensure_fmus(scenarios, log)
-    if ensure_calibrated(calibration_dir or REPO / "results" / "calibration", log=log):
-        from fmu_src.build import build_all
+    if calibrate and ensure_calibrated(calibration_dir or REPO / "results" / "calibration", log=log):
+        from .ssp import load_system
 
-        dest = next(iter(scenarios)).system.parent.parent / "build" / "fmus"
-        log(f"paper: rebuilding the FMUs with the new calibration into {dest}")
-        build_all(dest)
+        with load_system(SYSTEM, check_fmus=False) as system:
+            estimator = next(c.fmu for c in system.components if c.name == ESTIMATOR)
+        build_fmus(estimator.parent, log)  # the estimator FMU ships the new calibration
     # the longest first, so two workers finish together
     order = sorted(scenarios, key=lambda s: -s.stop_time)
     n = max(1, min(workers or os.cpu_count() or 1, len(order)))
@@ -222,5 +240,9 @@ def run_paper(out_dir: str | Path, *, workers: int | None = None, oracle: bool =
     from .paper_report import write_paper_report
 
     write_metrics_csv(rows, out / "metrics.csv")
+    summary = {"wall_time_s": result.wall_time_s, "workers": n, "oracle": oracle,
+               "runs": {k: {f: v for f, v in r.items() if f != "rows"} for k, r in result.runs.items()}}
+    atomic_write(out / "runs.json", lambda tmp: tmp.write_text(json.dumps(summary, indent=1), encoding="utf-8"))
     write_paper_report(out, scenarios, result)
+    result.wall_time_s = time.perf_counter() - start  # the report's figures included
     return result

@@ -32,19 +32,41 @@ SINES = ("sine_1hz", "sine_1p5hz", "sine_2hz")
 LABELS = {"dr": "DR", "dr_nologic": "DR, logic off", "do": "DO", "fusion": "fusion", "oracle": "oracle"}
 COLORS = {"dr": "tab:blue", "dr_nologic": "tab:cyan", "do": "tab:orange", "fusion": "tab:green", "oracle": "tab:purple"}
 
-#: why a claim can fail on this bench: shown beside a failing claim (keyed by claim kind, scenario)
+#: a claimed reduction of DR's maximum error by the saturation logic must be at least this, %
+LOGIC_MIN_REDUCTION = 5.0
+
+_ROAD = (
+    "The road's unevenness moves the wheels' vertical loads and so the tires' forces and aligning moments at "
+    "the road's wavelengths; that part of the feedback torque is in the rack force, which the DO observes "
+    "through the motor current, but not in the bicycle model (states v and r, no road input) the fusion "
+    "predicts with. The fusion weighs the DO against a model that cannot follow the road's torque, so it "
+    "smooths away part of the truth the DO carries, and its peaks grow where the model and the road disagree. "
+    "Trusting the DO more does not cure it: the sensitivity line under the headline table replays the "
+    "fusion on this run with R divided by 4, 16 and 64 (an analysis, not a tuning). The paper's DO lagged "
+    "by tens of ms more than this one (its fusion removed 40 ms of DO lag); with "
+    "less lag to remove, the fusion has less to gain.")
+_ICE_MODEL = (
+    "Nothing in the estimator knows mu. Its k_eq(|a_y|) table comes from the dry-road circle test, so at the "
+    "|a_y| of about 2 m/s2 that ice allows it gives the linear stiffness, while on ice the front tires are at "
+    "their limit there: the model's torque is several times the truth (see DR's error, the same model). ")
+#: why a claim fails on this bench: shown beside a failing claim (keyed by claim kind, scenario)
 WHY = {
-    ("lowest_rmse", UNEVEN): (
-        "The road's unevenness moves the wheels' vertical loads and so the tires' forces and "
-        "aligning moments at the road's wavelengths; that part of the feedback torque is in the rack "
-        "force, which the DO observes through the motor current, but not in the bicycle model "
-        "(states v and r, no road input) that the fusion predicts with. The fusion weighs the DO "
-        "against a model that cannot follow the road's torque, so it smooths exactly the part of the "
-        "truth the DO carries. Lowering R does not cure it (at R = 1 N2.m2, 1/18 of the tuned value, "
-        "the fusion's RMSE on this run stays above the DO's: measured offline while writing this "
-        "report, not used for tuning). The paper's DO lagged by tens of ms more than this one (its "
-        "fusion cut 40 ms of DO lag); with less lag to remove, the fusion has less to gain here."),
-    ("lowest_max", UNEVEN): "As for the RMSE: the road's torque peaks are outside the fusion's model.",
+    ("lowest_rmse", UNEVEN): _ROAD,
+    ("lowest_max", UNEVEN): "As for its RMSE, just above: the road's torque peaks are outside the fusion's model.",
+    ("lowest_rmse", LOGIC): _ICE_MODEL + (
+        "Past the limit for a large share of the run, the fusion's prediction uses that model and the DO "
+        "measurement only pulls it back by the gain that R, tuned on the mu = 0.8 and 0.5 manoeuvres, allows; "
+        "in the shorter saturation episodes of the 40 km/h lane change on ice the fusion still wins. The "
+        "paper's own future work, estimating the cornering stiffness online, is the fix; retuning R on this "
+        "scenario would be tuning to the evaluation."),
+    ("logic_lowers_max", LOGIC): _ICE_MODEL + (
+        "DR's error is already large when the logic detects saturation, and holding δ_e holds that error; the "
+        "largest errors occur where DR's front-force bound (m b / L times the table's largest a_y) clips both "
+        "variants alike. The logic does act (the scenario table gives the share of samples in channel 2); "
+        "on the dry-road manoeuvres it raises DR's maximum error (the logic on/off table below): a_y that "
+        "trails a fast "
+        "steering input for longer than the dwell is taken for saturation."),
+    ("logic_lowers_max", LOW_MU): "As on dr_logic_low_mu: " + _ICE_MODEL,
 }
 
 
@@ -87,8 +109,10 @@ def paper_claims(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         if (s, "dr") in m and (s, "dr_nologic") in m:
             on, off = m[s, "dr"]["max_error"], m[s, "dr_nologic"]["max_error"]
             claims.append({"kind": "logic_lowers_max", "scenario": s,
-                           "claim": "the saturation logic lowers DR's maximum error",
-                           "holds": on < off, "measured": f"logic off {off:.3f} -> on {on:.3f} N.m"})
+                           "claim": "the saturation logic lowers DR's maximum error by "
+                                    f">= {LOGIC_MIN_REDUCTION:g} %",
+                           "holds": reduction(off, on) >= LOGIC_MIN_REDUCTION,
+                           "measured": f"logic off {off:.3f} -> on {on:.3f} N.m ({reduction(off, on):.1f} %)"})
     return claims
 
 
@@ -135,6 +159,33 @@ def _figure(out: Path, name: str, methods: tuple[str, ...], path: Path, title: s
     return True
 
 
+def _r_sensitivity(out: Path) -> str:
+    """The uneven road's fusion RMSE replayed with smaller R (more trust in the DO): an analysis of
+    why the fusion loses there, never fed back into the tuning."""
+    import dataclasses
+
+    from sbw_estimator.calibration import run_estimator
+    from sbw_estimator.params import EstimatorParameters
+
+    from .metrics import rmse
+
+    try:
+        c, _ = _columns(out, UNEVEN)
+    except (OSError, ValueError):
+        return ""
+    p = EstimatorParameters()
+    step = float(c["time"][1] - c["time"][0])
+    cells = []
+    for divisor in (1, 4, 16, 64):
+        q = dataclasses.replace(p, measurement_noise=p.measurement_noise / divisor)
+        est = run_estimator(c, q, step=step)
+        value = rmse(c["time"], est["torque_fusion"], c["vehicle.feedback_torque_true"], 0.5)
+        cells.append(f"R/{divisor}: {value:.3f}")
+    do = rmse(c["time"], c["estimator.torque_do"], c["vehicle.feedback_torque_true"], 0.5)
+    return (f"Sensitivity on `{UNEVEN}` (replayed, not used for tuning; R = {p.measurement_noise:.4g} N2.m2 shipped): "
+            f"fusion RMSE {', '.join(cells)} N.m, against the DO's {do:.3f} N.m.\n")
+
+
 def _f(v: Any, digits: int = 3) -> str:
     return "-" if v is None else f"{v:.{digits}f}"
 
@@ -147,7 +198,8 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
     by_name = {s.name: s for s in scenarios}
     lines = ["# The paper on the co-simulation bench", "",
              "Produced by `sbw-fusion paper --out " + str(out) + "` (`make demo`) in "
-             f"{result.wall_time_s:.1f} s wall time. Every number below is computed from the runs in `runs/`; "
+             f"{result.wall_time_s:.1f} s wall time (until this report). Every number below is computed "
+             "from the runs in `runs/`; "
              "`metrics.csv` has them all (RMSE, max error, amplitude error in N.m; lag in ms and in % of "
              "the period).", ""]
     if result.failed:
@@ -226,6 +278,7 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
                   f"(paper: {PAPER['uneven_amplitude_less']:.2f} "
                   f"N.m less). DR minus fusion, max error: {m[UNEVEN, 'dr']['max_error'] - fu['max_error']:.2f} N.m "
                   f"(paper: {PAPER['uneven_max_less_vs_dr']:.2f} N.m).", ""]
+        lines += [_r_sensitivity(out)]
 
     lines += ["## Table 1 analogue: the DO alone under sine steer", "",
               "Lag: the shift maximising the cross-correlation of estimate and truth (positive = behind).", ""]

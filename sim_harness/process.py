@@ -6,7 +6,7 @@ process exit, after the C++ static destructors have already freed the shared ``P
 it resets: a use-after-free that writes into freed heap memory (valgrind: "Invalid read of
 size 4 ... in finalizePythonInterpreter ... block of size 128 free'd"). Depending on the
 heap layout the process then aborts with "corrupted double-linked list" in a later
-``free`` (seen with ``python -m sim_harness.demo``). A process that hosted such FMUs
+``free`` (seen with the plant demo of the first bench). A process that hosted such FMUs
 therefore leaves through :func:`exit_now`, which flushes Python's streams and skips the
 C exit handlers. Everything it writes is already closed (result files are written to a
 temporary name and renamed).

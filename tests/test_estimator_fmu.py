@@ -203,10 +203,11 @@ def test_unknown_value_reference_is_an_error(plant_fmus, unzipdirs) -> None:
 
 
 def saturating_then_sine(n: int) -> dict[str, float]:
-    """Inputs of step n: for 0.4 s the steering winds on while a_y stays (the saturation logic
-    goes to channel 2 and holds delta_emax), then everything swings at 1.5 Hz (channel 1 again)."""
+    """Inputs of step n: for 0.7 s the steering winds on while a_y stays (the saturation logic
+    goes to channel 2 after its 0.3 s dwell and holds delta_emax), then everything swings at
+    1.5 Hz (channel 1 again)."""
     t = n * H
-    if n < 400:
+    if n < 700:
         return {"steer_angle": 0.02 + 0.05 * t, "vehicle_speed": 20.0, "yaw_rate": 0.1, "lateral_accel": 2.0,
                 "motor_current": 5.0 + 2.0 * t, "rack_position": 0.002 + 0.005 * t}
     s = math.sin(3.0 * math.pi * t)
@@ -234,8 +235,8 @@ def test_restored_state_reproduces_the_run_bit_for_bit(plant_fmus, unzipdirs) ->
     try:
         host.init()
         reference = FusionEstimator()
-        before = rows(host, 300, saturating_then_sine)
-        assert before == offline(reference, 0, 300)
+        before = rows(host, 500, saturating_then_sine)
+        assert before == offline(reference, 0, 500)
         assert reference.dr.logic.saturated and host.fmu.getBoolean([host.vars["saturation_active"].valueReference])[0]
         assert np.all(reference.fusion.covariance != 0.0)
         saved = copy.deepcopy(reference)
@@ -262,11 +263,13 @@ def test_restored_state_reproduces_the_run_bit_for_bit(plant_fmus, unzipdirs) ->
         without_p = copy.deepcopy(saved)
         without_p.fusion.set_state(without_p.fusion.x, np.zeros((2, 2)))
         without_mode = copy.deepcopy(saved)
-        without_mode.dr.logic.saturated, without_mode.dr.logic.delta_emax = False, 0.0
-        fusion = REALS.index("torque_fusion")
-        for changed in (without_p, without_mode):
+        logic = without_mode.dr.logic
+        logic.saturated, logic.delta_emax, logic.dwell, logic.candidate = False, 0.0, 0.0, 0.0
+        # (the fusion's measurement takes the measured delta, so the logic's mode shows in the DR)
+        for changed, output in ((without_p, "torque_fusion"), (without_mode, "torque_dr")):
+            column = REALS.index(output)
             continued = offline(changed, n0, 500)
-            assert max(abs(x[fusion] - y[fusion]) for x, y in zip(continued, first, strict=True)) > 1e-3
+            assert max(abs(x[column] - y[column]) for x, y in zip(continued, first, strict=True)) > 1e-3, output
     finally:
         host.free()
         other.free()
