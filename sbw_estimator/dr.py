@@ -92,8 +92,11 @@ class SaturationLogic:
 
     - no evidence, the channel is held: ``|δ̇| <= steer_rate_dead_band`` (the steering does not
       move) or ``G |δ̇| <= lateral_jerk_dead_band`` (what a_y would do is within its noise);
-    - a_y follows (the paper's δ̇ ȧ_y > 0): ``sign(δ̇) ȧ_y > follow_fraction G |δ̇|``: channel 1,
-      δ_emax and the dwell are reset;
+    - a_y follows (the paper's δ̇ ȧ_y > 0): ``sign(δ̇) ȧ_y > max(follow_fraction G |δ̇|,
+      lateral_jerk_dead_band)``, a jerk beyond its noise too: channel 1, δ_emax and the dwell
+      are reset (without the noise floor, a_y noise on a handwheel coming to rest in a saturated
+      turn read as "following" and left channel 2; the paper's test, δ̇ ȧ_y <= 0 at δ̇ = 0,
+      stays there);
     - a_y does not follow (the paper's δ̇ ȧ_y <= 0): channel 2 once that has held for
       ``saturation_dwell_time`` without a following sample (a sample without evidence neither
       adds to the dwell nor breaks it), with δ_emax the δ of its first sample. The dwell
@@ -133,7 +136,7 @@ class SaturationLogic:
             return steer_angle
         expected = self.linear_gain(speed) * abs(rate)
         if abs(rate) > self.rate_band and expected > self.jerk_band:
-            if math.copysign(1.0, rate) * jerk > self.fraction * expected:
+            if math.copysign(1.0, rate) * jerk > max(self.fraction * expected, self.jerk_band):
                 self.saturated = False
                 self.delta_emax = 0.0
                 self.dwell = 0.0

@@ -26,6 +26,12 @@ import numpy as np
 UNIFORM_RTOL = 1e-6
 
 
+class LagUndefinedError(ValueError):
+    """The cross-correlation has no interior peak (a constant signal, or the best shift at the
+    edge of the searched range): the estimate does not follow the truth's shape closely enough
+    for a lag to mean anything. :func:`evaluate` reports such a lag as None."""
+
+
 def _samples(name: str, values: Any, n: int | None = None) -> np.ndarray:
     """``values`` as a finite 1-D float array (of length ``n`` if given)."""
     a = np.asarray(values, dtype=float)
@@ -158,12 +164,12 @@ def lag(t: Any, est: Any, truth: Any, settle: float = 0.0, max_lag: float = 0.5)
                          f"({(e.size - 1) * dt / 2:g} s)")
     for name, x in (("est", e), ("truth", g)):
         if np.ptp(x) == 0.0:
-            raise ValueError(f"{name} is constant after settle: the lag is undefined (allowed a varying signal)")
+            raise LagUndefinedError(f"{name} is constant after settle: the lag is undefined (allowed a varying signal)")
     shifts = np.arange(-k_max, k_max + 1)
     rho = np.array([_correlation(e, g, int(k)) for k in shifts])
     i = int(np.argmax(rho))
     if i == 0 or i == rho.size - 1:
-        raise ValueError(f"the correlation peak lies at the edge of the searched range +-{max_lag:g} s: "
+        raise LagUndefinedError(f"the correlation peak lies at the edge of the searched range +-{max_lag:g} s: "
                          "allowed a peak inside it (widen max_lag)")
     left, mid, right = rho[i - 1], rho[i], rho[i + 1]
     curvature = left - 2.0 * mid + right
@@ -230,7 +236,8 @@ def evaluate(t: Any, truth: Any, estimates: Mapping[str, Any], settle: float,
     -------
     list of dict
         In the order of ``estimates``: ``method``, ``rmse`` (N·m), ``max_error`` (N·m),
-        ``lag_ms`` (ms), ``lag_percent`` (% of the period, None without ``frequency``),
+        ``lag_ms`` (ms; None where :class:`LagUndefinedError`), ``lag_percent`` (% of the period, None
+        without ``frequency`` or lag),
         ``amplitude_error`` (N·m).
     """
     if not estimates:
@@ -243,13 +250,16 @@ def evaluate(t: Any, truth: Any, estimates: Mapping[str, Any], settle: float,
     rows = []
     for method, est in estimates.items():
         try:
-            lag_s = lag(t, est, truth, settle, max_lag)
+            try:
+                lag_s: float | None = lag(t, est, truth, settle, max_lag)
+            except LagUndefinedError:
+                lag_s = None
             rows.append({
                 "method": method,
                 "rmse": rmse(t, est, truth, settle),
                 "max_error": max_error(t, est, truth, settle),
-                "lag_ms": 1e3 * lag_s,
-                "lag_percent": None if frequency is None else lag_percent_of_period(lag_s, frequency),
+                "lag_ms": None if lag_s is None else 1e3 * lag_s,
+                "lag_percent": None if frequency is None or lag_s is None else lag_percent_of_period(lag_s, frequency),
                 "amplitude_error": amplitude_error(t, est, truth, settle),
             })
         except ValueError as exc:

@@ -8,6 +8,8 @@ writes ``report.md`` and the PNG figures next to ``metrics.csv``.
 
 from __future__ import annotations
 
+import re
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -66,7 +68,13 @@ WHY = {
         "on the dry-road manoeuvres it raises DR's maximum error (the logic on/off table below): a_y that "
         "trails a fast "
         "steering input for longer than the dwell is taken for saturation."),
-    ("logic_lowers_max", LOW_MU): "As on dr_logic_low_mu: " + _ICE_MODEL,
+    ("logic_lowers_max", LOW_MU): _ICE_MODEL + (
+        "DR overestimates from the first steering input of the lane change on, before any saturation the "
+        "logic could detect, and its largest error is where it reaches its front-force bound (m b / L times "
+        "the table's largest a_y), in both variants alike. In the lane change the steering reverses every "
+        "second or so, and a_y trailing each reversal must last the 0.3 s dwell before channel 2: the logic "
+        "holds little (the scenario table gives the share of samples in channel 2). On the ramp past the "
+        "limit (dr_logic_low_mu) it does what Fig. 5 shows."),
 }
 
 
@@ -272,7 +280,8 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
     lines += [_table(["claim", "scenario", "bench (%)", "paper (%)"], hl), ""]
     if (UNEVEN, "fusion") in m:
         do, fu = m[UNEVEN, "do"], m[UNEVEN, "fusion"]
-        lines += [f"Uneven road, DO minus fusion: lag {do['lag_ms'] - fu['lag_ms']:.1f} ms (paper: "
+        lag_less = "-" if None in (do["lag_ms"], fu["lag_ms"]) else f"{do['lag_ms'] - fu['lag_ms']:.1f}"
+        lines += [f"Uneven road, DO minus fusion: lag {lag_less} ms (paper: "
                   f"{PAPER['uneven_lag_ms_less']:.0f} ms less for the fusion), amplitude error "
                   f"{do['amplitude_error'] - fu['amplitude_error']:.2f} N.m "
                   f"(paper: {PAPER['uneven_amplitude_less']:.2f} "
@@ -306,6 +315,14 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
               "",
               f"The paper: {PAPER['logic_max_off']} -> {PAPER['logic_max_on']} N.m on a low-friction road "
               "(printed as 28.47 %; the numbers give 24.2 %).", ""]
+    worse = [name for name in result.runs if (name, "dr_nologic") in m
+             and m[name, "dr"]["max_error"] > m[name, "dr_nologic"]["max_error"] * 1.05]
+    if worse:
+        lines += ["The logic raises DR's maximum error by more than 5 % on " + ", ".join(f"`{n}`" for n in worse)
+                  + ": there a_y trails a fast steering input for longer than the dwell, which the paper's test "
+                  "(steer rate and lateral jerk of opposite sign) takes for saturation, and channel 2 then holds "
+                  "an angle the tire has already passed. The fusion does not use the logic (its measurement "
+                  "equation takes the measured angle), so these runs leave it untouched.", ""]
 
     lines += ["## Figures", ""]
     every = ("dr", "do", "fusion", "oracle")
@@ -324,4 +341,52 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
     text = "\n".join(lines)
     path = out / "report.md"
     atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+    summary = readme_summary(text, result.wall_time_s)
+    atomic_write(out / "summary.md", lambda tmp: tmp.write_text(summary, encoding="utf-8"))
     return path
+
+
+README_START, README_END = "<!-- paper-results:start -->", "<!-- paper-results:end -->"
+
+
+def readme_summary(report: str, wall_time_s: float) -> str:
+    """The report's claims and tables (not its scenario list and figures), headings one level
+    down, for the README."""
+    body = report[report.index("## The paper's claim"):report.index("## Figures")]
+    body = re.sub(r"^(#+) ", lambda mo: "#" + mo.group(1) + " ", body, flags=re.MULTILINE)
+    return (f"Latest run: `sbw-fusion paper --out results/paper` ({wall_time_s:.0f} s wall time on this "
+            "2-core machine, FMUs built, calibration current), copied here by "
+            "`python -m sim_harness.paper_report --readme README.md results/paper`.\n\n" + body.rstrip() + "\n")
+
+
+def write_readme(readme: Path, run_dir: Path) -> None:
+    """Replace the block between the README's paper-results markers by ``run_dir/summary.md``."""
+    text = readme.read_text(encoding="utf-8")
+    if README_START not in text or README_END not in text:
+        raise ValueError(f"{readme}: no {README_START} ... {README_END} block")
+    summary = (run_dir / "summary.md").read_text(encoding="utf-8")
+    head, rest = text.split(README_START, 1)
+    _, tail = rest.split(README_END, 1)
+    new = f"{head}{README_START}\n{summary}{README_END}{tail}"
+    atomic_write(readme, lambda tmp: tmp.write_text(new, encoding="utf-8"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m sim_harness.paper_report",
+                                     description="copy a paper run's summary into the README")
+    parser.add_argument("--readme", required=True, type=Path, help="README.md with the paper-results markers")
+    parser.add_argument("run_dir", type=Path, help="a folder written by sbw-fusion paper")
+    args = parser.parse_args(argv)
+    try:
+        write_readme(args.readme, args.run_dir)
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc} (run `sbw-fusion paper --out {args.run_dir}` first)", file=sys.stderr)
+        return 2
+    print(f"wrote {args.readme}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

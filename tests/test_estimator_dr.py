@@ -175,11 +175,12 @@ def reference(p: EstimatorParameters, deltas, ays, speeds=U) -> Evidence:
     expected = np.array([gains[u] for u in speeds.tolist()]) * np.abs(rate)
     signed = np.copysign(1.0, rate) * jerk
     evidence = (np.abs(rate) > p.steer_rate_dead_band) & (expected > p.lateral_jerk_dead_band)
-    would_follow = signed > p.follow_fraction * expected
+    threshold = np.maximum(p.follow_fraction * expected, p.lateral_jerk_dead_band)  # a jerk beyond its noise too
+    would_follow = signed > threshold
     # every decision clear of round-off, so that the code (same recurrences, other arithmetic) must agree
     assert np.all(np.abs(np.abs(rate) - p.steer_rate_dead_band) > MARGIN)
     assert np.all(np.abs(expected - p.lateral_jerk_dead_band) > MARGIN)
-    assert np.all(np.abs(signed - p.follow_fraction * expected)[evidence] > MARGIN)
+    assert np.all(np.abs(signed - threshold)[evidence] > MARGIN)
     return Evidence(rate, jerk, expected, evidence, would_follow, evidence & would_follow, evidence & ~would_follow)
 
 
@@ -447,8 +448,9 @@ def test_expected_jerk_dead_band_holds_channel_2() -> None:
 def test_slow_linear_ramp_at_low_speed_stays_in_channel_1() -> None:
     """A slow linear ramp steer at low speed is not saturation. At u = 5 m/s the linear bicycle's a_y/δ is
     9.52 m/s2/rad, so a road-wheel rate of 0.01 rad/s (handwheel 8.9 deg/s) moves a_y at 0.095 m/s3. The
-    logic compares it with G |δ̇| (no evidence here: 0.095 m/s3 is inside the 0.3 m/s3 band, and a_y follows
-    fully anyway): channel 1 throughout, and T_dr is the analytic torque. With an absolute band of
+    logic compares it with G |δ̇| (no evidence here: the expected 0.095 m/s3 is inside the 0.3 m/s3 band, so
+    the channel holds; a_y does follow fully): channel 1 throughout, and T_dr is the analytic torque. With an
+    absolute band of
     0.2 m/s3 on the jerk itself (the logic before the gain scaling: 'following' iff sign(δ̇) ȧ_y > 0.2) this
     test fails: a_y does not 'follow' for ~3 s, far longer than the 0.3 s dwell (checked below), and
     T_dr went to -5.22 N.m where the truth is +0.556 N.m."""
@@ -471,7 +473,7 @@ def test_slow_linear_ramp_at_low_speed_stays_in_channel_1() -> None:
     ref = reference(p, deltas, ays, u)
     old_not_following = (np.abs(ref.rate) > RATE_BAND) & (np.copysign(1.0, ref.rate) * ref.jerk <= 0.2)
     assert old_not_following[400:].all() and old_not_following.sum() > 2500
-    assert not ref.evidence.any() and ref.would_follow[400:].all()
+    assert not ref.evidence.any()  # the gain-scaled rule: no evidence either way, the channel holds
 
 
 def test_saturation_logic_off_is_always_channel_1() -> None:
@@ -538,3 +540,31 @@ def test_front_force_is_bounded_by_the_table_limit() -> None:
     rec = dr.reconstruct(0.01, 22.0, 0.05, 1.0, 1e-3)  # linear: untouched
     assert abs(rec.torque) < limit and rec.torque == pytest.approx(p.total_trail / p.steering_ratio * rec.keq
                                                                      * rec.alpha_f, rel=1e-15)
+
+
+def test_channel_2_holds_when_the_handwheel_comes_to_rest_in_a_saturated_turn() -> None:
+    """δ ramps at 0.1 rad/s into a plateau of a_y (channel 2 after the dwell), then stops at 0.12 rad and
+    stays for 3 s while a_y stays on its plateau, with the data-sheet sensor noise on it (0.06 m/s2 white,
+    three seeds). The paper's test, δ̇ ȧ_y <= 0, holds at δ̇ = 0: channel 2 and δ_emax stay to the end. A
+    'following' test without the noise floor (sign(δ̇) ȧ_y > follow_fraction G |δ̇| alone) left channel 2
+    on noise while the smoothed steer rate decayed (seen in the low-mu ramp of scenarios/evaluation)."""
+    p = params()
+    u = 8.0  # m/s: a low gain G(u), so the old threshold falls into the noise while the rate decays
+    deltas = ramp((0, 0.0), (1200, 1200 * SLOPE), (4200, 1200 * SLOPE))
+    clean = steady_gain(p, u) * np.clip(deltas, -LIMIT, LIMIT)
+    rate = smoothed_rate(deltas, p.derivative_time_constant)
+    expected = steady_gain(p, u, KeqTable(p.keq_table).k[0]) * np.abs(rate)
+    evidence = (np.abs(rate) > p.steer_rate_dead_band) & (expected > p.lateral_jerk_dead_band)
+    old_exits = 0
+    for seed in (5, 6, 7):
+        ays = clean + np.random.default_rng(seed).normal(0.0, 0.06, len(deltas))
+        out = run_logic(p, deltas, ays, u)
+        sat = channels(out)
+        n_sat = int(np.flatnonzero(sat)[0])
+        assert 600 < n_sat < 1200
+        emax = out[n_sat][2]
+        assert sat[n_sat:].all() and all(e == emax and de == emax for de, _, e in out[n_sat:]), seed
+        jerk = smoothed_rate(ays, p.derivative_time_constant)
+        old_follow = evidence & (np.copysign(1.0, rate) * jerk > p.follow_fraction * expected)
+        old_exits += int(old_follow[1200:].any())
+    assert old_exits >= 2  # the noise does pass the old criterion after the stop: the test can fail

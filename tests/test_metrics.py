@@ -7,6 +7,7 @@ import pytest
 from scipy import signal
 
 from sim_harness.metrics import (
+    LagUndefinedError,
     amplitude_error,
     evaluate,
     lag,
@@ -256,3 +257,17 @@ def test_evaluate_names_the_bad_estimate():
         evaluate(t, sine(t, 1.0), {"good": sine(t, 1.0), "short": sine(t, 1.0)[1:]}, settle=0.0)
     with pytest.raises(ValueError, match="estimates is empty"):
         evaluate(t, sine(t, 1.0), {}, settle=0.0)
+
+
+def test_evaluate_reports_an_undefined_lag_as_none_and_scores_the_rest():
+    """A constant estimate (a method that stood down) has no lag; its RMSE, maximum error and
+    amplitude error are still those of the error signal, here against a unit sine."""
+    t = grid(100.0)
+    truth = sine(t, 1.0)
+    row, = evaluate(t, truth, {"flat": np.full(t.size, 0.5)}, settle=0.0, frequency=1.0)
+    assert row["lag_ms"] is None and row["lag_percent"] is None
+    assert row["rmse"] == pytest.approx(np.sqrt(np.mean((0.5 - truth) ** 2)), rel=1e-12)
+    assert row["max_error"] == pytest.approx(np.max(np.abs(0.5 - truth)), rel=1e-12)
+    assert row["amplitude_error"] == pytest.approx(0.0 - np.ptp(truth), abs=1e-12)
+    with pytest.raises(LagUndefinedError, match="constant after settle"):
+        lag(t, np.full(t.size, 0.5), truth, 0.0, 0.3)

@@ -35,7 +35,6 @@ KNOWN_FAILURES = {
     ("lowest_rmse", "dlc_uneven"): "road torque outside the fusion's bicycle model",
     ("lowest_max", "dlc_uneven"): "road torque outside the fusion's bicycle model",
     ("lowest_rmse", "dr_logic_low_mu"): "no mu in the estimator: dry-road k_eq table on ice",
-    ("logic_lowers_max", "dr_logic_low_mu"): "DR's error on ice is there before the logic acts",
     ("logic_lowers_max", "dlc_low_mu"): "DR's error on ice is there before the logic acts",
 }
 
@@ -128,10 +127,12 @@ def metrics(paper_run) -> dict[tuple[str, str], dict[str, float]]:
 def test_metrics_csv_has_every_scenario_and_method(metrics) -> None:
     assert set(metrics) == {(s, m) for s in SCENARIOS for m in METHODS}
     for (scenario, method), row in metrics.items():
-        for column in ("rmse", "max_error", "lag_ms", "amplitude_error"):
+        for column in ("rmse", "max_error", "amplitude_error"):
             assert math.isfinite(row[column]), (scenario, method, column)
+        # a lag is undefined only where an estimate does not follow the truth's shape (DR on ice)
+        assert math.isfinite(row["lag_ms"]) if row["lag_ms"] is not None else method in ("dr", "dr_nologic")
         assert 0.0 < row["rmse"] <= row["max_error"]
-        assert (row["lag_percent"] is not None) == (scenario.startswith(("sine", "dr_logic")))
+        assert (row["lag_percent"] is not None) == (scenario.startswith("sine") and row["lag_ms"] is not None)
 
 
 def test_the_fmu_is_the_package_and_never_faulted(paper_run) -> None:
