@@ -32,6 +32,8 @@ import io
 import json
 import multiprocessing
 import os
+import shutil
+import tempfile
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -209,7 +211,8 @@ def run_paper(out_dir: str | Path, *, workers: int | None = None, oracle: bool =
     start = time.perf_counter()
     out = Path(out_dir)
     scenarios = evaluation_scenarios(scenario_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out {out}: exists and is not a folder (allowed: a folder, or a new path)")
     _ensure_fmus(scenarios, log)
     if calibrate and ensure_calibrated(calibration_dir or REPO / "results" / "calibration", log=log):
         from .ssp import load_system
@@ -217,11 +220,40 @@ def run_paper(out_dir: str | Path, *, workers: int | None = None, oracle: bool =
         with load_system(SYSTEM, check_fmus=False) as system:
             estimator = next(c.fmu for c in system.components if c.name == ESTIMATOR)
         build_fmus(estimator.parent, log)  # the estimator FMU ships the new calibration
+    # Everything is written into a fresh sibling folder and swapped in at the end: DIR holds either
+    # the previous complete run or this one, never a mix, and an interrupted run leaves DIR as it was.
+    out.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    try:
+        result = _run_into(work, out, scenarios, workers, oracle, start, log)
+        _swap_in(work, out)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    result.out = out
+    result.wall_time_s = time.perf_counter() - start  # the report's figures included
+    return result
+
+
+def _swap_in(work: Path, out: Path) -> None:
+    """Replace ``out`` by ``work`` (two renames; the old folder is deleted after the second)."""
+    old = None
+    if out.exists():
+        old = out.with_name(f".{out.name}.old-{os.getpid()}")
+        out.rename(old)
+    work.rename(out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _run_into(out: Path, final: Path, scenarios: list[Scenario], workers: int | None, oracle: bool,
+              start: float, log) -> PaperResult:
+    """Run into ``out``; the result (and the report) names ``final``, where it will be."""
     # the longest first, so two workers finish together
     order = sorted(scenarios, key=lambda s: -s.stop_time)
     n = max(1, min(workers or os.cpu_count() or 1, len(order)))
     log(f"paper: {len(order)} evaluation scenarios on {n} worker process{'es' if n > 1 else ''}")
-    result = PaperResult(out)
+    result = PaperResult(final)
     context = multiprocessing.get_context("spawn")  # a clean interpreter per worker: no FMU state forked
     with ProcessPoolExecutor(max_workers=n, mp_context=context) as pool:
         futures = {pool.submit(run_evaluation, str(s.path), str(out), oracle): s.name for s in order}
@@ -244,5 +276,4 @@ def run_paper(out_dir: str | Path, *, workers: int | None = None, oracle: bool =
                "runs": {k: {f: v for f, v in r.items() if f != "rows"} for k, r in result.runs.items()}}
     atomic_write(out / "runs.json", lambda tmp: tmp.write_text(json.dumps(summary, indent=1), encoding="utf-8"))
     write_paper_report(out, scenarios, result)
-    result.wall_time_s = time.perf_counter() - start  # the report's figures included
     return result

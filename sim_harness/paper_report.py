@@ -151,7 +151,8 @@ def _figure(out: Path, name: str, methods: tuple[str, ...], path: Path, title: s
         ax.plot(t, truth, "k", lw=1.8, label="truth (vehicle.feedback_torque_true)")
     for k in methods:
         if k in series:
-            ax.plot(t, series[k] - truth if errors else series[k], lw=1, color=COLORS[k], label=LABELS[k])
+            ax.plot(t, series[k] - truth if errors else series[k], lw=1, color=COLORS[k], label=LABELS[k],
+                    ls="--" if k == "oracle" else "-")
     if shade_saturation:
         sat = np.asarray(c["estimator.saturation_active"], dtype=float) > 0.5
         ax.fill_between(t, 0, 1, where=sat, transform=ax.get_xaxis_transform(), color="0.85", lw=0,
@@ -205,7 +206,7 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
     claims = paper_claims(rows)
     by_name = {s.name: s for s in scenarios}
     lines = ["# The paper on the co-simulation bench", "",
-             "Produced by `sbw-fusion paper --out " + str(out) + "` (`make demo`) in "
+             "Produced by `sbw-fusion paper --out " + str(result.out) + "` (`make demo`) in "
              f"{result.wall_time_s:.1f} s wall time (until this report). Every number below is computed "
              "from the runs in `runs/`; "
              "`metrics.csv` has them all (RMSE, max error, amplitude error in N.m; lag in ms and in % of "

@@ -236,3 +236,58 @@ def test_cli_paper_refuses_bad_workers(tmp_path, capsys) -> None:
     assert main(["paper", "--out", str(tmp_path / "p"), "--workers", "0"]) == 2
     assert "--workers 0: allowed an integer >= 1" in capsys.readouterr().err
     assert not (tmp_path / "p").exists()
+
+
+# ------------------------------------------------------------- failures lose nothing
+
+
+def _bench_tree(root: Path, plant_fmus) -> Path:
+    """``root/systems/sbw_hil.ssd`` on this session's FMUs, and an empty ``root/scenarios/evaluation``."""
+    (root / "systems").mkdir(parents=True)
+    text = (REPO / "systems" / "sbw_hil.ssd").read_text(encoding="utf-8")
+    for name, path in plant_fmus.items():
+        text = text.replace(f'source="../build/fmus/{name}.fmu"', f'source="{path}"')
+    (root / "systems" / "sbw_hil.ssd").write_text(text, encoding="utf-8")
+    folder = root / "scenarios" / "evaluation"
+    folder.mkdir(parents=True)
+    return folder
+
+
+def test_a_failing_scenario_is_reported_and_the_others_complete(plant_fmus, tmp_path) -> None:
+    folder = _bench_tree(tmp_path, plant_fmus)
+    text = (EVALUATION / "sine_2hz.toml").read_text(encoding="utf-8").replace("stop_time = 5.5", "stop_time = 1.5")
+    (folder / "sine_2hz.toml").write_text(text, encoding="utf-8")
+    bad = text.replace('name = "sine_2hz"', 'name = "bad_mu"').replace('"vehicle.mu" = 0.8', '"vehicle.mu" = -1.0')
+    (folder / "bad_mu.toml").write_text(bad, encoding="utf-8")
+    out = tmp_path / "out"
+    result = run_paper(out, workers=2, oracle=False, scenario_dir=folder, calibrate=False, log=lambda *_: None)
+    assert result.failed == ["bad_mu"]
+    assert "mu" in result.runs["bad_mu"]["error"]
+    report = (out / "report.md").read_text(encoding="utf-8")
+    assert "**INCOMPLETE**" in report and "`bad_mu`" in report
+    with open(out / "metrics.csv", newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    assert {r["scenario"] for r in rows} == {"sine_2hz"}
+    assert {r["method"] for r in rows} == {"dr", "dr_nologic", "do", "fusion"}  # no oracle asked for
+    assert "error" in json.loads((out / "runs.json").read_text(encoding="utf-8"))["runs"]["bad_mu"]
+
+
+def test_an_interrupted_run_leaves_the_previous_results_as_they_were(plant_fmus, tmp_path, monkeypatch) -> None:
+    import sim_harness.paper as paper
+
+    folder = _bench_tree(tmp_path, plant_fmus)
+    shutil.copy(EVALUATION / "sine_2hz.toml", folder)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "report.md").write_text("the previous complete run\n", encoding="utf-8")
+
+    def interrupted(work, *args, **kwargs):
+        (work / "metrics.csv").write_text("scenario,method\nhalf", encoding="utf-8")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(paper, "_run_into", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_paper(out, scenario_dir=folder, calibrate=False, log=lambda *_: None)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "scenarios", "systems"]  # no partial folder
+    assert [p.name for p in out.iterdir()] == ["report.md"]
+    assert (out / "report.md").read_text(encoding="utf-8") == "the previous complete run\n"
