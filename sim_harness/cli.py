@@ -12,6 +12,7 @@ Commands::
     sbw-fusion report DIR
     sbw-fusion calibrate [--out results/calibration] [--install]
     sbw-fusion paper --out DIR [--workers N] [--no-oracle]
+    sbw-fusion sweep SWEEP.toml --out DIR [--workers N | --scheduler tcp://HOST:PORT]
     sbw-fusion host-env [--shell sh|fish]
 
 Exit status: 0 success; 1 a run stopped early (its rows are written, marked incomplete);
@@ -156,6 +157,22 @@ def _cmd_paper(args) -> int:
     return EXIT_INCOMPLETE if result.failed else 0
 
 
+def _cmd_sweep(args) -> int:
+    from .sweep import run_sweep
+
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers {args.workers}: allowed an integer >= 1")
+    if args.workers is not None and args.scheduler is not None:
+        raise ValueError("--workers and --scheduler: give one (an existing cluster has its own workers)")
+    result = run_sweep(args.sweep, Path(args.out), workers=args.workers, scheduler=args.scheduler)
+    for rec in result.failed:
+        print(f"FAILED run {rec['run_id']} ({', '.join(f'{k}={v}' for k, v in rec.get('params', {}).items())}): "
+              f"{rec.get('error')}", file=sys.stderr)
+    print(f"sweep: {len(result.runs)} runs, {len(result.failed)} failed, {result.skipped} reused, "
+          f"wall time {result.wall_time_s:.1f} s; wrote {Path(args.out) / 'metrics.parquet'} and report.md")
+    return EXIT_INCOMPLETE if result.failed else 0
+
+
 def _cmd_host_env(args) -> int:
     from .hostenv import format_environment, host_environment
 
@@ -212,6 +229,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-oracle", action="store_true", help="skip the oracle (the slowest part)")
     p.set_defaults(func=_cmd_paper)
 
+    p = sub.add_parser("sweep", help="run a sweep file (grid and Monte Carlo draws) on Dask")
+    p.add_argument("sweep", help="sweep .toml file")
+    p.add_argument("--out", required=True, help="output folder (reused: complete runs are skipped)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes of the embedded LocalCluster "
+                   "(default: one per core)")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
+    p.set_defaults(func=_cmd_sweep)
+
     p = sub.add_parser("host-env", help="print the environment a host without Python needs for our FMUs")
     p.add_argument("--shell", default="sh", choices=("sh", "fish"))
     p.set_defaults(func=_cmd_host_env)
@@ -222,11 +247,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (see the module docstring)."""
     from .master import SystemDefinitionError
     from .scenario import ScenarioError
+    from .sweep import SweepError
 
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (SystemDefinitionError, ScenarioError, ValueError, FileNotFoundError, KeyError) as exc:
+    except (SystemDefinitionError, ScenarioError, SweepError, ValueError, FileNotFoundError, KeyError) as exc:
         text = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
         print(f"sbw-fusion {args.command}: error: {text}", file=sys.stderr)
         return EXIT_BAD_INPUT

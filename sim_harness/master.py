@@ -364,6 +364,61 @@ def extracted(fmu: str | Path, sha256: str) -> Path:
     return folder
 
 
+_KEPT: dict[tuple[str, str], _Instance] | None = None  # (FMU SHA-256, component) -> instance
+
+
+def keep_instances() -> None:
+    """From now on, this process keeps each FMU instance after a run and ``fmi2Reset``s it for the
+    next run of the same FMU file and component name, instead of instantiating anew (fmpy's
+    pattern for loops over many runs; sweep workers use it). The FMI standard's reset returns an
+    instance to its state after instantiation, parameters included, so runs stay independent
+    (``tests/test_sweep.py`` compares kept and fresh instances). The instances are freed at exit.
+    """
+    global _KEPT
+    if _KEPT is None:
+        import atexit
+
+        _KEPT = {}
+        atexit.register(release_instances)
+
+
+def release_instances() -> None:
+    """Free the instances :func:`keep_instances` kept (and stop keeping them)."""
+    global _KEPT
+    kept, _KEPT = _KEPT, None
+    for inst in (kept or {}).values():
+        inst.free()
+
+
+def _take(comp: Component, md, folder: Path, sha256: str, log: list[str]) -> _Instance:
+    """A fresh or reset instance for ``comp``."""
+    if _KEPT is not None:
+        inst = _KEPT.pop((sha256, comp.name), None)
+        if inst is not None:
+            inst.sink = log
+            try:
+                inst.fmu.reset()
+                inst.failed = False
+                return inst
+            except Exception:  # noqa: BLE001 - an instance that cannot reset is replaced
+                inst.failed = True
+                inst.free()
+    return _Instance(comp, md, folder, log)
+
+
+def _give_back(inst: _Instance, sha256: str) -> None:
+    """Keep ``inst`` for the next run (terminated unless it failed), or free it."""
+    if _KEPT is None or not inst.instantiated or (sha256, inst.name) in _KEPT:
+        inst.free()
+        return
+    if not inst.failed:
+        try:
+            inst.fmu.terminate()
+        except Exception:  # noqa: BLE001 - it will be reset (allowed after an error) or replaced
+            inst.failed = True
+    _KEPT[(sha256, inst.name)] = inst
+
+
 class _Instance:
     """An instantiated FMU (from its extracted folder)."""
 
@@ -373,11 +428,13 @@ class _Instance:
         self.unzipdir = unzipdir
         self.vars = {v.name: v for v in md.modelVariables}
 
+        self.sink = log  # the run's log list (rebound when a kept instance serves another run)
+
         def logger(_component, instance_name, status, category, message):
             label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
             name = instance_name.decode(errors="replace") if instance_name else comp.name
             text = message.decode(errors="replace") if message else ""
-            log.append(f"[{label}] {name}: {text}")
+            self.sink.append(f"[{label}] {name}: {text}")
 
         self.callbacks = make_callbacks(logger)
         self.fmu = FMU2Slave(
@@ -470,6 +527,7 @@ def simulate(
     algorithm: str = "gauss-seidel",
     where: str = "",
     metadata: Mapping[str, Any] | None = None,
+    timeout: float | None = None,
 ) -> RunResult:
     """Co-simulate ``components`` coupled by ``connections``.
 
@@ -491,6 +549,10 @@ def simulate(
         Where the system came from (a file name), for error messages and the metadata.
     metadata
         Extra entries for :attr:`RunResult.metadata` (e.g. the scenario).
+    timeout
+        Wall-time limit, s, checked every 256 steps: a run over it stops like one whose FMU
+        failed (rows kept, ``complete`` false, the error says so). None: no limit. It cannot
+        interrupt a single FMU call that never returns.
 
     Returns
     -------
@@ -544,18 +606,20 @@ def simulate(
         error = None
         try:
             for comp in components:
-                folder = extracted(comp.fmu, meta["components"][comp.name]["sha256"])
-                instances[comp.name] = _Instance(comp, plan.mds[comp.name], folder, log)
+                sha = meta["components"][comp.name]["sha256"]
+                instances[comp.name] = _take(comp, plan.mds[comp.name], extracted(comp.fmu, sha), sha, log)
         except Exception as exc:  # noqa: BLE001 - instantiation failures are FMU errors
             error = f"instantiating: {exc}"
         if error is None:
-            result = _run(components, instances, plan, start_time, step_size, n_steps, every, algorithm, log)
+            deadline = None if timeout is None else wall + float(timeout)
+            result = _run(components, instances, plan, start_time, step_size, n_steps, every, algorithm, log,
+                          deadline)
         else:
             result = RunResult(columns={"time": np.empty(0)} | {r: np.empty(0) for r, _, _ in plan.records},
                                complete=False, log=log, error=error)
     finally:
-        for inst in instances.values():
-            inst.free()
+        for name, inst in instances.items():
+            _give_back(inst, meta["components"][name]["sha256"])
     meta.update(complete=result.complete, error=result.error, log=list(log),
                 rows=len(result.columns["time"]), wall_time_s=time.perf_counter() - wall)
     result.metadata = meta
@@ -572,6 +636,7 @@ def simulate_system(
     output_interval: float | None = None,
     parameters: Mapping[str, Any] | None = None,
     metadata: Mapping[str, Any] | None = None,
+    timeout: float | None = None,
 ) -> RunResult:
     """Co-simulate a :class:`sim_harness.ssp.System` (see :func:`sim_harness.ssp.load_system`).
 
@@ -611,10 +676,15 @@ def simulate_system(
         step_size = min(steps)
     return simulate(components, system.connections, stop_time, step_size, record, start_time=start,
                     output_interval=output_interval, algorithm=algorithm, where=str(system.path),
-                    metadata=metadata)
+                    metadata=metadata, timeout=timeout)
 
 
-def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, log) -> RunResult:
+class _TimeoutError(Exception):
+    pass
+
+
+def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, log,
+         deadline: float | None = None) -> RunResult:
     names = [c.name for c in components]
     order = [instances[n] for n in names]
     # outputs each instance provides to links, inputs each one takes
@@ -717,6 +787,8 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
                     transfer(n)
                 if (k + 1) % every == 0:
                     sample(t0 + (k + 1) * h)
+                if deadline is not None and not k & 255 and time.perf_counter() > deadline:
+                    raise _TimeoutError
         else:
             plan_gs = [(instances[n], n, out_bufs[n]) for n in names]
             for k in range(n_steps):
@@ -729,6 +801,10 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
                         b.get()
                 if (k + 1) % every == 0:
                     sample(t0 + (k + 1) * h)
+                if deadline is not None and not k & 255 and time.perf_counter() > deadline:
+                    raise _TimeoutError
+    except _TimeoutError:
+        error = f"timeout: the run took longer than its wall-time limit; stopped at t = {t:.9g} s"
     except FMICallException as exc:
         last = [m for m in log if m.startswith(("[ERROR]", "[FATAL]", "[DISCARD]"))]
         at = f"in the step from t = {t:.9g} s" if phase == "stepping" else "during initialisation"

@@ -81,7 +81,7 @@ def evaluation_scenarios(directory: Path = EVALUATION_DIR) -> list[Scenario]:
     return scenarios
 
 
-def _plant_overrides(scenario: Scenario) -> tuple[float, dict[str, Any]]:
+def plant_overrides(scenario: Scenario) -> tuple[float, dict[str, Any]]:
     """(mu, the other plant parameters) of a scenario, under the plant FMUs' names, for the oracle."""
     plant = {}
     for key, value in scenario.overrides.items():
@@ -126,7 +126,7 @@ def run_evaluation(path: str, out_dir: str, oracle: bool = True) -> dict[str, An
                    "dr_nologic": run_estimator(c, dataclasses.replace(shipped, saturation_logic=False),
                                                 step=scenario.step_size)["torque_dr"]}
         if oracle:
-            mu, plant = _plant_overrides(scenario)
+            mu, plant = plant_overrides(scenario)
             offline["oracle"] = run_oracle(c, mu, **plant)
         table = pa.table({k: pa.array(v, type=pa.float64()) for k, v in offline.items()})
         table = table.replace_schema_metadata({"units": "time: s, others: N.m"})
