@@ -332,6 +332,7 @@ class SweepResult:
     skipped: int
     wall_time_s: float
     compute_time_s: float = 0.0  # from the first submission to the last result (no cluster start-up)
+    finished_at: list[float] = field(default_factory=list)  # s after the first submission, per result
 
     @property
     def failed(self) -> list[dict[str, Any]]:
@@ -378,9 +379,11 @@ def _terminal_progress(total: int):
 
 
 def run_sweep(sweep_file: str | Path, out_dir: str | Path, *, workers: int | None = None,
-              scheduler: str | None = None, progress=None, log=print) -> SweepResult:
+              scheduler: str | None = None, connect_timeout: float = 20.0, progress=None,
+              log=print) -> SweepResult:
     """Run a sweep into ``out_dir`` on an embedded LocalCluster (``workers`` processes, default one
-    per core) or on the Dask scheduler at ``scheduler`` (``tcp://host:port``)."""
+    per core) or on the Dask scheduler at ``scheduler`` (``tcp://host:port``, reached within
+    ``connect_timeout`` s or a :class:`SweepError`)."""
     from dask.distributed import Client, LocalCluster, as_completed
 
     start = time.perf_counter()
@@ -399,6 +402,7 @@ def run_sweep(sweep_file: str | Path, out_dir: str | Path, *, workers: int | Non
     if progress is None:
         progress = _terminal_progress(len(todo))
     compute = 0.0
+    finished: list[float] = []
     if todo:
         cluster = None
         if scheduler is None:
@@ -408,7 +412,12 @@ def run_sweep(sweep_file: str | Path, out_dir: str | Path, *, workers: int | Non
         else:
             address = scheduler
         try:
-            with Client(address) as client:
+            try:
+                client = Client(address, timeout=f"{connect_timeout}s")
+            except (OSError, TimeoutError) as exc:
+                raise SweepError(f"cannot reach the Dask scheduler at {scheduler}: {exc} "
+                                 "(allowed: the address of a running scheduler, tcp://HOST:PORT)") from None
+            with client:
                 submitted = time.perf_counter()
                 futures = [client.submit(run_one, str(sweep.path.resolve()), run, str(out.resolve()),
                                          key=f"{sweep.name}-{run.run_id}", pure=False, retries=0)
@@ -425,6 +434,7 @@ def run_sweep(sweep_file: str | Path, out_dir: str | Path, *, workers: int | Non
                         atomic_write(out / "runs" / f"{run.run_id}.json",
                                      lambda tmp, text=text: tmp.write_text(text, encoding="utf-8"))
                     records[rec["run_id"]] = rec
+                    finished.append(time.perf_counter() - submitted)
                     failed += rec.get("status") != "ok"
                     progress(i, len(todo), failed, time.perf_counter() - start)
                 compute = time.perf_counter() - submitted
@@ -432,7 +442,7 @@ def run_sweep(sweep_file: str | Path, out_dir: str | Path, *, workers: int | Non
             if cluster is not None:
                 cluster.close()
     ordered = {r.run_id: records[r.run_id] for r in runs}
-    result = SweepResult(out, runs, ordered, skipped, time.perf_counter() - start, compute)
+    result = SweepResult(out, runs, ordered, skipped, time.perf_counter() - start, compute, finished)
     write_metrics(sweep, result)
     from .sweep_report import write_sweep_report
 
