@@ -46,7 +46,7 @@ def _methods(present) -> list[str]:
     return [m for m in METHOD_ORDER if m in present] + sorted(set(present) - set(METHOD_ORDER))
 
 
-def _line_plot(rows, key: str, path: Path) -> bool:
+def _line_plot(rows, key: str, path: Path, label: str) -> bool:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -59,7 +59,7 @@ def _line_plot(rows, key: str, path: Path) -> bool:
     for m in _methods(means):
         xs, ys = zip(*means[m].items(), strict=True)
         ax.plot(xs, ys, "o-", color=COLORS.get(m), label=m)
-    ax.set_xlabel(key)
+    ax.set_xlabel(label)
     ax.set_ylabel("RMSE (N.m), mean over the other parameters")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
@@ -67,7 +67,7 @@ def _line_plot(rows, key: str, path: Path) -> bool:
     return True
 
 
-def _scatter(rows, key: str, path: Path) -> bool:
+def _scatter(rows, key: str, path: Path, label: str) -> bool:
     """RMSE of each method against a drawn (continuous) parameter, one point per run."""
     import matplotlib
 
@@ -84,7 +84,7 @@ def _scatter(rows, key: str, path: Path) -> bool:
     for m in _methods(points):
         xs, ys = zip(*points[m], strict=True)
         ax.plot(xs, ys, "o", ms=4, color=COLORS.get(m), label=m)
-    ax.set_xlabel(f"{key} (drawn)")
+    ax.set_xlabel(f"{label}, drawn")
     ax.set_ylabel("RMSE (N.m)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
@@ -92,7 +92,7 @@ def _scatter(rows, key: str, path: Path) -> bool:
     return True
 
 
-def _heat_map(rows, kx: str, ky: str, path: Path) -> bool:
+def _heat_map(rows, kx: str, ky: str, path: Path, labels: dict[str, str]) -> bool:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -129,14 +129,18 @@ def _heat_map(rows, kx: str, ky: str, path: Path) -> bool:
             image = ax.imshow(grid, origin="lower", cmap="RdBu_r", vmin=-lim, vmax=lim, aspect="auto")
         else:
             image = ax.imshow(grid, origin="lower", cmap="viridis", aspect="auto")
+        norm = image.norm
         for i in range(len(ys)):
             for j in range(len(xs)):
                 if math.isfinite(grid[i, j]):
-                    ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", fontsize=8, color="w")
+                    level = float(norm(grid[i, j]))
+                    light = abs(level - 0.5) < 0.3 if mode == "best" else level > 0.6
+                    ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", fontsize=8,
+                            color="k" if light else "w")
         ax.set_xticks(range(len(xs)), [f"{x:g}" if isinstance(x, float) else str(x) for x in xs])
         ax.set_yticks(range(len(ys)), [f"{y:g}" if isinstance(y, float) else str(y) for y in ys])
-        ax.set_xlabel(kx)
-        ax.set_ylabel(ky)
+        ax.set_xlabel(labels.get(kx, kx))
+        ax.set_ylabel(labels.get(ky, ky))
         ax.set_title(title, fontsize=9)
         fig.colorbar(image, ax=ax, label="N.m")
     _save(fig, path)
@@ -148,6 +152,7 @@ def write_sweep_report(sweep, result) -> Path:
     out = result.out
     rows = _ok_rows(result)
     failed = result.failed
+    labels = {k: f"{k} ({u})" for k, u in parameter_units(sweep).items()}
     lines = [f"# Sweep `{sweep.name}`", "",
              f"`sbw-fusion sweep {sweep.path}` over `{sweep.scenario.path}`: {len(result.runs)} runs "
              f"({len(result.runs) - len(failed)} complete, {len(failed)} failed, {result.skipped} taken from an "
@@ -182,22 +187,43 @@ def write_sweep_report(sweep, result) -> Path:
         lines += ["## Plots", ""]
         for key in [k for k in sweep.grid if len(sweep.grid[k]) > 1]:
             name = f"rmse_vs_{_slug(key)}.png"
-            if _line_plot(rows, key, out / name):
+            if _line_plot(rows, key, out / name, labels[key]):
                 lines += [f"![RMSE against {key}]({name})", ""]
         for key in [k for k, (dist, _, _) in sweep.random.items() if dist != "integers"]:
             name = f"rmse_vs_{_slug(key)}.png"
-            if _scatter(rows, key, out / name):
+            if _scatter(rows, key, out / name, labels[key]):
                 lines += [f"![RMSE against {key} (drawn)]({name})", ""]
         grid_keys = [k for k in sweep.grid if len(sweep.grid[k]) > 1]
         if len(grid_keys) >= 2:
             kx, ky = grid_keys[:2]
             name = f"heatmap_{_slug(kx)}_{_slug(ky)}.png"
-            if _heat_map(rows, kx, ky, out / name):
+            if _heat_map(rows, kx, ky, out / name, labels):
                 lines += [f"![fusion RMSE over {kx} and {ky}]({name})", ""]
     text = "\n".join(lines)
     path = out / "report.md"
     atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
     return path
+
+
+def parameter_units(sweep) -> dict[str, str]:
+    """The unit of each swept parameter, from its FMU's modelDescription ("1" if it declares none)."""
+    from .master import read_fmu_description, variable_unit
+    from .ssp import load_system
+
+    units = {"stop_time": "s", "step_size": "s"}
+    with load_system(sweep.scenario.system, check_fmus=False) as system:
+        fmus = {c.name: c.fmu for c in system.components}
+    descriptions: dict[str, Any] = {}
+    for key in sweep.swept:
+        if key in units:
+            continue
+        comp, _, var = key.partition(".")
+        if comp not in descriptions and comp in fmus:
+            descriptions[comp] = read_fmu_description(fmus[comp])[0]
+        md = descriptions.get(comp)
+        v = next((v for v in md.modelVariables if v.name == var), None) if md is not None else None
+        units[key] = (variable_unit(v) if v is not None else None) or "1"
+    return {k: units[k] for k in sweep.swept}
 
 
 def _fusion_best(rows: list[dict[str, Any]]) -> bool:
