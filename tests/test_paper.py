@@ -291,3 +291,30 @@ def test_an_interrupted_run_leaves_the_previous_results_as_they_were(plant_fmus,
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "scenarios", "systems"]  # no partial folder
     assert [p.name for p in out.iterdir()] == ["report.md"]
     assert (out / "report.md").read_text(encoding="utf-8") == "the previous complete run\n"
+
+
+# ------------------------------------------------------------- stored reference runs
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_the_run_equals_its_stored_reference(paper_run, scenario: str) -> None:
+    """tests/reference/<scenario>.csv (tests/reference/make_reference.py, every 10 ms) holds the
+    truth, the estimator's outputs and their sensor inputs of a run made before any speed work:
+    a change that is not meant to change results (plumbing, the master, a faster model) must
+    reproduce them within 1e-9 (relative to max(1, |value|))."""
+    import numpy as np
+
+    from sim_harness.results import read_result
+
+    path = REPO / "tests" / "reference" / f"{scenario}.csv"
+    with open(path, encoding="utf-8") as fh:
+        names = [h.rsplit(" [", 1)[0] for h in fh.readline().strip().split(",")]
+    ref = np.loadtxt(path, delimiter=",", skiprows=1)
+    columns, _ = read_result(paper_run / "runs" / scenario / "result.parquet")
+    rows = np.arange(0, len(columns["time"]), 10)
+    assert len(rows) == ref.shape[0]
+    for j, name in enumerate(names):
+        got = np.asarray(columns[name], dtype=float)[rows]
+        tolerance = 1e-9 * np.maximum(1.0, np.abs(ref[:, j]))
+        worst = int(np.argmax(np.abs(got - ref[:, j]) - tolerance))
+        assert np.all(np.abs(got - ref[:, j]) <= tolerance), (name, ref[worst, 0], got[worst], ref[worst, j])
