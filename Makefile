@@ -9,7 +9,7 @@ FMU_DIR := build/fmus
 FMU_STAMP := $(FMU_DIR)/.built
 FMU_INPUTS := $(wildcard fmu_src/*.py fmu_src/shim/* vehicle_models/*.py vehicle_models/data/* sbw_estimator/*.py sbw_estimator/data/* sbw_common/*.py)
 
-.PHONY: all venv fmus test demo lint clean
+.PHONY: all venv fmus test demo bench lint clean
 
 all: test
 
@@ -37,6 +37,10 @@ demo: $(FMU_STAMP)
 	$(BIN)/sbw-fusion paper --out results/paper; status=$$?; \
 	ms=$$(( ($$(date +%s%N) - start) / 1000000 )); \
 	echo "make demo: wall time $$((ms / 1000)).$$(printf %03d $$((ms % 1000))) s"; exit $$status
+
+# every benchmark, side by side in one run: benchmarks/results/latest.{json,md}
+bench: $(FMU_STAMP)
+	$(BIN)/python benchmarks/run_all.py
 
 lint: $(INSTALLED)
 	$(BIN)/ruff check .

@@ -179,6 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=1000, help="steps per block (default 1000)")
     parser.add_argument("--repeats", type=int, default=15, help="blocks per contender (default 15)")
+    parser.add_argument("--json", type=Path, default=None, help="also write the figures (us per doStep)")
     args = parser.parse_args(argv)
     if args.steps < 1 or args.repeats < 1:
         parser.error("--steps and --repeats must be >= 1")
@@ -225,6 +226,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\n  estimator / trivial doStep: {ratio:.2f}x   goal <= {GOAL:g}x: {'met' if ratio <= GOAL else 'NOT met'}")
     print(f"  of the estimator's doStep: {step * 1e6:.1f} us in FusionEstimator.step, "
           f"{(est - step) * 1e6:.1f} us FMI path (the trivial FMU's whole step: {trivial * 1e6:.1f} us)")
+    if args.json:
+        import json
+
+        args.json.write_text(json.dumps({"us_per_do_step": {k: v * 1e6 for k, v in figures.items()},
+                                         "estimator_over_trivial": ratio}, indent=1), encoding="utf-8")
     profiled = 5000
     print(f"\ncProfile of {profiled} FusionEstimator.step calls (top 10 by cumulative time; the profiler "
           "inflates small calls):")

@@ -107,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--ssd", type=Path, default=ROOT / "systems" / "sbw_plant.ssd", help="the SSP system")
     parser.add_argument("--steps", type=int, default=2000, help="steps of the long runs (default 2000)")
     parser.add_argument("--repeats", type=int, default=7, help="runs per contender and length (default 7)")
+    parser.add_argument("--json", type=Path, default=None, help="also write the figures (marginal us per FMU step)")
     args = parser.parse_args(argv)
     vehicle_fmu = args.fmus / "VehiclePlant.fmu"
     for path in (vehicle_fmu, args.ssd):
@@ -177,6 +178,12 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("ours, Jacobi (simulate_system)", "ours, Gauss-Seidel (simulate_system)"):
             label = "(b) " + name.split(" (")[0] + " / " + short
             ratio_line(label, fig_b[name], fig_b[theirs], goal, fig_b[name][2] < fig_b[theirs][2])
+    if args.json:
+        import json
+
+        marginal = {k: v[2] * 1e6 for k, v in {**fig_a, **fig_b}.items()}
+        args.json.write_text(json.dumps({"ssd": args.ssd.name, "fmus_in_ssd": n_fmus, "us_per_fmu_step": marginal},
+                                        indent=1), encoding="utf-8")
     return 0
 
 

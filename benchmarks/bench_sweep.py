@@ -39,6 +39,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=24)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--json", type=Path, default=None, help="also write the figures (runs per second)")
     args = parser.parse_args()
 
     def bench() -> int:
@@ -64,6 +65,14 @@ def main() -> None:
         for w in (1, 2):
             print(f"| {w} | {med[w][0]:.3f} | {med[w][1]:.3f} | {med[w][2]:.3f} |")
         print("| ratio 2/1 | " + " | ".join(f"{med[2][i] / med[1][i]:.2f}x" for i in range(3)) + " |")
+        if args.json:
+            import json
+
+            keys = ("compute", "steady", "total")
+            args.json.write_text(json.dumps({"runs": args.runs, "repeats": args.repeats,
+                                             "runs_per_s": {w: dict(zip(keys, med[w], strict=True)) for w in (1, 2)},
+                                             "ratio_2_over_1": {k: med[2][i] / med[1][i] for i, k in enumerate(keys)}},
+                                            indent=1), encoding="utf-8")
         return 0
 
     run_then_exit(bench)

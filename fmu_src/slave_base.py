@@ -234,7 +234,7 @@ PLUMBING = frozenset(
         "vars", "log_queue", "instance_name", "resources", "visible", "guid",
         "author", "license", "version", "copyright", "modelName", "description",
         "default_experiment", "_sbw_info", "_sbw_by_name", "_sbw_define_error", "_sbw_fresh",
-        "_sbw_wrapped",
+        "_sbw_wrapped", "_sbw_cache",
     }
 )
 
@@ -503,6 +503,26 @@ class SbwSlave(Fmi2Slave):
             )
         return var
 
+    def _lookups(self) -> dict[str, Any]:
+        """Per-instance caches of what never changes after the variables are registered: the
+        names behind checked (value reference, type) pairs and the Real outputs (every get, set
+        and step used to walk the variable tables)."""
+        cache = self.__dict__.get("_sbw_cache")
+        if cache is None:
+            outputs = tuple(n for n, i in self._sbw_info.items() if i.causality == "output" and i.kind is float)
+            cache = self.__dict__["_sbw_cache"] = {"outputs": outputs, "names": {}}
+        return cache
+
+    def _name(self, vr: Any, kind: type) -> str:
+        names = self._lookups()["names"]
+        try:
+            return names[vr, kind]
+        except (KeyError, TypeError):
+            name = self._variable(vr, kind).name  # raises for an unknown reference or a wrong type
+            if type(vr) is int:
+                names[vr, kind] = name
+            return name
+
     def _get(self, vrs: Iterable[int], kind: type) -> list[Any]:
         # The C++ wrapper reads exactly nvr items from the returned list without checking them
         # (a short list or a wrong type leaves garbage and a pending Python error): always
@@ -510,11 +530,11 @@ class SbwSlave(Fmi2Slave):
         self._check_usable(after_error=True)  # FMI allows getting values after an error
         values = []
         for vr in vrs:
-            var = self._variable(vr, kind)
+            name = self._name(vr, kind)
             try:
-                values.append(kind(getattr(self, var.name)))
+                values.append(kind(getattr(self, name)))
             except Exception as exc:  # noqa: BLE001
-                raise FmuCallError(f"cannot read {var.name!r}: {describe_exception(exc)}") from None
+                raise FmuCallError(f"cannot read {name!r}: {describe_exception(exc)}") from None
         return values
 
     def _set(self, vrs: Sequence[int], values: Sequence[Any], kind: type) -> None:
@@ -522,14 +542,14 @@ class SbwSlave(Fmi2Slave):
         if len(vrs) != len(values):
             raise FmuCallError(f"{len(vrs)} references but {len(values)} values", sticky=False)
         for vr, value in zip(vrs, values, strict=True):
-            var = self._variable(vr, kind)
-            info = self._sbw_info[var.name]
-            if info.causality == "output":
-                raise FmuCallError(f"{var.name!r} is an output and cannot be set", sticky=False)
-            if info.causality == "parameter" and self._sbw_initialized:
-                raise FmuCallError(f"parameter {var.name!r} is fixed after initialization",
+            name = self._name(vr, kind)
+            causality = self._sbw_info[name].causality
+            if causality == "output":
+                raise FmuCallError(f"{name!r} is an output and cannot be set", sticky=False)
+            if causality == "parameter" and self._sbw_initialized:
+                raise FmuCallError(f"parameter {name!r} is fixed after initialization",
                                    sticky=False)
-            setattr(self, var.name, kind(value))
+            setattr(self, name, kind(value))
 
     # --- FMU state -------------------------------------------------------------------------
 
@@ -619,9 +639,7 @@ class SbwSlave(Fmi2Slave):
                                sticky=False)
 
     def _check_outputs(self, when: str = "") -> None:
-        for name, info in self._sbw_info.items():
-            if info.causality != "output" or info.kind is not float:
-                continue
+        for name in self._lookups()["outputs"]:
             value = getattr(self, name)
             try:
                 finite = math.isfinite(value)

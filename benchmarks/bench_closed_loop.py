@@ -1,0 +1,135 @@
+"""The closed loop of systems/sbw_hil.ssd (four FMUs, 1 ms, Gauss-Seidel): real-time factor and
+where each step's time goes, through the harness.
+
+    .venv/bin/python benchmarks/bench_closed_loop.py [--seconds 3] [--repeats 5] [--json FILE]
+
+Runs the double lane change of ``scenarios/evaluation/dlc_mu08.toml`` (its record list) for
+``--seconds`` simulated, ``--repeats`` times, in one process on the built FMUs (``make fmus``):
+
+- real-time factor = simulated / wall time, median over the repeats (goal of issue 7: >= 20);
+- per FMU, the median cost per step of ``fmi2DoStep`` and of the harness's batched
+  ``fmi2Get*``/``fmi2Set*`` calls on it (timed by wrapping them: the wrapping itself adds about
+  0.3 us per call), and the rest (the master's own loop, recording);
+- the floor: a trivial pythonfmu FMU (the estimator's interface, outputs copied from inputs:
+  ``bench_estimator_fmu.PASS_THROUGH``) stepped alone by the same harness.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import textwrap
+import time
+from collections import defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+
+def main(argv: list[str] | None = None) -> int:
+    from bench_estimator_fmu import PASS_THROUGH
+
+    from fmu_src.build import build_fmu
+    from sim_harness import master
+    from sim_harness.master import Component, simulate, simulate_system
+    from sim_harness.scenario import load_scenario
+    from sim_harness.ssp import load_system
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=3.0)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
+    args = parser.parse_args(argv)
+
+    # built before any FMU is loaded in this process (pythonfmu's build does not like loaded FMUs)
+    floor_dir = tempfile.TemporaryDirectory()
+    script = Path(floor_dir.name) / "pass_through.py"
+    script.write_text(textwrap.dedent(PASS_THROUGH), encoding="utf-8")
+    trivial = build_fmu(script, Path(floor_dir.name) / "fmus")
+
+    costs: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
+    step, get, set_ = master._Instance.step, master._Buffer.get, master._Buffer.set
+
+    def timed_step(self, t, h):
+        t0 = time.perf_counter()
+        step(self, t, h)
+        costs[self.name]["doStep"] += time.perf_counter() - t0
+
+    def timed_get(self):
+        t0 = time.perf_counter()
+        get(self)
+        costs[self.inst.name]["get"] += time.perf_counter() - t0
+
+    def timed_set(self):
+        t0 = time.perf_counter()
+        set_(self)
+        costs[self.inst.name]["set"] += time.perf_counter() - t0
+
+    scenario = load_scenario(ROOT / "scenarios" / "evaluation" / "dlc_mu08.toml")
+    n_steps = round(args.seconds / scenario.step_size)
+    walls, breakdown = [], []
+    with load_system(scenario.system) as system:
+        def run() -> float:
+            t0 = time.perf_counter()
+            result = simulate_system(system, args.seconds, scenario.step_size, record=list(scenario.record),
+                                     parameters=scenario.overrides)
+            assert result.complete, result.error
+            return time.perf_counter() - t0
+
+        run()  # warm: extraction, imports
+        for _ in range(args.repeats):
+            walls.append(run())
+        master._Instance.step, master._Buffer.get, master._Buffer.set = timed_step, timed_get, timed_set
+        try:
+            for _ in range(args.repeats):
+                costs.clear()
+                total = run()
+                per = {n: {k: v / n_steps for k, v in c.items()} for n, c in costs.items()}
+                per["(master loop, recording)"] = {"rest": total / n_steps - sum(sum(c.values()) for c in per.values())}
+                breakdown.append(per)
+        finally:
+            master._Instance.step, master._Buffer.get, master._Buffer.set = step, get, set_
+        names = [c.name for c in system.components]
+
+    record = ["trivial.torque_fusion"]
+    simulate([Component("trivial", trivial)], [], 0.2, 1e-3, record)
+    trivial_walls = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        simulate([Component("trivial", trivial)], [], args.seconds, 1e-3, record)
+        trivial_walls.append(time.perf_counter() - t0)
+
+    wall = statistics.median(walls)
+    rtf = args.seconds / wall
+    med = {n: {k: statistics.median(b[n].get(k, 0.0) for b in breakdown) for k in ("doStep", "get", "set")}
+           for n in names}
+    rest = statistics.median(b["(master loop, recording)"]["rest"] for b in breakdown)
+    trivial_step = statistics.median(trivial_walls) / n_steps
+    print(f"closed loop, systems/sbw_hil.ssd, {args.seconds:g} s of dlc_mu08 at 1 ms, medians of {args.repeats}")
+    print(f"  wall {wall:.3f} s: real-time factor {rtf:.2f} (goal >= 20: {'met' if rtf >= 20 else 'NOT met'}), "
+          f"{wall / n_steps * 1e6:.1f} us per step of the four FMUs")
+    print(f"  {'FMU':26s} {'doStep':>9s} {'get':>8s} {'set':>8s}   (us per step, timed)")
+    for n in names:
+        c = med[n]
+        print(f"  {n:26s} {c['doStep'] * 1e6:9.1f} {c['get'] * 1e6:8.1f} {c['set'] * 1e6:8.1f}")
+    print(f"  {'master loop, recording':26s} {rest * 1e6:9.1f}")
+    print(f"  floor: a trivial pythonfmu FMU alone in the harness, {trivial_step * 1e6:.1f} us per step (all in)")
+    if args.json:
+        args.json.write_text(json.dumps({"real_time_factor": rtf, "wall_s": wall, "simulated_s": args.seconds,
+                                         "us_per_step": wall / n_steps * 1e6,
+                                         "per_fmu_us": {n: {k: v * 1e6 for k, v in med[n].items()} for n in names},
+                                         "master_rest_us": rest * 1e6, "trivial_fmu_us_per_step": trivial_step * 1e6},
+                                        indent=1), encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    from sim_harness.process import run_then_exit
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    run_then_exit(main)

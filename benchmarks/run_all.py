@@ -1,0 +1,158 @@
+"""``make bench``: every benchmark of the bench in one run, side by side, into
+``benchmarks/results/latest.json`` and ``benchmarks/results/latest.md``.
+
+    .venv/bin/python benchmarks/run_all.py [--quick]
+
+Each benchmark runs in its own process (a process that hosted pythonfmu FMUs leaves through
+``os._exit``), one after the other on the same machine, and writes its figures as JSON:
+
+- ``bench_estimator_fmu.py``: each doStep of SbwTorqueEstimator.fmu against a trivial pythonfmu
+  FMU with the same interface (goal: at most 4x);
+- ``bench_closed_loop.py``: the four-FMU closed loop of ``systems/sbw_hil.ssd`` at 1 ms:
+  real-time factor (goal: at least 20) and doStep, get and set cost per FMU through the harness,
+  with the trivial FMU alone as the floor;
+- ``bench_master.py`` on ``systems/sbw_hil.ssd``: the harness against ``fmpy.simulate_fmu`` (one
+  FMU) and against libcosim on the same ``.ssd`` (goal: at least 5x faster);
+- ``bench_sweep.py``: sweep throughput on 1 and 2 Dask workers (goal of issue 6: >= 1.8x);
+- the paper reproduction: ``sbw-fusion paper`` into a temporary folder, its wall time (goal:
+  under 60 s).
+
+``--quick`` shortens every benchmark (for a look, not for figures to quote).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+PY = sys.executable
+
+
+def machine() -> dict[str, str]:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": str(os.cpu_count()), "python": platform.python_version(),
+            "system": f"{platform.system()} {platform.release()}",
+            "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")}
+
+
+def run(name: str, args: list[str], tmp: Path) -> dict:
+    out = tmp / f"{name}.json"
+    t0 = time.perf_counter()
+    done = subprocess.run([PY, str(HERE / f"{name}.py"), *args, "--json", str(out)], cwd=ROOT,
+                          capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    print(f"{name}: {wall:.0f} s, exit {done.returncode}", flush=True)
+    if done.returncode != 0 or not out.is_file():
+        return {"error": (done.stdout + done.stderr)[-2000:], "wall_s": wall}
+    figures = json.loads(out.read_text())
+    figures["wall_s"] = wall
+    return figures
+
+
+def paper(tmp: Path) -> dict:
+    t0 = time.perf_counter()
+    done = subprocess.run([str(Path(PY).with_name("sbw-fusion")), "paper", "--out", str(tmp / "paper")], cwd=ROOT,
+                          capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    print(f"paper: {wall:.0f} s, exit {done.returncode}", flush=True)
+    return {"wall_s": wall, "exit": done.returncode, "recalibrated": "recalibrating" in done.stdout}
+
+
+def markdown(results: dict) -> str:
+    m = results["machine"]
+    lines = ["# Benchmarks (`make bench`)", "",
+             f"{m['date']}; {m['cpu']}, {m['cores']} cores, {m['system']}, Python {m['python']}. "
+             "Medians; every benchmark in its own process, one after the other.", "",
+             "| what | figure | goal |", "|---|---|---|"]
+    est = results.get("estimator_fmu", {})
+    if "us_per_do_step" in est:
+        f = est["us_per_do_step"]
+        lines.append(f"| SbwTorqueEstimator.fmu doStep vs a trivial pythonfmu FMU | "
+                     f"{f['SbwTorqueEstimator.fmu']:.1f} vs {f['PassThrough.fmu (trivial)']:.1f} us = "
+                     f"{est['estimator_over_trivial']:.2f}x | <= 4x |")
+    loop = results.get("closed_loop", {})
+    if "real_time_factor" in loop:
+        lines.append(f"| closed loop, 4 FMUs, 1 ms (sbw_hil.ssd) | real-time factor {loop['real_time_factor']:.2f} "
+                     f"({loop['us_per_step']:.0f} us per step) | >= 20 |")
+        for name, c in loop["per_fmu_us"].items():
+            lines.append(f"| &nbsp; {name}: doStep / get / set | "
+                         f"{c['doStep']:.1f} / {c['get']:.1f} / {c['set']:.1f} us | |")
+        lines.append(f"| &nbsp; master loop and recording | {loop['master_rest_us']:.1f} us | |")
+        lines.append(f"| &nbsp; floor: trivial pythonfmu FMU alone, all in | {loop['trivial_fmu_us_per_step']:.1f} us "
+                     "per step | |")
+    mas = results.get("master", {})
+    if "us_per_fmu_step" in mas:
+        f = mas["us_per_fmu_step"]
+        ours, fm = f.get("ours (sim_harness.master.simulate)"), f.get("fmpy.simulate_fmu")
+        if ours and fm:
+            lines.append(f"| VehiclePlant.fmu alone: ours vs fmpy.simulate_fmu, per step | {ours:.1f} vs {fm:.1f} us = "
+                         f"{ours / fm:.2f}x | <= 1.2x |")
+        gs = f.get("ours, Gauss-Seidel (simulate_system)")
+        lib = next((v for k, v in f.items() if k.startswith("libcosim") and "calling thread" not in k), None)
+        lib0 = next((v for k, v in f.items() if "calling thread" in k), None)
+        if gs and lib:
+            lines.append(f"| {mas['ssd']} ({mas['fmus_in_ssd']} FMUs): ours (GS) vs libcosim, per FMU step | "
+                         f"{gs:.1f} vs {lib:.1f} us: ours {lib / gs:.2f}x faster | >= 5x faster |")
+        if gs and lib0:
+            lines.append(f"| &nbsp; vs libcosim stepping on the calling thread | {gs:.1f} vs {lib0:.1f} us: "
+                         f"{lib0 / gs:.2f}x | (reference) |")
+    sw = results.get("sweep", {})
+    if "runs_per_s" in sw:
+        r = sw["runs_per_s"]
+        lines.append(f"| sweep throughput, 1 vs 2 Dask workers ({sw['runs']} runs) | {r['1']['compute']:.3f} vs "
+                     f"{r['2']['compute']:.3f} runs/s = {sw['ratio_2_over_1']['compute']:.2f}x "
+                     f"(steady {sw['ratio_2_over_1']['steady']:.2f}x) | >= 1.8x |")
+    pap = results.get("paper", {})
+    if "wall_s" in pap:
+        note = " (it recalibrated)" if pap.get("recalibrated") else ""
+        lines.append(f"| paper reproduction (`sbw-fusion paper`) | {pap['wall_s']:.1f} s{note} | < 60 s |")
+    errors = [k for k, v in results.items() if isinstance(v, dict) and "error" in v]
+    if errors:
+        lines += ["", "Failed: " + ", ".join(errors) + " (see latest.json)."]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="short runs: a look, not figures to quote")
+    args = parser.parse_args()
+    q = args.quick
+    results: dict = {"machine": machine()}
+    with tempfile.TemporaryDirectory(prefix="sbw_bench_") as tmp:
+        tmp = Path(tmp)
+        results["estimator_fmu"] = run("bench_estimator_fmu", ["--repeats", "5" if q else "15"], tmp)
+        results["closed_loop"] = run("bench_closed_loop", ["--seconds", "1" if q else "3",
+                                                           "--repeats", "3" if q else "5"], tmp)
+        results["master"] = run("bench_master", ["--ssd", str(ROOT / "systems" / "sbw_hil.ssd"),
+                                                 "--repeats", "3" if q else "7"], tmp)
+        results["sweep"] = run("bench_sweep", ["--runs", "6" if q else "24", "--repeats", "1" if q else "3"], tmp)
+        results["paper"] = paper(tmp)
+    out = HERE / "results"
+    out.mkdir(exist_ok=True)
+    (out / "latest.json").write_text(json.dumps(results, indent=1), encoding="utf-8")
+    text = markdown(results)
+    (out / "latest.md").write_text(text, encoding="utf-8")
+    print("\n" + text)
+    print(f"wrote {out / 'latest.json'} and {out / 'latest.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
