@@ -694,6 +694,16 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
         if sv not in out_vars[src]:
             out_vars[src].append(sv)
         in_vars[dst].append(tv)
+    records_of: dict[str, list] = {n: [] for n in names}
+    for j, (_, comp, v) in enumerate(plan.records):
+        records_of[comp].append((j, v))
+    # Gauss-Seidel recording every step: each FMU's recorded variables join the batch of outputs
+    # fetched right after its step (nothing changes them before the sample at the end of the step),
+    # instead of a second fmi2Get per FMU and type for the recording.
+    merged = algorithm != "jacobi" and every == 1
+    if merged:
+        for n in names:
+            out_vars[n] += [v for _, v in records_of[n] if all(v is not w for w in out_vars[n])]
     out_bufs = {n: _buffers(instances[n], out_vars[n]) for n in names}
     in_bufs = {n: _buffers(instances[n], in_vars[n]) for n in names}
 
@@ -718,17 +728,24 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
         for b in in_bufs[n]:
             b.set()
 
-    rec_bufs = []  # (buffer, row indices into data)
-    by_inst: dict[str, list] = {}
-    for j, (_, comp, v) in enumerate(plan.records):
-        by_inst.setdefault(comp, []).append((j, v))
-    for comp, items in by_inst.items():
-        for b in _buffers(instances[comp], [v for _, v in items]):
-            refs = list(b.vr)
-            rows = [j for j, v in items if v.type == b.typ]
-            # order rows as the buffer's value references
-            rows = sorted(rows, key=lambda j: refs.index(plan.records[j][2].valueReference))
-            rec_bufs.append((b, np.array(rows, dtype=np.intp)))
+    def takes_from(bufs_of) -> list:
+        """(buffer values as an array, indices into it, row indices into data) of every record."""
+        out = []
+        for comp, items in records_of.items():
+            for b in bufs_of[comp]:
+                refs = list(b.vr)
+                mine = [(j, refs.index(v.valueReference)) for j, v in items if v.type == b.typ]
+                if mine:
+                    rows, idx = zip(*mine, strict=True)
+                    out.append((b.array, np.array(idx, dtype=np.intp), np.array(rows, dtype=np.intp)))
+        return out
+
+    # buffers of the recorded variables alone: every sample when not merged, and the first one
+    # (after the transfers of Initialization Mode, which change recorded inputs) when merged
+    record_bufs = {n: _buffers(instances[n], [v for _, v in items]) for n, items in records_of.items()}
+    rec_bufs = [b for bufs in record_bufs.values() for b in bufs]
+    separate_takes = takes_from(record_bufs)
+    takes = takes_from(out_bufs) if merged else separate_takes
 
     n_rows = n_steps // every + 1
     times = np.full(n_rows, np.nan)
@@ -736,12 +753,13 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
     row = 0
     error = None
 
-    def sample(t: float) -> None:
+    def sample(t: float, separate: bool = not merged) -> None:
         nonlocal row
-        for b, _ in rec_bufs:
-            b.get()
-        for b, rows in rec_bufs:
-            data[rows, row] = b.array
+        if separate:
+            for b in rec_bufs:
+                b.get()
+        for values, idx, rows in (separate_takes if separate else takes):
+            data[rows, row] = values[idx]
         times[row] = t
         row += 1
 
@@ -773,7 +791,7 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
                 b.get()
         for n in names:
             transfer(n)
-        sample(t0)
+        sample(t0, separate=True)
         phase = "stepping"
         if algorithm == "jacobi":
             for k in range(n_steps):
