@@ -301,3 +301,29 @@ draws = 3
     assert sorted(t["run_id"]) == sorted(ids * 3)  # every run, each with its three methods, once
     assert sorted(p.stem for p in (out / "runs").glob("*.json")) == sorted(ids)
     assert not list(out.rglob("*.part"))
+
+
+def test_a_sweep_with_the_oracle_and_the_scenarios_record(bench, tmp_path) -> None:
+    """``oracle = true`` adds the oracle's rows (and its estimate to the time series), ``record =
+    "scenario"`` keeps the scenario's whole record list; a [same] source may be a value the
+    scenario sets (here the driver's target speed) rather than a swept one."""
+    path = sweep_file(bench, "oracle", """oracle = true
+record = "scenario"
+[grid]
+"stop_time" = [1.2]
+"vehicle.mu" = [0.8]
+[same]
+"vehicle.speed_init" = "driver.target_speed"
+""")
+    result = run_sweep(path, tmp_path / "out", workers=1, **QUIET)
+    assert not result.failed
+    (run,) = result.runs
+    assert run.params["vehicle.speed_init"] == 22.22  # the scenario's driver.target_speed
+    rows = {r["method"]: r for r in result.records[run.run_id]["rows"]}
+    assert sorted(rows) == ["do", "dr", "fusion", "oracle"]
+    assert rows["oracle"]["rmse"] < 0.2 * min(rows[m]["rmse"] for m in ("dr", "do", "fusion"))
+    data = pq.read_table(tmp_path / "out" / "timeseries" / f"run_id={run.run_id}" / "data.parquet")
+    from sim_harness.scenario import load_scenario
+
+    scenario = load_scenario(bench / "scenarios" / "sine_2hz.toml")
+    assert set(scenario.record) | {"oracle.torque", "time"} <= set(data.column_names)
