@@ -178,15 +178,38 @@ def build_fmus(dest: Path, log) -> None:
     (dest / ".built").touch()
 
 
+#: what the FMUs are built from (the Makefile's FMU_INPUTS)
+FMU_SOURCES = ("fmu_src", "vehicle_models", "sbw_estimator", "sbw_common")
+
+
+def _newest_source() -> float:
+    newest = 0.0
+    for folder in FMU_SOURCES:
+        for path in (REPO / folder).rglob("*"):
+            if path.is_file() and "__pycache__" not in path.parts and path.suffix != ".pyc":
+                newest = max(newest, path.stat().st_mtime)
+    return newest
+
+
 def _ensure_fmus(scenarios: list[Scenario], log) -> None:
+    """Build the FMUs of the repository's build folder when one is missing or older than a
+    source (as ``make fmus`` would); FMUs elsewhere (a user's, a test's) are only required."""
     from .ssp import load_system
 
-    missing = set()
+    fmus = set()
     for s in scenarios:
         with load_system(s.system, check_fmus=False) as system:
-            missing |= {str(c.fmu) for c in system.components if not c.fmu.is_file()}
-    if missing:
-        build_fmus(Path(sorted(missing)[0]).parent, log)
+            fmus |= {Path(c.fmu).resolve() for c in system.components}
+    ours = REPO / "build" / "fmus"
+    missing = [f for f in fmus if not f.is_file()]
+    stale = [f for f in fmus if f.is_file() and f.parent == ours and f.stat().st_mtime < _newest_source()]
+    outside = [f for f in missing if f.parent != ours]
+    if outside:
+        raise FileNotFoundError(f"FMU(s) missing: {', '.join(map(str, sorted(outside)))} (only {ours} "
+                                "is built by sbw-fusion paper)")
+    if missing or stale:
+        log(f"paper: {len(missing)} FMU(s) missing, {len(stale)} older than their sources")
+        build_fmus(ours, log)
 
 
 def write_metrics_csv(rows: list[dict[str, Any]], path: Path) -> None:

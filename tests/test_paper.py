@@ -318,3 +318,43 @@ def test_the_run_equals_its_stored_reference(paper_run, scenario: str) -> None:
         tolerance = 1e-9 * np.maximum(1.0, np.abs(ref[:, j]))
         worst = int(np.argmax(np.abs(got - ref[:, j]) - tolerance))
         assert np.all(np.abs(got - ref[:, j]) <= tolerance), (name, ref[worst, 0], got[worst], ref[worst, j])
+
+
+def test_the_runner_rebuilds_missing_or_stale_fmus_of_the_build_folder(tmp_path, monkeypatch) -> None:
+    """As ``make fmus``: an FMU of build/fmus older than any source (fmu_src, vehicle_models,
+    sbw_estimator, sbw_common) or missing is rebuilt; up to date ones are left alone."""
+    import os
+
+    import sim_harness.paper as paper
+
+    for folder in paper.FMU_SOURCES:
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "model.py").write_text("x = 1\n", encoding="utf-8")
+    fmus = tmp_path / "build" / "fmus"
+    fmus.mkdir(parents=True)
+    names = ("Driver", "SbwRackActuator", "VehiclePlant", "SbwTorqueEstimator")
+    for name in names:
+        (fmus / f"{name}.fmu").write_bytes(b"PK")
+    (tmp_path / "systems").mkdir()
+    shutil.copy(REPO / "systems" / "sbw_hil.ssd", tmp_path / "systems")
+    (tmp_path / "scenarios" / "evaluation").mkdir(parents=True)
+    shutil.copy(EVALUATION / "sine_2hz.toml", tmp_path / "scenarios" / "evaluation")
+    from sim_harness.scenario import load_scenario
+
+    scenario = load_scenario(tmp_path / "scenarios" / "evaluation" / "sine_2hz.toml")
+    builds = []
+    monkeypatch.setattr(paper, "REPO", tmp_path)
+    monkeypatch.setattr(paper, "build_fmus", lambda dest, log: builds.append(dest))
+    sources_time = (tmp_path / "fmu_src" / "model.py").stat().st_mtime
+    for name in names:
+        os.utime(fmus / f"{name}.fmu", (sources_time + 10, sources_time + 10))
+    paper._ensure_fmus([scenario], log=lambda *_: None)
+    assert builds == []
+    os.utime(tmp_path / "vehicle_models" / "model.py", (sources_time + 20, sources_time + 20))
+    paper._ensure_fmus([scenario], log=lambda *_: None)
+    assert builds == [fmus]
+    (fmus / "Driver.fmu").unlink()
+    for name in names[1:]:
+        os.utime(fmus / f"{name}.fmu", (sources_time + 30, sources_time + 30))
+    paper._ensure_fmus([scenario], log=lambda *_: None)
+    assert builds == [fmus, fmus]
