@@ -197,8 +197,8 @@ def _ensure_fmus(scenarios: list[Scenario], log) -> None:
     from .ssp import load_system
 
     fmus = set()
-    for s in scenarios:
-        with load_system(s.system, check_fmus=False) as system:
+    for path in {s.system for s in scenarios}:
+        with load_system(path, check_fmus=False) as system:
             fmus |= {Path(c.fmu).resolve() for c in system.components}
     ours = REPO / "build" / "fmus"
     missing = [f for f in fmus if not f.is_file()]

@@ -124,15 +124,24 @@ def paper_claims(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return claims
 
 
-def _columns(out: Path, name: str) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    import pyarrow.parquet as pq
+class _Runs:
+    """The recorded and the bench-side columns of each run of ``out/runs``, each read once."""
 
-    columns, _ = read_result(out / "runs" / name / "result.parquet")
-    offline = pq.read_table(out / "runs" / name / "offline.parquet").to_pydict()
-    return columns, {k: np.asarray(v) for k, v in offline.items()}
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self._read: dict[str, tuple[dict[str, np.ndarray], dict[str, np.ndarray]]] = {}
+
+    def __call__(self, name: str) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        if name not in self._read:
+            import pyarrow.parquet as pq
+
+            columns, _ = read_result(self.out / "runs" / name / "result.parquet")
+            offline = pq.read_table(self.out / "runs" / name / "offline.parquet").to_pydict()
+            self._read[name] = columns, {k: np.asarray(v) for k, v in offline.items()}
+        return self._read[name]
 
 
-def _figure(out: Path, name: str, methods: tuple[str, ...], path: Path, title: str, *, errors: bool = False,
+def _figure(runs: _Runs, name: str, methods: tuple[str, ...], path: Path, title: str, *, errors: bool = False,
             shade_saturation: bool = False) -> bool:
     import matplotlib
 
@@ -140,7 +149,7 @@ def _figure(out: Path, name: str, methods: tuple[str, ...], path: Path, title: s
     import matplotlib.pyplot as plt
 
     try:
-        c, off = _columns(out, name)
+        c, off = runs(name)
     except (OSError, ValueError):
         return False
     t, truth = c["time"], c["vehicle.feedback_torque_true"]
@@ -168,7 +177,7 @@ def _figure(out: Path, name: str, methods: tuple[str, ...], path: Path, title: s
     return True
 
 
-def _r_sensitivity(out: Path) -> str:
+def _r_sensitivity(runs: _Runs) -> str:
     """The uneven road's fusion RMSE replayed with smaller R (more trust in the DO): an analysis of
     why the fusion loses there, never fed back into the tuning."""
     import dataclasses
@@ -179,7 +188,7 @@ def _r_sensitivity(out: Path) -> str:
     from .metrics import rmse
 
     try:
-        c, _ = _columns(out, UNEVEN)
+        c, _ = runs(UNEVEN)
     except (OSError, ValueError):
         return ""
     p = EstimatorParameters()
@@ -204,6 +213,7 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
     rows = [r for run in result.runs.values() for r in run.get("rows", [])]
     m = index(rows)
     claims = paper_claims(rows)
+    runs = _Runs(out)
     by_name = {s.name: s for s in scenarios}
     lines = ["# The paper on the co-simulation bench", "",
              "Produced by `sbw-fusion paper --out " + str(result.out) + "` (`make demo`) in "
@@ -288,7 +298,7 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
                   f"(paper: {PAPER['uneven_amplitude_less']:.2f} "
                   f"N.m less). DR minus fusion, max error: {m[UNEVEN, 'dr']['max_error'] - fu['max_error']:.2f} N.m "
                   f"(paper: {PAPER['uneven_max_less_vs_dr']:.2f} N.m).", ""]
-        lines += [_r_sensitivity(out)]
+        lines += [_r_sensitivity(runs)]
 
     lines += ["## Table 1 analogue: the DO alone under sine steer", "",
               "Lag: the shift maximising the cross-correlation of estimate and truth (positive = behind).", ""]
@@ -337,7 +347,7 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
          "Fig. 14 analogue: estimation errors on the uneven road", True, False),
     ]
     for fname, name, methods, title, errors, shade in figs:
-        if _figure(out, name, methods, out / fname, title, errors=errors, shade_saturation=shade):
+        if _figure(runs, name, methods, out / fname, title, errors=errors, shade_saturation=shade):
             lines += [f"### {title}", "", f"![{title}]({fname})", ""]
     text = "\n".join(lines)
     path = out / "report.md"

@@ -228,15 +228,26 @@ def load_scenario(path: str | Path) -> Scenario:
     return Scenario(**kw)
 
 
+def simulate_scenario(scenario: Scenario, record: list[str] | None, *, metadata: dict[str, Any] | None = None,
+                      timeout: float | None = None):
+    """Co-simulate ``scenario`` on its system (its grid, algorithm, parameters and seeds),
+    recording ``record`` (None: every output); returns the RunResult, writes nothing."""
+    from .master import simulate_system
+    from .ssp import load_system
+
+    with load_system(scenario.system) as system:
+        return simulate_system(system, scenario.stop_time, scenario.step_size, record=record,
+                               algorithm=scenario.algorithm, output_interval=scenario.output_interval,
+                               parameters=scenario.overrides, metadata=metadata, timeout=timeout)
+
+
 def run_scenario(scenario: Scenario, out_dir: str | Path, *, formats: tuple[str, ...] = (".parquet", ".csv")):
     """Run a scenario; write ``out_dir/result.parquet``, ``result.csv`` (+ ``result.meta.json``)
     and a copy of the scenario file as ``out_dir/scenario.toml``. Returns the RunResult.
 
     The record list always includes the metrics' truth and estimates.
     """
-    from .master import simulate_system
     from .results import write_result
-    from .ssp import load_system
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -251,10 +262,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, *, formats: tuple[str,
                              "truth": scenario.metrics.truth, "estimates": scenario.metrics.estimates,
                              "settle_time": scenario.metrics.settle_time,
                              "frequency": scenario.metrics.frequency}}}
-    with load_system(scenario.system) as system:
-        result = simulate_system(system, scenario.stop_time, scenario.step_size, record=record,
-                                 algorithm=scenario.algorithm, output_interval=scenario.output_interval,
-                                 parameters=scenario.overrides, metadata=meta)
+    result = simulate_scenario(scenario, record, metadata=meta)
     for fmt in formats:
         write_result(result, out / f"result{fmt}")
     shutil.copyfile(scenario.path, out / "scenario.toml")

@@ -266,18 +266,22 @@ def run_one(sweep_file: str, run: Run, out_dir: str) -> dict[str, Any]:
     except Exception as exc:  # noqa: BLE001 - the sweep records it and goes on
         record.update(status="error", error=f"{type(exc).__name__}: {exc}")
     record["wall_time_s"] = time.perf_counter() - start
-    text = json.dumps(record, indent=1, default=float)
-    atomic_write(out / "runs" / f"{run.run_id}.json", lambda tmp: tmp.write_text(text, encoding="utf-8"))
+    _write_record(out, record)
     return record
+
+
+def _write_record(out: Path, record: dict[str, Any]) -> None:
+    """``out/runs/<run_id>.json``, atomically: its presence marks the run finished."""
+    text = json.dumps(record, indent=1, default=float)
+    atomic_write(out / "runs" / f"{record['run_id']}.json", lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def _simulate_and_score(sweep: Sweep, run: Run, out: Path) -> dict[str, Any]:
     import numpy as np
 
-    from .master import simulate_system
     from .metrics import evaluate
     from .results import write_result
-    from .ssp import load_system
+    from .scenario import simulate_scenario
 
     scenario = sweep.scenario
     top = {k: v for k, v in run.params.items() if k in _SCENARIO_KEYS}
@@ -293,10 +297,7 @@ def _simulate_and_score(sweep: Sweep, run: Run, out: Path) -> dict[str, Any]:
     if sweep.record == "scenario" and scenario.record is not None:
         record += [s for s in scenario.record if s not in record]
     meta = {"sweep": {"name": sweep.name, "file": str(sweep.path), "run_id": run.run_id, "params": run.params}}
-    with load_system(scenario.system) as system:
-        result = simulate_system(system, scenario.stop_time, scenario.step_size, record=record,
-                                 algorithm=scenario.algorithm, output_interval=scenario.output_interval,
-                                 parameters=scenario.overrides, metadata=meta, timeout=sweep.timeout)
+    result = simulate_scenario(scenario, record, metadata=meta, timeout=sweep.timeout)
     if not result.complete:
         raise RuntimeError(result.error)
     c = result.columns
@@ -430,9 +431,7 @@ def run_sweep(sweep_file: str | Path, out_dir: str | Path, *, workers: int | Non
                         run = todo[futures.index(future)]
                         rec = {"run_id": run.run_id, "index": run.index, "params": run.params,
                                "status": "error", "error": f"worker lost: {type(exc).__name__}: {exc}"}
-                        text = json.dumps(rec, indent=1)
-                        atomic_write(out / "runs" / f"{run.run_id}.json",
-                                     lambda tmp, text=text: tmp.write_text(text, encoding="utf-8"))
+                        _write_record(out, rec)
                     records[rec["run_id"]] = rec
                     finished.append(time.perf_counter() - submitted)
                     failed += rec.get("status") != "ok"
