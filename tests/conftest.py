@@ -42,16 +42,9 @@ def pytest_unconfigure(config) -> None:
     exit_now(getattr(config, "_sbw_exitstatus", 1))
 
 
-SSD = Path(__file__).resolve().parents[1] / "systems" / "sbw_plant.ssd"
-
-
 @pytest.fixture(scope="session")
 def plant_ssd(plant_fmus, tmp_path_factory) -> Path:
     """systems/sbw_plant.ssd with its component sources pointing at this session's plant FMUs."""
-    text = SSD.read_text(encoding="utf-8")
-    for name, path in plant_fmus.items():
-        text = text.replace(f'source="../build/fmus/{name}.fmu"', f'source="{path.as_uri()[len("file://"):]}"')
-    assert "../build/fmus" not in text
-    out = tmp_path_factory.mktemp("ssd") / "sbw_plant.ssd"
-    out.write_text(text, encoding="utf-8")
-    return out
+    from session_systems import system_on
+
+    return system_on("sbw_plant.ssd", plant_fmus, tmp_path_factory.mktemp("ssd"))

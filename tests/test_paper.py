@@ -20,6 +20,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from session_systems import system_on
 
 from sim_harness.paper import COLUMNS, METHODS, evaluation_scenarios, run_paper
 from sim_harness.scenario import ScenarioError
@@ -96,12 +97,7 @@ def test_the_installed_calibration_is_that_of_the_current_inputs(plant_fmus) -> 
 @pytest.fixture(scope="session")
 def paper_run(plant_fmus, tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("paper")
-    (root / "systems").mkdir()
-    text = (REPO / "systems" / "sbw_hil.ssd").read_text(encoding="utf-8")
-    for name, path in plant_fmus.items():
-        text = text.replace(f'source="../build/fmus/{name}.fmu"', f'source="{path}"')
-    assert "../build/fmus" not in text
-    (root / "systems" / "sbw_hil.ssd").write_text(text, encoding="utf-8")
+    system_on("sbw_hil.ssd", plant_fmus, root / "systems")
     shutil.copytree(EVALUATION, root / "scenarios" / "evaluation")
     out = root / "out"
     result = run_paper(out, workers=2, scenario_dir=root / "scenarios" / "evaluation", calibrate=False,
@@ -243,11 +239,7 @@ def test_cli_paper_refuses_bad_workers(tmp_path, capsys) -> None:
 
 def _bench_tree(root: Path, plant_fmus) -> Path:
     """``root/systems/sbw_hil.ssd`` on this session's FMUs, and an empty ``root/scenarios/evaluation``."""
-    (root / "systems").mkdir(parents=True)
-    text = (REPO / "systems" / "sbw_hil.ssd").read_text(encoding="utf-8")
-    for name, path in plant_fmus.items():
-        text = text.replace(f'source="../build/fmus/{name}.fmu"', f'source="{path}"')
-    (root / "systems" / "sbw_hil.ssd").write_text(text, encoding="utf-8")
+    system_on("sbw_hil.ssd", plant_fmus, root / "systems")
     folder = root / "scenarios" / "evaluation"
     folder.mkdir(parents=True)
     return folder

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import SSD
+from session_systems import SYSTEMS
 
 import sim_harness.master as master
 from sim_harness.archive import UnsafeArchiveError, check_archive, safe_extract
@@ -49,7 +49,7 @@ def problems_of(path: Path) -> list[str]:
 # --- the bench's system -------------------------------------------------------------------
 
 def test_bench_system_reads_as_the_interface_document_says():
-    system = load_system(SSD, check_fmus=False)
+    system = load_system(SYSTEMS / "sbw_plant.ssd", check_fmus=False)
     assert system.names == ["driver", "rack", "vehicle"]  # signal-flow (stepping) order
     assert {(c.source, c.source_variable, c.target, c.target_variable) for c in system.connections} == {
         ("driver", "handwheel_angle", "rack", "handwheel_angle"),

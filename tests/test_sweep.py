@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from session_systems import system_on
 
 from sim_harness import master
 from sim_harness.sweep import SweepError, expand, fingerprint, load_sweep, run_sweep
@@ -30,12 +31,8 @@ QUIET = dict(log=lambda *_: None, progress=lambda *_: None)
 def bench(plant_fmus, tmp_path_factory) -> Path:
     """``root/systems/sbw_hil.ssd`` on this session's FMUs and ``root/scenarios/sine_2hz.toml``."""
     root = tmp_path_factory.mktemp("sweep_bench")
-    (root / "systems").mkdir()
+    system_on("sbw_hil.ssd", plant_fmus, root / "systems")
     (root / "scenarios").mkdir()
-    text = (REPO / "systems" / "sbw_hil.ssd").read_text(encoding="utf-8")
-    for name, path in plant_fmus.items():
-        text = text.replace(f'source="../build/fmus/{name}.fmu"', f'source="{path}"')
-    (root / "systems" / "sbw_hil.ssd").write_text(text, encoding="utf-8")
     scenario = (REPO / "scenarios" / "evaluation" / "sine_2hz.toml").read_text(encoding="utf-8")
     scenario = scenario.replace('"../../systems/sbw_hil.ssd"', '"../systems/sbw_hil.ssd"')
     (root / "scenarios" / "sine_2hz.toml").write_text(scenario, encoding="utf-8")
