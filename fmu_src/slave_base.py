@@ -721,7 +721,10 @@ class SbwSlave(Fmi2Slave):
         root = Path(self.resources) if self.resources else None
         if root is not None and root.is_dir():
             for path in sorted(root.rglob("*")):
-                if path.is_file() and "__pycache__" not in path.parts and path.suffix != ".pyc":
+                # compiled extensions are left out: their sources (.c) are bundled and hashed,
+                # and the binaries' bytes change with the build directory (debug info)
+                if (path.is_file() and "__pycache__" not in path.parts
+                        and path.suffix not in (".pyc", ".so", ".pyd")):
                     digest.update(path.relative_to(root).as_posix().encode())
                     digest.update(path.read_bytes())
         else:

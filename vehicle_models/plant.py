@@ -17,7 +17,7 @@ from .road import RoadParameters, RoadProfile
 from .sensors import VehicleSensorParameters, measure
 from .steering import KingpinGeometry, SteeringLinkage
 from .tire import MagicFormulaTire
-from .vehicle import VehicleModel, VehicleOutputs, VehicleParameters, rk4_step
+from .vehicle import VehicleModel, VehicleOutputs, VehicleParameters
 
 
 @dataclass(frozen=True)
@@ -67,12 +67,8 @@ class VehiclePlantModel:
         acceleration demand ``accel_cmd`` (m/s2) held; then sample the sensors."""
         n = max(1, math.ceil(duration / self.settings.solver_step - 1e-9))
         h = duration / n
-        f = self.model.derivatives
-        x = self.state
-        for _ in range(n):
-            x = rk4_step(f, x, h, delta, accel_cmd)
-        self.state = x
-        f(x, delta, accel_cmd, self.out)
+        x = self.state = self.model.integrate(self.state, h, n, delta, accel_cmd)
+        self.model.derivatives(x, delta, accel_cmd, self.out)
         self._measure()
 
     def _measure(self) -> None:

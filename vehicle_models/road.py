@@ -180,6 +180,13 @@ class RoadProfile:
         return (a + f * (zl[j] - a), b + f * (zr[j] - b),
                 c + f * (sl[j] - c), d + f * (sr[j] - d))
 
+    def tables(self) -> tuple[float, int, tuple, tuple, tuple, tuple] | None:
+        """``None`` for a flat road, else ``(1/spacing, n_points, zl, zr, sl, sr)``: the tables
+        of :meth:`elevation_and_slope` (``n_points + 1`` entries each, the last repeats the first)."""
+        if self._flat:
+            return None
+        return self._inv_dx, self.n_points, self._zl, self._zr, self._sl, self._sr
+
     def grid(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Grid positions x (m) and left/right elevations (m) of one period, as arrays."""
         x = np.arange(self.n_points) * self.spacing

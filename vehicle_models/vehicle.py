@@ -21,11 +21,22 @@ Model (ISO 8855, body axes at the centre of gravity):
 
 The steering feedback torque truth follows from the front-wheel forces through
 :mod:`vehicle_models.steering`.
+
+Two implementations of the same equations
+------------------------------------------
+:meth:`VehicleModel.derivatives_python` is the model as written here, the reference.
+``vehicle_models/_vehicle_kernel.c`` is the same right-hand side and RK4 step compiled,
+expression for expression, so that its results are bit-identical to the Python (on IEEE
+doubles with the same libm; ``tests/test_vehicle_kernel.py`` checks it). :meth:`VehicleModel.derivatives`
+and :meth:`VehicleModel.integrate` use the compiled kernel when it is importable (it is built
+when the project is installed, and bundled into VehiclePlant.fmu) and the Python otherwise;
+``SBW_VEHICLE_KERNEL=python`` in the environment forces the Python.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 from .params import default_set, quantity, validate
@@ -37,7 +48,22 @@ from .steering import (
     rack_force_from_moment,
     resisting_kingpin_moment,
 )
-from .tire import MagicFormulaTire, lateral_force_and_aligning_moment, relaxation_length
+from .tire import (
+    _EPS_FORCE,
+    _EPS_STIFF,
+    _TWO_OVER_PI,
+    MagicFormulaTire,
+    lateral_force_and_aligning_moment,
+    relaxation_length,
+)
+
+try:
+    from ._vehicle_kernel import Kernel as _Kernel
+except ImportError:  # not built (e.g. a plain copy of the sources): the Python equations
+    _Kernel = None
+
+KERNEL_ENV = "SBW_VEHICLE_KERNEL"
+"""Environment variable: ``python`` makes every new :class:`VehicleModel` use the Python."""
 
 _D = default_set("vehicle")
 
@@ -138,6 +164,28 @@ class VehicleModel:
         self.mu = mu
         fzf, fzr = params.static_axle_loads()
         self.fz_static = (0.5 * fzf, 0.5 * fzf, 0.5 * fzr, 0.5 * fzr)
+        use_kernel = _Kernel is not None and os.environ.get(KERNEL_ENV, "").lower() != "python"
+        self.kernel = self._make_kernel() if use_kernel else None
+        """The compiled equations (``None``: the Python ones)."""
+
+    @property
+    def backend(self) -> str:
+        """``"c"`` (the compiled kernel) or ``"python"``."""
+        return "python" if self.kernel is None else "c"
+
+    def _make_kernel(self):
+        p, t = self.p, self.tire
+        chassis = (
+            p.cg_to_front_axle, p.cg_to_rear_axle, p.cg_height, p.track_front, p.track_rear,
+            p.mass, p.roll_stiffness_front_share, p.tire_vertical_stiffness,
+            p.tire_vertical_damping, p.suspension_stiffness_front, p.suspension_damping_front,
+            p.sprung_mass_front, p.unsprung_mass_front, p.rolling_resistance, p.air_density,
+            p.drag_area, p.yaw_inertia, p.load_transfer_time_constant,
+        )  # fmt: skip
+        constants = (MIN_SLIP_SPEED, MIN_RELAXATION_LENGTH, BRAKE_SHARE_FRONT, _EPS_FORCE,
+                     _EPS_STIFF, _TWO_OVER_PI)
+        return _Kernel(chassis, t._k, (t.pty1, t.pty2, t.unloaded_radius, t.lfzo),
+                       self.fz_static, self.mu, self.road.tables(), constants)
 
     def initial_state(self, speed: float) -> list[float]:
         """Straight-ahead equilibrium at ``speed`` m/s on the road's level."""
@@ -149,7 +197,33 @@ class VehicleModel:
         self, x: list[float], delta: float, accel_cmd: float, out: VehicleOutputs | None = None
     ) -> list[float]:
         """Right-hand side ``dx/dt`` at state ``x`` with road-wheel angle ``delta`` (rad) and
-        longitudinal acceleration demand ``accel_cmd`` (m/s2); fills ``out`` if given."""
+        longitudinal acceleration demand ``accel_cmd`` (m/s2); fills ``out`` if given.
+
+        The compiled kernel's when there is one, else :meth:`derivatives_python` (same bits)."""
+        kernel = self.kernel
+        if kernel is None:
+            return self.derivatives_python(x, delta, accel_cmd, out)
+        if out is None:
+            return kernel.derivatives(x, delta, accel_cmd)
+        dx, forces = kernel.derivatives_out(x, delta, accel_cmd)
+        self._fill_outputs(out, delta, forces)
+        return dx
+
+    def integrate(self, x: list[float], h: float, n: int, delta: float, accel_cmd: float) -> list[float]:
+        """The state after ``n`` :func:`rk4_step` of size ``h`` s with ``delta`` and
+        ``accel_cmd`` held (the compiled kernel's when there is one)."""
+        kernel = self.kernel
+        if kernel is not None:
+            return kernel.integrate(x, h, n, delta, accel_cmd)
+        f = self.derivatives_python
+        for _ in range(n):
+            x = rk4_step(f, x, h, delta, accel_cmd)
+        return x
+
+    def derivatives_python(
+        self, x: list[float], delta: float, accel_cmd: float, out: VehicleOutputs | None = None
+    ) -> list[float]:
+        """:meth:`derivatives` in Python: the reference the compiled kernel is checked against."""
         p, mu = self.p, self.mu
         u, v, r, _, _, yaw, s = x[0], x[1], x[2], x[3], x[4], x[5], x[6]
         a, b = p.cg_to_front_axle, p.cg_to_rear_axle
@@ -253,18 +327,25 @@ class VehicleModel:
         ]  # fmt: skip
 
         if out is not None:
-            m_kp = resisting_kingpin_moment(
-                self.kingpin, delta, fy_fl, fy_fr, mz_fl, mz_fr, fx_fl, fx_fr, fz_fl, fz_fr
-            )
-            f_rack = rack_force_from_moment(self.linkage, m_kp)
-            out.accel_x, out.accel_y = ax, ay
-            out.fz = (fz_fl, fz_fr, fz_rl, fz_rr)
-            out.fy = (fy_fl, fy_fr, fy_rl, fy_rr)
-            out.mz = (mz_fl, mz_fr, mz_rl, mz_rr)
-            out.kingpin_moment = m_kp
-            out.rack_force = f_rack
-            out.feedback_torque = feedback_torque(self.linkage, f_rack)
+            self._fill_outputs(out, delta, (ax, ay, fz_fl, fz_fr, fz_rl, fz_rr, fy_fl, fy_fr, fy_rl,
+                                            fy_rr, mz_fl, mz_fr, mz_rl, mz_rr, fx_fl, fx_fr))
         return dx
+
+    def _fill_outputs(self, out: VehicleOutputs, delta: float, forces) -> None:
+        """``out`` from ``(ax, ay, fz x4, fy x4, mz x4, fx_fl, fx_fr)`` and the steering geometry."""
+        (ax, ay, fz_fl, fz_fr, fz_rl, fz_rr, fy_fl, fy_fr, fy_rl, fy_rr,
+         mz_fl, mz_fr, mz_rl, mz_rr, fx_fl, fx_fr) = forces
+        m_kp = resisting_kingpin_moment(
+            self.kingpin, delta, fy_fl, fy_fr, mz_fl, mz_fr, fx_fl, fx_fr, fz_fl, fz_fr
+        )
+        f_rack = rack_force_from_moment(self.linkage, m_kp)
+        out.accel_x, out.accel_y = ax, ay
+        out.fz = (fz_fl, fz_fr, fz_rl, fz_rr)
+        out.fy = (fy_fl, fy_fr, fy_rl, fy_rr)
+        out.mz = (mz_fl, mz_fr, mz_rl, mz_rr)
+        out.kingpin_moment = m_kp
+        out.rack_force = f_rack
+        out.feedback_torque = feedback_torque(self.linkage, f_rack)
 
 
 def _clamp(value: float, limit: float) -> float:

@@ -1,0 +1,132 @@
+"""The compiled vehicle kernel (vehicle_models/_vehicle_kernel.c) against the Python equations.
+
+The reference is :meth:`VehicleModel.derivatives_python` and :func:`rk4_step`, the model as
+written in Python; the kernel must give the same bits (``==``, not a tolerance) on random states
+that cover the branches (flat and uneven road, rolling forward and backward, braking and
+driving, wheels lifted, slip-speed and relaxation-length floors).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import pickle
+import random
+import zipfile
+
+import pytest
+
+from vehicle_models import vehicle as vehicle_module
+from vehicle_models.plant import PlantSettings, VehiclePlantModel
+from vehicle_models.road import RoadParameters, RoadProfile
+from vehicle_models.sensors import VehicleSensorParameters
+from vehicle_models.steering import KingpinGeometry, SteeringLinkage
+from vehicle_models.tire import default_tire
+from vehicle_models.vehicle import N_STATES, VehicleModel, VehicleOutputs, VehicleParameters, rk4_step
+
+pytestmark = pytest.mark.skipif(vehicle_module._Kernel is None, reason="kernel not built")
+
+
+def model(road_class: int = 0, mu: float = 0.8) -> VehicleModel:
+    road = RoadProfile(RoadParameters(road_class=road_class, mu=mu, road_seed=3), 1.5)
+    return VehicleModel(VehicleParameters(), SteeringLinkage(), KingpinGeometry(), default_tire(), road, mu)
+
+
+def random_state(rng: random.Random) -> list[float]:
+    x = [rng.uniform(-0.3, 0.3) for _ in range(N_STATES)]
+    x[0] = rng.choice((rng.uniform(-3.0, 45.0), rng.uniform(-0.5, 1.5)))  # near the slip floor too
+    x[1], x[2] = rng.uniform(-3.0, 3.0), rng.uniform(-1.5, 1.5)
+    x[3], x[4], x[5] = rng.uniform(-1e3, 1e3), rng.uniform(-1e3, 1e3), rng.uniform(-10.0, 10.0)
+    x[6] = rng.uniform(-200.0, 2000.0)  # distance, negative too (road index wraps)
+    x[11], x[12] = rng.uniform(-12.0, 12.0), rng.uniform(-15.0, 15.0)  # up to lifted wheels
+    for j in (13, 15, 17, 19):
+        x[j] = rng.uniform(-0.08, 0.08)
+    for j in (14, 16, 18, 20):
+        x[j] = rng.uniform(-1.0, 1.0)
+    return x
+
+
+@pytest.mark.parametrize(("road_class", "mu"), [(0, 0.8), (3, 0.8), (5, 0.2), (2, 1.2)])
+def test_derivatives_are_bit_identical_to_the_python(road_class, mu):
+    m = model(road_class, mu)
+    assert m.backend == "c"
+    rng = random.Random(road_class * 100 + int(mu * 10))
+    lifted = 0
+    for _ in range(4000):
+        x = random_state(rng)
+        delta, accel = rng.uniform(-0.6, 0.6), rng.uniform(-9.0, 4.0)
+        ref_out, out = VehicleOutputs(), VehicleOutputs()
+        ref = m.derivatives_python(x, delta, accel, ref_out)
+        assert m.derivatives(x, delta, accel) == ref
+        assert m.derivatives(x, delta, accel, out) == ref
+        assert out == ref_out
+        lifted += min(ref_out.fz) == 0.0
+    assert lifted > 0  # the wheel-lift branch was exercised
+
+
+def test_integrate_is_bit_identical_to_rk4_steps_of_the_python():
+    m = model(3)
+    x = m.initial_state(25.0)
+    ref = x
+    for k in range(300):
+        delta = 0.08 * math.sin(0.02 * k)
+        ref = rk4_step(m.derivatives_python, ref, 2.5e-4, delta, -0.5)
+        x = m.integrate(x, 2.5e-4, 1, delta, -0.5)
+        assert x == ref
+    assert m.integrate(x, 1e-3, 4, 0.01, 0.2) == m.integrate(m.integrate(x, 1e-3, 2, 0.01, 0.2), 1e-3, 2, 0.01, 0.2)
+    assert m.integrate(x, 1e-3, 0, 0.01, 0.2) == x
+
+
+def test_the_plant_gives_the_same_run_on_either_backend(monkeypatch):
+    def run() -> list[tuple]:
+        plant = VehiclePlantModel(VehicleParameters(), SteeringLinkage(), KingpinGeometry(), default_tire(),
+                                  RoadParameters(road_class=3, mu=0.5), VehicleSensorParameters(sensor_seed=7),
+                                  PlantSettings(speed_init=18.0, solver_step=5e-4))
+        rows = []
+        for k in range(400):
+            plant.advance(0.05 * math.sin(0.01 * k), 0.3, 1e-3)
+            rows.append((*plant.state, plant.out.rack_force, plant.out.feedback_torque, *plant.measured))
+        return plant.model.backend, rows
+
+    backend_c, rows_c = run()
+    monkeypatch.setenv(vehicle_module.KERNEL_ENV, "python")
+    backend_py, rows_py = run()
+    assert (backend_c, backend_py) == ("c", "python")
+    assert rows_c == rows_py
+
+
+def test_the_kernel_copies_and_pickles_with_its_model():
+    m = model(3)
+    x = random_state(random.Random(5))
+    for other in (copy.deepcopy(m), pickle.loads(pickle.dumps(m))):
+        assert other.backend == "c"
+        assert other.derivatives(x, 0.1, 0.0) == m.derivatives(x, 0.1, 0.0)
+    assert copy.deepcopy(m.kernel) is m.kernel  # immutable: shared, not copied
+
+
+def test_bad_arguments_are_refused_with_what_is_wrong():
+    m = model()
+    with pytest.raises(ValueError, match="x: expected 21 values, got 3"):
+        m.kernel.derivatives([0.0, 1.0, 2.0], 0.0, 0.0)
+    with pytest.raises(TypeError):
+        m.kernel.integrate(m.initial_state(10.0), "h", 1, 0.0, 0.0)
+    with pytest.raises(ValueError, match="tire: expected 53 values"):
+        vehicle_module._Kernel((1.0,) * 18, (1.0,) * 5, (1.0,) * 4, (1.0,) * 4, 1.0, None, (1.0,) * 6)
+    with pytest.raises(ValueError, match="n_points = 0, allowed >= 1"):
+        vehicle_module._Kernel((1.0,) * 18, (1.0,) * 53, (1.0,) * 4, (1.0,) * 4, 1.0,
+                               (1.0, 0, (), (), (), ()), (1.0,) * 6)
+    with pytest.raises(RuntimeError, match="immutable"):
+        m.kernel.__init__((1.0,) * 18, (1.0,) * 53, (1.0,) * 4, (1.0,) * 4, 1.0, None, (1.0,) * 6)
+
+
+def test_python_backend_on_request(monkeypatch):
+    monkeypatch.setenv(vehicle_module.KERNEL_ENV, "python")
+    assert model().backend == "python"
+    assert model().kernel is None
+
+
+def test_the_vehicle_fmu_bundles_the_kernel_and_its_source(plant_fmus):
+    with zipfile.ZipFile(plant_fmus["VehiclePlant"]) as z:
+        names = z.namelist()
+    assert "resources/vehicle_models/_vehicle_kernel.c" in names
+    assert any(n.startswith("resources/vehicle_models/_vehicle_kernel.") and n.endswith(".so") for n in names)
