@@ -1,7 +1,8 @@
-"""Build of the compiled vehicle kernel; everything else is in pyproject.toml.
+"""Build of vehicle_models' compiled kernels; everything else is in pyproject.toml.
 
-``vehicle_models/_vehicle_kernel.c`` must give the same bits as the Python equations
-(``vehicle_models.vehicle``): no fused multiply-add contraction, no fast-math.
+``vehicle_models/_kernels.c`` must give the same bits as the Python equations
+(``vehicle_models.vehicle``, ``vehicle_models.rack``): no fused multiply-add contraction, no
+fast-math, and no pow(x, 2) rewritten as x * x (glibc's pow, which Python calls, may differ).
 """
 
 from setuptools import Extension, setup
@@ -9,9 +10,9 @@ from setuptools import Extension, setup
 setup(
     ext_modules=[
         Extension(
-            "vehicle_models._vehicle_kernel",
-            sources=["vehicle_models/_vehicle_kernel.c"],
-            extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math", "-std=c11"],
+            "vehicle_models._kernels",
+            sources=["vehicle_models/_kernels.c"],
+            extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math", "-fno-builtin-pow", "-std=c11"],
             libraries=["m"],
         )
     ]

@@ -8,8 +8,8 @@ Runs the double lane change of ``scenarios/evaluation/dlc_mu08.toml`` (its recor
 
 - real-time factor = simulated / wall time, median over the repeats (goal of issue 7: >= 20);
 - per FMU, the median cost per step of ``fmi2DoStep`` and of the harness's batched
-  ``fmi2Get*``/``fmi2Set*`` calls on it (timed by wrapping them: the wrapping itself adds about
-  0.3 us per call), and the rest (the master's own loop, recording);
+  ``fmi2Get*``/``fmi2Set*`` calls on it (timed by wrapping the FMI functions the master binds:
+  the wrapping itself adds about 0.3 us per call), and the rest (the master's own loop, recording);
 - the floor: a trivial pythonfmu FMU (the estimator's interface, outputs copied from inputs:
   ``bench_estimator_fmu.PASS_THROUGH``) stepped alone by the same harness.
 """
@@ -53,22 +53,28 @@ def main(argv: list[str] | None = None) -> int:
     trivial = build_fmu(script, Path(floor_dir.name) / "fmus")
 
     costs: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
-    step, get, set_ = master._Instance.step, master._Buffer.get, master._Buffer.set
+    instance_init, buffer_init = master._Instance.__init__, master._Buffer.__init__
 
-    def timed_step(self, t, h):
-        t0 = time.perf_counter()
-        step(self, t, h)
-        costs[self.name]["doStep"] += time.perf_counter() - t0
+    def timed(function, name: str, what: str):
+        """``function`` (an FMI function the master calls), adding its time to ``costs``."""
+        totals = costs[name]
 
-    def timed_get(self):
-        t0 = time.perf_counter()
-        get(self)
-        costs[self.inst.name]["get"] += time.perf_counter() - t0
+        def call(*args):
+            t0 = time.perf_counter()
+            status = function(*args)
+            totals[what] += time.perf_counter() - t0
+            return status
 
-    def timed_set(self):
-        t0 = time.perf_counter()
-        set_(self)
-        costs[self.inst.name]["set"] += time.perf_counter() - t0
+        return call
+
+    def timed_instance_init(self, *args, **kwargs):
+        instance_init(self, *args, **kwargs)
+        self.do_step = timed(self.do_step, self.name, "doStep")
+
+    def timed_buffer_init(self, inst, typ, refs):
+        buffer_init(self, inst, typ, refs)
+        self.get_fn = timed(self.get_fn, inst.name, "get")
+        self.set_fn = timed(self.set_fn, inst.name, "set")
 
     scenario = load_scenario(ROOT / "scenarios" / "evaluation" / "dlc_mu08.toml")
     n_steps = round(args.seconds / scenario.step_size)
@@ -84,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
         run()  # warm: extraction, imports
         for _ in range(args.repeats):
             walls.append(run())
-        master._Instance.step, master._Buffer.get, master._Buffer.set = timed_step, timed_get, timed_set
+        # the master binds the FMI functions when it builds its instances and buffers: wrap them there
+        master._Instance.__init__, master._Buffer.__init__ = timed_instance_init, timed_buffer_init
         try:
             for _ in range(args.repeats):
                 costs.clear()
@@ -93,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
                 per["(master loop, recording)"] = {"rest": total / n_steps - sum(sum(c.values()) for c in per.values())}
                 breakdown.append(per)
         finally:
-            master._Instance.step, master._Buffer.get, master._Buffer.set = step, get, set_
+            master._Instance.__init__, master._Buffer.__init__ = instance_init, buffer_init
         names = [c.name for c in system.components]
 
     record = ["trivial.torque_fusion"]

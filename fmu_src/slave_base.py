@@ -31,6 +31,7 @@ import dataclasses
 import functools
 import hashlib
 import math
+import operator
 import os
 import pickle
 import re
@@ -197,6 +198,20 @@ def _py_incref(obj: Any) -> None:
     incref.argtypes = [ctypes.py_object]
     incref.restype = None
     incref(obj)
+
+
+_BATCH_CACHE_SIZE = 256
+"""Most lists of value references a slave remembers as checked (per type, get and set)."""
+
+
+def _fetcher(names: Sequence[str]) -> Callable[[Any], tuple]:
+    """A function that returns the attributes ``names`` of an object as a tuple."""
+    if not names:
+        return lambda obj: ()
+    if len(names) == 1:
+        one = operator.attrgetter(names[0])
+        return lambda obj: (one(obj),)
+    return operator.attrgetter(*names)
 
 
 def _fmi_call(where: str) -> Callable[[F], F]:
@@ -422,7 +437,8 @@ class SbwSlave(Fmi2Slave):
 
     @_fmi_call("fmi2DoStep")
     def do_step(self, current_time: float, step_size: float) -> bool:
-        self._check_usable()
+        if self._sbw_error is not None or self._sbw_define_error is not None:
+            self._check_usable()
         if not self._sbw_initialized:
             raise FmuCallError("called before fmi2ExitInitializationMode succeeded", sticky=False)
         if not (math.isfinite(step_size) and step_size > 0.0):
@@ -440,7 +456,7 @@ class SbwSlave(Fmi2Slave):
         except Exception as exc:  # noqa: BLE001
             message = f"step at t={current_time!r} failed: {describe_exception(exc)}"
             raise FmuCallError(message) from None
-        self._check_outputs(f" after the step at t={current_time!r}")
+        self._check_outputs(current_time)
         self._sbw_time = current_time + step_size
         return True
 
@@ -510,7 +526,9 @@ class SbwSlave(Fmi2Slave):
         cache = self.__dict__.get("_sbw_cache")
         if cache is None:
             outputs = tuple(n for n, i in self._sbw_info.items() if i.causality == "output" and i.kind is float)
-            cache = self.__dict__["_sbw_cache"] = {"outputs": outputs, "names": {}}
+            cache = self.__dict__["_sbw_cache"] = {
+                "outputs": outputs, "fetch_outputs": _fetcher(outputs), "names": {}, "get": {}, "set": {},
+            }
         return cache
 
     def _name(self, vr: Any, kind: type) -> str:
@@ -528,6 +546,27 @@ class SbwSlave(Fmi2Slave):
         # (a short list or a wrong type leaves garbage and a pending Python error): always
         # return a full list of the right type, or raise.
         self._check_usable(after_error=True)  # FMI allows getting values after an error
+        # Fast path: a list of references seen before (a master asks for the same batch every
+        # step) has its names checked once and fetched by one operator.attrgetter.
+        gets = self._lookups()["get"]
+        try:
+            key = (kind, *vrs)
+            fetch = gets.get(key)
+        except TypeError:  # an unhashable reference: the slow path names it
+            fetch = key = None
+        if fetch is not None:
+            try:
+                return list(map(kind, fetch(self)))
+            except Exception:  # noqa: BLE001, S110 - the slow path below says which variable
+                pass
+        values = self._get_each(vrs, kind)
+        if key is not None and all(type(vr) is int for vr in vrs):
+            if len(gets) >= _BATCH_CACHE_SIZE:
+                gets.clear()
+            gets[key] = _fetcher([self._name(vr, kind) for vr in vrs])
+        return values
+
+    def _get_each(self, vrs: Iterable[int], kind: type) -> list[Any]:
         values = []
         for vr in vrs:
             name = self._name(vr, kind)
@@ -541,6 +580,25 @@ class SbwSlave(Fmi2Slave):
         self._check_usable()
         if len(vrs) != len(values):
             raise FmuCallError(f"{len(vrs)} references but {len(values)} values", sticky=False)
+        # Fast path: a list of references already checked in this phase (before or after
+        # initialisation: parameters become fixed) is set without checking it again.
+        sets = self._lookups()["set"]
+        try:
+            key = (kind, self._sbw_initialized, *vrs)
+            names = sets.get(key)
+        except TypeError:
+            names = key = None
+        if names is not None:
+            for name, value in zip(names, map(kind, values), strict=True):
+                setattr(self, name, value)
+            return
+        self._set_each(vrs, values, kind)
+        if key is not None and all(type(vr) is int for vr in vrs):
+            if len(sets) >= _BATCH_CACHE_SIZE:
+                sets.clear()
+            sets[key] = tuple(self._name(vr, kind) for vr in vrs)
+
+    def _set_each(self, vrs: Sequence[int], values: Sequence[Any], kind: type) -> None:
         for vr, value in zip(vrs, values, strict=True):
             name = self._name(vr, kind)
             causality = self._sbw_info[name].causality
@@ -638,7 +696,15 @@ class SbwSlave(Fmi2Slave):
             raise FmuCallError(f"an earlier call failed ({self._sbw_error}); reset the FMU",
                                sticky=False)
 
-    def _check_outputs(self, when: str = "") -> None:
+    def _check_outputs(self, step_time: float | None = None) -> None:
+        """Every Real output is a finite number, or FmuCallError naming the first that is not
+        (``step_time``: the step it came from, for the message)."""
+        try:
+            if all(map(math.isfinite, self._lookups()["fetch_outputs"](self))):
+                return
+        except TypeError:  # not a number: named below
+            pass
+        when = "" if step_time is None else f" after the step at t={step_time!r}"
         for name in self._lookups()["outputs"]:
             value = getattr(self, name)
             try:

@@ -752,14 +752,21 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
     data = np.full((len(plan.records), n_rows), np.nan)
     row = 0
     error = None
+    # merged: every sample after the first copies each recorded batch whole into its history
+    # (one numpy row assignment per batch); the recorded columns are picked out at the end
+    history = [(np.empty((n_rows, values.size), values.dtype), values, idx, rows)
+               for values, idx, rows in takes] if merged else []
 
     def sample(t: float, separate: bool = not merged) -> None:
         nonlocal row
         if separate:
             for b in rec_bufs:
                 b.get()
-        for values, idx, rows in (separate_takes if separate else takes):
-            data[rows, row] = values[idx]
+            for values, idx, rows in separate_takes:
+                data[rows, row] = values[idx]
+        else:
+            for rows_of_batch, values, _, _ in history:
+                rows_of_batch[row] = values
         times[row] = t
         row += 1
 
@@ -808,15 +815,28 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
                 if deadline is not None and not k & 255 and time.perf_counter() > deadline:
                     raise _TimeoutError
         else:
-            plan_gs = [(instances[n], n, out_bufs[n]) for n in names]
+            # Every function, handle and buffer bound once: per FMU its input copies, one
+            # fmi2Set* per type, fmi2DoStep, one fmi2Get* per type (_Buffer.set, _Instance.step
+            # and _Buffer.get inlined: the method layers cost more than the small FMUs' calls).
+            plan_gs = []
+            for n in names:
+                inst = instances[n]
+                sets = tuple((b.set_fn, b.vr, b.n, b.values, b) for b in in_bufs[n]) if copies[n] else ()
+                gets = tuple((b.get_fn, b.vr, b.n, b.values, b) for b in out_bufs[n])
+                plan_gs.append((inst, inst.do_step, inst.fmu.component, tuple(copies[n]), sets, gets))
             for k in range(n_steps):
                 t = t0 + k * h
-                for inst, n, obufs in plan_gs:
-                    if copies[n]:
-                        transfer(n)
-                    inst.step(t, h)
-                    for b in obufs:
-                        b.get()
+                for inst, do_step, c, cps, sets, gets in plan_gs:
+                    for iv, ii, ov, oi in cps:
+                        iv[ii] = ov[oi]
+                    for fn, vr, nv, values, b in sets:
+                        if (status := fn(c, vr, nv, values)) > 1:
+                            raise _FmuCallError(inst, f"fmi2Set{_FUNC[b.typ]}", status)
+                    if (status := do_step(c, t, h, 1)) > 1:
+                        raise _FmuCallError(inst, "fmi2DoStep", status)
+                    for fn, vr, nv, values, b in gets:
+                        if (status := fn(c, vr, nv, values)) > 1:
+                            raise _FmuCallError(inst, f"fmi2Get{_FUNC[b.typ]}", status)
                 if (k + 1) % every == 0:
                     sample(t0 + (k + 1) * h)
                 if deadline is not None and not k & 255 and time.perf_counter() > deadline:
@@ -828,6 +848,9 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
         at = f"in the step from t = {t:.9g} s" if phase == "stepping" else "during initialisation"
         who = f"{exc.instance.name}: " if isinstance(exc, _FmuCallError) else ""
         error = f"{at}: {who}{exc}" + "".join(f" -- {m}" for m in last[-3:])
+    for rows_of_batch, _, idx, rows in history:
+        if row > 1:
+            data[rows, 1:row] = rows_of_batch[1:row, idx].T
     columns = {"time": times[:row].copy()}
     for j, (r, _, _) in enumerate(plan.records):
         columns[r] = data[j, :row].copy()

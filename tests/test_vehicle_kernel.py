@@ -1,9 +1,10 @@
-"""The compiled vehicle kernel (vehicle_models/_vehicle_kernel.c) against the Python equations.
+"""The compiled kernels (vehicle_models/_kernels.c) against the Python equations.
 
-The reference is :meth:`VehicleModel.derivatives_python` and :func:`rk4_step`, the model as
-written in Python; the kernel must give the same bits (``==``, not a tolerance) on random states
-that cover the branches (flat and uneven road, rolling forward and backward, braking and
-driving, wheels lifted, slip-speed and relaxation-length floors).
+The reference is :meth:`VehicleModel.derivatives_python` with :func:`rk4_step`, and
+:meth:`RackActuator.advance_python`: the models as written in Python. The kernels must give the
+same bits (``==``, not a tolerance) on random states that cover the branches (flat and uneven
+road, rolling forward and backward, braking and driving, wheels lifted, slip-speed and
+relaxation-length floors; the rack's current limit, cogging, Stribeck friction).
 """
 
 from __future__ import annotations
@@ -16,15 +17,16 @@ import zipfile
 
 import pytest
 
-from vehicle_models import vehicle as vehicle_module
+from vehicle_models import kernels
 from vehicle_models.plant import PlantSettings, VehiclePlantModel
+from vehicle_models.rack import CurrentSensorParameters, RackActuator, RackParameters
 from vehicle_models.road import RoadParameters, RoadProfile
 from vehicle_models.sensors import VehicleSensorParameters
 from vehicle_models.steering import KingpinGeometry, SteeringLinkage
 from vehicle_models.tire import default_tire
 from vehicle_models.vehicle import N_STATES, VehicleModel, VehicleOutputs, VehicleParameters, rk4_step
 
-pytestmark = pytest.mark.skipif(vehicle_module._Kernel is None, reason="kernel not built")
+pytestmark = pytest.mark.skipif(kernels.compiled() is None, reason="kernels not built")
 
 
 def model(road_class: int = 0, mu: float = 0.8) -> VehicleModel:
@@ -89,7 +91,7 @@ def test_the_plant_gives_the_same_run_on_either_backend(monkeypatch):
         return plant.model.backend, rows
 
     backend_c, rows_c = run()
-    monkeypatch.setenv(vehicle_module.KERNEL_ENV, "python")
+    monkeypatch.setenv(kernels.ENV, "python")
     backend_py, rows_py = run()
     assert (backend_c, backend_py) == ("c", "python")
     assert rows_c == rows_py
@@ -111,22 +113,56 @@ def test_bad_arguments_are_refused_with_what_is_wrong():
     with pytest.raises(TypeError):
         m.kernel.integrate(m.initial_state(10.0), "h", 1, 0.0, 0.0)
     with pytest.raises(ValueError, match="tire: expected 53 values"):
-        vehicle_module._Kernel((1.0,) * 18, (1.0,) * 5, (1.0,) * 4, (1.0,) * 4, 1.0, None, (1.0,) * 6)
+        kernels.compiled().Kernel((1.0,) * 18, (1.0,) * 5, (1.0,) * 4, (1.0,) * 4, 1.0, None, (1.0,) * 6)
     with pytest.raises(ValueError, match="n_points = 0, allowed >= 1"):
-        vehicle_module._Kernel((1.0,) * 18, (1.0,) * 53, (1.0,) * 4, (1.0,) * 4, 1.0,
+        kernels.compiled().Kernel((1.0,) * 18, (1.0,) * 53, (1.0,) * 4, (1.0,) * 4, 1.0,
                                (1.0, 0, (), (), (), ()), (1.0,) * 6)
     with pytest.raises(RuntimeError, match="immutable"):
         m.kernel.__init__((1.0,) * 18, (1.0,) * 53, (1.0,) * 4, (1.0,) * 4, 1.0, None, (1.0,) * 6)
 
 
 def test_python_backend_on_request(monkeypatch):
-    monkeypatch.setenv(vehicle_module.KERNEL_ENV, "python")
+    monkeypatch.setenv(kernels.ENV, "python")
     assert model().backend == "python"
     assert model().kernel is None
+    assert rack().compiled_advance is None
 
 
 def test_the_vehicle_fmu_bundles_the_kernel_and_its_source(plant_fmus):
     with zipfile.ZipFile(plant_fmus["VehiclePlant"]) as z:
         names = z.namelist()
-    assert "resources/vehicle_models/_vehicle_kernel.c" in names
-    assert any(n.startswith("resources/vehicle_models/_vehicle_kernel.") and n.endswith(".so") for n in names)
+    assert "resources/vehicle_models/_kernels.c" in names
+    assert any(n.startswith("resources/vehicle_models/_kernels.") and n.endswith(".so") for n in names)
+
+
+def rack(**changes) -> RackActuator:
+    return RackActuator(RackParameters(**changes), CurrentSensorParameters(noise_seed=4), SteeringLinkage())
+
+
+@pytest.mark.parametrize("changes", [{}, {"max_current": 5.0}, {"cogging_torque": 0.05, "cogging_periods": 12},
+                                     {"rack_solver_step": 3e-4, "static_friction": 600.0}])
+def test_the_rack_integration_is_bit_identical_to_the_python(changes):
+    compiled_rack, python_rack = rack(**changes), rack(**changes)
+    assert compiled_rack.compiled_advance is not None
+    rng = random.Random(11)
+    peak = 0.0
+    for k in range(1500):
+        # handwheel sweeps past the current limit and back, load force steps and reverses
+        theta = 3.0 * math.sin(0.004 * k) + rng.uniform(-0.02, 0.02)
+        force = rng.choice((0.0, 2500.0, -4000.0)) + rng.uniform(-50.0, 50.0)
+        duration = rng.choice((1e-3, 1e-3, 2e-3, 7.3e-4))
+        compiled_rack.advance(theta, force, duration)
+        python_rack.advance_python(theta, force, duration)
+        assert (compiled_rack.position, compiled_rack.velocity, compiled_rack.current, compiled_rack.integral) == (
+            python_rack.position, python_rack.velocity, python_rack.current, python_rack.integral)
+        peak = max(peak, abs(python_rack.current))
+    if "max_current" in changes:
+        assert peak > 0.99 * changes["max_current"]  # the current limit's branch ran
+
+
+def test_the_rack_kernel_refuses_bad_arguments():
+    r = rack()
+    with pytest.raises(ValueError, match="constants: expected 17 values, got 2"):
+        r.compiled_advance((1.0, 2.0), (0.0,) * 4, 0.0, 0.0, 1e-4, 10)
+    with pytest.raises(TypeError, match="rack_advance"):
+        r.compiled_advance(r.kernel_constants, (0.0,) * 4, 0.0)

@@ -14,7 +14,7 @@ import numpy as np
 
 from .params import quantity, validate
 from .road import RoadParameters, RoadProfile
-from .sensors import VehicleSensorParameters, measure
+from .sensors import NormalDraws, VehicleSensorParameters, measure
 from .steering import KingpinGeometry, SteeringLinkage
 from .tire import MagicFormulaTire
 from .vehicle import VehicleModel, VehicleOutputs, VehicleParameters
@@ -55,7 +55,7 @@ class VehiclePlantModel:
         )
         self.sensors = sensors
         self.settings = settings
-        self.rng = np.random.default_rng(sensors.sensor_seed)
+        self.noise = NormalDraws(np.random.default_rng(sensors.sensor_seed))
         self.state = self.model.initial_state(settings.speed_init)
         self.out = VehicleOutputs()
         self.model.derivatives(self.state, 0.0, 0.0, self.out)
@@ -73,9 +73,10 @@ class VehiclePlantModel:
 
     def _measure(self) -> None:
         s = self.sensors
-        w = self.rng.standard_normal(3)
+        draw = self.noise.draw
+        w0, w1, w2 = draw(), draw(), draw()
         self.measured = (
-            measure(self.state[0], float(w[0]), s.speed_noise, 0.0, s.speed_scale_error),
-            measure(self.state[2], float(w[1]), s.yaw_rate_noise, s.yaw_rate_bias),
-            measure(self.out.accel_y, float(w[2]), s.lateral_accel_noise, s.lateral_accel_bias),
+            measure(self.state[0], w0, s.speed_noise, 0.0, s.speed_scale_error),
+            measure(self.state[2], w1, s.yaw_rate_noise, s.yaw_rate_bias),
+            measure(self.out.accel_y, w2, s.lateral_accel_noise, s.lateral_accel_bias),
         )

@@ -28,8 +28,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .kernels import compiled
 from .params import default_set, quantity, validate
-from .sensors import GaussMarkov, quantize
+from .sensors import GaussMarkov, NormalDraws, quantize
 from .steering import SteeringLinkage
 
 _D = default_set("rack")
@@ -109,7 +110,16 @@ class RackActuator:
         self.mass = equivalent_mass(rack, steering)
         self.gk = rack.motor_to_rack_ratio * rack.motor_torque_constant
         self.current_gain = 1.0 - math.exp(-rack.rack_solver_step / rack.current_loop_time_constant)
-        self.rng = np.random.default_rng(sensor.noise_seed)
+        kernels = compiled()
+        self.compiled_advance = None if kernels is None else kernels.rack_advance
+        """The compiled integration (``None``: the Python one, :meth:`advance_python`)."""
+        self.kernel_constants = (
+            rack.motor_to_rack_ratio, rack.motor_torque_constant, rack.position_kp, rack.position_ki,
+            rack.position_kd, rack.max_current, self.gk, self.current_gain, rack.cogging_torque,
+            float(rack.cogging_periods), 1.0 / self.mass, rack.coulomb_friction, rack.static_friction,
+            rack.stribeck_velocity, rack.friction_smoothing_velocity, rack.viscous_friction, 0.0,
+        )  # fmt: skip
+        self.noise = NormalDraws(np.random.default_rng(sensor.noise_seed))
         self.colored = None  # built at the first measurement, when the sample period is known
         self.position = 0.0
         self.velocity = 0.0
@@ -121,7 +131,19 @@ class RackActuator:
         return self.g.steering_arm * handwheel_angle / self.g.steering_ratio
 
     def advance(self, handwheel_angle: float, rack_force: float, duration: float) -> None:
-        """Integrate over ``duration`` s with inputs held constant."""
+        """Integrate over ``duration`` s with inputs held constant (compiled when available:
+        the same bits as :meth:`advance_python`)."""
+        advance = self.compiled_advance
+        if advance is None:
+            self.advance_python(handwheel_angle, rack_force, duration)
+            return
+        n = max(1, round(duration / self.rp.rack_solver_step))
+        self.position, self.velocity, self.current, self.integral = advance(
+            self.kernel_constants, (self.position, self.velocity, self.current, self.integral),
+            self.reference(handwheel_angle), rack_force, duration / n, n)
+
+    def advance_python(self, handwheel_angle: float, rack_force: float, duration: float) -> None:
+        """:meth:`advance` in Python: the reference the compiled loop is checked against."""
         rp = self.rp
         n = max(1, round(duration / rp.rack_solver_step))
         h = duration / n
@@ -159,7 +181,8 @@ class RackActuator:
             self.colored = GaussMarkov(sp.current_colored_noise, sp.current_colored_time_constant, sample_period)
         elif not self.colored.same_step(sample_period):
             self.colored.resample(sample_period)
-        w_white, w_col = self.rng.standard_normal(2)
+        draw = self.noise.draw
+        w_white, w_col = draw(), draw()
         electrical_angle = rp.motor_pole_pairs * rp.motor_to_rack_ratio * self.position
         ripple = sp.commutation_ripple * abs(self.current) * math.cos(6.0 * electrical_angle)
         value = self.current + sp.current_offset + ripple + sp.current_noise * w_white + self.colored.step(w_col)

@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from .params import default_set, quantity, validate
 
 _D = default_set("sensors")
@@ -28,6 +30,31 @@ class VehicleSensorParameters:
 
     def __post_init__(self) -> None:
         validate(self)
+
+
+class NormalDraws:
+    """Standard-normal draws from a :class:`numpy.random.Generator`, fetched in blocks.
+
+    :meth:`draw` returns the same sequence as one ``rng.standard_normal()`` per value (numpy's
+    Generator keeps no state between draws besides its bit generator, so a block of ``n`` is the
+    next ``n`` single draws), at a fraction of the cost of a numpy call per sample. The generator
+    runs ahead by up to ``block - 1`` values; nothing else may draw from it.
+    """
+
+    def __init__(self, rng: np.random.Generator, block: int = 1024) -> None:
+        self.rng = rng
+        self.block = block
+        self._values: list[float] = []
+        self._next = 0
+
+    def draw(self) -> float:
+        """The next standard-normal value (a Python float)."""
+        i = self._next
+        if i >= len(self._values):
+            self._values = self.rng.standard_normal(self.block).tolist()
+            i = 0
+        self._next = i + 1
+        return self._values[i]
 
 
 def measure(true_value: float, noise_draw: float, std: float, bias: float = 0.0, scale: float = 0.0) -> float:

@@ -25,20 +25,20 @@ The steering feedback torque truth follows from the front-wheel forces through
 Two implementations of the same equations
 ------------------------------------------
 :meth:`VehicleModel.derivatives_python` is the model as written here, the reference.
-``vehicle_models/_vehicle_kernel.c`` is the same right-hand side and RK4 step compiled,
+``vehicle_models/_kernels.c`` is the same right-hand side and RK4 step compiled,
 expression for expression, so that its results are bit-identical to the Python (on IEEE
 doubles with the same libm; ``tests/test_vehicle_kernel.py`` checks it). :meth:`VehicleModel.derivatives`
 and :meth:`VehicleModel.integrate` use the compiled kernel when it is importable (it is built
 when the project is installed, and bundled into VehiclePlant.fmu) and the Python otherwise;
-``SBW_VEHICLE_KERNEL=python`` in the environment forces the Python.
+``SBW_KERNELS=python`` in the environment forces the Python (see :mod:`vehicle_models.kernels`).
 """
 
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 
+from .kernels import compiled
 from .params import default_set, quantity, validate
 from .road import RoadProfile
 from .steering import (
@@ -56,14 +56,6 @@ from .tire import (
     lateral_force_and_aligning_moment,
     relaxation_length,
 )
-
-try:
-    from ._vehicle_kernel import Kernel as _Kernel
-except ImportError:  # not built (e.g. a plain copy of the sources): the Python equations
-    _Kernel = None
-
-KERNEL_ENV = "SBW_VEHICLE_KERNEL"
-"""Environment variable: ``python`` makes every new :class:`VehicleModel` use the Python."""
 
 _D = default_set("vehicle")
 
@@ -164,8 +156,8 @@ class VehicleModel:
         self.mu = mu
         fzf, fzr = params.static_axle_loads()
         self.fz_static = (0.5 * fzf, 0.5 * fzf, 0.5 * fzr, 0.5 * fzr)
-        use_kernel = _Kernel is not None and os.environ.get(KERNEL_ENV, "").lower() != "python"
-        self.kernel = self._make_kernel() if use_kernel else None
+        kernels = compiled()
+        self.kernel = None if kernels is None else self._make_kernel(kernels.Kernel)
         """The compiled equations (``None``: the Python ones)."""
 
     @property
@@ -173,7 +165,7 @@ class VehicleModel:
         """``"c"`` (the compiled kernel) or ``"python"``."""
         return "python" if self.kernel is None else "c"
 
-    def _make_kernel(self):
+    def _make_kernel(self, kernel_type):
         p, t = self.p, self.tire
         chassis = (
             p.cg_to_front_axle, p.cg_to_rear_axle, p.cg_height, p.track_front, p.track_rear,
@@ -184,7 +176,7 @@ class VehicleModel:
         )  # fmt: skip
         constants = (MIN_SLIP_SPEED, MIN_RELAXATION_LENGTH, BRAKE_SHARE_FRONT, _EPS_FORCE,
                      _EPS_STIFF, _TWO_OVER_PI)
-        return _Kernel(chassis, t._k, (t.pty1, t.pty2, t.unloaded_radius, t.lfzo),
+        return kernel_type(chassis, t._k, (t.pty1, t.pty2, t.unloaded_radius, t.lfzo),
                        self.fz_static, self.mu, self.road.tables(), constants)
 
     def initial_state(self, speed: float) -> list[float]:

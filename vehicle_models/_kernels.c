@@ -1,12 +1,15 @@
 /*
- * _vehicle_kernel.c - the vehicle's equations (vehicle_models.vehicle) compiled.
+ * _kernels.c - the hot loops of vehicle_models compiled: the vehicle's equations
+ * (vehicle_models.vehicle) and the rack actuator's integration (vehicle_models.rack).
  *
- * The same right-hand side as VehicleModel.derivatives_python and the same classical
- * Runge-Kutta step as vehicle_models.vehicle.rk4_step, written expression for expression in
- * the same order, so that on IEEE-754 doubles with the same libm (Python's math module calls
- * the C library's tan, atan, sin, cos) the results are bit-identical to the Python; the test
- * suite checks that (tests/test_vehicle_kernel.py). Built with -ffp-contract=off and without
- * -ffast-math (setup.py): a fused multiply-add or a reassociation would change the last bits.
+ * Kernel: the same right-hand side as VehicleModel.derivatives_python and the same classical
+ * Runge-Kutta step as vehicle_models.vehicle.rk4_step. rack_advance: the loop of
+ * RackActuator.advance_python. Both are written expression for expression in the same order
+ * as the Python, so that on IEEE-754 doubles with the same libm (Python's math module calls
+ * the C library's tan, atan, sin, cos, exp, tanh and pow) the results are bit-identical to
+ * the Python; the test suite checks that (tests/test_vehicle_kernel.py). Built with
+ * -ffp-contract=off, -fno-builtin-pow and without -ffast-math (setup.py): a fused
+ * multiply-add, a reassociation or pow(x, 2) turned into x * x would change the last bits.
  *
  * Only the camber-free Magic Formula is here (the vehicle model never cambers its tires); the
  * steering-geometry outputs (kingpin moment, rack force, feedback torque) stay in Python.
@@ -504,7 +507,7 @@ static PyMethodDef Kernel_methods[] = {
 };
 
 static PyTypeObject KernelType = {
-    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "vehicle_models._vehicle_kernel.Kernel",
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "vehicle_models._kernels.Kernel",
     .tp_doc = "The vehicle model's equations for one parameter set, tire, road and friction "
               "(immutable). Built by vehicle_models.vehicle.VehicleModel.",
     .tp_basicsize = sizeof(Kernel),
@@ -516,13 +519,72 @@ static PyTypeObject KernelType = {
     .tp_methods = Kernel_methods,
 };
 
-static struct PyModuleDef kernel_module = {
-    PyModuleDef_HEAD_INIT, "_vehicle_kernel",
-    "The vehicle model's right-hand side and RK4 step, compiled (bit-identical to the Python).",
-    -1, NULL,
+/* ------------------------------------------------------------------ rack actuator */
+
+#define N_RACK_K 17
+
+/* RackActuator.advance_python: k = RackActuator.kernel_constants, state = (x, xd, cur, integ) */
+static PyObject *rack_advance(PyObject *Py_UNUSED(module), PyObject *const *args,
+                              Py_ssize_t nargs) {
+    if (nargs != 6) {
+        PyErr_SetString(PyExc_TypeError,
+                        "rack_advance(constants, state, x_ref, rack_force, h, n)");
+        return NULL;
+    }
+    double k[N_RACK_K], st[4];
+    if (read_doubles(args[0], k, N_RACK_K, "constants") < 0) return NULL;
+    if (read_doubles(args[1], st, 4, "state") < 0) return NULL;
+    double x_ref = PyFloat_AsDouble(args[2]);
+    if (x_ref == -1.0 && PyErr_Occurred()) return NULL;
+    double rack_force = PyFloat_AsDouble(args[3]);
+    if (rack_force == -1.0 && PyErr_Occurred()) return NULL;
+    double h = PyFloat_AsDouble(args[4]);
+    if (h == -1.0 && PyErr_Occurred()) return NULL;
+    Py_ssize_t n = PyNumber_AsSsize_t(args[5], PyExc_OverflowError);
+    if (n == -1 && PyErr_Occurred()) return NULL;
+
+    double G = k[0], K = k[1], kp = k[2], ki = k[3], kd = k[4], i_max = k[5], gk = k[6],
+           cg = k[7], t_cog = k[8], n_cog = k[9], inv_m = k[10], fc = k[11], fs = k[12],
+           vs = k[13], v_eps = k[14], c_visc = k[15];
+    (void)k[16]; /* reserved: keeps the tuple's length a check of the Python's layout */
+    double x = st[0], xd = st[1], cur = st[2], integ = st[3];
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double err = x_ref - x;
+        double f_cmd = kp * err + ki * integ - kd * xd;
+        double i_cmd = f_cmd / gk;
+        if (-i_max < i_cmd && i_cmd < i_max) {
+            integ += err * h;
+        } else {
+            i_cmd = i_cmd > 0.0 ? i_max : -i_max;
+        }
+        cur += (i_cmd - cur) * cg;
+        double torque = K * cur + t_cog * sin(n_cog * G * x);
+        /* friction_force(rp, xd) */
+        /* (v / vs) ** 2: CPython's float ** calls pow on the magnitude */
+        double level = fc + (fs - fc) * exp(-(pow(fabs(xd / vs), 2.0)));
+        double friction = level * tanh(xd / v_eps) + c_visc * xd;
+        double acc = (G * torque - friction - rack_force) * inv_m;
+        xd += acc * h;
+        x += xd * h;
+    }
+    return Py_BuildValue("(dddd)", x, xd, cur, integ);
+}
+
+static PyMethodDef module_methods[] = {
+    {"rack_advance", (PyCFunction)(void (*)(void))rack_advance, METH_FASTCALL,
+     "rack_advance(constants, state, x_ref, rack_force, h, n) -> state after n steps of "
+     "RackActuator.advance_python"},
+    {NULL, NULL, 0, NULL},
 };
 
-PyMODINIT_FUNC PyInit__vehicle_kernel(void) {
+static struct PyModuleDef kernel_module = {
+    PyModuleDef_HEAD_INIT, "_kernels",
+    "vehicle_models' hot loops, compiled (bit-identical to the Python): the vehicle model's "
+    "right-hand side and RK4 step (Kernel) and the rack actuator's integration (rack_advance).",
+    -1, module_methods,
+};
+
+PyMODINIT_FUNC PyInit__kernels(void) {
     if (PyType_Ready(&KernelType) < 0) return NULL;
     PyObject *m = PyModule_Create(&kernel_module);
     if (m == NULL) return NULL;
