@@ -77,6 +77,13 @@ def test_integrate_is_bit_identical_to_rk4_steps_of_the_python():
         assert x == ref
     assert m.integrate(x, 1e-3, 4, 0.01, 0.2) == m.integrate(m.integrate(x, 1e-3, 2, 0.01, 0.2), 1e-3, 2, 0.01, 0.2)
     assert m.integrate(x, 1e-3, 0, 0.01, 0.2) == x
+    out, ref_out = VehicleOutputs(), VehicleOutputs()
+    after = m.advance(x, 1e-3, 3, 0.02, -1.0, out)
+    ref = x
+    for _ in range(3):
+        ref = rk4_step(m.derivatives_python, ref, 1e-3, 0.02, -1.0)
+    m.derivatives_python(ref, 0.02, -1.0, ref_out)
+    assert (after, out) == (ref, ref_out)
 
 
 def test_the_plant_gives_the_same_run_on_either_backend(monkeypatch):

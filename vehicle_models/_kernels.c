@@ -483,6 +483,36 @@ static PyObject *Kernel_integrate(Kernel *self, PyObject *const *args, Py_ssize_
     return list_from(x, N_STATES);
 }
 
+static PyObject *Kernel_advance(Kernel *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "advance(x, h, n, delta, accel_cmd)");
+        return NULL;
+    }
+    double x[N_STATES], dx[N_STATES], out[N_OUT];
+    if (read_state(args[0], x) < 0) return NULL;
+    double h = PyFloat_AsDouble(args[1]);
+    if (h == -1.0 && PyErr_Occurred()) return NULL;
+    Py_ssize_t n = PyNumber_AsSsize_t(args[2], PyExc_OverflowError);
+    if (n == -1 && PyErr_Occurred()) return NULL;
+    double delta = PyFloat_AsDouble(args[3]);
+    if (delta == -1.0 && PyErr_Occurred()) return NULL;
+    double accel = PyFloat_AsDouble(args[4]);
+    if (accel == -1.0 && PyErr_Occurred()) return NULL;
+    for (Py_ssize_t i = 0; i < n; i++) rk4_step(self, x, h, delta, accel);
+    derivatives(self, x, delta, accel, dx, out);
+    PyObject *state = list_from(x, N_STATES);
+    if (state == NULL) return NULL;
+    PyObject *forces = list_from(out, N_OUT);
+    if (forces == NULL) {
+        Py_DECREF(state);
+        return NULL;
+    }
+    PyObject *result = PyTuple_Pack(2, state, forces);
+    Py_DECREF(state);
+    Py_DECREF(forces);
+    return result;
+}
+
 static PyObject *Kernel_reduce(Kernel *self, PyObject *Py_UNUSED(ignored)) {
     return Py_BuildValue("(OO)", (PyObject *)Py_TYPE(self), self->args);
 }
@@ -500,6 +530,9 @@ static PyMethodDef Kernel_methods[] = {
      "fx_fr])"},
     {"integrate", (PyCFunction)(void (*)(void))Kernel_integrate, METH_FASTCALL,
      "integrate(x, h, n, delta, accel_cmd) -> x after n rk4_step of size h"},
+    {"advance", (PyCFunction)(void (*)(void))Kernel_advance, METH_FASTCALL,
+     "advance(x, h, n, delta, accel_cmd) -> (x after integrate, the forces of derivatives_out "
+     "there)"},
     {"__reduce__", (PyCFunction)Kernel_reduce, METH_NOARGS, "pickle support"},
     {"__copy__", (PyCFunction)Kernel_self, METH_NOARGS, "immutable: itself"},
     {"__deepcopy__", (PyCFunction)Kernel_self, METH_O, "immutable: itself"},

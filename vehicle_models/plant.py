@@ -67,8 +67,7 @@ class VehiclePlantModel:
         acceleration demand ``accel_cmd`` (m/s2) held; then sample the sensors."""
         n = max(1, math.ceil(duration / self.settings.solver_step - 1e-9))
         h = duration / n
-        x = self.state = self.model.integrate(self.state, h, n, delta, accel_cmd)
-        self.model.derivatives(x, delta, accel_cmd, self.out)
+        self.state = self.model.advance(self.state, h, n, delta, accel_cmd, self.out)
         self._measure()
 
     def _measure(self) -> None:

@@ -212,6 +212,19 @@ class VehicleModel:
             x = rk4_step(f, x, h, delta, accel_cmd)
         return x
 
+    def advance(self, x: list[float], h: float, n: int, delta: float, accel_cmd: float,
+                out: VehicleOutputs) -> list[float]:
+        """:meth:`integrate`, then ``out`` filled by :meth:`derivatives` at the new state (one
+        call of the compiled kernel when there is one); returns the new state."""
+        kernel = self.kernel
+        if kernel is None:
+            x = self.integrate(x, h, n, delta, accel_cmd)
+            self.derivatives_python(x, delta, accel_cmd, out)
+            return x
+        x, forces = kernel.advance(x, h, n, delta, accel_cmd)
+        self._fill_outputs(out, delta, forces)
+        return x
+
     def derivatives_python(
         self, x: list[float], delta: float, accel_cmd: float, out: VehicleOutputs | None = None
     ) -> list[float]:
