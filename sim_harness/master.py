@@ -29,6 +29,7 @@ the rows up to that point, ``complete = False``, and the FMU's log messages are 
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import math
 import shutil
@@ -313,8 +314,22 @@ class _FmuCallError(FMICallException):
         instance.failed = True
 
 
+# The FMI functions the master calls every step, declared with plain pointers: ctypes converts a
+# c_void_p argument much faster than an array passed for a POINTER(c_double) (0.4 vs 0.8 us per
+# call measured here), and the arguments are built once per batch.
+_GET_SET = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)
+_DO_STEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+
+
+def _raw(fmu, name: str, prototype):
+    """fmpy's function ``name`` of ``fmu`` called through ``prototype``."""
+    return prototype(ctypes.cast(fmu._functions[name], ctypes.c_void_p).value)
+
+
 class _Buffer:
-    """A batch of variables of one type of one FMU: value references and values, allocated once."""
+    """A batch of variables of one type of one FMU: value references and values, allocated once.
+
+    ``get_fn(*args)`` and ``set_fn(*args)`` are its fmi2Get*/fmi2Set* call."""
 
     def __init__(self, inst: _Instance, typ: str, refs: Sequence[int]) -> None:
         ctype = _CTYPES[typ]
@@ -322,19 +337,20 @@ class _Buffer:
         self.vr = (fmi2ValueReference * self.n)(*refs)
         self.values = (ctype * self.n)()
         self.array = np.ctypeslib.as_array(self.values)
-        self.component = inst.fmu.component
-        self.get_fn = inst.fmu._functions["fmi2Get" + _FUNC[typ]]
-        self.set_fn = inst.fmu._functions["fmi2Set" + _FUNC[typ]]
+        self.args = (inst.component_arg, ctypes.c_void_p(ctypes.addressof(self.vr)), ctypes.c_size_t(self.n),
+                     ctypes.c_void_p(ctypes.addressof(self.values)))
+        self.get_fn = _raw(inst.fmu, "fmi2Get" + _FUNC[typ], _GET_SET)
+        self.set_fn = _raw(inst.fmu, "fmi2Set" + _FUNC[typ], _GET_SET)
         self.typ = typ
         self.inst = inst
 
     def get(self) -> None:
-        status = self.get_fn(self.component, self.vr, self.n, self.values)
+        status = self.get_fn(*self.args)
         if status > 1:
             raise _FmuCallError(self.inst, f"fmi2Get{_FUNC[self.typ]}", status)
 
     def set(self) -> None:
-        status = self.set_fn(self.component, self.vr, self.n, self.values)
+        status = self.set_fn(*self.args)
         if status > 1:
             raise _FmuCallError(self.inst, f"fmi2Set{_FUNC[self.typ]}", status)
 
@@ -446,7 +462,8 @@ class _Instance:
         self.instantiated = self.failed = False
         self.fmu.instantiate(callbacks=self.callbacks, loggingOn=True)
         self.instantiated = True
-        self.do_step = self.fmu._functions["fmi2DoStep"]
+        self.component_arg = ctypes.c_void_p(self.fmu.component)
+        self.do_step = _raw(self.fmu, "fmi2DoStep", _DO_STEP)
 
     def call(self, method: str, *args, **kwargs) -> None:
         """An fmpy call (``setupExperiment``, ...); a failure is tagged with this instance."""
@@ -467,7 +484,7 @@ class _Instance:
             self.call("setInteger", vr, [value])
 
     def step(self, t: float, h: float) -> None:
-        status = self.do_step(self.fmu.component, t, h, 1)
+        status = self.do_step(self.component_arg, t, h, 1)
         if status > 1:
             raise _FmuCallError(self, "fmi2DoStep", status)
 
@@ -821,21 +838,21 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
             plan_gs = []
             for n in names:
                 inst = instances[n]
-                sets = tuple((b.set_fn, b.vr, b.n, b.values, b) for b in in_bufs[n]) if copies[n] else ()
-                gets = tuple((b.get_fn, b.vr, b.n, b.values, b) for b in out_bufs[n])
-                plan_gs.append((inst, inst.do_step, inst.fmu.component, tuple(copies[n]), sets, gets))
+                sets = tuple((b.set_fn, *b.args, b) for b in in_bufs[n]) if copies[n] else ()
+                gets = tuple((b.get_fn, *b.args, b) for b in out_bufs[n])
+                plan_gs.append((inst, inst.do_step, inst.component_arg, tuple(copies[n]), sets, gets))
             for k in range(n_steps):
                 t = t0 + k * h
                 for inst, do_step, c, cps, sets, gets in plan_gs:
                     for iv, ii, ov, oi in cps:
                         iv[ii] = ov[oi]
-                    for fn, vr, nv, values, b in sets:
-                        if (status := fn(c, vr, nv, values)) > 1:
+                    for fn, c_, vr, nv, values, b in sets:
+                        if (status := fn(c_, vr, nv, values)) > 1:
                             raise _FmuCallError(inst, f"fmi2Set{_FUNC[b.typ]}", status)
                     if (status := do_step(c, t, h, 1)) > 1:
                         raise _FmuCallError(inst, "fmi2DoStep", status)
-                    for fn, vr, nv, values, b in gets:
-                        if (status := fn(c, vr, nv, values)) > 1:
+                    for fn, c_, vr, nv, values, b in gets:
+                        if (status := fn(c_, vr, nv, values)) > 1:
                             raise _FmuCallError(inst, f"fmi2Get{_FUNC[b.typ]}", status)
                 if (k + 1) % every == 0:
                     sample(t0 + (k + 1) * h)
