@@ -14,6 +14,8 @@ Each benchmark runs in its own process (a process that hosted pythonfmu FMUs lea
 - ``bench_master.py`` on ``systems/sbw_hil.ssd``: the harness against ``fmpy.simulate_fmu`` (one
   FMU) and against libcosim on the same ``.ssd`` (goal: at least 5x faster);
 - ``bench_sweep.py``: sweep throughput on 1 and 2 Dask workers (goal of issue 6: >= 1.8x);
+- ``bench_solver_steps.py``: the accuracy the plant's internal solver steps keep (the shipped
+  steps against four times finer ones, and coarser rack steps);
 - the paper reproduction: ``sbw-fusion paper`` into a temporary folder, its wall time (goal:
   under 60 s).
 
@@ -119,6 +121,16 @@ def markdown(results: dict) -> str:
         lines.append(f"| sweep throughput, 1 vs 2 Dask workers ({sw['runs']} runs) | {r['1']['compute']:.3f} vs "
                      f"{r['2']['compute']:.3f} runs/s = {sw['ratio_2_over_1']['compute']:.2f}x "
                      f"(steady {sw['ratio_2_over_1']['steady']:.2f}x) | >= 1.8x |")
+    steps = results.get("solver_steps", {})
+    if "scenarios" in steps:
+        labels = ", ".join(steps["signals"])
+        for name, by_variant in steps["scenarios"].items():
+            ref = by_variant["4x finer (reference)"]["fusion_rmse_Nm"]
+            for variant in ("shipped", "rack 1 ms"):
+                entry = by_variant[variant]
+                dev = " / ".join(f"{v:.2g}" for v in entry["max_deviation_percent_of_peak"].values())
+                lines.append(f"| internal steps, {name}, {variant} vs 4x finer: max deviation ({labels}), "
+                             f"% of peak; fusion RMSE | {dev} %; {entry['fusion_rmse_Nm']:.4f} vs {ref:.4f} N.m | |")
     pap = results.get("paper", {})
     if "wall_s" in pap:
         note = " (it recalibrated)" if pap.get("recalibrated") else ""
@@ -143,6 +155,7 @@ def main() -> int:
         results["master"] = run("bench_master", ["--ssd", str(ROOT / "systems" / "sbw_hil.ssd"),
                                                  "--repeats", "3" if q else "7"], tmp)
         results["sweep"] = run("bench_sweep", ["--runs", "6" if q else "24", "--repeats", "1" if q else "3"], tmp)
+        results["solver_steps"] = run("bench_solver_steps", [], tmp)
         results["paper"] = paper(tmp)
     out = HERE / "results"
     out.mkdir(exist_ok=True)
