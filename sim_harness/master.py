@@ -483,11 +483,6 @@ class _Instance:
         else:
             self.call("setInteger", vr, [value])
 
-    def step(self, t: float, h: float) -> None:
-        status = self.do_step(self.component_arg, t, h, 1)
-        if status > 1:
-            raise _FmuCallError(self, "fmi2DoStep", status)
-
     def free(self) -> None:
         """Terminate (unless the FMU failed: FMI 2.0 then allows only reset or free) and free."""
         if self.instantiated:
@@ -817,33 +812,34 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
             transfer(n)
         sample(t0, separate=True)
         phase = "stepping"
-        if algorithm == "jacobi":
-            for k in range(n_steps):
-                t = t0 + k * h
-                for inst in order:
-                    inst.step(t, h)
-                for n in names:
-                    for b in out_bufs[n]:
-                        b.get()
-                for n in names:
-                    transfer(n)
-                if (k + 1) % every == 0:
-                    sample(t0 + (k + 1) * h)
-                if deadline is not None and not k & 255 and time.perf_counter() > deadline:
-                    raise _TimeoutError
-        else:
-            # Every function, handle and buffer bound once: per FMU its input copies, one
-            # fmi2Set* per type, fmi2DoStep, one fmi2Get* per type (_Buffer.set, _Instance.step
-            # and _Buffer.get inlined: the method layers cost more than the small FMUs' calls).
-            plan_gs = []
-            for n in names:
-                inst = instances[n]
-                sets = tuple((b.set_fn, *b.args, b) for b in in_bufs[n]) if copies[n] else ()
-                gets = tuple((b.get_fn, *b.args, b) for b in out_bufs[n])
-                plan_gs.append((inst, inst.do_step, inst.component_arg, tuple(copies[n]), sets, gets))
-            for k in range(n_steps):
-                t = t0 + k * h
-                for inst, do_step, c, cps, sets, gets in plan_gs:
+        # Every function, handle and buffer bound once: per FMU its input copies, one fmi2Set* per
+        # type, fmi2DoStep, one fmi2Get* per type (_Buffer.set, _Instance.step and _Buffer.get
+        # inlined: the method layers cost more than the small FMUs' calls).
+        plan_steps = []
+        for n in names:
+            inst = instances[n]
+            sets = tuple((b.set_fn, *b.args, b) for b in in_bufs[n]) if copies[n] else ()
+            gets = tuple((b.get_fn, *b.args, b) for b in out_bufs[n])
+            plan_steps.append((inst, inst.do_step, inst.component_arg, tuple(copies[n]), sets, gets))
+        jacobi = algorithm == "jacobi"
+        for k in range(n_steps):
+            t = t0 + k * h
+            if jacobi:  # every FMU steps on the last step's inputs, then all connections transfer
+                for inst, do_step, c, _, _, _ in plan_steps:
+                    if (status := do_step(c, t, h, 1)) > 1:
+                        raise _FmuCallError(inst, "fmi2DoStep", status)
+                for inst, _, _, _, _, gets in plan_steps:
+                    for fn, c_, vr, nv, values, b in gets:
+                        if (status := fn(c_, vr, nv, values)) > 1:
+                            raise _FmuCallError(inst, f"fmi2Get{_FUNC[b.typ]}", status)
+                for inst, _, _, cps, sets, _ in plan_steps:
+                    for iv, ii, ov, oi in cps:
+                        iv[ii] = ov[oi]
+                    for fn, c_, vr, nv, values, b in sets:
+                        if (status := fn(c_, vr, nv, values)) > 1:
+                            raise _FmuCallError(inst, f"fmi2Set{_FUNC[b.typ]}", status)
+            else:  # Gauss-Seidel: each FMU takes its inputs, steps, and gives its outputs in turn
+                for inst, do_step, c, cps, sets, gets in plan_steps:
                     for iv, ii, ov, oi in cps:
                         iv[ii] = ov[oi]
                     for fn, c_, vr, nv, values, b in sets:
@@ -854,10 +850,10 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
                     for fn, c_, vr, nv, values, b in gets:
                         if (status := fn(c_, vr, nv, values)) > 1:
                             raise _FmuCallError(inst, f"fmi2Get{_FUNC[b.typ]}", status)
-                if (k + 1) % every == 0:
-                    sample(t0 + (k + 1) * h)
-                if deadline is not None and not k & 255 and time.perf_counter() > deadline:
-                    raise _TimeoutError
+            if (k + 1) % every == 0:
+                sample(t0 + (k + 1) * h)
+            if deadline is not None and not k & 255 and time.perf_counter() > deadline:
+                raise _TimeoutError
     except _TimeoutError:
         error = f"timeout: the run took longer than its wall-time limit; stopped at t = {t:.9g} s"
     except FMICallException as exc:
