@@ -325,3 +325,49 @@ def test_python_level_reset_restores_fresh_state():
     slave.do_step(0.0, H)
     slave.reset()
     assert slave.gain == GAIN and slave.step_count == 0 and not hasattr(slave, "rng")
+
+
+def test_batched_get_and_set_keep_every_check_on_a_repeated_batch():
+    """get_real/set_real remember a checked list of references (the master repeats its batches
+    every step): a repeated batch still reads current values, still names a value that is not a
+    number, and still refuses a parameter after initialisation and a wrong type."""
+    from fmu_src.slave_base import FmuCallError
+
+    module = load_model_module()
+    slave = module.FirstOrder(instance_name="batch")
+    vr = {v.name: v.value_reference for v in slave.vars.values()}
+    for _ in range(2):  # the second call of each takes the remembered batch
+        slave.set_real([vr["gain"], vr["u"]], [3.0, 0.5])
+    assert (slave.gain, slave.u) == (3.0, 0.5)
+    slave.setup_experiment(0.0)
+    slave.enter_initialization_mode()
+    slave.exit_initialization_mode()
+    for _ in range(2):
+        slave.do_step(slave._sbw_time, H)
+        assert slave.get_real([vr["y"], vr["p11"], vr["y"]]) == [slave.y, slave.p11, slave.y]
+        assert slave.get_integer([vr["step_count"]]) == [slave.step_count]
+    with pytest.raises(FmuCallError, match="parameter 'gain' is fixed after initialization"):
+        slave.set_real([vr["gain"], vr["u"]], [4.0, 0.5])  # the same batch, remembered before init
+    slave.set_real([vr["u"]], [0.25])
+    slave.set_real([vr["u"]], [0.75])
+    assert slave.u == 0.75
+    with pytest.raises(FmuCallError, match="is a int, not a float"):
+        slave.get_real([vr["step_count"]])  # remembered as an Integer batch, not a Real one
+    slave.y = None  # a model bug: the remembered batch must still name the variable
+    with pytest.raises(FmuCallError, match="cannot read 'y'"):
+        slave.get_real([vr["y"], vr["p11"], vr["y"]])
+
+
+def test_a_non_finite_output_is_named_after_the_fast_check():
+    module = load_model_module()
+    slave = module.FirstOrder(instance_name="finite")
+    slave.setup_experiment(0.0)
+    slave.enter_initialization_mode()
+    slave.exit_initialization_mode()
+    slave.do_step(0.0, H)
+    slave.p11 = "text"  # not a number at all
+    with pytest.raises(Exception, match="output 'p11' is 'text' after the step at t=0.01"):
+        slave._check_outputs(0.01)
+    slave.p11 = float("inf")
+    with pytest.raises(Exception, match="output 'p11' is inf$"):
+        slave._check_outputs()

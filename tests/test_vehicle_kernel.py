@@ -173,3 +173,21 @@ def test_the_rack_kernel_refuses_bad_arguments():
         r.compiled_advance((1.0, 2.0), (0.0,) * 4, 0.0, 0.0, 1e-4, 10)
     with pytest.raises(TypeError, match="rack_advance"):
         r.compiled_advance(r.kernel_constants, (0.0,) * 4, 0.0)
+
+
+@pytest.mark.parametrize("block", [1, 3, 1024])
+def test_block_noise_draws_are_the_single_draws(block):
+    """The sensors draw their noise in blocks (NormalDraws): the same values as one numpy draw
+    per sample, and a copy (an FMU state) continues the same sequence."""
+    import numpy as np
+
+    from vehicle_models.sensors import NormalDraws
+
+    single = np.random.default_rng(99)
+    expected = [float(single.standard_normal()) for _ in range(2500)]
+    draws = NormalDraws(np.random.default_rng(99), block=block)
+    got = [draws.draw() for _ in range(1200)]
+    saved = copy.deepcopy(draws)
+    got += [draws.draw() for _ in range(1300)]
+    assert got == expected
+    assert [saved.draw() for _ in range(1300)] == expected[1200:]
