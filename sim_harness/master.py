@@ -813,8 +813,8 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
         sample(t0, separate=True)
         phase = "stepping"
         # Every function, handle and buffer bound once: per FMU its input copies, one fmi2Set* per
-        # type, fmi2DoStep, one fmi2Get* per type (_Buffer.set, _Instance.step and _Buffer.get
-        # inlined: the method layers cost more than the small FMUs' calls).
+        # type, fmi2DoStep, one fmi2Get* per type (_Buffer.set and _Buffer.get inlined: method
+        # layers cost more than the small FMUs' calls). Recording copies whole batches (history).
         plan_steps = []
         for n in names:
             inst = instances[n]

@@ -102,7 +102,7 @@ class RackActuator:
     Parameters
     ----------
     rack, sensor, steering
-        Parameter sets.
+        Parameter sets (frozen; the compiled integration takes its constants from them once).
     """
 
     def __init__(self, rack: RackParameters, sensor: CurrentSensorParameters, steering: SteeringLinkage) -> None:

@@ -137,6 +137,10 @@ class VehicleModel:
         Chassis, steering linkage, kingpin geometry, tire coefficients and road profile.
     mu
         Road friction coefficient relative to the tire's test surface.
+
+    The compiled kernel copies the parameters, tire, road tables and ``mu`` when the model is
+    built: to change one, build a new model (reassigning an attribute would reach the Python
+    equations only).
     """
 
     def __init__(
