@@ -10,7 +10,11 @@ the FMI plumbing that stock pythonfmu 0.7.0 gets wrong or leaves out:
 - the FMU state holds *every* instance attribute (random generators, matrices, model objects),
   deep-copied, so a restored state reproduces the run bit for bit; it serialises with pickle;
 - the constructor never raises, and a bad value reference, a bad parameter, a missing package,
-  bad step arguments or a NaN output become a logged error message and a failed FMI call.
+  bad step arguments or a NaN output become a logged error message and a failed FMI call;
+- speed: a repeated batch of value references is checked once; and behind the project's C shim
+  (``fmu_src/shim/fmi2_shim.c``) the Real inputs and outputs live in a :class:`_Mirror` the shim
+  reads and writes itself after initialisation, so the host's fmi2GetReal/fmi2SetReal of them
+  never enter Python (``SBW_FMU_FAST_PATH=0`` turns that off for new instances).
 
 How pythonfmu 0.7.0's C++ wrapper maps Python to FMI (found by experiment and disassembly of
 its ``libpythonfmu-export.so``): a Python exception becomes ``fmi2Fatal`` (``handle_py_exception``
@@ -27,6 +31,7 @@ that names the parameter, package or output), the references are balanced, and t
 from __future__ import annotations
 
 import copy
+import ctypes
 import dataclasses
 import functools
 import hashlib
@@ -200,6 +205,88 @@ def _py_incref(obj: Any) -> None:
     incref(obj)
 
 
+class _MirrorBlock(ctypes.Structure):
+    """``SbwMirror`` of fmu_src/shim/fmi2_shim.c (the same layout)."""
+
+    _fields_ = [("magic", ctypes.c_uint32), ("version", ctypes.c_uint32), ("fast", ctypes.c_int32),
+                ("n", ctypes.c_uint32), ("real", ctypes.POINTER(ctypes.c_double)),
+                ("kind", ctypes.POINTER(ctypes.c_uint8))]
+
+
+FAST_PATH_ENV = "SBW_FMU_FAST_PATH"
+"""Environment variable: ``0`` gives FMUs instantiated afterwards no fast path (every call goes
+through pythonfmu, as before it existed: for comparisons)."""
+_MIRROR_MAGIC, _MIRROR_VERSION = 0x4D574253, 1
+_MIRROR_INPUT, _MIRROR_OUTPUT = 1, 2
+
+
+class _Mirror:
+    """The Real inputs and outputs of a slave in plain memory, shared with the FMU's C shim.
+
+    While ``block.fast`` is set the shim serves fmi2GetReal of these inputs and outputs and
+    fmi2SetReal of these inputs from ``values`` without calling Python (see the top of
+    fmi2_shim.c); then ``values`` holds the inputs' latest values and :meth:`pull` copies them to
+    the slave's attributes, and :meth:`push` writes the attributes there.
+    """
+
+    def __init__(self, slave: SbwSlave) -> None:
+        infos = slave._sbw_info
+        refs = {name: var.value_reference for name, var in slave._sbw_by_name.items()}
+        n = 1 + max(refs.values(), default=-1)
+        self.values = (ctypes.c_double * max(n, 1))()
+        self.kind = (ctypes.c_uint8 * max(n, 1))()
+        self.inputs = tuple((name, refs[name]) for name, i in infos.items()
+                            if i.kind is float and i.causality == "input")
+        outputs = slave._lookups()["outputs"]  # Real outputs, in the order of fetch_outputs
+        self.output_refs = tuple(refs[name] for name in outputs)
+        first = self.output_refs[0] if self.output_refs else 0
+        contiguous = self.output_refs == tuple(range(first, first + len(self.output_refs)))
+        self.output_slice = slice(first, first + len(self.output_refs)) if contiguous else None
+        for _, vr in self.inputs:
+            self.kind[vr] = _MIRROR_INPUT
+        for vr in self.output_refs:
+            self.kind[vr] = _MIRROR_OUTPUT
+        self.block = _MirrorBlock(_MIRROR_MAGIC, _MIRROR_VERSION, 0, n,
+                                  ctypes.cast(self.values, ctypes.POINTER(ctypes.c_double)),
+                                  ctypes.cast(self.kind, ctypes.POINTER(ctypes.c_uint8)))
+
+    def pull(self, slave: SbwSlave) -> None:
+        """The inputs' values (set through the shim) into the slave's attributes."""
+        values = self.values
+        for name, vr in self.inputs:
+            setattr(slave, name, values[vr])
+
+    def push(self, slave: SbwSlave, inputs: bool = False) -> None:
+        """The slave's Real outputs (and inputs) into the shared values."""
+        values = self.values
+        current = slave._lookups()["fetch_outputs"](slave)
+        if self.output_slice is not None:
+            values[self.output_slice] = current
+        else:
+            for vr, value in zip(self.output_refs, current, strict=True):
+                values[vr] = value
+        if inputs:
+            for name, vr in self.inputs:
+                values[vr] = getattr(slave, name)
+
+
+def _attach_mirror(slave: SbwSlave) -> _Mirror | None:
+    """Give the FMU's shim a mirror of the slave's Real inputs and outputs; None if there is no
+    shim to take it (a host that loads pythonfmu's own binary, the builder, a unit test)."""
+    if not slave._sbw_wrapped or not slave.resources or os.environ.get(FAST_PATH_ENV, "") == "0":
+        return None
+    library = Path(slave.resources).parent / "binaries" / "linux64" / f"{type(slave).__name__}.so"
+    if not library.is_file():
+        return None
+    try:
+        attach = ctypes.CDLL(str(library)).sbw_shim_attach  # the shim is loaded: the same handle
+    except (OSError, AttributeError):
+        return None
+    attach.argtypes, attach.restype = [ctypes.c_void_p], ctypes.c_int
+    mirror = _Mirror(slave)
+    return mirror if attach(ctypes.addressof(mirror.block)) == 1 else None
+
+
 _BATCH_CACHE_SIZE = 256
 """Most lists of value references a slave remembers as checked (per type, get and set)."""
 
@@ -249,7 +336,7 @@ PLUMBING = frozenset(
         "vars", "log_queue", "instance_name", "resources", "visible", "guid",
         "author", "license", "version", "copyright", "modelName", "description",
         "default_experiment", "_sbw_info", "_sbw_by_name", "_sbw_define_error", "_sbw_fresh",
-        "_sbw_wrapped", "_sbw_cache",
+        "_sbw_wrapped", "_sbw_cache", "_sbw_mirror",
     }
 )
 
@@ -296,6 +383,13 @@ class SbwSlave(Fmi2Slave):
             self._sbw_fresh = self._snapshot()
         except Exception as exc:  # noqa: BLE001
             self._sbw_define_error = f"cannot copy the fresh state: {describe_exception(exc)}"
+        self._sbw_mirror: _Mirror | None = None
+        if self._sbw_define_error is None:
+            try:
+                self._sbw_mirror = _attach_mirror(self)
+            except Exception as exc:  # noqa: BLE001 - no fast path then, never a failure
+                self.log(f"{self.instance_name}: no fast path for Real values: {describe_exception(exc)}",
+                         Fmi2Status.warning)
 
     # --- hooks for subclasses --------------------------------------------------------------
 
@@ -434,11 +528,15 @@ class SbwSlave(Fmi2Slave):
             raise FmuCallError(f"initialization failed: {describe_exception(exc)}") from None
         self._check_outputs()
         self._sbw_initialized = True
+        self._mirror_on()
 
     @_fmi_call("fmi2DoStep")
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self._sbw_error is not None or self._sbw_define_error is not None:
             self._check_usable()
+        mirror = self._sbw_mirror
+        if mirror is not None and mirror.block.fast:
+            mirror.pull(self)
         if not self._sbw_initialized:
             raise FmuCallError("called before fmi2ExitInitializationMode succeeded", sticky=False)
         if not (math.isfinite(step_size) and step_size > 0.0):
@@ -458,6 +556,8 @@ class SbwSlave(Fmi2Slave):
             raise FmuCallError(message) from None
         self._check_outputs(current_time)
         self._sbw_time = current_time + step_size
+        if mirror is not None and mirror.block.fast:
+            mirror.push(self)
         return True
 
     @_fmi_call("fmi2Terminate")
@@ -546,6 +646,7 @@ class SbwSlave(Fmi2Slave):
         # (a short list or a wrong type leaves garbage and a pending Python error): always
         # return a full list of the right type, or raise.
         self._check_usable(after_error=True)  # FMI allows getting values after an error
+        self._mirror_pull()
         # Fast path: a list of references seen before (a master asks for the same batch every
         # step) has its names checked once and fetched by one operator.attrgetter.
         gets = self._lookups()["get"]
@@ -580,6 +681,16 @@ class SbwSlave(Fmi2Slave):
         self._check_usable()
         if len(vrs) != len(values):
             raise FmuCallError(f"{len(vrs)} references but {len(values)} values", sticky=False)
+        mirror = self._sbw_mirror
+        if mirror is not None and mirror.block.fast:  # the other inputs' latest values first
+            mirror.pull(self)
+        try:
+            self._set_checked(vrs, values, kind)
+        finally:
+            if mirror is not None and mirror.block.fast:
+                mirror.push(self, inputs=True)
+
+    def _set_checked(self, vrs: Sequence[int], values: Sequence[Any], kind: type) -> None:
         # Fast path: a list of references already checked in this phase (before or after
         # initialisation: parameters become fixed) is set without checking it again.
         sets = self._lookups()["set"]
@@ -621,6 +732,7 @@ class SbwSlave(Fmi2Slave):
         return memo
 
     def _snapshot(self) -> dict[str, Any]:
+        self._mirror_pull()
         state = {k: v for k, v in self.__dict__.items() if k not in PLUMBING}
         return copy.deepcopy(state, self._memo())
 
@@ -635,6 +747,7 @@ class SbwSlave(Fmi2Slave):
         for name in [k for k in self.__dict__ if k not in PLUMBING and k not in restored]:
             del self.__dict__[name]
         self.__dict__.update(restored)
+        self._mirror_on()
 
     @_fmi_call("fmi2GetFMUstate")
     def _get_fmu_state(self) -> dict[str, Any]:
@@ -679,6 +792,7 @@ class SbwSlave(Fmi2Slave):
         text = f"{self.instance_name}: {where}: {error}"
         if error.sticky:
             self._sbw_error = text
+            self._mirror_on()  # off: every later call takes the checked path
         self.log(text, Fmi2Status.error)
         if self._sbw_wrapped and _WRAPPER_STEALS_REFERENCES:
             # pythonfmu 0.7.0's handle_py_exception drops one reference each to the instance,
@@ -695,6 +809,23 @@ class SbwSlave(Fmi2Slave):
         if self._sbw_error is not None and not after_error:
             raise FmuCallError(f"an earlier call failed ({self._sbw_error}); reset the FMU",
                                sticky=False)
+
+    def _mirror_pull(self) -> None:
+        """The inputs the shim has set into the attributes (if the fast path is on)."""
+        mirror = self.__dict__.get("_sbw_mirror")
+        if mirror is not None and mirror.block.fast:
+            mirror.pull(self)
+
+    def _mirror_on(self) -> None:
+        """Switch the shim's fast path on when this slave is initialised and without error
+        (its values written there first), off otherwise."""
+        mirror = self.__dict__.get("_sbw_mirror")
+        if mirror is None:
+            return
+        on = self._sbw_initialized and self._sbw_error is None and self._sbw_define_error is None
+        if on:
+            mirror.push(self, inputs=True)
+        mirror.block.fast = 1 if on else 0
 
     def _check_outputs(self, step_time: float | None = None) -> None:
         """Every Real output is a finite number, or FmuCallError naming the first that is not

@@ -25,6 +25,19 @@
  *   libpython preloaded: see sim_harness/hostenv.py) can load, step and free the FMU and then
  *   exit normally. See "Interpreter lifetime" below.
  *
+ * Fast path for Real inputs and outputs. Every pythonfmu call costs microseconds (a Python
+ * list per call, PyObject_CallMethod with a format string, the log buffer), most of a small
+ * FMU's step. The Python slave (fmu_src/slave_base.py) therefore keeps a mirror of its Real
+ * inputs and outputs in plain memory (SbwMirror below) and hands it to the shim while it is
+ * constructed: sbw_shim_attach(), which the slave calls through ctypes during fmi2Instantiate
+ * (and during fmi2Reset, which makes pythonfmu construct a new slave). While the slave has
+ * set mirror->fast (after initialisation, until an error), fmi2GetReal of Real inputs and
+ * outputs and fmi2SetReal of Real inputs are served from the mirror without calling Python;
+ * a batch with any other reference goes to pythonfmu as before. The slave reads its inputs
+ * from the mirror at each step (and before any other call that looks at them) and writes its
+ * outputs there after each step; an error clears mirror->fast, so every later call takes the
+ * checked path.
+ *
  * The pythonfmu binary is opened once (RTLD_NOW | RTLD_LOCAL) on the first fmi2Instantiate
  * and closed when the shim itself is unloaded, so it lives exactly as long as it did when the
  * host loaded it directly. Each instance is a ShimInstance, which the host gets as its
@@ -74,6 +87,7 @@
 #include <limits.h>
 #include <pthread.h>
 #include <stdarg.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -102,13 +116,32 @@ typedef struct {
 #undef X
 } RealApi;
 
+/* The slave's mirror of its Real inputs and outputs (ctypes.Structure _Mirror in
+ * fmu_src/slave_base.py: the same layout). Owned by the Python slave, which outlives every use:
+ * the shim forgets it before pythonfmu drops the slave (fmi2FreeInstance, fmi2Reset). */
+#define MIRROR_MAGIC 0x4D574253u /* "SBWM" */
+#define MIRROR_VERSION 1u
+typedef struct {
+    uint32_t magic;
+    uint32_t version;
+    volatile int32_t fast; /* 1: serve get/set from here; 0: forward everything */
+    uint32_t n;            /* value references 0 .. n-1 are described by kind */
+    double *real;          /* the value of each mirrored Real, by value reference */
+    uint8_t *kind;         /* per value reference: 0 not mirrored, 1 Real input, 2 Real output */
+} SbwMirror;
+
 typedef struct {
     unsigned magic;
     fmi2CallbackFunctions host;    /* the host's callbacks (a copy) */
     fmi2CallbackFunctions wrapped; /* given to pythonfmu: componentEnvironment = this struct */
     fmi2Component real;            /* pythonfmu's component; NULL during its fmi2Instantiate */
     char *instance_name;
+    SbwMirror *mirror;             /* the slave's mirror, or NULL (no fast path) */
 } ShimInstance;
+
+/* The instance whose slave pythonfmu is constructing on this thread (fmi2Instantiate,
+ * fmi2Reset): sbw_shim_attach() gives it the mirror. */
+static __thread ShimInstance *attaching;
 
 static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
 static void *real_library; /* handle of <name>_pythonfmu.so, once loaded */
@@ -368,8 +401,10 @@ SHIM_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     }
     s->magic = SHIM_MAGIC;
     /* pythonfmu keeps the pointer to s->wrapped, which lives until fmi2FreeInstance. */
+    attaching = s;
     s->real = real.fmi2Instantiate(s->instance_name, fmuType, fmuGUID, fmuResourceLocation,
                                    &s->wrapped, visible, loggingOn);
+    attaching = NULL;
     if (s->real == NULL) goto fail;
     return s;
 fail:
@@ -382,6 +417,7 @@ fail:
 SHIM_EXPORT void fmi2FreeInstance(fmi2Component c) {
     ShimInstance *s = live(c);
     if (s == NULL) return;
+    s->mirror = NULL; /* pythonfmu drops the slave, and its mirror with it */
     real.fmi2FreeInstance(s->real);
     s->magic = 0;
     s->real = NULL;
@@ -412,10 +448,48 @@ SHIM_EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
 
 SHIM_EXPORT fmi2Status fmi2Terminate(fmi2Component c) { FORWARD0(fmi2Terminate); }
 
-SHIM_EXPORT fmi2Status fmi2Reset(fmi2Component c) { FORWARD0(fmi2Reset); }
+SHIM_EXPORT fmi2Status fmi2Reset(fmi2Component c) {
+    ShimInstance *s = live(c);
+    if (s == NULL) return fmi2Error;
+    /* pythonfmu 0.7.0 constructs a new slave, which attaches its own mirror */
+    s->mirror = NULL;
+    attaching = s;
+    fmi2Status status = downgrade(real.fmi2Reset(s->real));
+    attaching = NULL;
+    return status;
+}
+
+/* Called by the Python slave (through ctypes) while it is constructed: 1 if the mirror is
+ * taken, 0 if not (no instance being constructed on this thread, or not a mirror). */
+SHIM_EXPORT int sbw_shim_attach(SbwMirror *mirror) {
+    ShimInstance *s = attaching;
+    if (s == NULL || mirror == NULL || mirror->magic != MIRROR_MAGIC ||
+        mirror->version != MIRROR_VERSION || (mirror->n > 0 && (mirror->real == NULL || mirror->kind == NULL)))
+        return 0;
+    s->mirror = mirror;
+    return 1;
+}
+
+/* Whether every reference of the batch is in the fast path (inputs only for a set). */
+static int mirrored(const ShimInstance *s, const fmi2ValueReference vr[], size_t nvr, int set) {
+    const SbwMirror *m = s->mirror;
+    if (m == NULL || !m->fast || nvr == 0 || vr == NULL) return 0;
+    for (size_t i = 0; i < nvr; i++) {
+        if (vr[i] >= m->n) return 0;
+        uint8_t kind = m->kind[vr[i]];
+        if (kind == 0 || (set && kind != 1)) return 0;
+    }
+    return 1;
+}
 
 SHIM_EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                    fmi2Real value[]) {
+    ShimInstance *s = live(c);
+    if (s != NULL && value != NULL && mirrored(s, vr, nvr, 0)) {
+        const double *real_values = s->mirror->real;
+        for (size_t i = 0; i < nvr; i++) value[i] = real_values[vr[i]];
+        return fmi2OK;
+    }
     FORWARD_VALUES(fmi2GetReal);
 }
 
@@ -436,6 +510,12 @@ SHIM_EXPORT fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference v
 
 SHIM_EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                    const fmi2Real value[]) {
+    ShimInstance *s = live(c);
+    if (s != NULL && value != NULL && mirrored(s, vr, nvr, 1)) {
+        double *real_values = s->mirror->real;
+        for (size_t i = 0; i < nvr; i++) real_values[vr[i]] = value[i];
+        return fmi2OK;
+    }
     FORWARD_VALUES(fmi2SetReal);
 }
 
