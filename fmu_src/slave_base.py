@@ -12,9 +12,10 @@ the FMI plumbing that stock pythonfmu 0.7.0 gets wrong or leaves out:
 - the constructor never raises, and a bad value reference, a bad parameter, a missing package,
   bad step arguments or a NaN output become a logged error message and a failed FMI call;
 - speed: a repeated batch of value references is checked once; and behind the project's C shim
-  (``fmu_src/shim/fmi2_shim.c``) the Real inputs and outputs live in a :class:`_Mirror` the shim
-  reads and writes itself after initialisation, so the host's fmi2GetReal/fmi2SetReal of them
-  never enter Python (``SBW_FMU_FAST_PATH=0`` turns that off for new instances).
+  (``fmu_src/shim/fmi2_shim.c``) the Real and Boolean inputs and outputs live in a
+  :class:`_Mirror` the shim reads and writes itself after initialisation, so the host's
+  fmi2Get/fmi2Set of them never enter Python (``SBW_FMU_FAST_PATH=0`` turns that off for new
+  instances).
 
 How pythonfmu 0.7.0's C++ wrapper maps Python to FMI (found by experiment and disassembly of
 its ``libpythonfmu-export.so``): a Python exception becomes ``fmi2Fatal`` (``handle_py_exception``
@@ -210,54 +211,66 @@ class _MirrorBlock(ctypes.Structure):
 
     _fields_ = [("magic", ctypes.c_uint32), ("version", ctypes.c_uint32), ("fast", ctypes.c_int32),
                 ("n", ctypes.c_uint32), ("real", ctypes.POINTER(ctypes.c_double)),
-                ("kind", ctypes.POINTER(ctypes.c_uint8))]
+                ("kind", ctypes.POINTER(ctypes.c_uint8)), ("boolean", ctypes.POINTER(ctypes.c_int32))]
 
 
 FAST_PATH_ENV = "SBW_FMU_FAST_PATH"
 """Environment variable: ``0`` gives FMUs instantiated afterwards no fast path (every call goes
 through pythonfmu, as before it existed: for comparisons)."""
-_MIRROR_MAGIC, _MIRROR_VERSION = 0x4D574253, 1
-_MIRROR_INPUT, _MIRROR_OUTPUT = 1, 2
+_MIRROR_MAGIC, _MIRROR_VERSION = 0x4D574253, 2
+# the shim's MIRROR_* kinds: what the fast path may do with a value reference
+_KIND = {(float, "input"): 1, (float, "output"): 2, (bool, "input"): 3, (bool, "output"): 4}
 
 
 class _Mirror:
-    """The Real inputs and outputs of a slave in plain memory, shared with the FMU's C shim.
+    """The Real and Boolean inputs and outputs of a slave in plain memory, shared with the FMU's
+    C shim.
 
-    While ``block.fast`` is set the shim serves fmi2GetReal of these inputs and outputs and
-    fmi2SetReal of these inputs from ``values`` without calling Python (see the top of
-    fmi2_shim.c); then ``values`` holds the inputs' latest values and :meth:`pull` copies them to
-    the slave's attributes, and :meth:`push` writes the attributes there.
+    While ``block.fast`` is set the shim serves fmi2GetReal/fmi2GetBoolean of these inputs and
+    outputs and fmi2SetReal/fmi2SetBoolean of these inputs from ``values``/``booleans`` without
+    calling Python (see the top of fmi2_shim.c); then the arrays hold the inputs' latest values,
+    :meth:`pull` copies them to the slave's attributes, and :meth:`push` writes the attributes
+    there.
     """
 
     def __init__(self, slave: SbwSlave) -> None:
         infos = slave._sbw_info
         refs = {name: var.value_reference for name, var in slave._sbw_by_name.items()}
-        n = 1 + max(refs.values(), default=-1)
-        self.values = (ctypes.c_double * max(n, 1))()
-        self.kind = (ctypes.c_uint8 * max(n, 1))()
-        self.inputs = tuple((name, refs[name]) for name, i in infos.items()
-                            if i.kind is float and i.causality == "input")
+        n = max(1 + max(refs.values(), default=-1), 1)
+        self.values = (ctypes.c_double * n)()
+        self.booleans = (ctypes.c_int32 * n)()
+        self.kind = (ctypes.c_uint8 * n)()
+        for name, info in infos.items():
+            self.kind[refs[name]] = _KIND.get((info.kind, info.causality), 0)
+
+        def named(kind: type, causality: str) -> tuple[tuple[str, int], ...]:
+            return tuple((name, refs[name]) for name, i in infos.items()
+                         if i.kind is kind and i.causality == causality)
+
+        self.inputs, self.boolean_inputs = named(float, "input"), named(bool, "input")
+        self.boolean_outputs = named(bool, "output")
+        self.fetch_booleans = _fetcher([name for name, _ in self.boolean_outputs])
         outputs = slave._lookups()["outputs"]  # Real outputs, in the order of fetch_outputs
         self.output_refs = tuple(refs[name] for name in outputs)
         first = self.output_refs[0] if self.output_refs else 0
         contiguous = self.output_refs == tuple(range(first, first + len(self.output_refs)))
         self.output_slice = slice(first, first + len(self.output_refs)) if contiguous else None
-        for _, vr in self.inputs:
-            self.kind[vr] = _MIRROR_INPUT
-        for vr in self.output_refs:
-            self.kind[vr] = _MIRROR_OUTPUT
         self.block = _MirrorBlock(_MIRROR_MAGIC, _MIRROR_VERSION, 0, n,
                                   ctypes.cast(self.values, ctypes.POINTER(ctypes.c_double)),
-                                  ctypes.cast(self.kind, ctypes.POINTER(ctypes.c_uint8)))
+                                  ctypes.cast(self.kind, ctypes.POINTER(ctypes.c_uint8)),
+                                  ctypes.cast(self.booleans, ctypes.POINTER(ctypes.c_int32)))
 
     def pull(self, slave: SbwSlave) -> None:
         """The inputs' values (set through the shim) into the slave's attributes."""
         values = self.values
         for name, vr in self.inputs:
             setattr(slave, name, values[vr])
+        booleans = self.booleans
+        for name, vr in self.boolean_inputs:
+            setattr(slave, name, booleans[vr] != 0)
 
     def push(self, slave: SbwSlave, inputs: bool = False) -> None:
-        """The slave's Real outputs (and inputs) into the shared values."""
+        """The slave's outputs (and inputs) into the shared values."""
         values = self.values
         current = slave._lookups()["fetch_outputs"](slave)
         if self.output_slice is not None:
@@ -265,9 +278,14 @@ class _Mirror:
         else:
             for vr, value in zip(self.output_refs, current, strict=True):
                 values[vr] = value
+        booleans = self.booleans
+        for (_, vr), value in zip(self.boolean_outputs, self.fetch_booleans(slave), strict=True):
+            booleans[vr] = 1 if value else 0
         if inputs:
             for name, vr in self.inputs:
                 values[vr] = getattr(slave, name)
+            for name, vr in self.boolean_inputs:
+                booleans[vr] = 1 if getattr(slave, name) else 0
 
 
 def _attach_mirror(slave: SbwSlave) -> _Mirror | None:

@@ -47,9 +47,9 @@ def test_real_inputs_and_outputs_skip_python_after_initialisation(model):
     inst = Instance(model, "fast1")
     slave = slave_of("fast1")
     assert slave._sbw_mirror is not None and not slave._sbw_mirror.block.fast
-    calls = count_calls(slave, "get_real", "set_real")
+    calls = count_calls(slave, "get_real", "set_real", "get_boolean", "set_boolean")
     inst.init(u=1.0)
-    assert calls == {"get_real": 0, "set_real": 1}  # before initialisation: the checked path
+    assert calls == {"get_real": 0, "set_real": 1, "get_boolean": 0, "set_boolean": 0}  # the checked path
     assert slave._sbw_mirror.block.fast
     vr = inst.vr
     y10 = analytic_y(10 * H)
@@ -61,12 +61,21 @@ def test_real_inputs_and_outputs_skip_python_after_initialisation(model):
         decay = math.exp(-(k - 10) * H / TAU)
         expected = analytic_y(k * H) if k <= 10 else y10 * decay + GAIN * 0.5 * (1.0 - decay)
         assert y == pytest.approx(expected, abs=1e-12) and u == u_k
-    assert calls == {"get_real": 0, "set_real": 1}
+    # Booleans too: holding the state (an input) freezes y; saturated (an output) follows |y| > 1
+    inst.fmu.setBoolean([vr["hold"]], [True])
+    inst.fmu.doStep(currentCommunicationPoint=20 * H, communicationStepSize=H)
+    assert inst.fmu.getReal([vr["y"]]) == [y] and inst.fmu.getBoolean([vr["hold"], vr["saturated"]]) == [True, y > 1]
+    inst.fmu.setBoolean([vr["hold"]], [False])
+    inst.fmu.setReal([vr["u"]], [1.0])
+    for k in range(21, 200):
+        inst.fmu.doStep(currentCommunicationPoint=k * H, communicationStepSize=H)
+    assert inst.fmu.getBoolean([vr["saturated"]]) == [True]  # y -> gain u = 2
+    assert calls == {"get_real": 0, "set_real": 1, "get_boolean": 0, "set_boolean": 0}
     # a batch with a parameter, or a non-Real, takes the checked path and sees the same values
     inst.fmu.setReal([vr["u"]], [0.75])
     assert inst.fmu.getReal([vr["u"], vr["gain"]]) == [0.75, 2.0]
     assert calls["get_real"] == 1
-    assert inst.fmu.getInteger([vr["step_count"]]) == [20]
+    assert inst.fmu.getInteger([vr["step_count"]]) == [200]
     inst.free()
 
 

@@ -25,15 +25,15 @@
  *   libpython preloaded: see sim_harness/hostenv.py) can load, step and free the FMU and then
  *   exit normally. See "Interpreter lifetime" below.
  *
- * Fast path for Real inputs and outputs. Every pythonfmu call costs microseconds (a Python
- * list per call, PyObject_CallMethod with a format string, the log buffer), most of a small
- * FMU's step. The Python slave (fmu_src/slave_base.py) therefore keeps a mirror of its Real
- * inputs and outputs in plain memory (SbwMirror below) and hands it to the shim while it is
+ * Fast path for Real and Boolean inputs and outputs. Every pythonfmu call costs microseconds
+ * (a Python list per call, PyObject_CallMethod with a format string, the log buffer), most of a
+ * small FMU's step. The Python slave (fmu_src/slave_base.py) therefore keeps a mirror of its
+ * Real and Boolean inputs and outputs in plain memory (SbwMirror below) and hands it to the shim while it is
  * constructed: sbw_shim_attach(), which the slave calls through ctypes during fmi2Instantiate
  * (and during fmi2Reset, which makes pythonfmu construct a new slave). While the slave has
- * set mirror->fast (after initialisation, until an error), fmi2GetReal of Real inputs and
- * outputs and fmi2SetReal of Real inputs are served from the mirror without calling Python;
- * a batch with any other reference goes to pythonfmu as before. The slave reads its inputs
+ * set mirror->fast (after initialisation, until an error), fmi2GetReal/fmi2GetBoolean of those
+ * inputs and outputs and fmi2SetReal/fmi2SetBoolean of those inputs are served from the mirror
+ * without calling Python; a batch with any other reference goes to pythonfmu as before. The slave reads its inputs
  * from the mirror at each step (and before any other call that looks at them) and writes its
  * outputs there after each step; an error clears mirror->fast, so every later call takes the
  * checked path.
@@ -120,14 +120,16 @@ typedef struct {
  * fmu_src/slave_base.py: the same layout). Owned by the Python slave, which outlives every use:
  * the shim forgets it before pythonfmu drops the slave (fmi2FreeInstance, fmi2Reset). */
 #define MIRROR_MAGIC 0x4D574253u /* "SBWM" */
-#define MIRROR_VERSION 1u
+#define MIRROR_VERSION 2u
+enum { MIRROR_NONE, MIRROR_REAL_INPUT, MIRROR_REAL_OUTPUT, MIRROR_BOOLEAN_INPUT, MIRROR_BOOLEAN_OUTPUT };
 typedef struct {
     uint32_t magic;
     uint32_t version;
     volatile int32_t fast; /* 1: serve get/set from here; 0: forward everything */
     uint32_t n;            /* value references 0 .. n-1 are described by kind */
     double *real;          /* the value of each mirrored Real, by value reference */
-    uint8_t *kind;         /* per value reference: 0 not mirrored, 1 Real input, 2 Real output */
+    uint8_t *kind;         /* per value reference: MIRROR_* */
+    int32_t *boolean;      /* the value (0 or 1) of each mirrored Boolean, by value reference */
 } SbwMirror;
 
 typedef struct {
@@ -464,20 +466,23 @@ SHIM_EXPORT fmi2Status fmi2Reset(fmi2Component c) {
 SHIM_EXPORT int sbw_shim_attach(SbwMirror *mirror) {
     ShimInstance *s = attaching;
     if (s == NULL || mirror == NULL || mirror->magic != MIRROR_MAGIC ||
-        mirror->version != MIRROR_VERSION || (mirror->n > 0 && (mirror->real == NULL || mirror->kind == NULL)))
+        mirror->version != MIRROR_VERSION ||
+        (mirror->n > 0 && (mirror->real == NULL || mirror->kind == NULL || mirror->boolean == NULL)))
         return 0;
     s->mirror = mirror;
     return 1;
 }
 
-/* Whether every reference of the batch is in the fast path (inputs only for a set). */
-static int mirrored(const ShimInstance *s, const fmi2ValueReference vr[], size_t nvr, int set) {
+/* Whether every reference of the batch is an input (of kind `input`) or, unless `set`, an
+ * output (of kind `output`) in the mirror, and the mirror is on. */
+static int mirrored(const ShimInstance *s, const fmi2ValueReference vr[], size_t nvr, int set,
+                    int input, int output) {
     const SbwMirror *m = s->mirror;
     if (m == NULL || !m->fast || nvr == 0 || vr == NULL) return 0;
     for (size_t i = 0; i < nvr; i++) {
         if (vr[i] >= m->n) return 0;
-        uint8_t kind = m->kind[vr[i]];
-        if (kind == 0 || (set && kind != 1)) return 0;
+        int kind = m->kind[vr[i]];
+        if (kind != input && (set || kind != output)) return 0;
     }
     return 1;
 }
@@ -485,7 +490,7 @@ static int mirrored(const ShimInstance *s, const fmi2ValueReference vr[], size_t
 SHIM_EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                    fmi2Real value[]) {
     ShimInstance *s = live(c);
-    if (s != NULL && value != NULL && mirrored(s, vr, nvr, 0)) {
+    if (s != NULL && value != NULL && mirrored(s, vr, nvr, 0, MIRROR_REAL_INPUT, MIRROR_REAL_OUTPUT)) {
         const double *real_values = s->mirror->real;
         for (size_t i = 0; i < nvr; i++) value[i] = real_values[vr[i]];
         return fmi2OK;
@@ -500,6 +505,13 @@ SHIM_EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference 
 
 SHIM_EXPORT fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[],
                                       size_t nvr, fmi2Boolean value[]) {
+    ShimInstance *s = live(c);
+    if (s != NULL && value != NULL &&
+        mirrored(s, vr, nvr, 0, MIRROR_BOOLEAN_INPUT, MIRROR_BOOLEAN_OUTPUT)) {
+        const int32_t *boolean_values = s->mirror->boolean;
+        for (size_t i = 0; i < nvr; i++) value[i] = boolean_values[vr[i]];
+        return fmi2OK;
+    }
     FORWARD_VALUES(fmi2GetBoolean);
 }
 
@@ -511,7 +523,7 @@ SHIM_EXPORT fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference v
 SHIM_EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                    const fmi2Real value[]) {
     ShimInstance *s = live(c);
-    if (s != NULL && value != NULL && mirrored(s, vr, nvr, 1)) {
+    if (s != NULL && value != NULL && mirrored(s, vr, nvr, 1, MIRROR_REAL_INPUT, MIRROR_REAL_OUTPUT)) {
         double *real_values = s->mirror->real;
         for (size_t i = 0; i < nvr; i++) real_values[vr[i]] = value[i];
         return fmi2OK;
@@ -526,6 +538,13 @@ SHIM_EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference 
 
 SHIM_EXPORT fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[],
                                       size_t nvr, const fmi2Boolean value[]) {
+    ShimInstance *s = live(c);
+    if (s != NULL && value != NULL &&
+        mirrored(s, vr, nvr, 1, MIRROR_BOOLEAN_INPUT, MIRROR_BOOLEAN_OUTPUT)) {
+        int32_t *boolean_values = s->mirror->boolean;
+        for (size_t i = 0; i < nvr; i++) boolean_values[vr[i]] = value[i] != fmi2False;
+        return fmi2OK;
+    }
     FORWARD_VALUES(fmi2SetBoolean);
 }
 
