@@ -1,4 +1,5 @@
-"""Build of vehicle_models' compiled kernels; everything else is in pyproject.toml.
+"""Build of the compiled parts (vehicle_models' kernels, the master's stepping loop); everything
+else is in pyproject.toml.
 
 ``vehicle_models/_kernels.c`` must give the same bits as the Python equations
 (``vehicle_models.vehicle``, ``vehicle_models.rack``): no fused multiply-add contraction, no
@@ -14,6 +15,8 @@ setup(
             sources=["vehicle_models/_kernels.c"],
             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math", "-fno-builtin-pow", "-std=c11"],
             libraries=["m"],
-        )
+        ),
+        # the co-simulation master's stepping loop (sim_harness/master.py runs it when built)
+        Extension("sim_harness._stepper", sources=["sim_harness/_stepper.c"], extra_compile_args=["-O2", "-std=c11"]),
     ]
 )

@@ -91,12 +91,19 @@ def markdown(results: dict) -> str:
                      f"{est['estimator_over_trivial']:.2f}x | <= 4x |")
     loop = results.get("closed_loop", {})
     if "real_time_factor" in loop:
-        lines.append(f"| closed loop, 4 FMUs, 1 ms (sbw_hil.ssd) | real-time factor {loop['real_time_factor']:.2f} "
-                     f"({loop['us_per_step']:.0f} us per step) | >= 20 |")
+        lines.append(f"| closed loop, 4 FMUs, 1 ms (sbw_hil.ssd), whole {loop['simulated_s']:g}-s run | "
+                     f"real-time factor {loop['real_time_factor']:.2f} ({loop['us_per_step']:.0f} us per step) "
+                     "| >= 20 |")
+        if "real_time_factor_stepping" in loop:
+            lines.append(f"| &nbsp; stepping alone (without instantiation and initialisation) | real-time factor "
+                         f"{loop['real_time_factor_stepping']:.2f} | |")
+            lines.append(f"| &nbsp; the same with the master's Python loop: whole run / stepping | "
+                         f"{loop['python_loop_real_time_factor']:.2f} / "
+                         f"{loop['python_loop_real_time_factor_stepping']:.2f} | |")
         for name, c in loop["per_fmu_us"].items():
             lines.append(f"| &nbsp; {name}: doStep / get / set | "
                          f"{c['doStep']:.1f} / {c['get']:.1f} / {c['set']:.1f} us | |")
-        lines.append(f"| &nbsp; master loop and recording | {loop['master_rest_us']:.1f} us | |")
+        lines.append(f"| &nbsp; master's Python loop and recording (timed run) | {loop['master_rest_us']:.1f} us | |")
         lines.append(f"| &nbsp; floor: trivial pythonfmu FMU alone, all in | {loop['trivial_fmu_us_per_step']:.1f} us "
                      "per step | |")
     mas = results.get("master", {})
@@ -150,7 +157,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="sbw_bench_") as tmp:
         tmp = Path(tmp)
         results["estimator_fmu"] = run("bench_estimator_fmu", ["--repeats", "5" if q else "15"], tmp)
-        results["closed_loop"] = run("bench_closed_loop", ["--seconds", "1" if q else "3",
+        results["closed_loop"] = run("bench_closed_loop", ["--seconds", "1" if q else "5",
                                                            "--repeats", "3" if q else "5"], tmp)
         results["master"] = run("bench_master", ["--ssd", str(ROOT / "systems" / "sbw_hil.ssd"),
                                                  "--repeats", "3" if q else "7"], tmp)

@@ -222,6 +222,18 @@ _MIRROR_MAGIC, _MIRROR_VERSION = 0x4D574253, 2
 _KIND = {(float, "input"): 1, (float, "output"): 2, (bool, "input"): 3, (bool, "output"): 4}
 
 
+def _runs(named: Sequence[tuple[str, int]]) -> tuple[tuple[int, int, tuple[str, ...]], ...]:
+    """``(name, value reference)`` pairs as runs of consecutive references: ``(start, stop,
+    names)`` (one slice of the shared arrays each)."""
+    runs: list[tuple[int, int, list[str]]] = []
+    for name, vr in sorted(named, key=lambda item: item[1]):
+        if runs and runs[-1][1] == vr:
+            runs[-1] = (runs[-1][0], vr + 1, [*runs[-1][2], name])
+        else:
+            runs.append((vr, vr + 1, [name]))
+    return tuple((a, b, tuple(names)) for a, b, names in runs)
+
+
 class _Mirror:
     """The Real and Boolean inputs and outputs of a slave in plain memory, shared with the FMU's
     C shim.
@@ -230,7 +242,7 @@ class _Mirror:
     outputs and fmi2SetReal/fmi2SetBoolean of these inputs from ``values``/``booleans`` without
     calling Python (see the top of fmi2_shim.c); then the arrays hold the inputs' latest values,
     :meth:`pull` copies them to the slave's attributes, and :meth:`push` writes the attributes
-    there.
+    there (each run of consecutive value references as one slice).
     """
 
     def __init__(self, slave: SbwSlave) -> None:
@@ -247,14 +259,9 @@ class _Mirror:
             return tuple((name, refs[name]) for name, i in infos.items()
                          if i.kind is kind and i.causality == causality)
 
-        self.inputs, self.boolean_inputs = named(float, "input"), named(bool, "input")
-        self.boolean_outputs = named(bool, "output")
-        self.fetch_booleans = _fetcher([name for name, _ in self.boolean_outputs])
-        outputs = slave._lookups()["outputs"]  # Real outputs, in the order of fetch_outputs
-        self.output_refs = tuple(refs[name] for name in outputs)
-        first = self.output_refs[0] if self.output_refs else 0
-        contiguous = self.output_refs == tuple(range(first, first + len(self.output_refs)))
-        self.output_slice = slice(first, first + len(self.output_refs)) if contiguous else None
+        self.inputs, self.boolean_inputs = _runs(named(float, "input")), _runs(named(bool, "input"))
+        self.outputs = tuple((a, b, _fetcher(names)) for a, b, names in _runs(named(float, "output")))
+        self.boolean_outputs = tuple((a, b, _fetcher(names)) for a, b, names in _runs(named(bool, "output")))
         self.block = _MirrorBlock(_MIRROR_MAGIC, _MIRROR_VERSION, 0, n,
                                   ctypes.cast(self.values, ctypes.POINTER(ctypes.c_double)),
                                   ctypes.cast(self.kind, ctypes.POINTER(ctypes.c_uint8)),
@@ -262,30 +269,36 @@ class _Mirror:
 
     def pull(self, slave: SbwSlave) -> None:
         """The inputs' values (set through the shim) into the slave's attributes."""
+        attributes = slave.__dict__  # inputs are plain attributes (registered by _add)
         values = self.values
-        for name, vr in self.inputs:
-            setattr(slave, name, values[vr])
+        for a, b, names in self.inputs:
+            attributes.update(zip(names, values[a:b], strict=True))
         booleans = self.booleans
-        for name, vr in self.boolean_inputs:
-            setattr(slave, name, booleans[vr] != 0)
+        for a, b, names in self.boolean_inputs:
+            attributes.update(zip(names, [v != 0 for v in booleans[a:b]], strict=True))
 
-    def push(self, slave: SbwSlave, inputs: bool = False) -> None:
-        """The slave's outputs (and inputs) into the shared values."""
+    def push(self, slave: SbwSlave, inputs: bool = False) -> bool:
+        """The slave's outputs (and inputs) into the shared values; False (and not all written)
+        if a Real output is not a finite number (the caller reports it)."""
         values = self.values
-        current = slave._lookups()["fetch_outputs"](slave)
-        if self.output_slice is not None:
-            values[self.output_slice] = current
-        else:
-            for vr, value in zip(self.output_refs, current, strict=True):
-                values[vr] = value
+        try:
+            for a, b, fetch in self.outputs:
+                current = fetch(slave)
+                if not all(map(math.isfinite, current)):
+                    return False
+                values[a:b] = current
+        except TypeError:  # not a number
+            return False
         booleans = self.booleans
-        for (_, vr), value in zip(self.boolean_outputs, self.fetch_booleans(slave), strict=True):
-            booleans[vr] = 1 if value else 0
+        for a, b, fetch in self.boolean_outputs:
+            booleans[a:b] = [1 if v else 0 for v in fetch(slave)]
         if inputs:
-            for name, vr in self.inputs:
-                values[vr] = getattr(slave, name)
-            for name, vr in self.boolean_inputs:
-                booleans[vr] = 1 if getattr(slave, name) else 0
+            attributes = slave.__dict__
+            for a, b, names in self.inputs:
+                values[a:b] = [attributes[name] for name in names]
+            for a, b, names in self.boolean_inputs:
+                booleans[a:b] = [1 if attributes[name] else 0 for name in names]
+        return True
 
 
 def _attach_mirror(slave: SbwSlave) -> _Mirror | None:
@@ -572,10 +585,10 @@ class SbwSlave(Fmi2Slave):
         except Exception as exc:  # noqa: BLE001
             message = f"step at t={current_time!r} failed: {describe_exception(exc)}"
             raise FmuCallError(message) from None
-        self._check_outputs(current_time)
+        # the outputs checked (finite) and, with the fast path on, shared in one pass
+        if mirror is None or not mirror.block.fast or not mirror.push(self):
+            self._check_outputs(current_time)
         self._sbw_time = current_time + step_size
-        if mirror is not None and mirror.block.fast:
-            mirror.push(self)
         return True
 
     @_fmi_call("fmi2Terminate")
@@ -841,8 +854,7 @@ class SbwSlave(Fmi2Slave):
         if mirror is None:
             return
         on = self._sbw_initialized and self._sbw_error is None and self._sbw_define_error is None
-        if on:
-            mirror.push(self, inputs=True)
+        on = on and mirror.push(self, inputs=True)  # a non-finite output: the checked path reports it
         mirror.block.fast = 1 if on else 0
 
     def _check_outputs(self, step_time: float | None = None) -> None:

@@ -20,7 +20,10 @@ Then each FMU is extracted and instantiated once. Every communication point is
 After ``fmi2ExitInitializationMode`` every connection is transferred once, so the first step
 starts from consistent initial values. Values are exchanged with one batched ``fmi2Get*`` /
 ``fmi2Set*`` call per FMU and type, into buffers allocated once. Signals are recorded every
-``output_interval``.
+``output_interval``. The stepping loop runs compiled (``sim_harness/_stepper.c``, built at
+install: the same calls in the same order, no Python between them) when it is built and every
+FMI function is a C function; otherwise, or with ``SBW_MASTER_LOOP=python``, in Python; both
+record the same values (``tests/test_master_stepper.py``).
 
 A run in which an FMU call returns fmi2Error, fmi2Fatal or fmi2Discard stops; the result keeps
 the rows up to that point, ``complete = False``, and the FMU's log messages are in
@@ -30,8 +33,10 @@ the rows up to that point, ``complete = False``, and the FMU's log messages are 
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import math
+import os
 import shutil
 import tempfile
 import time
@@ -135,12 +140,33 @@ def variable_unit(v) -> str | None:
     return getattr(dt, "unit", None) if dt is not None else None
 
 
+_FILE_CACHE: dict[tuple, Any] = {}  # (what, path, inode, size, mtime) -> result, for this process
+
+
+def _cached(what: str, path: Path, compute):
+    """``compute()`` for the file ``path`` as it is now (reused while its inode, size and
+    modification time stay the same: a sweep or the paper reads the same FMUs for every run)."""
+    try:
+        st = path.stat()
+    except OSError:
+        return compute()
+    key = (what, str(path.resolve()), st.st_ino, st.st_size, st.st_mtime_ns)
+    if key not in _FILE_CACHE:
+        if len(_FILE_CACHE) > 256:
+            _FILE_CACHE.clear()
+        _FILE_CACHE[key] = compute()
+    return _FILE_CACHE[key]
+
+
 def file_sha256(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
+    def compute() -> str:
+        digest = hashlib.sha256()
+        with open(path, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                digest.update(chunk)
+        return digest.hexdigest()
+
+    return _cached("sha256", Path(path), compute)
 
 
 # --- checking, before anything is instantiated --------------------------------------------
@@ -151,16 +177,20 @@ def read_fmu_description(fmu: str | Path) -> tuple[Any, str | None]:
     fmu = Path(fmu)
     if not fmu.is_file():
         return None, f"FMU file {fmu} does not exist"
-    try:
-        check_archive(fmu)
-        md = read_model_description(str(fmu))
-    except UnsafeArchiveError as exc:
-        return None, str(exc)
-    except Exception as exc:  # noqa: BLE001 - fmpy raises plain Exception for bad FMUs
-        return None, f"cannot read the modelDescription of {fmu}: {exc}"
-    if md.fmiVersion != "2.0" or md.coSimulation is None:
-        return None, f"{fmu} is not an FMI 2.0 co-simulation FMU (fmiVersion {md.fmiVersion})"
-    return md, None
+
+    def compute() -> tuple[Any, str | None]:
+        try:
+            check_archive(fmu)
+            md = read_model_description(str(fmu))
+        except UnsafeArchiveError as exc:
+            return None, str(exc)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises plain Exception for bad FMUs
+            return None, f"cannot read the modelDescription of {fmu}: {exc}"
+        if md.fmiVersion != "2.0" or md.coSimulation is None:
+            return None, f"{fmu} is not an FMI 2.0 co-simulation FMU (fmiVersion {md.fmiVersion})"
+        return md, None
+
+    return _cached("modelDescription", fmu, compute)  # the description is only read, never changed
 
 
 @dataclass
@@ -691,6 +721,87 @@ def simulate_system(
                     metadata=metadata, timeout=timeout)
 
 
+LOOP_ENV = "SBW_MASTER_LOOP"
+"""Environment variable: ``python`` steps with the Python loop instead of the compiled one
+(``sim_harness/_stepper.c``: the same calls in the same order; for comparisons)."""
+
+
+class _CCall(ctypes.Structure):
+    _fields_ = [("fn", ctypes.c_void_p), ("component", ctypes.c_void_p), ("vr", ctypes.c_void_p),
+                ("n", ctypes.c_size_t), ("values", ctypes.c_void_p)]
+
+
+class _CCopy(ctypes.Structure):
+    _fields_ = [("dst", ctypes.c_void_p), ("src", ctypes.c_void_p), ("size", ctypes.c_size_t)]
+
+
+class _CUnit(ctypes.Structure):
+    _fields_ = [("do_step", ctypes.c_void_p), ("component", ctypes.c_void_p),
+                ("copies", ctypes.c_void_p), ("n_copies", ctypes.c_size_t),
+                ("sets", ctypes.c_void_p), ("n_sets", ctypes.c_size_t),
+                ("gets", ctypes.c_void_p), ("n_gets", ctypes.c_size_t)]
+
+
+class _CRecord(ctypes.Structure):
+    _fields_ = [("history", ctypes.c_void_p), ("row_bytes", ctypes.c_size_t), ("src", ctypes.c_void_p)]
+
+
+def _compiled_plan(plan_steps, in_bufs, out_bufs, names, record_gets, history, times):
+    """The stepping plan as the compiled loop's structures, with a function that runs steps
+    ``[k, end)`` of it: ``run(jacobi, t0, h, k, end, every, row) -> (k, row, unit, what, index,
+    status)``; None when the compiled loop is not built, not wanted (:data:`LOOP_ENV`), or cannot
+    run this plan (an FMI function that is not a C function, a connection between types of
+    different sizes)."""
+    if os.environ.get(LOOP_ENV, "").strip().lower() == "python":
+        return None
+    try:
+        from . import _stepper
+    except ImportError:
+        return None
+
+    def address(fn) -> int | None:
+        return ctypes.cast(fn, ctypes.c_void_p).value if isinstance(fn, ctypes._CFuncPtr) else None
+
+    def calls(bufs) -> ctypes.Array | None:
+        out = (_CCall * max(len(bufs), 1))()
+        for i, (fn, c, vr, nv, values, _) in enumerate(bufs):
+            if address(fn) is None:
+                return None
+            out[i] = _CCall(address(fn), c.value, vr.value, nv.value, values.value)
+        return out
+
+    keep = []  # every structure array, alive while the plan is
+    units = (_CUnit * len(plan_steps))()
+    for j, (_inst, do_step, c, cps, sets, gets) in enumerate(plan_steps):
+        copies = (_CCopy * max(len(cps), 1))()
+        for i, (iv, ii, ov, oi) in enumerate(cps):
+            size = ctypes.sizeof(iv._type_)
+            if ctypes.sizeof(ov._type_) != size:
+                return None
+            copies[i] = _CCopy(ctypes.addressof(iv) + ii * size, ctypes.addressof(ov) + oi * size, size)
+        set_calls, get_calls = calls(sets), calls(gets)
+        if address(do_step) is None or set_calls is None or get_calls is None:
+            return None
+        units[j] = _CUnit(address(do_step), c.value, ctypes.addressof(copies), len(cps),
+                          ctypes.addressof(set_calls), len(sets), ctypes.addressof(get_calls), len(gets))
+        keep += [copies, set_calls, get_calls]
+    record_calls = calls([(b.get_fn, *b.args, b) for b in record_gets])
+    if record_calls is None:
+        return None
+    records = (_CRecord * max(len(history), 1))()
+    for i, (rows_of_batch, values, _, _) in enumerate(history):
+        records[i] = _CRecord(rows_of_batch.ctypes.data, rows_of_batch.strides[0], values.ctypes.data)
+    keep += [units, record_calls, records]
+
+    def run(jacobi, t0, h, k, end, every, row):
+        keep  # noqa: B018 - the structures must outlive every call
+        return _stepper.run(ctypes.addressof(units), len(plan_steps), jacobi, t0, h, k, end, every,
+                            ctypes.addressof(record_calls), len(record_gets), ctypes.addressof(records),
+                            len(history), times.ctypes.data, row)
+
+    return run, record_gets
+
+
 class _TimeoutError(Exception):
     pass
 
@@ -764,16 +875,16 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
     data = np.full((len(plan.records), n_rows), np.nan)
     row = 0
     error = None
-    # merged: every sample after the first copies each recorded batch whole into its history
-    # (one numpy row assignment per batch); the recorded columns are picked out at the end
-    history = [(np.empty((n_rows, values.size), values.dtype), values, idx, rows)
-               for values, idx, rows in takes] if merged else []
+    # every sample after the first copies each recorded batch whole into its history (one row
+    # per sample); the recorded columns are picked out at the end
+    history = [(np.empty((n_rows, values.size), values.dtype), values, idx, rows) for values, idx, rows in takes]
 
-    def sample(t: float, separate: bool = not merged) -> None:
+    def sample(t: float, first: bool = False) -> None:
         nonlocal row
-        if separate:
+        if first or not merged:
             for b in rec_bufs:
                 b.get()
+        if first:
             for values, idx, rows in separate_takes:
                 data[rows, row] = values[idx]
         else:
@@ -810,7 +921,7 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
                 b.get()
         for n in names:
             transfer(n)
-        sample(t0, separate=True)
+        sample(t0, first=True)
         phase = "stepping"
         # Every function, handle and buffer bound once: per FMU its input copies, one fmi2Set* per
         # type, fmi2DoStep, one fmi2Get* per type (_Buffer.set and _Buffer.get inlined: method
@@ -822,38 +933,59 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
             gets = tuple((b.get_fn, *b.args, b) for b in out_bufs[n])
             plan_steps.append((inst, inst.do_step, inst.component_arg, tuple(copies[n]), sets, gets))
         jacobi = algorithm == "jacobi"
-        for k in range(n_steps):
-            t = t0 + k * h
-            if jacobi:  # every FMU steps on the last step's inputs, then all connections transfer
-                for inst, do_step, c, _, _, _ in plan_steps:
-                    if (status := do_step(c, t, h, 1)) > 1:
+        stepper = _compiled_plan(plan_steps, in_bufs, out_bufs, names, [] if merged else rec_bufs, history, times)
+        if stepper is not None:
+            # the same loop compiled (sim_harness/_stepper.c); the deadline checked every 256 steps
+            run_steps, record_gets = stepper
+            k = 0
+            while k < n_steps:
+                end = n_steps if deadline is None else min(n_steps, k + 256)
+                k, row, unit, what, index, status = run_steps(jacobi, t0, h, k, end, every, row)
+                t = t0 + k * h
+                if status > 1:
+                    if what == 3:
+                        b = record_gets[index]
+                        raise _FmuCallError(b.inst, f"fmi2Get{_FUNC[b.typ]}", status)
+                    inst, n = instances[names[unit]], names[unit]
+                    if what == 1:
                         raise _FmuCallError(inst, "fmi2DoStep", status)
-                for inst, _, _, _, _, gets in plan_steps:
-                    for fn, c_, vr, nv, values, b in gets:
-                        if (status := fn(c_, vr, nv, values)) > 1:
-                            raise _FmuCallError(inst, f"fmi2Get{_FUNC[b.typ]}", status)
-                for inst, _, _, cps, sets, _ in plan_steps:
-                    for iv, ii, ov, oi in cps:
-                        iv[ii] = ov[oi]
-                    for fn, c_, vr, nv, values, b in sets:
-                        if (status := fn(c_, vr, nv, values)) > 1:
-                            raise _FmuCallError(inst, f"fmi2Set{_FUNC[b.typ]}", status)
-            else:  # Gauss-Seidel: each FMU takes its inputs, steps, and gives its outputs in turn
-                for inst, do_step, c, cps, sets, gets in plan_steps:
-                    for iv, ii, ov, oi in cps:
-                        iv[ii] = ov[oi]
-                    for fn, c_, vr, nv, values, b in sets:
-                        if (status := fn(c_, vr, nv, values)) > 1:
-                            raise _FmuCallError(inst, f"fmi2Set{_FUNC[b.typ]}", status)
-                    if (status := do_step(c, t, h, 1)) > 1:
-                        raise _FmuCallError(inst, "fmi2DoStep", status)
-                    for fn, c_, vr, nv, values, b in gets:
-                        if (status := fn(c_, vr, nv, values)) > 1:
-                            raise _FmuCallError(inst, f"fmi2Get{_FUNC[b.typ]}", status)
-            if (k + 1) % every == 0:
-                sample(t0 + (k + 1) * h)
-            if deadline is not None and not k & 255 and time.perf_counter() > deadline:
-                raise _TimeoutError
+                    b = (in_bufs[n] if what == 0 else out_bufs[n])[index]
+                    raise _FmuCallError(inst, f"fmi2{'Set' if what == 0 else 'Get'}{_FUNC[b.typ]}", status)
+                if deadline is not None and time.perf_counter() > deadline:
+                    raise _TimeoutError
+        else:  # the Python loop: the same calls as _stepper.c's run_loop
+            def take_inputs(inst, cps, sets) -> None:
+                for iv, ii, ov, oi in cps:
+                    iv[ii] = ov[oi]
+                for fn, c_, vr, nv, values, b in sets:
+                    if (status := fn(c_, vr, nv, values)) > 1:
+                        raise _FmuCallError(inst, f"fmi2Set{_FUNC[b.typ]}", status)
+
+            def give_outputs(inst, gets) -> None:
+                for fn, c_, vr, nv, values, b in gets:
+                    if (status := fn(c_, vr, nv, values)) > 1:
+                        raise _FmuCallError(inst, f"fmi2Get{_FUNC[b.typ]}", status)
+
+            for k in range(n_steps):
+                t = t0 + k * h
+                if jacobi:  # every FMU steps on the last step's inputs, then all connections transfer
+                    for inst, do_step, c, _, _, _ in plan_steps:
+                        if (status := do_step(c, t, h, 1)) > 1:
+                            raise _FmuCallError(inst, "fmi2DoStep", status)
+                    for inst, _, _, _, _, gets in plan_steps:
+                        give_outputs(inst, gets)
+                    for inst, _, _, cps, sets, _ in plan_steps:
+                        take_inputs(inst, cps, sets)
+                else:  # Gauss-Seidel: each FMU takes its inputs, steps, and gives its outputs in turn
+                    for inst, do_step, c, cps, sets, gets in plan_steps:
+                        take_inputs(inst, cps, sets)
+                        if (status := do_step(c, t, h, 1)) > 1:
+                            raise _FmuCallError(inst, "fmi2DoStep", status)
+                        give_outputs(inst, gets)
+                if (k + 1) % every == 0:
+                    sample(t0 + (k + 1) * h)
+                if deadline is not None and not k & 255 and time.perf_counter() > deadline:
+                    raise _TimeoutError
     except _TimeoutError:
         error = f"timeout: the run took longer than its wall-time limit; stopped at t = {t:.9g} s"
     except FMICallException as exc:
@@ -872,6 +1004,11 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
 
 def package_versions() -> dict[str, str]:
     """Versions of Python and of the packages a run depends on (absent ones are skipped)."""
+    return dict(_package_versions())
+
+
+@functools.lru_cache(maxsize=1)
+def _package_versions() -> dict[str, str]:  # read once per process (importlib.metadata is slow)
     import platform
     from importlib import metadata as im
 

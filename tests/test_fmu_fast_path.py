@@ -123,7 +123,8 @@ def test_the_fast_path_changes_no_result(plant_ssd, monkeypatch):
 
     record = ["vehicle.feedback_torque_true", "vehicle.yaw_rate", "rack.motor_current", "rack.steer_angle",
               "driver.handwheel_angle", "vehicle.x"]
-    parameters = {"driver.maneuver": "sine", "driver.sine_amplitude": 0.8, "driver.sine_frequency": 1.5}
+    parameters = {"driver.maneuver": "sine", "driver.sine_amplitude": 0.8, "driver.sine_frequency": 1.5,
+                  "driver.sine_start_time": 0.1}
     runs = []
     for flag in ("1", "0"):
         monkeypatch.setenv(slave_base.FAST_PATH_ENV, flag)
@@ -133,3 +134,4 @@ def test_the_fast_path_changes_no_result(plant_ssd, monkeypatch):
         runs.append(result.columns)
     for name in ["time", *record]:
         assert runs[0][name].tolist() == runs[1][name].tolist(), name
+    assert max(abs(runs[0]["rack.steer_angle"])) > 0.01  # the loop really moved
