@@ -158,7 +158,7 @@ def main() -> int:
         tmp = Path(tmp)
         results["estimator_fmu"] = run("bench_estimator_fmu", ["--repeats", "5" if q else "15"], tmp)
         results["closed_loop"] = run("bench_closed_loop", ["--seconds", "1" if q else "5",
-                                                           "--repeats", "3" if q else "5"], tmp)
+                                                           "--repeats", "3" if q else "9"], tmp)
         results["master"] = run("bench_master", ["--ssd", str(ROOT / "systems" / "sbw_hil.ssd"),
                                                  "--repeats", "3" if q else "7"], tmp)
         results["sweep"] = run("bench_sweep", ["--runs", "6" if q else "24", "--repeats", "1" if q else "3"], tmp)
