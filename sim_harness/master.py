@@ -935,11 +935,12 @@ def _run(components, instances, plan: _Plan, t0, h, n_steps, every, algorithm, l
         jacobi = algorithm == "jacobi"
         stepper = _compiled_plan(plan_steps, in_bufs, out_bufs, names, [] if merged else rec_bufs, history, times)
         if stepper is not None:
-            # the same loop compiled (sim_harness/_stepper.c); the deadline checked every 256 steps
+            # the same loop compiled (sim_harness/_stepper.c), in chunks: between two, Python runs
+            # its signal handlers (Ctrl-C) and checks the deadline (every 256 steps, as below)
             run_steps, record_gets = stepper
             k = 0
             while k < n_steps:
-                end = n_steps if deadline is None else min(n_steps, k + 256)
+                end = min(n_steps, k + (4096 if deadline is None else 256))
                 k, row, unit, what, index, status = run_steps(jacobi, t0, h, k, end, every, row)
                 t = t0 + k * h
                 if status > 1:
