@@ -28,15 +28,15 @@
  * Fast path for Real and Boolean inputs and outputs. Every pythonfmu call costs microseconds
  * (a Python list per call, PyObject_CallMethod with a format string, the log buffer), most of a
  * small FMU's step. The Python slave (fmu_src/slave_base.py) therefore keeps a mirror of its
- * Real and Boolean inputs and outputs in plain memory (SbwMirror below) and hands it to the shim while it is
- * constructed: sbw_shim_attach(), which the slave calls through ctypes during fmi2Instantiate
- * (and during fmi2Reset, which makes pythonfmu construct a new slave). While the slave has
- * set mirror->fast (after initialisation, until an error), fmi2GetReal/fmi2GetBoolean of those
- * inputs and outputs and fmi2SetReal/fmi2SetBoolean of those inputs are served from the mirror
- * without calling Python; a batch with any other reference goes to pythonfmu as before. The slave reads its inputs
- * from the mirror at each step (and before any other call that looks at them) and writes its
- * outputs there after each step; an error clears mirror->fast, so every later call takes the
- * checked path.
+ * Real and Boolean inputs and outputs in plain memory (SbwMirror below) and hands it to the
+ * shim while it is constructed: sbw_shim_attach(), which the slave calls through ctypes during
+ * fmi2Instantiate (and during fmi2Reset, which makes pythonfmu construct a new slave). While
+ * the slave has set mirror->fast (after initialisation, until an error), fmi2GetReal and
+ * fmi2GetBoolean of those inputs and outputs and fmi2SetReal and fmi2SetBoolean of those inputs
+ * are served from the mirror without calling Python; a batch with any other reference goes to
+ * pythonfmu as before. The slave reads its inputs from the mirror at each step (and before any
+ * other call that looks at them) and writes its outputs there after each step; an error clears
+ * mirror->fast, so every later call takes the checked path.
  *
  * The pythonfmu binary is opened once (RTLD_NOW | RTLD_LOCAL) on the first fmi2Instantiate
  * and closed when the shim itself is unloaded, so it lives exactly as long as it did when the
@@ -116,12 +116,18 @@ typedef struct {
 #undef X
 } RealApi;
 
-/* The slave's mirror of its Real inputs and outputs (ctypes.Structure _Mirror in
- * fmu_src/slave_base.py: the same layout). Owned by the Python slave, which outlives every use:
+/* The slave's mirror of its Real and Boolean inputs and outputs (ctypes.Structure _MirrorBlock
+ * in fmu_src/slave_base.py: the same layout). Owned by the Python slave, which outlives every use:
  * the shim forgets it before pythonfmu drops the slave (fmi2FreeInstance, fmi2Reset). */
 #define MIRROR_MAGIC 0x4D574253u /* "SBWM" */
 #define MIRROR_VERSION 2u
-enum { MIRROR_NONE, MIRROR_REAL_INPUT, MIRROR_REAL_OUTPUT, MIRROR_BOOLEAN_INPUT, MIRROR_BOOLEAN_OUTPUT };
+enum {
+    MIRROR_NONE,
+    MIRROR_REAL_INPUT,
+    MIRROR_REAL_OUTPUT,
+    MIRROR_BOOLEAN_INPUT,
+    MIRROR_BOOLEAN_OUTPUT
+};
 typedef struct {
     uint32_t magic;
     uint32_t version;
@@ -467,7 +473,8 @@ SHIM_EXPORT int sbw_shim_attach(SbwMirror *mirror) {
     ShimInstance *s = attaching;
     if (s == NULL || mirror == NULL || mirror->magic != MIRROR_MAGIC ||
         mirror->version != MIRROR_VERSION ||
-        (mirror->n > 0 && (mirror->real == NULL || mirror->kind == NULL || mirror->boolean == NULL)))
+        (mirror->n > 0 &&
+         (mirror->real == NULL || mirror->kind == NULL || mirror->boolean == NULL)))
         return 0;
     s->mirror = mirror;
     return 1;
@@ -490,7 +497,8 @@ static int mirrored(const ShimInstance *s, const fmi2ValueReference vr[], size_t
 SHIM_EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                    fmi2Real value[]) {
     ShimInstance *s = live(c);
-    if (s != NULL && value != NULL && mirrored(s, vr, nvr, 0, MIRROR_REAL_INPUT, MIRROR_REAL_OUTPUT)) {
+    if (s != NULL && value != NULL &&
+        mirrored(s, vr, nvr, 0, MIRROR_REAL_INPUT, MIRROR_REAL_OUTPUT)) {
         const double *real_values = s->mirror->real;
         for (size_t i = 0; i < nvr; i++) value[i] = real_values[vr[i]];
         return fmi2OK;
@@ -523,7 +531,8 @@ SHIM_EXPORT fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference v
 SHIM_EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                    const fmi2Real value[]) {
     ShimInstance *s = live(c);
-    if (s != NULL && value != NULL && mirrored(s, vr, nvr, 1, MIRROR_REAL_INPUT, MIRROR_REAL_OUTPUT)) {
+    if (s != NULL && value != NULL &&
+        mirrored(s, vr, nvr, 1, MIRROR_REAL_INPUT, MIRROR_REAL_OUTPUT)) {
         double *real_values = s->mirror->real;
         for (size_t i = 0; i < nvr; i++) real_values[vr[i]] = value[i];
         return fmi2OK;
