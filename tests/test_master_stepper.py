@@ -8,6 +8,8 @@ must stop both at the same step with the same message; the wall-time limit must 
 
 from __future__ import annotations
 
+import importlib.util
+
 import pytest
 from first_order_host import H
 
@@ -15,7 +17,7 @@ from sim_harness import master
 from sim_harness.master import Component, simulate, simulate_system
 from sim_harness.ssp import load_system
 
-pytestmark = pytest.mark.skipif(pytest.importorskip("importlib").util.find_spec("sim_harness._stepper") is None,
+pytestmark = pytest.mark.skipif(importlib.util.find_spec("sim_harness._stepper") is None,
                                 reason="the compiled loop is not built")
 
 RECORD = ["vehicle.feedback_torque_true", "vehicle.yaw_rate", "vehicle.fz_fl", "rack.motor_current",
