@@ -241,8 +241,9 @@ class _Mirror:
     While ``block.fast`` is set the shim serves fmi2GetReal/fmi2GetBoolean of these inputs and
     outputs and fmi2SetReal/fmi2SetBoolean of these inputs from ``values``/``booleans`` without
     calling Python (see the top of fmi2_shim.c); then the arrays hold the inputs' latest values,
-    :meth:`pull` copies them to the slave's attributes, and :meth:`push` writes the attributes
-    there (each run of consecutive value references as one slice).
+    :meth:`pull` copies them to the slave's attributes, and :meth:`push_outputs` and
+    :meth:`push_inputs` write the attributes there (each run of consecutive value references as
+    one slice).
     """
 
     def __init__(self, slave: SbwSlave) -> None:
@@ -277,9 +278,9 @@ class _Mirror:
         for a, b, names in self.boolean_inputs:
             attributes.update(zip(names, [v != 0 for v in booleans[a:b]], strict=True))
 
-    def push(self, slave: SbwSlave, inputs: bool = False) -> bool:
-        """The slave's outputs (and inputs) into the shared values; False (and not all written)
-        if a Real output is not a finite number (the caller reports it)."""
+    def push_outputs(self, slave: SbwSlave) -> bool:
+        """The slave's outputs into the shared values; False (and not all written) if a Real
+        output is not a finite number (the caller reports it)."""
         values = self.values
         try:
             for a, b, fetch in self.outputs:
@@ -292,13 +293,16 @@ class _Mirror:
         booleans = self.booleans
         for a, b, fetch in self.boolean_outputs:
             booleans[a:b] = [1 if v else 0 for v in fetch(slave)]
-        if inputs:
-            attributes = slave.__dict__
-            for a, b, names in self.inputs:
-                values[a:b] = [attributes[name] for name in names]
-            for a, b, names in self.boolean_inputs:
-                booleans[a:b] = [1 if attributes[name] else 0 for name in names]
         return True
+
+    def push_inputs(self, slave: SbwSlave) -> None:
+        """The slave's inputs into the shared values."""
+        attributes = slave.__dict__
+        values, booleans = self.values, self.booleans
+        for a, b, names in self.inputs:
+            values[a:b] = [attributes[name] for name in names]
+        for a, b, names in self.boolean_inputs:
+            booleans[a:b] = [1 if attributes[name] else 0 for name in names]
 
 
 def _attach_mirror(slave: SbwSlave) -> _Mirror | None:
@@ -586,7 +590,7 @@ class SbwSlave(Fmi2Slave):
             message = f"step at t={current_time!r} failed: {describe_exception(exc)}"
             raise FmuCallError(message) from None
         # the outputs checked (finite) and, with the fast path on, shared in one pass
-        if mirror is None or not mirror.block.fast or not mirror.push(self):
+        if mirror is None or not mirror.block.fast or not mirror.push_outputs(self):
             self._check_outputs(current_time)
         self._sbw_time = current_time + step_size
         return True
@@ -719,7 +723,7 @@ class SbwSlave(Fmi2Slave):
             self._set_checked(vrs, values, kind)
         finally:
             if mirror is not None and mirror.block.fast:
-                mirror.push(self, inputs=True)
+                mirror.push_inputs(self)
 
     def _set_checked(self, vrs: Sequence[int], values: Sequence[Any], kind: type) -> None:
         # Fast path: a list of references already checked in this phase (before or after
@@ -854,7 +858,9 @@ class SbwSlave(Fmi2Slave):
         if mirror is None:
             return
         on = self._sbw_initialized and self._sbw_error is None and self._sbw_define_error is None
-        on = on and mirror.push(self, inputs=True)  # a non-finite output: the checked path reports it
+        on = on and mirror.push_outputs(self)  # a non-finite output: the checked path reports it
+        if on:
+            mirror.push_inputs(self)
         mirror.block.fast = 1 if on else 0
 
     def _check_outputs(self, step_time: float | None = None) -> None:

@@ -63,29 +63,27 @@ typedef struct {
     int64_t status; /* the failing call's status, or 0 */
 } Outcome;
 
-static int take_inputs(const Unit *u, Outcome *o, int64_t unit) {
-    for (size_t i = 0; i < u->n_copies; i++) memcpy(u->copies[i].dst, u->copies[i].src, u->copies[i].size);
-    for (size_t i = 0; i < u->n_sets; i++) {
-        const Call *c = &u->sets[i];
+/* Make the n calls; at the first that fails, record it (as `what` of `unit`) and return 0. */
+static int call_all(const Call *calls, size_t n, Outcome *o, int64_t unit, int64_t what) {
+    for (size_t i = 0; i < n; i++) {
+        const Call *c = &calls[i];
         int status = c->fn(c->component, c->vr, c->n, c->values);
         if (status > 1) {
-            o->unit = unit, o->what = FAILED_SET, o->index = (int64_t)i, o->status = status;
+            o->unit = unit, o->what = what, o->index = (int64_t)i, o->status = status;
             return 0;
         }
     }
     return 1;
 }
 
+static int take_inputs(const Unit *u, Outcome *o, int64_t unit) {
+    for (size_t i = 0; i < u->n_copies; i++)
+        memcpy(u->copies[i].dst, u->copies[i].src, u->copies[i].size);
+    return call_all(u->sets, u->n_sets, o, unit, FAILED_SET);
+}
+
 static int give_outputs(const Unit *u, Outcome *o, int64_t unit) {
-    for (size_t i = 0; i < u->n_gets; i++) {
-        const Call *c = &u->gets[i];
-        int status = c->fn(c->component, c->vr, c->n, c->values);
-        if (status > 1) {
-            o->unit = unit, o->what = FAILED_GET, o->index = (int64_t)i, o->status = status;
-            return 0;
-        }
-    }
-    return 1;
+    return call_all(u->gets, u->n_gets, o, unit, FAILED_GET);
 }
 
 static int step(const Unit *u, Outcome *o, int64_t unit, double t, double h) {
@@ -119,14 +117,7 @@ static void run_loop(const Unit *units, size_t n_units, int jacobi, double t0, d
             }
         }
         if ((k + 1) % every == 0) {
-            for (size_t i = 0; i < n_record_gets; i++) {
-                const Call *c = &record_gets[i];
-                int status = c->fn(c->component, c->vr, c->n, c->values);
-                if (status > 1) {
-                    o->unit = -1, o->what = FAILED_RECORD_GET, o->index = (int64_t)i, o->status = status;
-                    return;
-                }
-            }
+            if (!call_all(record_gets, n_record_gets, o, -1, FAILED_RECORD_GET)) return;
             for (size_t i = 0; i < n_records; i++)
                 memcpy(records[i].history + (size_t)o->row * records[i].row_bytes, records[i].src,
                        records[i].row_bytes);

@@ -330,6 +330,21 @@ static PyObject *list_from(const double *values, Py_ssize_t n) {
     return list;
 }
 
+/* (list of a, list of b) */
+static PyObject *lists_pair(const double *a, Py_ssize_t na, const double *b, Py_ssize_t nb) {
+    PyObject *first = list_from(a, na);
+    if (first == NULL) return NULL;
+    PyObject *second = list_from(b, nb);
+    if (second == NULL) {
+        Py_DECREF(first);
+        return NULL;
+    }
+    PyObject *result = PyTuple_Pack(2, first, second);
+    Py_DECREF(first);
+    Py_DECREF(second);
+    return result;
+}
+
 static void Kernel_dealloc(Kernel *self) {
     PyMem_Free(self->zl);
     PyMem_Free(self->zr);
@@ -451,66 +466,42 @@ static PyObject *Kernel_derivatives_out(Kernel *self, PyObject *const *args, Py_
     if (read_point(args, nargs, "derivatives_out(x, delta, accel_cmd)", x, &delta, &accel) < 0)
         return NULL;
     derivatives(self, x, delta, accel, dx, out);
-    PyObject *d = list_from(dx, N_STATES);
-    if (d == NULL) return NULL;
-    PyObject *o = list_from(out, N_OUT);
-    if (o == NULL) {
-        Py_DECREF(d);
-        return NULL;
+    return lists_pair(dx, N_STATES, out, N_OUT);
+}
+
+/* the arguments (x, h, n, delta, accel_cmd) of integrate and advance; then x after the n steps */
+static int integrate_args(Kernel *self, PyObject *const *args, Py_ssize_t nargs, const char *usage,
+                          double *x, double *delta, double *accel) {
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, usage);
+        return -1;
     }
-    PyObject *result = PyTuple_Pack(2, d, o);
-    Py_DECREF(d);
-    Py_DECREF(o);
-    return result;
+    if (read_state(args[0], x) < 0) return -1;
+    double h = PyFloat_AsDouble(args[1]);
+    if (h == -1.0 && PyErr_Occurred()) return -1;
+    Py_ssize_t n = PyNumber_AsSsize_t(args[2], PyExc_OverflowError);
+    if (n == -1 && PyErr_Occurred()) return -1;
+    *delta = PyFloat_AsDouble(args[3]);
+    if (*delta == -1.0 && PyErr_Occurred()) return -1;
+    *accel = PyFloat_AsDouble(args[4]);
+    if (*accel == -1.0 && PyErr_Occurred()) return -1;
+    for (Py_ssize_t i = 0; i < n; i++) rk4_step(self, x, h, *delta, *accel);
+    return 0;
 }
 
 static PyObject *Kernel_integrate(Kernel *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 5) {
-        PyErr_SetString(PyExc_TypeError, "integrate(x, h, n, delta, accel_cmd)");
+    double x[N_STATES], delta, accel;
+    if (integrate_args(self, args, nargs, "integrate(x, h, n, delta, accel_cmd)", x, &delta, &accel) < 0)
         return NULL;
-    }
-    double x[N_STATES];
-    if (read_state(args[0], x) < 0) return NULL;
-    double h = PyFloat_AsDouble(args[1]);
-    if (h == -1.0 && PyErr_Occurred()) return NULL;
-    Py_ssize_t n = PyNumber_AsSsize_t(args[2], PyExc_OverflowError);
-    if (n == -1 && PyErr_Occurred()) return NULL;
-    double delta = PyFloat_AsDouble(args[3]);
-    if (delta == -1.0 && PyErr_Occurred()) return NULL;
-    double accel = PyFloat_AsDouble(args[4]);
-    if (accel == -1.0 && PyErr_Occurred()) return NULL;
-    for (Py_ssize_t i = 0; i < n; i++) rk4_step(self, x, h, delta, accel);
     return list_from(x, N_STATES);
 }
 
 static PyObject *Kernel_advance(Kernel *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 5) {
-        PyErr_SetString(PyExc_TypeError, "advance(x, h, n, delta, accel_cmd)");
+    double x[N_STATES], dx[N_STATES], out[N_OUT], delta, accel;
+    if (integrate_args(self, args, nargs, "advance(x, h, n, delta, accel_cmd)", x, &delta, &accel) < 0)
         return NULL;
-    }
-    double x[N_STATES], dx[N_STATES], out[N_OUT];
-    if (read_state(args[0], x) < 0) return NULL;
-    double h = PyFloat_AsDouble(args[1]);
-    if (h == -1.0 && PyErr_Occurred()) return NULL;
-    Py_ssize_t n = PyNumber_AsSsize_t(args[2], PyExc_OverflowError);
-    if (n == -1 && PyErr_Occurred()) return NULL;
-    double delta = PyFloat_AsDouble(args[3]);
-    if (delta == -1.0 && PyErr_Occurred()) return NULL;
-    double accel = PyFloat_AsDouble(args[4]);
-    if (accel == -1.0 && PyErr_Occurred()) return NULL;
-    for (Py_ssize_t i = 0; i < n; i++) rk4_step(self, x, h, delta, accel);
     derivatives(self, x, delta, accel, dx, out);
-    PyObject *state = list_from(x, N_STATES);
-    if (state == NULL) return NULL;
-    PyObject *forces = list_from(out, N_OUT);
-    if (forces == NULL) {
-        Py_DECREF(state);
-        return NULL;
-    }
-    PyObject *result = PyTuple_Pack(2, state, forces);
-    Py_DECREF(state);
-    Py_DECREF(forces);
-    return result;
+    return lists_pair(x, N_STATES, out, N_OUT);
 }
 
 static PyObject *Kernel_reduce(Kernel *self, PyObject *Py_UNUSED(ignored)) {
