@@ -1,6 +1,7 @@
 """SbwTorqueEstimator.fmu: the product, the fusion estimator of steering feedback torque.
 
-Runs :class:`sbw_estimator.estimator.FusionEstimator` (DR, DO, Kalman fusion) once per
+Runs :class:`sbw_estimator.estimator.FusionEstimator` (DR, DO, the force-based fusion and the
+paper's Kalman fusion) once per
 communication step on the inputs set before the step; the outputs after ``doStep(t, h)`` are
 the estimates from the samples at ``t`` (fmu-interfaces.md). Parameters are the fields of
 :class:`sbw_estimator.params.EstimatorParameters`, with the calibrated defaults shipped in
@@ -13,12 +14,13 @@ from fmu_src.slave_base import SbwSlave
 
 
 class SbwTorqueEstimator(SbwSlave):
-    """Steering-feedback-torque estimator: dynamics reconstruction, disturbance observer and
-    their Kalman fusion."""
+    """Steering-feedback-torque estimator: dynamics reconstruction, disturbance observer, their
+    fusion (force-based model and DO, the default) and the paper's Kalman fusion."""
 
     description = (
-        "Steering feedback torque estimator for steer-by-wire (Kalman fusion of a dynamics-"
-        "reconstruction estimate and a rack disturbance-observer estimate)"
+        "Steering feedback torque estimator for steer-by-wire: a rack disturbance observer fused with a "
+        "front-axle force model and an online trail (torque_fusion), the paper's Kalman fusion of "
+        "dynamics reconstruction and observer (torque_fusion_paper), and a front-axle grip estimate"
     )
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=2.0, step_size=1e-3)
 
@@ -48,6 +50,10 @@ class SbwTorqueEstimator(SbwSlave):
         self.torque_dr = o.torque_dr
         self.torque_do = o.torque_do
         self.torque_fusion = o.torque_fusion
+        self.torque_fusion_paper = o.torque_fusion_paper
+        self.front_grip_utilization = o.front_grip_utilization
+        self.trail_ratio = o.trail_ratio
+        self.torque_model = o.torque_model
         self.saturation_active = o.saturation_active
         self.input_fault = o.input_fault
         self.model_active = o.model_active
@@ -66,10 +72,16 @@ _INPUTS = (
 _OUTPUTS = (
     ("torque_dr", 0.0, "N.m", "dynamics-reconstruction estimate of the steering feedback torque"),
     ("torque_do", 0.0, "N.m", "disturbance-observer estimate of the steering feedback torque"),
-    ("torque_fusion", 0.0, "N.m", "Kalman fusion estimate of the steering feedback torque (the main output)"),
+    ("torque_fusion", 0.0, "N.m", "fusion estimate of the steering feedback torque (the main output): the DO "
+     "below the crossover, the front-axle force model with the online trail above it"),
     ("saturation_active", False, "-", "the DR saturation logic is on channel 2 (tire taken as saturated)"),
     ("input_fault", False, "-", "the last inputs were rejected (NaN, inf or out of range); outputs held"),
     ("model_active", False, "-", "speed >= min_speed: DR and the fusion run (else the output is the DO's)"),
+    ("torque_fusion_paper", 0.0, "N.m", "the paper's Kalman fusion of DR and DO (the reproduction's variant)"),
+    ("front_grip_utilization", 0.0, "1", "estimated front-axle friction utilisation |F_yf| / F_yf,max (0 linear, "
+     "1 at the limit), from the trail ratio"),
+    ("trail_ratio", 1.0, "1", "online total trail over the calibrated linear-range trail"),
+    ("torque_model", 0.0, "N.m", "front-axle force model torque t_hat F_yf / i_s"),
     ("keq", 0.0, "N/rad", "equivalent cornering stiffness used in the last step"),
     ("delta_e", 0.0, "rad", "road-wheel angle passed on by the saturation logic"),
 )

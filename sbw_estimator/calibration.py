@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -129,10 +130,15 @@ def _inputs(columns: Mapping[str, np.ndarray]) -> list[np.ndarray]:
             ("steer_angle", "vehicle_speed", "yaw_rate", "lateral_accel", "motor_current", "rack_position")]
 
 
+#: the estimator outputs :func:`run_estimator` returns (attributes of ``estimator.Outputs``)
+REPLAY_OUTPUTS = ("torque_dr", "torque_do", "torque_fusion", "torque_fusion_paper", "saturation_active",
+                  "front_grip_utilization", "trail_ratio", "torque_model")
+
+
 def run_estimator(columns: Mapping[str, np.ndarray], p: EstimatorParameters,
                   step: float | None = None) -> dict[str, np.ndarray]:
-    """The estimator run offline over recorded columns (1 sample per row): torque_dr, torque_do,
-    torque_fusion (N.m) and saturation_active.
+    """The estimator run offline over recorded columns (1 sample per row): each of
+    :data:`REPLAY_OUTPUTS` (torques in N.m, the grip outputs in 1, the flag 0 or 1).
 
     Aligned as SbwTorqueEstimator.fmu runs in the bench (last in the Gauss-Seidel order): row 0
     holds the outputs after initialisation (no step), row k >= 1 the outputs of one step of
@@ -145,17 +151,16 @@ def run_estimator(columns: Mapping[str, np.ndarray], p: EstimatorParameters,
     dts = np.diff(t, prepend=t[0]) if step is None else np.full(t.size, float(step))
     est = FusionEstimator(p)
     n = t.size
-    out = {k: np.empty(n) for k in ("torque_dr", "torque_do", "torque_fusion", "saturation_active")}
+    names = REPLAY_OUTPUTS
+    rows = np.empty((n, len(names)))
+    get = operator.attrgetter(*names)
     d, u, r, ay, cur, x = _inputs(columns)
     if n:
-        o = est.out
-        out["torque_dr"][0], out["torque_do"][0], out["torque_fusion"][0] = o.torque_dr, o.torque_do, o.torque_fusion
-        out["saturation_active"][0] = o.saturation_active
+        rows[0] = get(est.out)
+    step = est.step
     for i in range(1, n):
-        o = est.step(dts[i], d[i], u[i], r[i], ay[i], cur[i], x[i])
-        out["torque_dr"][i], out["torque_do"][i], out["torque_fusion"][i] = o.torque_dr, o.torque_do, o.torque_fusion
-        out["saturation_active"][i] = o.saturation_active
-    return out
+        rows[i] = get(step(dts[i], d[i], u[i], r[i], ay[i], cur[i], x[i]))
+    return {name: rows[:, j].copy() for j, name in enumerate(names)}
 
 
 def _rmse(columns: Mapping[str, np.ndarray], estimate: np.ndarray, settle: float) -> float:

@@ -3,7 +3,12 @@
 From the measured road-wheel angle δ, speed u, yaw rate r and lateral acceleration a_y:
 
 - ``k_eq`` from the table of equivalent (axle) cornering stiffness against |a_y|, linear
-  interpolation, constant beyond the ends (:class:`KeqTable`);
+  interpolation, constant beyond the ends (:class:`KeqTable`), looked up on a_y low-passed
+  over ``keq_lookup_time_constant`` (first order): the table is steep near the limit (k_eq falls
+  from ~65 to ~13 kN/rad between 6.3 and 7.2 m/s2), so a lookup on the raw measurement turned
+  one sample of a_y noise into a k_eq jump of a factor of five and a torque drop of 11 N.m
+  (dlc_uneven at t = 6.44 s). 30 ms leave 0.008 m/s2 of the 0.06 m/s2 white noise (1 kHz),
+  under 400 N/rad on the table's steepest segment, for a lag far below the vehicle's;
 - lateral velocity from the lateral equation with C_f = C_r = k_eq:
   ``v/u = (δ_e - (a - b) r/u - m a_y / k_eq) / 2``;
 - front slip angle ``α_f = δ_e - v/u - a r/u`` and torque ``T_dr = (t / i_s) k_eq α_f``, where
@@ -189,6 +194,23 @@ class DynamicsReconstruction:
         wheelbase = p.cg_to_front_axle + p.cg_to_rear_axle
         top = self.table.ay[-1]
         self.force_limit = p.mass * p.cg_to_rear_axle / wheelbase * top if top > 0.0 else float("inf")
+        self.lookup_tau = p.keq_lookup_time_constant
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the filtered a_y of the stiffness lookup (the next sample starts it anew)."""
+        self.lookup_accel: float | None = None
+        self._dt = self._beta = 0.0
+
+    def lookup_lateral_accel(self, lateral_accel: float, dt: float) -> float:
+        """The low-passed a_y the k_eq table is read at (first order, ``keq_lookup_time_constant``)."""
+        if self.lookup_accel is None:
+            self.lookup_accel = lateral_accel
+            return lateral_accel
+        if dt != self._dt:
+            self._dt, self._beta = dt, math.exp(-dt / self.lookup_tau)
+        self.lookup_accel = value = self._beta * self.lookup_accel + (1.0 - self._beta) * lateral_accel
+        return value
 
     def reconstruct(self, steer_angle: float, speed: float, yaw_rate: float, lateral_accel: float,
                     dt: float) -> Reconstruction | None:
@@ -196,9 +218,10 @@ class DynamicsReconstruction:
         p = self.p
         if speed < p.min_speed:
             self.logic.reset()
+            self.reset()
             return None
         delta_e = self.logic.update(steer_angle, lateral_accel, dt, speed)
-        k = self.table(lateral_accel)
+        k = self.table(self.lookup_lateral_accel(lateral_accel, dt))
         a, b = p.cg_to_front_axle, p.cg_to_rear_axle
         r_over_u = yaw_rate / speed
         v_over_u = 0.5 * (delta_e - (a - b) * r_over_u - p.mass * lateral_accel / k)

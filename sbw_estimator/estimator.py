@@ -1,4 +1,8 @@
-"""The whole estimator, one sample at a time: DR, DO and their Kalman fusion.
+"""The whole estimator, one sample at a time: DR, DO and their fusions.
+
+``torque_fusion`` (the product's output) is the force-based complementary fusion of
+:mod:`sbw_estimator.force_fusion`; ``torque_fusion_paper`` is the paper's Kalman filter
+(:mod:`sbw_estimator.fusion`), kept as a variant for the reproduction.
 
 :class:`FusionEstimator` is what SbwTorqueEstimator.fmu runs, and what the calibration
 commands and the tests run on recorded signals (same code, so the FMU's outputs equal the
@@ -13,8 +17,9 @@ Each :meth:`FusionEstimator.step` takes the six measured inputs of fmu-interface
   from where they stopped, so the outputs are back on track within a few observer time
   constants (``1/L``, tens of ms);
 - **low speed**: below ``min_speed`` the model-based parts stand down (no division by u):
-  ``torque_dr`` is 0, the Kalman state and covariance are reset to zero, and
-  ``torque_fusion`` is the DO torque. Above it the fusion starts again from x = 0, P = 0.
+  ``torque_dr`` is 0, the Kalman state and covariance are reset to zero, and both fusions
+  are the DO torque. Above it the paper's fusion starts again from x = 0, P = 0 and the
+  force-based one from its steady state at the present sample.
 
 No output is ever NaN: every output is computed from inputs checked to be finite and in range.
 """
@@ -26,6 +31,7 @@ from dataclasses import dataclass
 
 from .do import DisturbanceObserver
 from .dr import DynamicsReconstruction
+from .force_fusion import ForceFusion
 from .fusion import KalmanFusion
 from .params import EstimatorParameters
 
@@ -36,7 +42,11 @@ class Outputs:
 
     torque_dr: float = 0.0  # N.m
     torque_do: float = 0.0  # N.m
-    torque_fusion: float = 0.0  # N.m
+    torque_fusion: float = 0.0  # N.m, the product's (force-based) fusion
+    torque_fusion_paper: float = 0.0  # N.m, the paper's Kalman fusion
+    front_grip_utilization: float = 0.0  # 1
+    trail_ratio: float = 1.0  # 1, online trail over the calibrated one
+    torque_model: float = 0.0  # N.m, the force-based model torque
     saturation_active: bool = False
     input_fault: bool = False
     model_active: bool = False  # speed >= min_speed: DR and the fusion are running
@@ -52,6 +62,7 @@ class FusionEstimator:
         self.dr = DynamicsReconstruction(self.p)
         self.do = DisturbanceObserver(self.p)
         self.fusion = KalmanFusion(self.p)
+        self.force = ForceFusion(self.p)
         self.out = Outputs()
         self._bounds = tuple(self.bounds.values())
         self.last_steer: float | None = None
@@ -109,20 +120,28 @@ class FusionEstimator:
         if self._gap:
             self.do.restart()
             self.dr.logic.restart()
+            self.force.restart()
             self._gap = False
         out.input_fault = False
         out.torque_do = self.do.update(motor_current, rack_position, dt)
         rec = self.dr.reconstruct(steer_angle, vehicle_speed, yaw_rate, lateral_accel, dt)
         if rec is None:
             self.fusion.reset()
-            out.torque_dr, out.torque_fusion = 0.0, out.torque_do
+            self.force.reset()
+            out.torque_dr, out.torque_fusion, out.torque_fusion_paper = 0.0, out.torque_do, out.torque_do
+            out.torque_model, out.trail_ratio, out.front_grip_utilization = 0.0, 1.0, 0.0
             out.saturation_active, out.model_active = False, False
             out.keq, out.delta_e = 0.0, steer_angle
         else:
             prev = steer_angle if self.last_steer is None or not out.model_active else self.last_steer
             out.torque_dr = rec.torque
             # the fusion's measurement equation takes the measured δ: the saturation logic is DR's
-            out.torque_fusion = self.fusion.step(prev, vehicle_speed, rec.keq, steer_angle, out.torque_do, dt)
+            out.torque_fusion_paper = self.fusion.step(prev, vehicle_speed, rec.keq, steer_angle, out.torque_do, dt)
+            force = self.force
+            out.torque_fusion = force.step(yaw_rate, lateral_accel, out.torque_do, dt)
+            out.torque_model = force.model_torque
+            out.trail_ratio = ratio = force.trail_ratio
+            out.front_grip_utilization = force.grip(ratio)
             out.saturation_active = self.dr.logic.saturated
             out.model_active = True
             out.keq, out.delta_e = rec.keq, rec.delta_e

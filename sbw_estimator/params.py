@@ -57,6 +57,32 @@ def parse_keq_table(text: str, name: str = "keq_table") -> tuple[tuple[float, ..
     return tuple(ays), tuple(ks)
 
 
+def parse_grip_table(text: str, name: str = "grip_table") -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """``"util:ratio, ..."`` -> (front-axle utilisation in [0, 1], strictly increasing; trail ratio
+    t / t_0 in [0, 2], strictly decreasing).
+
+    Raises
+    ------
+    ParameterError
+        For anything else, naming the parameter and the allowed form.
+    """
+    allowed = ("'util:ratio, util:ratio, ...' with utilisation in [0, 1] strictly increasing and the "
+               "trail ratio in [0, 2] strictly decreasing (at least two pairs)")
+    utils, ratios = [], []
+    try:
+        for item in str(text).split(","):
+            u, r = (float(v) for v in item.split(":"))
+            utils.append(u)
+            ratios.append(r)
+    except ValueError:
+        raise ParameterError(name, text, allowed) from None
+    ok = len(utils) >= 2 and all(0.0 <= u <= 1.0 for u in utils) and all(0.0 <= r <= 2.0 for r in ratios)
+    if not ok or any(b <= a for a, b in zip(utils, utils[1:], strict=False)) \
+            or any(b >= a for a, b in zip(ratios, ratios[1:], strict=False)):
+        raise ParameterError(name, text, allowed)
+    return tuple(utils), tuple(ratios)
+
+
 def format_keq_table(ays, ks) -> str:
     return ", ".join(f"{a:.6g}:{k:.6g}" for a, k in zip(ays, ks, strict=True))
 
@@ -82,6 +108,7 @@ class EstimatorParameters:
     # dynamics reconstruction (calibrated)
     total_trail: float = quantity(_C["total_trail"], "m", "t: caster plus pneumatic trail", low=0.0, high=1.0)
     keq_table: str = quantity(_C["keq_table"], "-", "equivalent cornering stiffness table '|a_y| m/s2 : k_eq N/rad, ...'")
+    keq_lookup_time_constant: float = quantity(0.03, "s", "time constant of the first-order low pass of a_y at which the k_eq table is read", low=0.0, high=1.0, low_open=True)
     saturation_logic: bool = quantity(True, "-", "use the saturation logic of the paper's Fig. 4", choices=(True, False))
     derivative_time_constant: float = quantity(0.05, "s", "time constant of each of the two low-pass stages of the steer-rate and jerk estimates", low=0.0, high=1.0, low_open=True)
     steer_rate_dead_band: float = quantity(0.005, "rad/s", "|steer rate| below which the logic holds its channel", low=0.0, high=10.0)
@@ -95,6 +122,12 @@ class EstimatorParameters:
     process_noise_v: float = quantity(_C["process_noise_v"], "m2/s3", "Q: spectral density of the lateral-velocity process noise", low=0.0, high=1e6)
     process_noise_r: float = quantity(_C["process_noise_r"], "rad2/s3", "Q: spectral density of the yaw-rate process noise", low=0.0, high=1e6)
     measurement_noise: float = quantity(_C["measurement_noise"], "N2.m2", "R: variance of the DO torque as a measurement", low=0.0, high=1e6, low_open=True)
+    # force-based fusion, the default torque_fusion (sbw_estimator/force_fusion.py)
+    model_time_constant: float = quantity(0.01, "s", "time constant of each of the two low passes of a_y and yaw rate in the force-based model", low=0.0, high=1.0, low_open=True)
+    trail_memory: float = quantity(1.0, "s", "memory of the online trail estimate (exponential forgetting)", low=0.0, high=100.0, low_open=True)
+    trail_prior_force: float = quantity(500.0, "N", "weight of the calibrated trail in the online estimate: a front force seen over the whole memory", low=0.0, high=1e5, low_open=True)
+    fusion_crossover: float = quantity(_C["fusion_crossover"], "rad/s", "w_c: crossover of the complementary filter (DO below, model above)", low=0.0, high=1e4, low_open=True)
+    grip_table: str = quantity(_C["grip_table"], "-", "front-axle utilisation against trail ratio 'util:t/t0, ...' (circle test)")
     min_speed: float = quantity(2.0, "m/s", "below this speed the model-based parts stand down", low=0.1, high=50.0)
     # input plausibility (a value outside is a fault)
     max_steer_angle: float = quantity(1.0, "rad", "largest plausible |road-wheel angle|", low=0.0, high=10.0, low_open=True)
@@ -107,3 +140,4 @@ class EstimatorParameters:
     def __post_init__(self) -> None:
         validate(self)
         parse_keq_table(self.keq_table)
+        parse_grip_table(self.grip_table)

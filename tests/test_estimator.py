@@ -148,7 +148,7 @@ def test_below_min_speed(speed: float) -> None:
             out = e.step(DT, *inputs)
             assert not out.input_fault
             assert out.torque_dr == 0.0
-            assert out.torque_fusion == out.torque_do == do.update(inputs[4], inputs[5], DT)
+            assert out.torque_fusion == out.torque_fusion_paper == out.torque_do == do.update(inputs[4], inputs[5], DT)
             assert not out.model_active and not out.saturation_active
             assert out.keq == 0.0 and out.delta_e == inputs[0]
             assert not e.fusion.x.any() and not e.fusion.covariance.any()
@@ -173,7 +173,9 @@ def test_crossing_min_speed_restarts_the_fusion_from_zero(reference) -> None:
     assert out.model_active
     fresh = KalmanFusion(p)
     expected = fresh.step(inputs[0], 10.0, out.keq, out.delta_e, out.torque_do, DT)
-    assert out.torque_fusion == expected
+    assert out.torque_fusion_paper == expected
+    # the force-based fusion starts at its steady state: the DO's torque at the first active sample
+    assert out.torque_fusion == pytest.approx(out.torque_do, rel=1e-12, abs=1e-12)
     np.testing.assert_array_equal(e.fusion.x, fresh.x)
     np.testing.assert_array_equal(e.fusion.covariance, fresh.covariance)
     # and exactly at min_speed the model is active

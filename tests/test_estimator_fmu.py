@@ -47,11 +47,14 @@ INTERFACE = {
     "torque_dr": ("output", "Real", "N.m"),
     "torque_do": ("output", "Real", "N.m"),
     "torque_fusion": ("output", "Real", "N.m"),
+    "torque_fusion_paper": ("output", "Real", "N.m"),
+    "front_grip_utilization": ("output", "Real", "1"),
     "saturation_active": ("output", "Boolean", None),  # "-": FMI 2.0 Booleans have no unit
     "input_fault": ("output", "Boolean", None),
 }
 INPUTS = tuple(name for name, (causality, _, _) in INTERFACE.items() if causality == "input")
-REALS = ("torque_dr", "torque_do", "torque_fusion", "keq", "delta_e")  # keq, delta_e: diagnostics
+REALS = ("torque_dr", "torque_do", "torque_fusion", "torque_fusion_paper", "front_grip_utilization", "trail_ratio",
+         "torque_model", "keq", "delta_e")  # the last four: diagnostics
 BOOLEANS = ("saturation_active", "input_fault", "model_active")  # model_active: a diagnostic
 #: constant, mutually plausible measurements: 20 m/s in a gentle left curve (a_y = u r)
 EXCITATION = {"steer_angle": 0.02, "vehicle_speed": 20.0, "yaw_rate": 0.1, "lateral_accel": 2.0,
@@ -259,14 +262,17 @@ def test_restored_state_reproduces_the_run_bit_for_bit(plant_fmus, unzipdirs) ->
         assert rows(other, 500, saturating_then_sine) == first
         other.fmu.freeFMUstate(state)
 
-        # the comparison sees a lost covariance and a lost logic mode
+        # the comparison sees a lost covariance, a lost logic mode and a lost online trail
+        without_trail = copy.deepcopy(saved)
+        without_trail.force.sxx = without_trail.force.sxy = 0.0
         without_p = copy.deepcopy(saved)
         without_p.fusion.set_state(without_p.fusion.x, np.zeros((2, 2)))
         without_mode = copy.deepcopy(saved)
         logic = without_mode.dr.logic
         logic.saturated, logic.delta_emax, logic.dwell, logic.candidate = False, 0.0, 0.0, 0.0
         # (the fusion's measurement takes the measured delta, so the logic's mode shows in the DR)
-        for changed, output in ((without_p, "torque_fusion"), (without_mode, "torque_dr")):
+        for changed, output in ((without_p, "torque_fusion_paper"), (without_mode, "torque_dr"),
+                                (without_trail, "torque_fusion")):
             column = REALS.index(output)
             continued = offline(changed, n0, 500)
             assert max(abs(x[column] - y[column]) for x, y in zip(continued, first, strict=True)) > 1e-3, output

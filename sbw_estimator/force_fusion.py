@@ -1,0 +1,190 @@
+"""The product's fusion: a force-based model torque, an online trail, and a complementary filter
+with the DO.
+
+Why not the paper's filter
+--------------------------
+The paper's Kalman filter (:mod:`sbw_estimator.fusion`, kept as the variant ``fusion_paper``)
+predicts the lateral velocity and yaw rate with a linear bicycle model whose stiffness k_eq is
+read from a table measured on a dry road. Wherever the car is not that car on that road (ice, a
+worn tire, a loaded car, a road whose torque is not in the bicycle model) the prediction is wrong,
+and the filter weighs it by an R tuned on the calibration roads. This branch does not predict the
+tire at all: it measures the front axle's lateral force and lets the DO say how much torque that
+force makes.
+
+Model branch
+------------
+The two body equations of the single-track model, ``m a_y = F_yf + F_yr`` and
+``I_z r' = a F_yf - b F_yr``, give the front axle's lateral force from what the IMU measures,
+without any tire stiffness:
+
+    F_yf = (m b a_y + I_z r') / l,        l = a + b.
+
+a_y and r pass through the same two cascaded first-order low passes (``model_time_constant``
+each), and r' is the difference quotient of the smoothed r, so that the two terms stay aligned
+(a group delay of about two time constants). The model torque is the force times the total
+trail t (caster plus pneumatic trail) over the steering ratio, ``T_m = t_hat F_yf / i_s``.
+
+Online trail
+------------
+The pneumatic trail falls as the front tires near their limit (the steering goes light before
+the force peaks), so t is estimated online from the model's agreement with the DO. The DO follows
+the rack load through a first-order lag of its own bandwidth L, so the regressor is the model's
+force passed through the same lag, ``phi = L / (s + L) (F_yf / i_s)``, and ``t_hat`` minimises the
+exponentially weighted squares ``sum lambda^k (T_do - t phi)^2`` over a memory ``trail_memory``
+(``lambda = exp(-dt / trail_memory)``), regularised towards the calibrated linear trail ``t_0``
+with the weight of a constant force ``trail_prior_force`` seen over the whole memory (so that
+straight running, where the trail is not observable, returns it to ``t_0``). It is bounded to
+``[0, 2 t_0]``. Its ratio ``t_hat / t_0`` is the output ``trail_ratio``.
+
+Complementary filter
+--------------------
+With the DO written as ``T_do = G_L T + n`` (``G_L = L / (s + L)``, n its noise) and the model as
+``T_m = T + e`` (e its error: the trail's lag, mass and sensor errors, the road's torque it does
+not see, all mostly slow), the fusion is
+
+    T_f = F T_do + (1 - G_c) T_m,     G_c = w_c / (s + w_c),     F = G_c / G_L,
+
+so that ``T_f = T + F n + (1 - G_c) e``: the DO's low frequencies (its lag undone: ``F G_L = G_c``)
+and the model's high frequencies, crossing over at ``fusion_crossover`` ``w_c``, and the DO's noise
+above ``w_c`` cut to ``w_c / L``. Written with one state,
+
+    T_f = T_m + (w_c / L) T_do + q,        q = G_c ((1 - w_c / L) T_do - T_m),
+
+(q advanced exactly for its input held over the sample). At DC ``T_f = T_do``: the fusion inherits
+the DO's steady accuracy and improves its lag and its noise. It is a Kalman filter's steady state
+for the noise model above (a random-walk torque measured through the DO's lag, and a model bias
+that drifts): the complementary form keeps one tunable crossover instead of four variances.
+
+Grip
+----
+``front_grip_utilization`` (1): the trail ratio mapped through ``grip_table``, pairs of
+(utilisation, trail ratio) measured in the circular test (utilisation there is |a_y| over the
+test's largest steady |a_y|, the front axle's limit on an understeering car), interpolated on the
+trail ratio. The plant's truth is ``front_grip_utilization_true``.
+
+Start-up and gaps: the filters start at the present sample, with ``q`` at its steady state, so
+``T_f = T_do`` at the first sample. Below ``min_speed`` the branch stands down and ``T_f`` is
+the DO's; after a gap of rejected samples the smoothing restarts at the next sample (the
+derivative is not taken across the gap) and the trail and q go on.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .params import EstimatorParameters, parse_grip_table
+
+
+class GripTable:
+    """Front-axle utilisation (1) from the trail ratio: piecewise linear, clamped to the table."""
+
+    def __init__(self, text: str) -> None:
+        util, ratio = parse_grip_table(text)
+        # interpolate on the trail ratio, increasing (the table falls with utilisation)
+        pairs = sorted(zip(ratio, util, strict=True))
+        self.ratio = tuple(r for r, _ in pairs)
+        self.util = tuple(u for _, u in pairs)
+
+    def __call__(self, trail_ratio: float) -> float:
+        ratio, util = self.ratio, self.util
+        if trail_ratio <= ratio[0]:
+            return util[0]
+        if trail_ratio >= ratio[-1]:
+            return util[-1]
+        i = 1
+        while ratio[i] < trail_ratio:
+            i += 1
+        w = (trail_ratio - ratio[i - 1]) / (ratio[i] - ratio[i - 1])
+        return util[i - 1] + w * (util[i] - util[i - 1])
+
+
+class ForceFusion:
+    """The fusion of the module docstring, one sample at a time."""
+
+    def __init__(self, p: EstimatorParameters) -> None:
+        self.p = p
+        wheelbase = p.cg_to_front_axle + p.cg_to_rear_axle
+        self._ay_gain = p.mass * p.cg_to_rear_axle / wheelbase / p.steering_ratio  # (N.m per m) / (m/s2)
+        self._r_gain = p.yaw_inertia / wheelbase / p.steering_ratio
+        self.trail0 = p.total_trail
+        self.L = p.observer_bandwidth
+        self.wc = p.fusion_crossover
+        self.grip = GripTable(p.grip_table)
+        self._dt = -1.0
+        self.reset()
+
+    def reset(self) -> None:
+        """Stand down: the next active sample starts every filter anew."""
+        self.started = self._restart = False
+        self.a1 = self.a2 = self.r1 = self.r2 = 0.0
+        self.phi = self.sxx = self.sxy = 0.0
+        self.q = 0.0
+        self.trail = self.trail0
+        self.force_torque = 0.0  # F_yf / i_s, N.m per m of trail
+        self.model_torque = 0.0
+
+    def restart(self) -> None:
+        """After a gap: the smoothing (and so the derivative) restarts at the next sample."""
+        self._restart = True
+
+    def _coefficients(self, dt: float) -> None:
+        p = self.p
+        self._dt = dt
+        self._bm = math.exp(-dt / p.model_time_constant)
+        self._bl = math.exp(-self.L * dt)
+        self._bc = math.exp(-self.wc * dt)
+        lam = math.exp(-dt / p.trail_memory)
+        self._lam = lam
+        prior = p.trail_prior_force / p.steering_ratio
+        self._prior = prior * prior / (1.0 - lam)
+
+    def step(self, yaw_rate: float, lateral_accel: float, torque_do: float, dt: float) -> float:
+        """Advance one sample of ``dt`` s (speed above ``min_speed``); return T_f, N.m."""
+        if dt != self._dt:
+            self._coefficients(dt)
+        if not self.started or self._restart:
+            self.a1 = self.a2 = lateral_accel
+            self.r1 = self.r2 = yaw_rate
+            rate = 0.0
+        else:
+            bm = self._bm
+            self.a1 = bm * self.a1 + (1.0 - bm) * lateral_accel
+            self.a2 = bm * self.a2 + (1.0 - bm) * self.a1
+            self.r1 = bm * self.r1 + (1.0 - bm) * yaw_rate
+            r2 = bm * self.r2 + (1.0 - bm) * self.r1
+            rate = (r2 - self.r2) / dt
+            self.r2 = r2
+        self._restart = False
+        force = self._ay_gain * self.a2 + self._r_gain * rate  # F_yf / i_s
+        self.force_torque = force
+        if not self.started:
+            self.phi = force
+        else:
+            bl = self._bl
+            self.phi = phi = bl * self.phi + (1.0 - bl) * force
+            lam = self._lam
+            self.sxx = lam * self.sxx + phi * phi
+            self.sxy = lam * self.sxy + phi * torque_do
+            t0 = self.trail0
+            trail = (self.sxy + self._prior * t0) / (self.sxx + self._prior)
+            self.trail = 0.0 if trail < 0.0 else (2.0 * t0 if trail > 2.0 * t0 else trail)
+        model = self.trail * force
+        self.model_torque = model
+        share = self.wc / self.L
+        target = (1.0 - share) * torque_do - model
+        if not self.started:
+            self.q = target
+            self.started = True
+        else:
+            bc = self._bc
+            self.q = bc * self.q + (1.0 - bc) * target
+        return model + share * torque_do + self.q
+
+    @property
+    def trail_ratio(self) -> float:
+        """t_hat / t_0 (1)."""
+        return self.trail / self.trail0 if self.trail0 > 0.0 else 1.0
+
+    def utilization(self) -> float:
+        """The front axle's estimated grip utilisation (1), from the trail ratio."""
+        return self.grip(self.trail_ratio)
