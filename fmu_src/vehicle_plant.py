@@ -9,7 +9,8 @@ class VehiclePlant(SbwSlave):
     """Planar vehicle with Magic-Formula tires, uneven road, steering geometry and sensors."""
 
     description = (
-        "Vehicle plant of the SBW bench: planar two-track dynamics, MF 5.2 tires, ISO 8608 road, "
+        "Vehicle plant of the SBW bench: planar two-track dynamics with body roll, MF 5.2 tires, "
+        "ISO 8608 road with bank, "
         "front quarter cars, kingpin geometry to rack force and true steering feedback torque, "
         "speed / yaw-rate / lateral-acceleration sensors"
     )
@@ -77,6 +78,9 @@ class VehiclePlant(SbwSlave):
         self.slip_angle_fl, self.slip_angle_fr = x[7], x[8]
         self.slip_angle_rl, self.slip_angle_rr = x[9], x[10]
         self.distance = x[6]
+        self.roll_angle, self.roll_rate = x[12], x[13]
+        self.front_grip_utilization_true = o.front_grip_utilization
+        self.lateral_accel_imu_true = o.accel_y_imu
 
 
 _OUTPUTS = (
@@ -84,13 +88,13 @@ _OUTPUTS = (
     ("feedback_torque_true", "N.m", "true steering feedback torque T_std (truth)"),
     ("vehicle_speed", "m/s", "measured longitudinal speed"),
     ("yaw_rate", "rad/s", "measured yaw rate"),
-    ("lateral_accel", "m/s2", "measured lateral acceleration"),
+    ("lateral_accel", "m/s2", "measured lateral acceleration (IMU on the sprung mass: gravity through roll and bank)"),
     ("x", "m", "x position of the CG in the ground frame"),
     ("y", "m", "y position of the CG in the ground frame"),
     ("yaw", "rad", "yaw angle"),
     ("vehicle_speed_true", "m/s", "true longitudinal speed"),
     ("yaw_rate_true", "rad/s", "true yaw rate"),
-    ("lateral_accel_true", "m/s2", "true lateral acceleration at the CG"),
+    ("lateral_accel_true", "m/s2", "true lateral acceleration at the CG (sum of tire lateral forces / m)"),
     ("lateral_velocity", "m/s", "true lateral velocity at the CG"),
     ("longitudinal_accel", "m/s2", "true longitudinal acceleration at the CG"),
     ("kingpin_moment", "N.m", "resisting moment of both front wheels about their kingpins"),
@@ -109,4 +113,8 @@ _OUTPUTS = (
     ("slip_angle_rl", "rad", "relaxed slip angle, rear left"),
     ("slip_angle_rr", "rad", "relaxed slip angle, rear right"),
     ("distance", "m", "distance travelled"),
+    ("roll_angle", "rad", "roll angle of the sprung mass relative to the road (ISO 8855: right side down > 0)"),
+    ("roll_rate", "rad/s", "roll rate of the sprung mass relative to the road"),
+    ("front_grip_utilization_true", "1", "|Fy_fl + Fy_fr| over the sum of the front tires' Magic-Formula peak forces"),
+    ("lateral_accel_imu_true", "m/s2", "noise-free, bias-free IMU lateral reading (the measured one without errors)"),
 )

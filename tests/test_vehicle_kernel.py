@@ -29,9 +29,15 @@ from vehicle_models.vehicle import N_STATES, VehicleModel, VehicleOutputs, Vehic
 pytestmark = pytest.mark.skipif(kernels.compiled() is None, reason="kernels not built")
 
 
-def model(road_class: int = 0, mu: float = 0.8) -> VehicleModel:
-    road = RoadProfile(RoadParameters(road_class=road_class, mu=mu, road_seed=3), 1.5)
-    return VehicleModel(VehicleParameters(), SteeringLinkage(), KingpinGeometry(), default_tire(), road, mu)
+#: a banked road, raised roll centres and an IMU off every axis: every term of the roll, bank and IMU equations
+TILTED = {"road_bank_angle": 0.12, "roll_centre_height_front": 0.06, "roll_centre_height_rear": 0.11,
+          "imu_position_x": 0.4, "imu_position_y": -0.3, "imu_position_z": 0.25}  # fmt: skip
+
+
+def model(road_class: int = 0, mu: float = 0.8, **changes) -> VehicleModel:
+    bank = changes.pop("road_bank_angle", 0.0)
+    road = RoadProfile(RoadParameters(road_class=road_class, mu=mu, road_seed=3, road_bank_angle=bank), 1.5)
+    return VehicleModel(VehicleParameters(**changes), SteeringLinkage(), KingpinGeometry(), default_tire(), road, mu)
 
 
 def random_state(rng: random.Random) -> list[float]:
@@ -40,17 +46,19 @@ def random_state(rng: random.Random) -> list[float]:
     x[1], x[2] = rng.uniform(-3.0, 3.0), rng.uniform(-1.5, 1.5)
     x[3], x[4], x[5] = rng.uniform(-1e3, 1e3), rng.uniform(-1e3, 1e3), rng.uniform(-10.0, 10.0)
     x[6] = rng.uniform(-200.0, 2000.0)  # distance, negative too (road index wraps)
-    x[11], x[12] = rng.uniform(-12.0, 12.0), rng.uniform(-15.0, 15.0)  # up to lifted wheels
-    for j in (13, 15, 17, 19):
-        x[j] = rng.uniform(-0.08, 0.08)
+    x[11] = rng.uniform(-12.0, 12.0)  # up to lifted wheels
+    x[12], x[13] = rng.uniform(-0.15, 0.15), rng.uniform(-2.0, 2.0)  # roll up to lifted wheels
     for j in (14, 16, 18, 20):
+        x[j] = rng.uniform(-0.08, 0.08)
+    for j in (15, 17, 19, 21):
         x[j] = rng.uniform(-1.0, 1.0)
     return x
 
 
-@pytest.mark.parametrize(("road_class", "mu"), [(0, 0.8), (3, 0.8), (5, 0.2), (2, 1.2)])
-def test_derivatives_are_bit_identical_to_the_python(road_class, mu):
-    m = model(road_class, mu)
+@pytest.mark.parametrize(("road_class", "mu", "tilted"), [(0, 0.8, False), (3, 0.8, False), (5, 0.2, False),
+                                                     (2, 1.2, False), (0, 0.8, True), (3, 1.0, True)])
+def test_derivatives_are_bit_identical_to_the_python(road_class, mu, tilted):
+    m = model(road_class, mu, **(TILTED if tilted else {}))
     assert m.backend == "c"
     rng = random.Random(road_class * 100 + int(mu * 10))
     lifted = 0
@@ -66,8 +74,9 @@ def test_derivatives_are_bit_identical_to_the_python(road_class, mu):
     assert lifted > 0  # the wheel-lift branch was exercised
 
 
-def test_integrate_is_bit_identical_to_rk4_steps_of_the_python():
-    m = model(3)
+@pytest.mark.parametrize("tilted", [False, True])
+def test_integrate_is_bit_identical_to_rk4_steps_of_the_python(tilted):
+    m = model(3, **(TILTED if tilted else {}))
     x = m.initial_state(25.0)
     ref = x
     for k in range(300):
@@ -115,17 +124,17 @@ def test_the_kernel_copies_and_pickles_with_its_model():
 
 def test_bad_arguments_are_refused_with_what_is_wrong():
     m = model()
-    with pytest.raises(ValueError, match="x: expected 21 values, got 3"):
+    with pytest.raises(ValueError, match="x: expected 22 values, got 3"):
         m.kernel.derivatives([0.0, 1.0, 2.0], 0.0, 0.0)
     with pytest.raises(TypeError):
         m.kernel.integrate(m.initial_state(10.0), "h", 1, 0.0, 0.0)
     with pytest.raises(ValueError, match="tire: expected 53 values"):
-        kernels.compiled().Kernel((1.0,) * 18, (1.0,) * 5, (1.0,) * 4, (1.0,) * 4, 1.0, None, (1.0,) * 6)
+        kernels.compiled().Kernel((1.0,) * 31, (1.0,) * 5, (1.0,) * 4, (1.0,) * 4, 1.0, None, (1.0,) * 6)
     with pytest.raises(ValueError, match="n_points = 0, allowed >= 1"):
-        kernels.compiled().Kernel((1.0,) * 18, (1.0,) * 53, (1.0,) * 4, (1.0,) * 4, 1.0,
+        kernels.compiled().Kernel((1.0,) * 31, (1.0,) * 53, (1.0,) * 4, (1.0,) * 4, 1.0,
                                (1.0, 0, (), (), (), ()), (1.0,) * 6)
     with pytest.raises(RuntimeError, match="immutable"):
-        m.kernel.__init__((1.0,) * 18, (1.0,) * 53, (1.0,) * 4, (1.0,) * 4, 1.0, None, (1.0,) * 6)
+        m.kernel.__init__((1.0,) * 31, (1.0,) * 53, (1.0,) * 4, (1.0,) * 4, 1.0, None, (1.0,) * 6)
 
 
 def test_python_backend_on_request(monkeypatch):

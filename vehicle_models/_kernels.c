@@ -22,9 +22,10 @@
 #include <stdlib.h>
 #include <string.h>
 
-#define N_STATES 21
+#define N_STATES 22
 #define N_TIRE_K 53
-#define N_OUT 16
+#define N_OUT 17
+#define N_CHASSIS 31
 
 typedef struct {
     PyObject_HEAD
@@ -32,6 +33,9 @@ typedef struct {
     /* chassis */
     double a, b, h, track_front, track_rear, mass, roll_share, kt, ct, ks, cs, ms, mu_unsprung;
     double crr, air_density, drag_area, yaw_inertia, tau;
+    /* roll, bank and IMU (VehicleModel's derived constants) */
+    double k_roll, c_roll, roll_ix, roll_msh, lt_geo_front, lt_geo_rear, g, cos_bank, sin_bank,
+        bank, imu_x, imu_y, imu_z_axis;
     double fs[4];
     double mu;
     /* tire: MagicFormulaTire._k and the relaxation-length coefficients */
@@ -136,8 +140,22 @@ static void road_at(const Kernel *K, double x, double *zl, double *zr, double *s
     *sr = d + f * (K->sr[j] - d);
 }
 
+/* vehicle_models.vehicle._wheel_loads: fz[4] and the front tires' dynamic forces */
+static void wheel_loads(const double *fs, double dlong, double dlat_f, double dlat_r,
+                        double tire_l, double tire_r, double *fz, double *dyn_fl,
+                        double *dyn_fr) {
+    double qs_fl = fs[0] - dlong - dlat_f;
+    double qs_fr = fs[1] - dlong + dlat_f;
+    *dyn_fl = py_max(tire_l, -qs_fl);
+    *dyn_fr = py_max(tire_r, -qs_fr);
+    fz[0] = py_max(qs_fl + *dyn_fl, 0.0);
+    fz[1] = py_max(qs_fr + *dyn_fr, 0.0);
+    fz[2] = py_max(fs[2] + dlong - dlat_r, 0.0);
+    fz[3] = py_max(fs[3] + dlong + dlat_r, 0.0);
+}
+
 /* VehicleModel.derivatives_python; out (N_OUT entries, may be NULL): ax, ay, fz[4], fy[4],
- * mz[4], fx_fl, fx_fr. */
+ * mz[4], fx_fl, fx_fr, a_imu. */
 static void derivatives(const Kernel *K, const double *x, double delta, double accel_cmd,
                         double *dx, double *out) {
     double mu = K->mu;
@@ -147,22 +165,30 @@ static void derivatives(const Kernel *K, const double *x, double delta, double a
     double hf = 0.5 * K->track_front, hr = 0.5 * K->track_rear;
     double m = K->mass;
 
-    double axl = x[11], ayl = x[12];
+    double axl = x[11], phi = x[12], phid = x[13];
     double dlong = 0.5 * m * axl * h / L;
-    double dlat_f = m * ayl * h * K->roll_share / K->track_front;
-    double dlat_r = m * ayl * h * (1.0 - K->roll_share) / K->track_rear;
+    double share = K->roll_share;
+    double roll_moment = K->k_roll * phi + K->c_roll * phid;
+    double el_f = share * roll_moment / K->track_front;
+    double el_r = (1.0 - share) * roll_moment / K->track_rear;
     const double *fs = K->fs;
     double zl, zr, sl, sr;
     road_at(K, s + a, &zl, &zr, &sl, &sr);
     double kt = K->kt, ct = K->ct;
-    double qs_fl = fs[0] - dlong - dlat_f;
-    double qs_fr = fs[1] - dlong + dlat_f;
-    double dyn_fl = py_max(kt * (zl - x[15]) + ct * (sl * u - x[16]), -qs_fl);
-    double dyn_fr = py_max(kt * (zr - x[19]) + ct * (sr * u - x[20]), -qs_fr);
-    double fz_fl = py_max(qs_fl + dyn_fl, 0.0);
-    double fz_fr = py_max(qs_fr + dyn_fr, 0.0);
-    double fz_rl = py_max(fs[2] + dlong - dlat_r, 0.0);
-    double fz_rr = py_max(fs[3] + dlong + dlat_r, 0.0);
+    double tire_l = kt * (zl - x[16]) + ct * (sl * u - x[17]);
+    double tire_r = kt * (zr - x[20]) + ct * (sr * u - x[21]);
+    double cdl = cos(delta), sdl = sin(delta);
+    double fz[4], dyn_fl, dyn_fr, f1, f2, f3, f4, unused;
+    wheel_loads(fs, dlong, el_f, el_r, tire_l, tire_r, fz, &dyn_fl, &dyn_fr);
+    magic_formula(K, x[7], fz[0], mu, &f1, &unused);
+    magic_formula(K, -x[8], fz[1], mu, &f2, &unused);
+    magic_formula(K, x[9], fz[2], mu, &f3, &unused);
+    magic_formula(K, -x[10], fz[3], mu, &f4, &unused);
+    double fy_est = ((f1 - f2) * cdl + f3 - f4) / m;
+    double dlat_f = el_f + K->lt_geo_front * fy_est;
+    double dlat_r = el_r + K->lt_geo_rear * fy_est;
+    wheel_loads(fs, dlong, dlat_f, dlat_r, tire_l, tire_r, fz, &dyn_fl, &dyn_fr);
+    double fz_fl = fz[0], fz_fr = fz[1], fz_rl = fz[2], fz_rr = fz[3];
 
     double vx_fl = u - r * hf, vx_fr = u + r * hf;
     double vx_rl = u - r * hr, vx_rr = u + r * hr;
@@ -204,7 +230,6 @@ static void derivatives(const Kernel *K, const double *x, double delta, double a
     double fx_rl = clamp(drive_r, lim * fz_rl) - sgn * crr * fz_rl;
     double fx_rr = clamp(drive_r, lim * fz_rr) - sgn * crr * fz_rr;
 
-    double cdl = cos(delta), sdl = sin(delta);
     double fxb_fl = fx_fl * cdl - fy_fl * sdl, fyb_fl = fx_fl * sdl + fy_fl * cdl;
     double fxb_fr = fx_fr * cdl - fy_fr * sdl, fyb_fr = fx_fr * sdl + fy_fr * cdl;
     double drag = 0.5 * K->air_density * K->drag_area * u * fabs(u);
@@ -217,13 +242,19 @@ static void derivatives(const Kernel *K, const double *x, double delta, double a
 
     double ks = K->ks, cs = K->cs;
     double ms = K->ms, mu_ = K->mu_unsprung;
-    double susp_l = ks * (x[13] - x[15]) + cs * (x[14] - x[16]);
-    double susp_r = ks * (x[17] - x[19]) + cs * (x[18] - x[20]);
+    double susp_l = ks * (x[14] - x[16]) + cs * (x[15] - x[17]);
+    double susp_r = ks * (x[18] - x[20]) + cs * (x[19] - x[21]);
+
+    double g = K->g, cb = K->cos_bank, sb = K->sin_bank;
+    double c_phi = cos(phi), s_phi = sin(phi);
+    double phidd = (K->roll_msh * (ay * c_phi + g * cb * s_phi) - roll_moment) / K->roll_ix;
+    double v_dot = -u * r + ay - g * sb;
+    double r_dot = yaw_moment / K->yaw_inertia;
 
     double cyw = cos(yaw), syw = sin(yaw);
     dx[0] = v * r + ax;
-    dx[1] = -u * r + ay;
-    dx[2] = yaw_moment / K->yaw_inertia;
+    dx[1] = v_dot;
+    dx[2] = r_dot;
     dx[3] = u * cyw - v * syw;
     dx[4] = u * syw + v * cyw;
     dx[5] = r;
@@ -233,15 +264,16 @@ static void derivatives(const Kernel *K, const double *x, double delta, double a
     dx[9] = d_al_rl;
     dx[10] = d_al_rr;
     dx[11] = (ax - axl) / tau;
-    dx[12] = (ay - ayl) / tau;
-    dx[13] = x[14];
-    dx[14] = -susp_l / ms;
-    dx[15] = x[16];
-    dx[16] = (susp_l + dyn_fl) / mu_;
-    dx[17] = x[18];
-    dx[18] = -susp_r / ms;
-    dx[19] = x[20];
-    dx[20] = (susp_r + dyn_fr) / mu_;
+    dx[12] = phid;
+    dx[13] = phidd;
+    dx[14] = x[15];
+    dx[15] = -susp_l / ms;
+    dx[16] = x[17];
+    dx[17] = (susp_l + dyn_fl) / mu_;
+    dx[18] = x[19];
+    dx[19] = -susp_r / ms;
+    dx[20] = x[21];
+    dx[21] = (susp_r + dyn_fr) / mu_;
 
     if (out != NULL) {
         out[0] = ax;
@@ -260,6 +292,9 @@ static void derivatives(const Kernel *K, const double *x, double delta, double a
         out[13] = mz_rr;
         out[14] = fx_fl;
         out[15] = fx_fr;
+        double y_b = K->imu_y, z_b = K->imu_z_axis;
+        out[16] = (v_dot + u * r + r_dot * K->imu_x - r * r * (y_b * c_phi - z_b * s_phi)) * c_phi -
+                  phidd * z_b - phid * phid * y_b + g * sin(phi + K->bank);
     }
 }
 
@@ -372,8 +407,8 @@ static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds) {
     PyMem_Free(self->sl);
     PyMem_Free(self->sr);
     self->zl = self->zr = self->sl = self->sr = NULL;
-    double c[18];
-    if (read_doubles(chassis, c, 18, "chassis") < 0) return -1;
+    double c[N_CHASSIS];
+    if (read_doubles(chassis, c, N_CHASSIS, "chassis") < 0) return -1;
     self->a = c[0];
     self->b = c[1];
     self->h = c[2];
@@ -392,6 +427,19 @@ static int Kernel_init(Kernel *self, PyObject *args, PyObject *kwds) {
     self->drag_area = c[15];
     self->yaw_inertia = c[16];
     self->tau = c[17];
+    self->k_roll = c[18];
+    self->c_roll = c[19];
+    self->roll_ix = c[20];
+    self->roll_msh = c[21];
+    self->lt_geo_front = c[22];
+    self->lt_geo_rear = c[23];
+    self->g = c[24];
+    self->cos_bank = c[25];
+    self->sin_bank = c[26];
+    self->bank = c[27];
+    self->imu_x = c[28];
+    self->imu_y = c[29];
+    self->imu_z_axis = c[30];
     if (read_doubles(tire, self->k, N_TIRE_K, "tire") < 0) return -1;
     double rl[4];
     if (read_doubles(relax, rl, 4, "relax") < 0) return -1;
@@ -518,7 +566,7 @@ static PyMethodDef Kernel_methods[] = {
      "derivatives(x, delta, accel_cmd) -> dx: VehicleModel.derivatives_python without out"},
     {"derivatives_out", (PyCFunction)(void (*)(void))Kernel_derivatives_out, METH_FASTCALL,
      "derivatives_out(x, delta, accel_cmd) -> (dx, [ax, ay, fz x4, fy x4, mz x4, fx_fl, "
-     "fx_fr])"},
+     "fx_fr, a_imu])"},
     {"integrate", (PyCFunction)(void (*)(void))Kernel_integrate, METH_FASTCALL,
      "integrate(x, h, n, delta, accel_cmd) -> x after n rk4_step of size h"},
     {"advance", (PyCFunction)(void (*)(void))Kernel_advance, METH_FASTCALL,

@@ -77,5 +77,5 @@ class VehiclePlantModel:
         self.measured = (
             measure(self.state[0], w0, s.speed_noise, 0.0, s.speed_scale_error),
             measure(self.state[2], w1, s.yaw_rate_noise, s.yaw_rate_bias),
-            measure(self.out.accel_y, w2, s.lateral_accel_noise, s.lateral_accel_bias),
+            measure(self.out.accel_y_imu, w2, s.lateral_accel_noise, s.lateral_accel_bias),
         )

@@ -98,6 +98,8 @@ class RoadParameters:
                             low=0.0, high=100.0, low_open=True)
     coherence_decay: float = quantity(2.0, "1", "rho of the left-right coherence exp(-rho n B)",
                                       low=0.0, high=100.0)
+    road_bank_angle: float = quantity(0.0, "rad", "bank (cross-slope) angle, positive when the road falls to the right",
+                                      low=-0.5, high=0.5)
 
     def __post_init__(self) -> None:
         validate(self)

@@ -259,6 +259,17 @@ def peak_friction(tire: MagicFormulaTire, fz: float, mu: float) -> float:
     return abs(tire.pdy1 + tire.pdy2 * dfz) * tire.lmuy * mu
 
 
+def peak_lateral_force(tire: MagicFormulaTire, fz: float, mu: float) -> float:
+    """Magic-Formula peak factor ``|D_y| = |mu_y(fz)| mu fz`` at zero camber (Eq. 4.E22), N; 0 for ``fz <= 0``.
+
+    Half the span ``max fy - min fy`` over slip angle (the sine reaches +-1 when PCY1 > 1); the
+    vertical shift S_Vy moves both extremes alike.
+    """
+    if fz <= 0.0:
+        return 0.0
+    return peak_friction(tire, fz, mu) * fz
+
+
 def relaxation_length(tire: MagicFormulaTire, fz: float) -> float:
     """Lateral relaxation length sigma_alpha at zero camber, m (MF 5.2 / PAC2002).
 

@@ -12,12 +12,53 @@ Model (ISO 8855, body axes at the centre of gravity):
   and Magic Formula pure-slip ``F_y``, ``M_z`` at its own vertical load (parallel steer on
   the front axle; no combined slip: longitudinal forces are small in these manoeuvres);
   right-side tires mirror the left-side tire of the file, so its offsets cancel pairwise;
-- vertical loads: static share, longitudinal and lateral load transfer (lateral split by
-  the front roll-stiffness share, both lagged by a first-order time constant that stands
-  in for roll and pitch dynamics), plus, at the front wheels, the dynamic tire force of a
-  quarter car per wheel driven by the road profile of its track;
+- roll of the sprung mass ``m_s = m - 2 (m_u,f + m_u,r)`` about the roll axis (a line through
+  the front and rear roll centres), states ``phi`` (ISO 8855: about +x, right side down > 0)
+  and ``phi'``::
+
+      I_x phi'' = m_s h' (f_y cos phi + g cos(theta) sin phi) - K_phi phi - C_phi phi'
+
+  with ``f_y = sum F_y / m`` the lateral specific force in the road plane, ``h'`` the sprung CG's
+  height above the roll axis, ``I_x = I_phi,s + m_s h'^2`` (parallel axes) and ``theta`` the road
+  bank. The sprung mass's lateral motion relative to the roll axis (``m_s h' phi''``) is not fed
+  back into the lateral and yaw equations (as in the brief's 4-DOF yaw-roll form);
+- vertical loads: static share times ``cos(theta)``; longitudinal transfer lagged by a first-order
+  time constant (standing in for pitch); lateral transfer per axle ``dFz = share (K_phi phi +
+  C_phi phi') / T + (m_s,axle h_rc + m_u,axle h_u) f_y / T`` (elastic + damping part of the roll
+  moment split by the front roll-stiffness share, geometric part through the roll centre,
+  unsprung part with the unsprung CG at the wheel centre ``h_u = wheel_radius``); the last two
+  need ``f_y``, which needs the loads: one fixed-point step resolves that algebraic loop (``f_y``
+  from the tire forces at the elastic-only loads, so those two parts carry the load sensitivity of
+  the tire pairs: about 1.5 % of them, measured 1.4 % (0.3 % of the whole transfer) in a 4 m/s2 turn with
+  8 / 12 cm roll centres, less with CommonRoad's roll axis on the ground); plus,
+  at the front wheels, the dynamic tire force of a quarter car per wheel on the road profile;
+- road bank ``theta`` (``road_bank_angle``, a roll of the road surface: positive falls to the
+  right), constant and always across the vehicle's path (a banked curve or crowned lane that the
+  vehicle follows): gravity's in-plane part in the lateral equation ``v' = -u r + f_y - g sin
+  theta``, normal loads scaled by ``cos theta``, and the roll equation above;
 - longitudinal forces: rolling resistance on every wheel, rear-wheel drive, brakes split
   70/30 front/rear, each limited by ``0.9 mu F_z``; aerodynamic drag.
+
+The IMU
+-------
+The accelerometer sits on the sprung mass at ``(x_i, y_i, z_i)`` from the CG (body axes,
+``imu_position_*``), ``z_b = h_cg + z_i - h_ra(x_i)`` above the roll axis at zero roll. In the
+road-plane yaw frame (origin at the zero-roll CG, turning at ``r``), a point fixed in that frame
+at ``(x, y)`` accelerates laterally by ``v' + u r + r' x - r^2 y``. The IMU point also rolls with
+the body about the roll axis: ``y = y_i cos phi - z_b sin phi``, ``z = y_i sin phi + z_b cos phi``
+(+ ``h_ra``), so relative to the frame it accelerates by ``(y'', z'') = phi'' (-(y_i s + z_b c),
+y_i c - z_b s) - phi'^2 (y_i c - z_b s, y_i s + z_b c)`` (``c, s = cos, sin phi``; Coriolis acts
+along x only). Gravity in that frame is ``(0, -g sin theta, -g cos theta)``. The accelerometer
+measures the specific force ``A - g_vec`` along the body's lateral axis ``(0, c, s)``; the
+roll-relative terms combine to ``-phi'' z_b - phi'^2 y_i``, and::
+
+    a_y,meas = (v' + u r + r' x_i - r^2 (y_i c - z_b s)) c - phi'' z_b - phi'^2 y_i
+               + g sin(phi + theta) + bias + noise
+
+(pitch, heave and the roll axis's inclination are neglected). With ``v' + u r = f_y - g sin theta``
+this is ``f_y cos phi + g cos theta sin phi`` plus lever-arm terms; at the CG in a steady turn it
+is ``u r cos phi + g sin(phi + theta)``. ``VehicleOutputs.accel_y`` stays ``f_y`` (the CG's
+lateral acceleration in the road plane) and ``accel_y_imu`` is the reading without errors.
 
 The steering feedback torque truth follows from the front-wheel forces through
 :mod:`vehicle_models.steering`.
@@ -39,7 +80,7 @@ import math
 from dataclasses import dataclass
 
 from .kernels import compiled
-from .params import default_set, quantity, validate
+from .params import ParameterError, default_set, quantity, validate
 from .road import RoadProfile
 from .steering import (
     KingpinGeometry,
@@ -54,6 +95,7 @@ from .tire import (
     _TWO_OVER_PI,
     MagicFormulaTire,
     lateral_force_and_aligning_moment,
+    peak_lateral_force,
     relaxation_length,
 )
 
@@ -62,7 +104,7 @@ _D = default_set("vehicle")
 STATE_NAMES = (
     "u", "v", "r", "x", "y", "yaw", "distance",
     "alpha_fl", "alpha_fr", "alpha_rl", "alpha_rr",
-    "accel_x_lagged", "accel_y_lagged",
+    "accel_x_lagged", "roll_angle", "roll_rate",
     "zs_fl", "zs_fl_dot", "zu_fl", "zu_fl_dot",
     "zs_fr", "zs_fr_dot", "zu_fr", "zu_fr_dot",
 )  # fmt: skip
@@ -87,9 +129,16 @@ class VehicleParameters:
     track_front: float = quantity(_D["track_front"], "m", "front track width", low=0.0, high=5.0, low_open=True)
     track_rear: float = quantity(_D["track_rear"], "m", "rear track width", low=0.0, high=5.0, low_open=True)
     wheel_radius: float = quantity(_D["wheel_radius"], "m", "wheel rolling radius", low=0.0, high=2.0, low_open=True)
-    roll_stiffness_front_share: float = quantity(_D["roll_stiffness_front_share"], "1", "front share of total roll stiffness", low=0.0, high=1.0)
-    load_transfer_time_constant: float = quantity(_D["load_transfer_time_constant"], "s", "lag of load transfer behind acceleration", low=0.0, high=2.0, low_open=True)
+    roll_stiffness_front_share: float = quantity(_D["roll_stiffness_front_share"], "1", "front share of total roll stiffness (and of roll damping)", low=0.0, high=1.0)
+    roll_stiffness: float = quantity(_D["roll_stiffness"], "N.m/rad", "total roll stiffness K_phi of the suspension (both axles)", low=0.0, high=1e7, low_open=True)
+    roll_damping: float = quantity(_D["roll_damping"], "N.m.s/rad", "total roll damping C_phi of the suspension (both axles)", low=0.0, high=1e6)
+    roll_inertia: float = quantity(_D["roll_inertia"], "kg.m2", "roll moment of inertia of the sprung mass about its CG", low=0.0, high=1e5, low_open=True)
+    roll_centre_height_front: float = quantity(_D["roll_centre_height_front"], "m", "roll-axis (roll-centre) height above ground at the front axle", low=-1.0, high=2.0)
+    roll_centre_height_rear: float = quantity(_D["roll_centre_height_rear"], "m", "roll-axis (roll-centre) height above ground at the rear axle", low=-1.0, high=2.0)
+    sprung_cg_height: float = quantity(_D["sprung_cg_height"], "m", "sprung-mass CG height above ground", low=0.0, high=5.0)
+    load_transfer_time_constant: float = quantity(_D["load_transfer_time_constant"], "s", "lag of the longitudinal load transfer behind acceleration (pitch)", low=0.0, high=2.0, low_open=True)
     unsprung_mass_front: float = quantity(_D["unsprung_mass_front"], "kg", "unsprung mass per front wheel", low=0.0, high=1000.0, low_open=True)
+    unsprung_mass_rear: float = quantity(_D["unsprung_mass_rear"], "kg", "unsprung mass per rear wheel", low=0.0, high=1000.0, low_open=True)
     sprung_mass_front: float = quantity(_D["sprung_mass_front"], "kg", "sprung mass per front corner (quarter car)", low=0.0, high=1e4, low_open=True)
     suspension_stiffness_front: float = quantity(_D["suspension_stiffness_front"], "N/m", "front suspension spring rate per wheel", low=0.0, high=1e7, low_open=True)
     suspension_damping_front: float = quantity(_D["suspension_damping_front"], "N.s/m", "front damper rate per wheel", low=0.0, high=1e6)
@@ -99,14 +148,61 @@ class VehicleParameters:
     drag_area: float = quantity(_D["drag_area"], "m2", "aerodynamic drag area c_d A", low=0.0, high=20.0)
     air_density: float = quantity(_D["air_density"], "kg/m3", "air density", low=0.0, high=5.0)
     gravity: float = quantity(_D["gravity"], "m/s2", "gravitational acceleration", low=0.0, high=100.0, low_open=True)
+    imu_position_x: float = quantity(_D["imu_position_x"], "m", "IMU (lateral accelerometer) position from the CG, forward (body x)", low=-5.0, high=5.0)
+    imu_position_y: float = quantity(_D["imu_position_y"], "m", "IMU (lateral accelerometer) position from the CG, left (body y)", low=-2.0, high=2.0)
+    imu_position_z: float = quantity(_D["imu_position_z"], "m", "IMU (lateral accelerometer) position from the CG, up (body z)", low=-2.0, high=2.0)
 
     def __post_init__(self) -> None:
         validate(self)
+        if self.sprung_mass <= 0.0:
+            raise ParameterError("mass", self.mass, "> 2 (unsprung_mass_front + unsprung_mass_rear) kg")
+        if self.roll_stiffness <= self.sprung_mass * self.gravity * self.roll_lever:
+            raise ParameterError("roll_stiffness", self.roll_stiffness,
+                                 f"> m_s g h' = {self.sprung_mass * self.gravity * self.roll_lever!r} N.m/rad "
+                                 "(else the body rolls over under its own weight)")
 
     @property
     def wheelbase(self) -> float:
         """L = a + b, m."""
         return self.cg_to_front_axle + self.cg_to_rear_axle
+
+    @property
+    def sprung_mass(self) -> float:
+        """m_s = mass - 2 (unsprung_mass_front + unsprung_mass_rear), kg."""
+        return self.mass - 2.0 * (self.unsprung_mass_front + self.unsprung_mass_rear)
+
+    def roll_axis_height(self, x: float = 0.0) -> float:
+        """Height of the roll axis above ground at ``x`` m ahead of the CG (linear between the
+        front and rear roll centres), m."""
+        hf, hr = self.roll_centre_height_front, self.roll_centre_height_rear
+        return hr + (hf - hr) * (x + self.cg_to_rear_axle) / self.wheelbase
+
+    @property
+    def roll_lever(self) -> float:
+        """h': height of the sprung mass's CG above the roll axis, m."""
+        return self.sprung_cg_height - self.roll_axis_height()
+
+    @property
+    def roll_axis_inertia(self) -> float:
+        """I_x = roll_inertia + m_s h'^2: the sprung mass's roll inertia about the roll axis, kg.m2."""
+        h = self.roll_lever
+        return self.roll_inertia + self.sprung_mass * h * h
+
+    def roll_gradient(self) -> float:
+        """Steady roll angle per lateral specific force on a level road, small angles:
+        ``m_s h' / (K_phi - m_s g h')``, rad per m/s2 (from the roll equation with phi'' = phi' = 0)."""
+        msh = self.sprung_mass * self.roll_lever
+        return msh / (self.roll_stiffness - msh * self.gravity)
+
+    def roll_natural_frequency(self) -> float:
+        """Undamped roll natural frequency ``sqrt((K_phi - m_s g h') / I_x) / (2 pi)``, Hz."""
+        k = self.roll_stiffness - self.sprung_mass * self.gravity * self.roll_lever
+        return math.sqrt(k / self.roll_axis_inertia) / (2.0 * math.pi)
+
+    def roll_damping_ratio(self) -> float:
+        """``C_phi / (2 sqrt((K_phi - m_s g h') I_x))``."""
+        k = self.roll_stiffness - self.sprung_mass * self.gravity * self.roll_lever
+        return self.roll_damping / (2.0 * math.sqrt(k * self.roll_axis_inertia))
 
     def static_axle_loads(self) -> tuple[float, float]:
         """Static front and rear axle loads, N."""
@@ -120,6 +216,11 @@ class VehicleOutputs:
 
     accel_x: float = 0.0
     accel_y: float = 0.0
+    """Lateral specific force at the CG in the road plane, sum of tire lateral forces / m, m/s2."""
+    accel_y_imu: float = 0.0
+    """The IMU's noise-free, bias-free lateral reading (body y axis, gravity included), m/s2."""
+    front_grip_utilization: float = 0.0
+    """|Fy_fl + Fy_fr| / (Dy_fl + Dy_fr), Dy the Magic-Formula peak lateral force at each load."""
     fz: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     fy: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     mz: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
@@ -158,8 +259,25 @@ class VehicleModel:
         self.tire = tire
         self.road = road
         self.mu = mu
+        bank = road.params.road_bank_angle
+        self.bank = bank
+        self.cos_bank, self.sin_bank = math.cos(bank), math.sin(bank)
         fzf, fzr = params.static_axle_loads()
-        self.fz_static = (0.5 * fzf, 0.5 * fzf, 0.5 * fzr, 0.5 * fzr)
+        cb = self.cos_bank
+        self.fz_static = (0.5 * fzf * cb, 0.5 * fzf * cb, 0.5 * fzr * cb, 0.5 * fzr * cb)
+        p = params
+        m_s = p.sprung_mass
+        self.roll_msh = m_s * p.roll_lever
+        """m_s h' of the roll equation, kg.m."""
+        self.roll_ix = p.roll_axis_inertia
+        h_u = p.wheel_radius  # unsprung masses' CG at the wheel centres
+        self.lt_geo_front = (m_s * p.cg_to_rear_axle / p.wheelbase * p.roll_centre_height_front
+                             + 2.0 * p.unsprung_mass_front * h_u) / p.track_front
+        self.lt_geo_rear = (m_s * p.cg_to_front_axle / p.wheelbase * p.roll_centre_height_rear
+                            + 2.0 * p.unsprung_mass_rear * h_u) / p.track_rear
+        """Geometric (roll-centre) plus unsprung lateral load transfer per axle, N per m/s2 of f_y."""
+        self.imu_z_axis = p.cg_height + p.imu_position_z - p.roll_axis_height(p.imu_position_x)
+        """Height of the IMU above the roll axis (at zero roll), m."""
         kernels = compiled()
         self.kernel = None if kernels is None else self._make_kernel(kernels.Kernel)
         """The compiled equations (``None``: the Python ones)."""
@@ -177,6 +295,9 @@ class VehicleModel:
             p.tire_vertical_damping, p.suspension_stiffness_front, p.suspension_damping_front,
             p.sprung_mass_front, p.unsprung_mass_front, p.rolling_resistance, p.air_density,
             p.drag_area, p.yaw_inertia, p.load_transfer_time_constant,
+            p.roll_stiffness, p.roll_damping, self.roll_ix, self.roll_msh, self.lt_geo_front,
+            self.lt_geo_rear, p.gravity, self.cos_bank, self.sin_bank, self.bank,
+            p.imu_position_x, p.imu_position_y, self.imu_z_axis,
         )  # fmt: skip
         constants = (MIN_SLIP_SPEED, MIN_RELAXATION_LENGTH, BRAKE_SHARE_FRONT, _EPS_FORCE,
                      _EPS_STIFF, _TWO_OVER_PI)
@@ -241,28 +362,38 @@ class VehicleModel:
         m = p.mass
 
         # --- vertical loads -------------------------------------------------------------
-        axl, ayl = x[11], x[12]
+        # longitudinal transfer lagged (pitch); lateral from the roll moment of the suspension
+        # (split by the front share) plus the geometric and unsprung parts, which need f_y: one
+        # fixed-point step, f_y estimated from the tire forces at the elastic-only loads
+        axl, phi, phid = x[11], x[12], x[13]
         dlong = 0.5 * m * axl * h / L
-        dlat_f = m * ayl * h * p.roll_stiffness_front_share / p.track_front
-        dlat_r = m * ayl * h * (1.0 - p.roll_stiffness_front_share) / p.track_rear
+        share = p.roll_stiffness_front_share
+        roll_moment = p.roll_stiffness * phi + p.roll_damping * phid
+        el_f = share * roll_moment / p.track_front
+        el_r = (1.0 - share) * roll_moment / p.track_rear
         fs = self.fz_static
         # front quarter cars: dynamic tire force on the road's profile
         zl, zr, sl, sr = self.road.elevation_and_slope(s + a)
         kt, ct = p.tire_vertical_stiffness, p.tire_vertical_damping
-        qs_fl = fs[0] - dlong - dlat_f
-        qs_fr = fs[1] - dlong + dlat_f
-        dyn_fl = max(kt * (zl - x[15]) + ct * (sl * u - x[16]), -qs_fl)
-        dyn_fr = max(kt * (zr - x[19]) + ct * (sr * u - x[20]), -qs_fr)
-        fz_fl = max(qs_fl + dyn_fl, 0.0)
-        fz_fr = max(qs_fr + dyn_fr, 0.0)
-        fz_rl = max(fs[2] + dlong - dlat_r, 0.0)
-        fz_rr = max(fs[3] + dlong + dlat_r, 0.0)
+        tire_l = kt * (zl - x[16]) + ct * (sl * u - x[17])
+        tire_r = kt * (zr - x[20]) + ct * (sr * u - x[21])
+        tire = self.tire
+        cd, sd = math.cos(delta), math.sin(delta)
+        fz_fl, fz_fr, fz_rl, fz_rr, _, _ = _wheel_loads(fs, dlong, el_f, el_r, tire_l, tire_r)
+        fy_est = (
+            (lateral_force_and_aligning_moment(tire, x[7], fz_fl, mu)[0]
+             - lateral_force_and_aligning_moment(tire, -x[8], fz_fr, mu)[0]) * cd
+            + lateral_force_and_aligning_moment(tire, x[9], fz_rl, mu)[0]
+            - lateral_force_and_aligning_moment(tire, -x[10], fz_rr, mu)[0]
+        ) / m
+        dlat_f = el_f + self.lt_geo_front * fy_est
+        dlat_r = el_r + self.lt_geo_rear * fy_est
+        fz_fl, fz_fr, fz_rl, fz_rr, dyn_fl, dyn_fr = _wheel_loads(fs, dlong, dlat_f, dlat_r, tire_l, tire_r)
 
         # --- wheel kinematics and relaxed slip angles ------------------------------------
         vx_fl, vx_fr = u - r * hf, u + r * hf
         vx_rl, vx_rr = u - r * hr, u + r * hr
         vy_f, vy_r = v + r * a, v - r * b
-        tire = self.tire
         alpha_fl = delta - math.atan(vy_f / max(vx_fl, MIN_SLIP_SPEED))
         alpha_fr = delta - math.atan(vy_f / max(vx_fr, MIN_SLIP_SPEED))
         alpha_rl = -math.atan(vy_r / max(vx_rl, MIN_SLIP_SPEED))
@@ -297,7 +428,6 @@ class VehicleModel:
         fx_rr = _clamp(drive_r, lim * fz_rr) - sgn * crr * fz_rr
 
         # --- rigid body ------------------------------------------------------------------
-        cd, sd = math.cos(delta), math.sin(delta)
         fxb_fl, fyb_fl = fx_fl * cd - fy_fl * sd, fx_fl * sd + fy_fl * cd
         fxb_fr, fyb_fr = fx_fr * cd - fy_fr * sd, fx_fr * sd + fy_fr * cd
         drag = 0.5 * p.air_density * p.drag_area * u * abs(u)
@@ -316,45 +446,71 @@ class VehicleModel:
         # --- quarter cars (displacements from static equilibrium) ------------------------
         ks, cs = p.suspension_stiffness_front, p.suspension_damping_front
         ms, mu_ = p.sprung_mass_front, p.unsprung_mass_front
-        susp_l = ks * (x[13] - x[15]) + cs * (x[14] - x[16])
-        susp_r = ks * (x[17] - x[19]) + cs * (x[18] - x[20])
+        susp_l = ks * (x[14] - x[16]) + cs * (x[15] - x[17])
+        susp_r = ks * (x[18] - x[20]) + cs * (x[19] - x[21])
+
+        # --- roll of the sprung mass about the roll axis ----------------------------------
+        g, cb, sb = p.gravity, self.cos_bank, self.sin_bank
+        c_phi, s_phi = math.cos(phi), math.sin(phi)
+        phidd = (self.roll_msh * (ay * c_phi + g * cb * s_phi) - roll_moment) / self.roll_ix
+        v_dot = -u * r + ay - g * sb
+        r_dot = yaw_moment / p.yaw_inertia
 
         cy, sy = math.cos(yaw), math.sin(yaw)
         dx = [
             v * r + ax,
-            -u * r + ay,
-            yaw_moment / p.yaw_inertia,
+            v_dot,
+            r_dot,
             u * cy - v * sy,
             u * sy + v * cy,
             r,
             u,
             d_al_fl, d_al_fr, d_al_rl, d_al_rr,
             (ax - axl) / tau,
-            (ay - ayl) / tau,
-            x[14], -susp_l / ms, x[16], (susp_l + dyn_fl) / mu_,
-            x[18], -susp_r / ms, x[20], (susp_r + dyn_fr) / mu_,
+            phid,
+            phidd,
+            x[15], -susp_l / ms, x[17], (susp_l + dyn_fl) / mu_,
+            x[19], -susp_r / ms, x[21], (susp_r + dyn_fr) / mu_,
         ]  # fmt: skip
 
         if out is not None:
+            # the IMU on the sprung mass (derivation: the module docstring, "The IMU")
+            y_b, z_b = p.imu_position_y, self.imu_z_axis
+            a_imu = ((v_dot + u * r + r_dot * p.imu_position_x - r * r * (y_b * c_phi - z_b * s_phi)) * c_phi
+                     - phidd * z_b - phid * phid * y_b + g * math.sin(phi + self.bank))
             self._fill_outputs(out, delta, (ax, ay, fz_fl, fz_fr, fz_rl, fz_rr, fy_fl, fy_fr, fy_rl,
-                                            fy_rr, mz_fl, mz_fr, mz_rl, mz_rr, fx_fl, fx_fr))
+                                            fy_rr, mz_fl, mz_fr, mz_rl, mz_rr, fx_fl, fx_fr, a_imu))
         return dx
 
     def _fill_outputs(self, out: VehicleOutputs, delta: float, forces) -> None:
-        """``out`` from ``(ax, ay, fz x4, fy x4, mz x4, fx_fl, fx_fr)`` and the steering geometry."""
+        """``out`` from ``(ax, ay, fz x4, fy x4, mz x4, fx_fl, fx_fr, a_imu)`` and the steering geometry."""
         (ax, ay, fz_fl, fz_fr, fz_rl, fz_rr, fy_fl, fy_fr, fy_rl, fy_rr,
-         mz_fl, mz_fr, mz_rl, mz_rr, fx_fl, fx_fr) = forces
+         mz_fl, mz_fr, mz_rl, mz_rr, fx_fl, fx_fr, a_imu) = forces
         m_kp = resisting_kingpin_moment(
             self.kingpin, delta, fy_fl, fy_fr, mz_fl, mz_fr, fx_fl, fx_fr, fz_fl, fz_fr
         )
         f_rack = rack_force_from_moment(self.linkage, m_kp)
-        out.accel_x, out.accel_y = ax, ay
+        out.accel_x, out.accel_y, out.accel_y_imu = ax, ay, a_imu
+        peak = peak_lateral_force(self.tire, fz_fl, self.mu) + peak_lateral_force(self.tire, fz_fr, self.mu)
+        out.front_grip_utilization = abs(fy_fl + fy_fr) / peak if peak > 0.0 else 0.0
         out.fz = (fz_fl, fz_fr, fz_rl, fz_rr)
         out.fy = (fy_fl, fy_fr, fy_rl, fy_rr)
         out.mz = (mz_fl, mz_fr, mz_rl, mz_rr)
         out.kingpin_moment = m_kp
         out.rack_force = f_rack
         out.feedback_torque = feedback_torque(self.linkage, f_rack)
+
+
+def _wheel_loads(fs, dlong: float, dlat_f: float, dlat_r: float, tire_l: float, tire_r: float):
+    """Wheel loads (fl, fr, rl, rr, N) and the front tires' dynamic forces from the static loads
+    ``fs``, the longitudinal and per-axle lateral transfers and the front tires' spring-damper
+    forces on the road (each limited so that no load is negative)."""
+    qs_fl = fs[0] - dlong - dlat_f
+    qs_fr = fs[1] - dlong + dlat_f
+    dyn_fl = max(tire_l, -qs_fl)
+    dyn_fr = max(tire_r, -qs_fr)
+    return (max(qs_fl + dyn_fl, 0.0), max(qs_fr + dyn_fr, 0.0), max(fs[2] + dlong - dlat_r, 0.0),
+            max(fs[3] + dlong + dlat_r, 0.0), dyn_fl, dyn_fr)
 
 
 def _clamp(value: float, limit: float) -> float:
