@@ -9,13 +9,17 @@ Two steps, both on signals only, never on the vehicle model's parameters:
    the yaw equation ``0 = a δ - (a - b) v/u - (a² + b²) r/u`` the lateral velocity, the lateral
    equation ``m a_y = k (δ - 2 v/u - (a - b) r/u)`` the stiffness. :func:`fit_keq_table` makes
    the k_eq(|a_y|) table (non-increasing: a tire's secant stiffness falls with its force; pool
-   adjacent violators), and :func:`fit_total_trail` the total trail t by least squares of
-   ``T = (t / i_s) k α_f`` over the linear range (|a_y| up to ``linear_limit``).
+   adjacent violators), :func:`fit_total_trail` the total trail t by least squares of
+   ``T = (t / i_s) k α_f`` over the linear range (|a_y| up to ``linear_limit``), and
+   :func:`fit_grip_table` the force-based fusion's grip table: in each bin the trail ratio
+   ``T / (t F_yf / i_s)`` (``F_yf = m b a_y / l`` in a steady turn) against the front axle's
+   utilisation, |a_y| over the test's largest steady |a_y| (the circle is run to the limit).
 2. **Tuning** on the tuning manoeuvres (:func:`tune`): first the observer bandwidth L, which
    minimises the DO's own RMSE (the DO ships as an output of its own), by a golden-section search
-   on log L; then Q (``process_noise_v``, ``process_noise_r``) and R with L fixed, by Nelder-Mead on
-   their logarithms, minimising the fusion's mean RMSE over the manoeuvres. One set results, for
-   every scenario.
+   on log L; then, with L fixed, the force-based fusion's crossover, model smoothing and trail
+   memory, and the paper's Q (``process_noise_v``, ``process_noise_r``) and R, each by
+   Nelder-Mead on their logarithms, minimising that fusion's mean RMSE over the manoeuvres. One
+   set results, for every scenario.
 """
 
 from __future__ import annotations
@@ -30,11 +34,15 @@ import numpy as np
 
 from .do import DisturbanceObserver
 from .estimator import FusionEstimator
+from .force_fusion import ForceFusion
 from .params import EstimatorParameters, format_keq_table
 
 #: where the Q, R search starts (engineering guesses), so that the result depends on the
 #: calibration's inputs only, not on the calibration file installed before it
-TUNING_START = {"process_noise_v": 0.05, "process_noise_r": 0.005, "measurement_noise": 0.25}
+TUNING_START = {"process_noise_v": 0.05, "process_noise_r": 0.005, "measurement_noise": 0.25,
+                "fusion_crossover": 10.0, "model_time_constant": 0.01, "trail_memory": 1.0}
+#: the force-based fusion's tuned parameters, in the order of the search
+FORCE_TUNED = ("fusion_crossover", "model_time_constant", "trail_memory")
 
 #: recorded column names the calibration reads (the bench's, see systems/sbw_hil.ssd)
 SIGNALS = {
@@ -123,6 +131,31 @@ def fit_total_trail(points: Sequence[SteadyPoint], p: EstimatorParameters, linea
     return float(np.dot(x, y) / np.dot(x, x))
 
 
+def fit_grip_table(points: Sequence[SteadyPoint], p: EstimatorParameters) -> str:
+    """The ``grip_table`` text from the circle test's points (see the module docstring).
+
+    The trail ratio is made non-increasing in utilisation (pool adjacent violators, weighted by
+    the samples); a run of equal ratios (the linear range, where the trail does not move) becomes
+    one point at its lowest utilisation, so that the table is strictly monotonic.
+    """
+    if p.total_trail <= 0.0:
+        raise ValueError("total_trail = 0: the trail ratio is undefined")
+    top = max(pt.lateral_accel for pt in points)
+    front = p.mass * p.cg_to_rear_axle / (p.cg_to_front_axle + p.cg_to_rear_axle)
+    utils = [pt.lateral_accel / top for pt in points]
+    ratios = [pt.torque / (p.total_trail * front * pt.lateral_accel / p.steering_ratio) for pt in points]
+    pooled = _non_increasing(ratios, [pt.samples for pt in points])
+    table: list[tuple[float, float]] = []
+    for u, r in zip(utils, pooled, strict=True):
+        r = min(max(r, 0.0), 2.0)
+        if table and r >= table[-1][1]:
+            continue
+        table.append((u, r))
+    if len(table) < 2:
+        raise ValueError("the circle test's trail ratio does not fall with |a_y|: run it to the limit")
+    return ", ".join(f"{u:.6g}:{r:.6g}" for u, r in table)
+
+
 # --- tuning -------------------------------------------------------------------------------
 
 def _inputs(columns: Mapping[str, np.ndarray]) -> list[np.ndarray]:
@@ -169,18 +202,73 @@ def _rmse(columns: Mapping[str, np.ndarray], estimate: np.ndarray, settle: float
     return float(np.sqrt(np.mean((estimate[sel] - np.asarray(columns[SIGNALS["torque"]])[sel]) ** 2)))
 
 
+def _do_series(cols: Mapping[str, np.ndarray], p: EstimatorParameters) -> np.ndarray:
+    """The DO's torque over a recording, as the estimator runs it (row 0: no step yet)."""
+    t = np.asarray(cols["time"], dtype=float)
+    obs = DisturbanceObserver(p)
+    _, _, _, _, cur, x = _inputs(cols)
+    est = np.zeros(t.size)
+    dts = np.diff(t, prepend=t[0])
+    for i in range(1, t.size):
+        est[i] = obs.update(cur[i], x[i], dts[i])
+    return est
+
+
 def _do_rmse(recordings, p: EstimatorParameters, settle: float) -> float:
+    return sum(_rmse(cols, _do_series(cols, p), settle) for cols in recordings) / len(recordings)
+
+
+def _force_fusion_rmse(recordings, torques_do, p: EstimatorParameters, settle: float) -> float:
+    """Mean RMSE of the force-based fusion alone (:class:`ForceFusion` on the recorded signals and
+    the DO's torque), as :class:`FusionEstimator` runs it: the same samples, the same stand-down."""
     total = 0.0
-    for cols in recordings:
+    for cols, tdo in zip(recordings, torques_do, strict=True):
         t = np.asarray(cols["time"], dtype=float)
-        obs = DisturbanceObserver(p)
-        _, _, _, _, cur, x = _inputs(cols)
+        _, u, r, ay, _, _ = _inputs(cols)
+        fusion = ForceFusion(p)
         est = np.empty(t.size)
-        dt = float(t[1] - t[0])
-        for i in range(t.size):
-            est[i] = obs.update(cur[i], x[i], dt)
+        est[0] = tdo[0]
+        dts = np.diff(t, prepend=t[0])
+        for i in range(1, t.size):
+            if u[i] < p.min_speed:
+                fusion.reset()
+                est[i] = tdo[i]
+            else:
+                est[i] = fusion.step(r[i], ay[i], tdo[i], dts[i])
         total += _rmse(cols, est, settle)
     return total / len(recordings)
+
+
+def _nelder_mead(objective, p: EstimatorParameters, names: Sequence[str], max_evaluations: int):
+    """Minimise ``objective(params)`` over the logarithms of the fields ``names`` of ``p``,
+    each kept inside its declared range; return (best parameters, best value, evaluations)."""
+    from scipy.optimize import minimize
+
+    limits = {f.name: _log_limits(f) for f in dataclasses.fields(p) if f.name in names}
+
+    def params(z: np.ndarray) -> EstimatorParameters:
+        values = {n: float(math.exp(min(max(zi, limits[n][0]), limits[n][1]))) for n, zi in zip(names, z, strict=True)}
+        return dataclasses.replace(p, **values)
+
+    count = [0]
+
+    def f(z: np.ndarray) -> float:
+        count[0] += 1
+        return objective(params(z))
+
+    z0 = np.log([getattr(p, n) for n in names])
+    simplex = np.array([z0] + [z0 + 1.5 * np.eye(len(names))[i] for i in range(len(names))])
+    res = minimize(f, z0, method="Nelder-Mead", options={"maxfev": max_evaluations, "xatol": 0.05, "fatol": 1e-4,
+                                                         "initial_simplex": simplex})
+    return params(res.x), float(res.fun), count[0]
+
+
+def _log_limits(f: dataclasses.Field) -> tuple[float, float]:
+    low, high = f.metadata.get("low") or 0.0, f.metadata.get("high")
+    high = math.inf if high is None else high
+    # (exp(log(x)) may differ from x in the last bit: stay a relative 1e-9 inside)
+    return (math.log(max(low, 1e-300) * (1.0 + 1e-9)),
+            math.log(high * (1.0 - 1e-9)) if math.isfinite(high) else math.inf)
 
 
 def _golden(f, lo: float, hi: float, iterations: int = 18) -> float:
@@ -205,8 +293,6 @@ def tune(recordings: Sequence[Mapping[str, np.ndarray]], p: EstimatorParameters,
          log=print) -> tuple[EstimatorParameters, dict[str, Any]]:
     """Tune L, then Q and R, on ``recordings`` (see the module docstring); return the tuned
     parameters and a record of the search (objective values, evaluations)."""
-    from scipy.optimize import minimize
-
     p = dataclasses.replace(p, **TUNING_START)
 
     def with_l(log_l: float) -> EstimatorParameters:
@@ -217,26 +303,22 @@ def tune(recordings: Sequence[Mapping[str, np.ndarray]], p: EstimatorParameters,
     do_rmse = _do_rmse(recordings, p_l, settle)
     log(f"observer bandwidth L = {p_l.observer_bandwidth:.4g} rad/s (DO mean RMSE {do_rmse:.4f} N.m)")
 
-    def params(z: np.ndarray) -> EstimatorParameters:
-        return dataclasses.replace(p_l, process_noise_v=float(math.exp(z[0])), process_noise_r=float(math.exp(z[1])),
-                                   measurement_noise=float(math.exp(z[2])))
+    torques_do = [_do_series(c, p_l) for c in recordings]
+    p_f, force_rmse, n_force = _nelder_mead(lambda q: _force_fusion_rmse(recordings, torques_do, q, settle),
+                                            p_l, FORCE_TUNED, max_evaluations)
+    log(f"force-based fusion: crossover {p_f.fusion_crossover:.4g} rad/s, model smoothing "
+        f"{p_f.model_time_constant * 1e3:.3g} ms, trail memory {p_f.trail_memory:.3g} s "
+        f"(mean RMSE {force_rmse:.4f} N.m, {n_force} evaluations)")
 
-    history: list[tuple[list[float], float]] = []
+    def paper_rmse(q: EstimatorParameters) -> float:
+        return float(np.mean([_rmse(c, run_estimator(c, q)["torque_fusion_paper"], settle) for c in recordings]))
 
-    def objective(z: np.ndarray) -> float:
-        q = params(z)
-        value = float(np.mean([_rmse(c, run_estimator(c, q)["torque_fusion"], settle) for c in recordings]))
-        history.append(([q.process_noise_v, q.process_noise_r, q.measurement_noise], value))
-        return value
-
-    z0 = np.log([p_l.process_noise_v, p_l.process_noise_r, p_l.measurement_noise])
-    res = minimize(objective, z0, method="Nelder-Mead",
-                   options={"maxfev": max_evaluations, "xatol": 0.05, "fatol": 1e-4, "initial_simplex":
-                            np.array([z0, z0 + [1.5, 0, 0], z0 + [0, 1.5, 0], z0 + [0, 0, 1.5]])})
-    best = params(res.x)
-    log(f"Q = diag({best.process_noise_v:.4g}, {best.process_noise_r:.4g}), R = {best.measurement_noise:.4g} "
-        f"(fusion mean RMSE {res.fun:.4f} N.m, {len(history)} evaluations)")
-    return best, {"do_rmse": do_rmse, "fusion_rmse": float(res.fun), "evaluations": len(history)}
+    best, paper, n_paper = _nelder_mead(paper_rmse, p_f, ("process_noise_v", "process_noise_r", "measurement_noise"),
+                                        max_evaluations)
+    log(f"paper's fusion: Q = diag({best.process_noise_v:.4g}, {best.process_noise_r:.4g}), "
+        f"R = {best.measurement_noise:.4g} (mean RMSE {paper:.4f} N.m, {n_paper} evaluations)")
+    return best, {"do_rmse": do_rmse, "fusion_rmse": force_rmse, "fusion_paper_rmse": paper,
+                  "evaluations": n_force + n_paper}
 
 
 def calibration_toml(p: EstimatorParameters, provenance: Mapping[str, Any]) -> str:
@@ -251,14 +333,19 @@ def calibration_toml(p: EstimatorParameters, provenance: Mapping[str, Any]) -> s
               f"observer_bandwidth = {p.observer_bandwidth!r}  # rad/s",
               f"process_noise_v = {p.process_noise_v!r}     # (m/s)^2 / s",
               f"process_noise_r = {p.process_noise_r!r}     # (rad/s)^2 / s",
-              f"measurement_noise = {p.measurement_noise!r}   # (N.m)^2", ""]
+              f"measurement_noise = {p.measurement_noise!r}   # (N.m)^2",
+              f"fusion_crossover = {p.fusion_crossover!r}   # rad/s",
+              f"model_time_constant = {p.model_time_constant!r}   # s",
+              f"trail_memory = {p.trail_memory!r}   # s",
+              f'grip_table = "{p.grip_table}"  # front-axle utilisation : trail ratio (circle test)', ""]
     return "\n".join(lines)
 
 
 def circle_parameters(columns: Mapping[str, np.ndarray], p: EstimatorParameters) -> tuple[EstimatorParameters,
                                                                                           list[SteadyPoint]]:
-    """``p`` with the k_eq table and the total trail of a circular test's recording."""
+    """``p`` with the k_eq table, the total trail and the grip table of a circular test's recording."""
     points = steady_state_points(columns, p)
     ays, ks = fit_keq_table(points)
     p2 = dataclasses.replace(p, keq_table=format_keq_table(ays, ks))
-    return dataclasses.replace(p2, total_trail=fit_total_trail(points, p2)), points
+    p3 = dataclasses.replace(p2, total_trail=fit_total_trail(points, p2))
+    return dataclasses.replace(p3, grip_table=fit_grip_table(points, p3)), points

@@ -5,9 +5,10 @@ The calibration set of ../shared/design/scenarios.md, as scenario files in
 
 - ``steady_circle.toml``: ISO 4138 constant-speed circular test -> the k_eq(|a_y|) table and the
   total trail (:func:`sbw_estimator.calibration.circle_parameters`), from the measured signals;
-- ``slalom_mu08.toml``, ``slalom_mu05.toml``, ``step_mu05.toml``: the tuning manoeuvres -> the
-  observer bandwidth, Q and R (:func:`sbw_estimator.calibration.tune`), with the table and trail
-  of the first step.
+- ``slalom_mu08.toml``, ``slalom_mu05.toml``, ``step_mu05.toml``, ``slalom_rough_c.toml`` (an
+  ISO 8608 class C road) and ``slalom_mu03.toml`` (snow): the tuning manoeuvres -> the observer
+  bandwidth, the force-based fusion's crossover, smoothing and trail memory, and the paper's Q
+  and R (:func:`sbw_estimator.calibration.tune`), with the tables and trail of the first step.
 
 The result is ``DIR/calibration.toml`` (and ``DIR/calibration.md``, what was found); with
 ``--install`` it also replaces ``sbw_estimator/data/calibration.toml``, the estimator's (and so
@@ -30,7 +31,7 @@ from .results import atomic_write
 REPO = Path(__file__).resolve().parents[1]
 CALIBRATION_DIR = REPO / "scenarios" / "calibration"
 CIRCLE = "steady_circle"
-TUNING = ("slalom_mu08", "slalom_mu05", "step_mu05")
+TUNING = ("slalom_mu08", "slalom_mu05", "step_mu05", "slalom_rough_c", "slalom_mu03")
 
 
 SYSTEM = REPO / "systems" / "sbw_plant.ssd"
@@ -117,6 +118,7 @@ def calibrate(out_dir: str | Path, *, install: bool = False, log=print) -> Path:
         provenance = {"inputs key (sha256)": key, "circle points": len(points),
                       "DO mean RMSE on the tuning manoeuvres (N.m)": f"{info['do_rmse']:.4f}",
                       "fusion mean RMSE on the tuning manoeuvres (N.m)": f"{info['fusion_rmse']:.4f}",
+                      "paper's fusion mean RMSE on the tuning manoeuvres (N.m)": f"{info['fusion_paper_rmse']:.4f}",
                       "tuning evaluations": info["evaluations"]}
         text = calibration_toml(tuned, provenance)
         atomic_write(cached, lambda tmp: tmp.write_text(text, encoding="utf-8"))
