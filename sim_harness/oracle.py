@@ -9,12 +9,13 @@ on the plant's equations with the true ``mu`` and the plant's parameter sets (th
 sensors' biases and scale error, which it therefore removes). It shows how close each method
 comes to what the sensors allow. It belongs to the bench: the estimator FMU never imports it.
 
-State (12)
+State (13)
 ----------
 ``u, v, r`` (speed, lateral velocity, yaw rate), the four relaxed slip angles
-``alpha_fl, alpha_fr, alpha_rl, alpha_rr``, the lagged accelerations ``ax_lag, ay_lag`` of the
-load transfer, the driver's acceleration demand ``accel_cmd`` (random walk: the oracle does not
-see the driver; through the plant's model it gives drive and brake forces), a residual rack force
+``alpha_fl, alpha_fr, alpha_rl, alpha_rr``, the lagged longitudinal acceleration ``ax_lag`` of the
+load transfer, the body's roll angle and rate ``phi, phi_dot``, the driver's acceleration demand
+``accel_cmd`` (random walk: the oracle does not see the driver; through the plant's model it
+gives drive and brake forces), a residual rack force
 ``f_res`` (random walk, off by default: see below) and the Gauss-Markov part ``c`` of the
 current-sensor noise (the sensor model's own AR(1): that noise is coloured, so it is a state,
 not measurement noise).
@@ -28,19 +29,23 @@ plant's RK4 at the state mean, from zero at the first sample as in the plant, on
 seeded profile (``road_class``, ``road_seed``, ...; flat by default, then they stay zero). Each
 sample of ``dt`` is one step with that sample's steer angle held (as in the co-simulation,
 where the vehicle steps after the rack): exponential Euler for the relaxed slip angles and the
-lagged accelerations (exact for frozen inputs; at ``|v_x| / sigma ~ 50 1/s`` explicit Euler
-would shorten the relaxation time by 2.5 %), explicit Euler for ``u, v, r``: one model
-evaluation per sigma point. Against the plant's RK4 the one-step error is below 1e-5 (m/s, rad/s,
-rad) in ``u, v, r`` and the slip angles and 1.5e-4 m/s2 in ``ay_lag`` (measured on the DLC
-recordings; ``tests/test_oracle.py`` checks it), so the process noise is small: the ``q_*`` of
-:class:`OracleSettings` are 1 to 100 times those one-step variances per second (u 1e-8, v 1e-7,
-r 1e-8, slip angles 1e-8, lags 1e-5 against measured 1e-10, 9e-9, 2e-9, 1.3e-8, 4e-6), except
+lagged acceleration (exact for frozen inputs; at ``|v_x| / sigma ~ 50 1/s`` explicit Euler
+would shorten the relaxation time by 2.5 %), explicit Euler for ``u, v, r`` and the roll
+rate, a second-order Taylor step for the roll angle: one model evaluation per sigma point.
+Against the plant's RK4 the one-step error is below 1e-5 (m/s, rad/s, rad) in ``u, v, r`` and
+the slip angles (measured on the DLC recordings), 2e-9 rad in the roll angle and 6e-6 rad/s in
+the roll rate (on a 1 Hz sine steer at 22 m/s; ``tests/test_oracle.py`` checks it), so the process
+noise is small: the ``q_*`` of :class:`OracleSettings` are 1 to 250 times those one-step
+variances per second (u 1e-8, v 1e-7, r 1e-8, slip angles 1e-8, roll angle 1e-12, roll rate
+1e-6 against measured 1e-10, 9e-9, 2e-9, 1.3e-8, 4e-15, 3.6e-8), except
 ``accel_cmd``'s, which stands for the driver.
 
 Measurements (4)
 ----------------
 - speed ``u (1 + speed_scale_error)``, yaw rate ``r + yaw_rate_bias``, lateral acceleration
-  ``a_y + lateral_accel_bias`` with ``a_y`` from the tire forces (the plant's ``accel_y``); noise
+  ``a_y + lateral_accel_bias`` with ``a_y`` the plant's IMU model (``accel_y_imu``: the
+  accelerometer on the rolling sprung mass at the IMU position, gravity through roll and bank,
+  the lever-arm terms; the oracle knows ``imu_position_*`` and ``road_bank_angle``); noise
   variances from the plant's sensor parameters (with small floors, so that noise-free sensors
   keep the filter well-posed);
 - rack force from the motor current through the rack's own equation,
@@ -116,14 +121,17 @@ from vehicle_models.vehicle import (
 
 STATE_NAMES = (
     "u", "v", "r", "alpha_fl", "alpha_fr", "alpha_rl", "alpha_rr",
-    "ax_lag", "ay_lag", "accel_cmd", "f_res", "current_noise_colored",
+    "ax_lag", "roll_angle", "roll_rate", "accel_cmd", "f_res", "current_noise_colored",
 )  # fmt: skip
-"""The oracle's state, in order (units: m/s, m/s, rad/s, rad x 4, m/s2 x 3, N, A)."""
+"""The oracle's state, in order (units: m/s, m/s, rad/s, rad x 4, m/s2, rad, rad/s, m/s2, N, A)."""
 
-_PLANT_INDEX = (0, 1, 2, 7, 8, 9, 10, 11, 12)
-"""Where the first nine oracle states sit in the plant's state vector (vehicle.STATE_NAMES)."""
+_PLANT_INDEX = (0, 1, 2, 7, 8, 9, 10, 11, 12, 13)
+"""Where the first ten oracle states sit in the plant's state vector (vehicle.STATE_NAMES)."""
 
-_ROAD_INDEX = (6, 13, 14, 15, 16, 17, 18, 19, 20)
+_ACCEL_CMD = len(_PLANT_INDEX)
+"""Index of ``accel_cmd`` in the oracle's state (then ``f_res`` and the coloured current noise)."""
+
+_ROAD_INDEX = (6, 14, 15, 16, 17, 18, 19, 20, 21)
 """The plant states the road drives: distance and the two front quarter cars (propagated at the mean)."""
 
 IGNORED_PARAMETERS = frozenset({"speed_init", "sensor_seed", "noise_seed", "rack_solver_step"})
@@ -140,7 +148,9 @@ class OracleSettings:
     q_lateral_velocity: float = quantity(1e-7, "m2/s3", "process noise of v", low=0.0, high=1e6)
     q_yaw_rate: float = quantity(1e-8, "rad2/s3", "process noise of r", low=0.0, high=1e6)
     q_slip_angle: float = quantity(1e-8, "rad2/s", "process noise of each relaxed slip angle", low=0.0, high=1.0)
-    q_lagged_accel: float = quantity(1e-5, "m2/s5", "process noise of ax_lag and ay_lag", low=0.0, high=1e6)
+    q_lagged_accel: float = quantity(1e-5, "m2/s5", "process noise of ax_lag", low=0.0, high=1e6)
+    q_roll_angle: float = quantity(1e-12, "rad2/s", "process noise of the roll angle", low=0.0, high=1.0)
+    q_roll_rate: float = quantity(1e-6, "rad2/s3", "process noise of the roll rate", low=0.0, high=1e4)
     q_accel_cmd: float = quantity(0.1, "m2/s5", "random walk of the driver's acceleration demand", low=0.0, high=1e6)
     q_residual_force: float = quantity(0.0, "N2/s", "random walk of the residual rack force f_res", low=0.0, high=1e9)
     residual_force_init: float = quantity(1.0, "N", "initial std of f_res", low=0.0, high=1e5, low_open=True)
@@ -286,10 +296,10 @@ class OracleEstimator:
         a, b = self.vehicle.cg_to_front_axle, self.vehicle.cg_to_rear_axle
         alpha_f = steer_angle - math.atan(a * r / u)
         alpha_r = math.atan(b * r / u)
-        ay = lateral_accel - vs.lateral_accel_bias
-        self.ukf.x = np.array([u, 0.0, r, alpha_f, alpha_f, alpha_r, alpha_r, 0.0, ay, 0.0, 0.0, 0.0])
+        phi = self.vehicle.roll_gradient() * (lateral_accel - vs.lateral_accel_bias)  # steady roll
+        self.ukf.x = np.array([u, 0.0, r, alpha_f, alpha_f, alpha_r, alpha_r, 0.0, phi, 0.0, 0.0, 0.0, 0.0])
         col = max(self.current_sensor.current_colored_noise, self.settings.colored_noise_floor)
-        p0 = [0.1, 0.3, 0.02, 0.01, 0.01, 0.005, 0.005, 0.3, 1.0, 0.5, self.settings.residual_force_init, col]
+        p0 = [0.1, 0.3, 0.02, 0.01, 0.01, 0.005, 0.005, 0.3, 0.01, 0.05, 0.5, self.settings.residual_force_init, col]
         self.ukf.P = np.diag(p0) ** 2
         self.active = True
 
@@ -306,7 +316,7 @@ class OracleEstimator:
             phi = self._colored_phi(dt)
             self._q = np.diag([
                 s.q_speed * dt, s.q_lateral_velocity * dt, s.q_yaw_rate * dt,
-                *([s.q_slip_angle * dt] * 4), s.q_lagged_accel * dt, s.q_lagged_accel * dt,
+                *([s.q_slip_angle * dt] * 4), s.q_lagged_accel * dt, s.q_roll_angle * dt, s.q_roll_rate * dt,
                 s.q_accel_cmd * dt, s.q_residual_force * dt, col**2 * (1.0 - phi * phi),
             ])  # fmt: skip
             self._dt_q = dt
@@ -318,7 +328,7 @@ class OracleEstimator:
         if self.active:
             for i, j in enumerate(_PLANT_INDEX):
                 x[j] = float(self.ukf.x[i])
-            accel_cmd = float(self.ukf.x[9])
+            accel_cmd = float(self.ukf.x[_ACCEL_CMD])
         else:
             x[0], accel_cmd = speed / (1.0 + self.sensors.speed_scale_error), 0.0
         for j in _ROAD_INDEX:
@@ -343,7 +353,7 @@ class OracleEstimator:
         not see) reuse its evaluation; the cache is emptied whenever the road part changes.
         """
         xs = x.tolist()
-        key = (*xs[:10], delta)
+        key = (*xs[: _ACCEL_CMD + 1], delta)
         hit = self._cache.get(key)
         if hit is not None:
             return hit
@@ -351,8 +361,8 @@ class OracleEstimator:
         for i, j in enumerate(_PLANT_INDEX):
             x21[j] = xs[i]
         out = self._out
-        d = self.model.derivatives(x21, delta, xs[9], out)
-        value = (d, out.fz, out.accel_y, out.rack_force, out.feedback_torque)
+        d = self.model.derivatives(x21, delta, xs[_ACCEL_CMD], out)
+        value = (d, out.fz, out.accel_y_imu, out.rack_force, out.feedback_torque)
         self._cache[key] = value
         return value
 
@@ -373,22 +383,23 @@ class OracleEstimator:
             new[3 + k] += d[7 + k] * _lag_factor(rate, dt)
         factor = _lag_factor(1.0 / p.load_transfer_time_constant, dt)
         new[7] += d[11] * factor
-        new[8] += d[12] * factor
-        new[11] *= self._colored_phi(dt)
+        new[8] += dt * (d[12] + 0.5 * dt * d[13])
+        new[9] += dt * d[13]
+        new[_ACCEL_CMD + 2] *= self._colored_phi(dt)
         return new
 
     def _hx(self, x: np.ndarray, delta: float) -> np.ndarray:
         """Predicted measurements [speed, yaw rate, a_y, rack force]; records the sigma point's torque."""
         _, _, accel_y, rack_force, torque = self._evaluate(x, delta)
         vs = self.sensors
-        f_res = float(x[10])
+        f_res = float(x[_ACCEL_CMD + 1])
         self._torques.append(torque + f_res * self.torque_per_newton)
         return np.array(
             [
                 x[0] * (1.0 + vs.speed_scale_error),
                 x[2] + vs.yaw_rate_bias,
                 accel_y + vs.lateral_accel_bias,
-                rack_force + f_res + self.force_per_amp * x[11],
+                rack_force + f_res + self.force_per_amp * x[_ACCEL_CMD + 2],
             ]
         )
 

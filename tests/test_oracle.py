@@ -18,6 +18,7 @@ from sbw_estimator.calibration import run_estimator
 from sbw_estimator.params import EstimatorParameters
 from sim_harness.bench import run_plant
 from sim_harness.metrics import max_error, rmse
+from sim_harness.oracle import _PLANT_INDEX as PLANT_INDEX
 from sim_harness.oracle import SIGNALS, OracleEstimator, run_oracle
 from vehicle_models.vehicle import rk4_step
 
@@ -122,18 +123,20 @@ def test_process_model_is_the_plant_one_step_ahead() -> None:
     model = oracle.model
     dt = 1e-3
     x = model.initial_state(22.0)
-    worst = np.zeros(9)
+    worst = np.zeros(10)
     for k in range(1500):
         delta = 0.04 * math.sin(2.0 * math.pi * 1.0 * k * dt)
-        x_oracle = np.array([*(x[j] for j in (0, 1, 2, 7, 8, 9, 10, 11, 12)), 0.3, 0.0, 0.0])
+        x_oracle = np.array([*(x[j] for j in PLANT_INDEX), 0.3, 0.0, 0.0])
         predicted = oracle._fx(x_oracle, dt, delta)
         x = rk4_step(model.derivatives, x, dt, delta, 0.3)
-        truth = np.array([x[j] for j in (0, 1, 2, 7, 8, 9, 10, 11, 12)])
-        worst = np.maximum(worst, np.abs(predicted[:9] - truth))
+        truth = np.array([x[j] for j in PLANT_INDEX])
+        worst = np.maximum(worst, np.abs(predicted[:10] - truth))
     assert np.max(np.abs(x[7:11])) > 0.02  # the sine did load the tires
     assert np.all(worst[[1, 2]] < 2e-5)  # v (m/s), r (rad/s)
     assert np.all(worst[3:7] < 2e-5)  # relaxed slip angles, rad
-    assert worst[8] < 5e-4  # ay_lag, m/s2
+    print("one-step error, roll angle (rad), roll rate (rad/s):", worst[8], worst[9])
+    assert worst[8] < 1e-8  # roll angle, rad
+    assert worst[9] < 2e-5  # roll rate, rad/s
 
 
 def test_no_nan_from_standstill_with_faulty_samples() -> None:
