@@ -80,7 +80,7 @@ _OUTPUTS = (
     ("torque_fusion_paper", 0.0, "N.m", "the paper's Kalman fusion of DR and DO (the reproduction's variant)"),
     ("front_grip_utilization", 0.0, "1", "estimated front-axle friction utilisation |F_yf| / F_yf,max (0 linear, "
      "1 at the limit), from the trail ratio"),
-    ("trail_ratio", 1.0, "1", "online total trail over the calibrated linear-range trail"),
+    ("trail_ratio", 1.0, "1", "online total trail (memory grip_memory) over the calibrated linear-range trail"),
     ("torque_model", 0.0, "N.m", "front-axle force model torque t_hat F_yf / i_s"),
     ("keq", 0.0, "N/rad", "equivalent cornering stiffness used in the last step"),
     ("delta_e", 0.0, "rad", "road-wheel angle passed on by the saturation logic"),

@@ -11,9 +11,11 @@ Two steps, both on signals only, never on the vehicle model's parameters:
    the k_eq(|a_y|) table (non-increasing: a tire's secant stiffness falls with its force; pool
    adjacent violators), :func:`fit_total_trail` the total trail t by least squares of
    ``T = (t / i_s) k α_f`` over the linear range (|a_y| up to ``linear_limit``), and
-   :func:`fit_grip_table` the force-based fusion's grip table: in each bin the trail ratio
-   ``T / (t F_yf / i_s)`` (``F_yf = m b a_y / l`` in a steady turn) against the front axle's
-   utilisation, |a_y| over the test's largest steady |a_y| (the circle is run to the limit).
+   for the force-based fusion :func:`fit_model_trail` its trail t_0 the same way from
+   ``T = t_0 F_yf / i_s`` (``F_yf = m b f_y / l`` in a steady turn, f_y the roll-compensated a_y)
+   and :func:`fit_grip_table` its grip table: in each bin the trail ratio ``T / (t_0 F_yf / i_s)``
+   against the front axle's utilisation, |a_y| over the test's largest steady |a_y| (the circle
+   is run to the limit).
 2. **Tuning** on the tuning manoeuvres (:func:`tune`): first the observer bandwidth L, which
    minimises the DO's own RMSE (the DO ships as an output of its own), by a golden-section search
    on log L; then, with L fixed, the force-based fusion's crossover, model smoothing and trail
@@ -34,7 +36,7 @@ import numpy as np
 
 from .do import DisturbanceObserver
 from .estimator import FusionEstimator
-from .force_fusion import ForceFusion
+from .force_fusion import GRAVITY, ForceFusion
 from .params import EstimatorParameters, format_keq_table
 
 #: where the Q, R search starts (engineering guesses), so that the result depends on the
@@ -131,6 +133,24 @@ def fit_total_trail(points: Sequence[SteadyPoint], p: EstimatorParameters, linea
     return float(np.dot(x, y) / np.dot(x, x))
 
 
+def steady_front_force(point: SteadyPoint, p: EstimatorParameters) -> float:
+    """The front axle's lateral force in a steady turn, N: ``m b f_y / l`` with the specific force
+    ``f_y = a_y / (1 + g G)`` (the accelerometer reads the body's roll ``G f_y`` too), as the
+    force-based model reads it."""
+    specific = point.lateral_accel / (1.0 + GRAVITY * p.roll_gradient)
+    return p.mass * p.cg_to_rear_axle / (p.cg_to_front_axle + p.cg_to_rear_axle) * specific
+
+
+def fit_model_trail(points: Sequence[SteadyPoint], p: EstimatorParameters, linear_limit: float = 4.0) -> float:
+    """Least-squares t_0 of ``T = t_0 F_yf / i_s`` over the points with |a_y| <= ``linear_limit``."""
+    lin = [pt for pt in points if pt.lateral_accel <= linear_limit]
+    if not lin:
+        raise ValueError(f"no steady point with |a_y| <= {linear_limit} m/s2 to fit the trail on")
+    x = np.array([steady_front_force(pt, p) / p.steering_ratio for pt in lin])
+    y = np.array([pt.torque for pt in lin])
+    return float(np.dot(x, y) / np.dot(x, x))
+
+
 def fit_grip_table(points: Sequence[SteadyPoint], p: EstimatorParameters) -> str:
     """The ``grip_table`` text from the circle test's points (see the module docstring).
 
@@ -138,12 +158,9 @@ def fit_grip_table(points: Sequence[SteadyPoint], p: EstimatorParameters) -> str
     the samples); a run of equal ratios (the linear range, where the trail does not move) becomes
     one point at its lowest utilisation, so that the table is strictly monotonic.
     """
-    if p.total_trail <= 0.0:
-        raise ValueError("total_trail = 0: the trail ratio is undefined")
     top = max(pt.lateral_accel for pt in points)
-    front = p.mass * p.cg_to_rear_axle / (p.cg_to_front_axle + p.cg_to_rear_axle)
     utils = [pt.lateral_accel / top for pt in points]
-    ratios = [pt.torque / (p.total_trail * front * pt.lateral_accel / p.steering_ratio) for pt in points]
+    ratios = [pt.torque / (p.model_trail * steady_front_force(pt, p) / p.steering_ratio) for pt in points]
     pooled = _non_increasing(ratios, [pt.samples for pt in points])
     table: list[tuple[float, float]] = []
     for u, r in zip(utils, pooled, strict=True):
@@ -334,6 +351,7 @@ def calibration_toml(p: EstimatorParameters, provenance: Mapping[str, Any]) -> s
               f"process_noise_v = {p.process_noise_v!r}     # (m/s)^2 / s",
               f"process_noise_r = {p.process_noise_r!r}     # (rad/s)^2 / s",
               f"measurement_noise = {p.measurement_noise!r}   # (N.m)^2",
+              f"model_trail = {p.model_trail!r}   # m, the force-based model's trail (circle test, linear range)",
               f"fusion_crossover = {p.fusion_crossover!r}   # rad/s",
               f"model_time_constant = {p.model_time_constant!r}   # s",
               f"trail_memory = {p.trail_memory!r}   # s",
@@ -347,5 +365,5 @@ def circle_parameters(columns: Mapping[str, np.ndarray], p: EstimatorParameters)
     points = steady_state_points(columns, p)
     ays, ks = fit_keq_table(points)
     p2 = dataclasses.replace(p, keq_table=format_keq_table(ays, ks))
-    p3 = dataclasses.replace(p2, total_trail=fit_total_trail(points, p2))
+    p3 = dataclasses.replace(p2, total_trail=fit_total_trail(points, p2), model_trail=fit_model_trail(points, p2))
     return dataclasses.replace(p3, grip_table=fit_grip_table(points, p3)), points

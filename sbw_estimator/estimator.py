@@ -45,7 +45,7 @@ class Outputs:
     torque_fusion: float = 0.0  # N.m, the product's (force-based) fusion
     torque_fusion_paper: float = 0.0  # N.m, the paper's Kalman fusion
     front_grip_utilization: float = 0.0  # 1
-    trail_ratio: float = 1.0  # 1, online trail over the calibrated one
+    trail_ratio: float = 1.0  # 1, the grip estimate's online trail over the calibrated one
     torque_model: float = 0.0  # N.m, the force-based model torque
     saturation_active: bool = False
     input_fault: bool = False

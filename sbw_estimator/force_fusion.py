@@ -19,10 +19,30 @@ without any tire stiffness:
 
     F_yf = (m b a_y + I_z r') / l,        l = a + b.
 
+Here a_y is the specific force of the tire forces at the CG, ``f_y = (F_yf + F_yr) / m``. The
+accelerometer does not measure it: it sits on the sprung mass, at ``x_i`` ahead of the CG and
+``h_i`` above the roll axis, and rolls with the body, so (small angles)
+
+    a_y,meas = f_y + g phi - h_i phi'' + x_i r',
+
+and on the bench's default car the roll terms are not small: a steady gradient of 0.75 deg per
+m/s2 adds 13 % of the reading, and at the roll resonance (1.4 Hz) ``h_i phi''`` alone is of the
+order of f_y. The roll follows the one-degree-of-freedom model of the data sheet (gradient
+``roll_gradient`` G, natural frequency ``roll_frequency`` w_n, damping ratio
+``roll_damping_ratio`` z), ``phi'' = w_n^2 (G f_y - phi) - 2 z w_n phi'``; substituted into the
+measurement, each sample's f_y follows in closed form,
+
+    f_y = (a_y,meas - x_i r' - (g + h_i w_n^2) phi - 2 z w_n h_i phi') / (1 - h_i w_n^2 G),
+
+and then phi and phi' advance (semi-implicit Euler). The inversion is stable: its poles are the
+zeros of the roll's ``a_y,meas / f_y``, in the left half plane while ``h_i w_n^2 G < 1``
+(0.53 here; the parameters refuse 0.9 and above). ``roll_gradient = 0`` turns it off. The road
+bank needs nothing: on a bank the tires carry the gravity component, and f_y is what they carry.
+
 a_y and r pass through the same two cascaded first-order low passes (``model_time_constant``
-each), and r' is the difference quotient of the smoothed r, so that the two terms stay aligned
-(a group delay of about two time constants). The model torque is the force times the total
-trail t (caster plus pneumatic trail) over the steering ratio, ``T_m = t_hat F_yf / i_s``.
+each) before all this, and r' is the difference quotient of the smoothed r, so that the terms
+stay aligned (a group delay of about two time constants). The model torque is the force times
+the total trail t (caster plus pneumatic trail) over the steering ratio, ``T_m = t_hat F_yf / i_s``.
 
 Online trail
 ------------
@@ -31,10 +51,14 @@ the force peaks), so t is estimated online from the model's agreement with the D
 the rack load through a first-order lag of its own bandwidth L, so the regressor is the model's
 force passed through the same lag, ``phi = L / (s + L) (F_yf / i_s)``, and ``t_hat`` minimises the
 exponentially weighted squares ``sum lambda^k (T_do - t phi)^2`` over a memory ``trail_memory``
-(``lambda = exp(-dt / trail_memory)``), regularised towards the calibrated linear trail ``t_0``
-with the weight of a constant force ``trail_prior_force`` seen over the whole memory (so that
+(``lambda = exp(-dt / trail_memory)``), regularised towards the calibrated linear trail ``t_0``,
+``model_trail`` (fitted in the circular test on the roll-compensated a_y, as this branch reads
+it) with the weight of a constant force ``trail_prior_force`` seen over the whole memory (so that
 straight running, where the trail is not observable, returns it to ``t_0``). It is bounded to
-``[0, 2 t_0]``. Its ratio ``t_hat / t_0`` is the output ``trail_ratio``.
+``[0, 2 t_0]``. The memory is tuned with the crossover on the calibration manoeuvres; a second
+estimate of the same form with the memory ``grip_memory`` (about a second: what a driver feels
+of the steering going light) gives the grip output, whose ratio ``t_grip / t_0`` is the output
+``trail_ratio``.
 
 Complementary filter
 --------------------
@@ -57,15 +81,18 @@ that drifts): the complementary form keeps one tunable crossover instead of four
 
 Grip
 ----
-``front_grip_utilization`` (1): the trail ratio mapped through ``grip_table``, pairs of
+``front_grip_utilization`` (1): ``trail_ratio`` mapped through ``grip_table``, pairs of
 (utilisation, trail ratio) measured in the circular test (utilisation there is |a_y| over the
 test's largest steady |a_y|, the front axle's limit on an understeering car), interpolated on the
 trail ratio. The plant's truth is ``front_grip_utilization_true``.
 
-Start-up and gaps: the filters start at the present sample, with ``q`` at its steady state, so
-``T_f = T_do`` at the first sample. Below ``min_speed`` the branch stands down and ``T_f`` is
-the DO's; after a gap of rejected samples the smoothing restarts at the next sample (the
-derivative is not taken across the gap) and the trail and q go on.
+Start-up and gaps: the filters start at the present sample, the roll and ``q`` at their steady
+state, so ``T_f = T_do`` at the first sample. Below ``min_speed`` the branch stands down and
+``T_f`` is the DO's; after a gap of rejected samples the smoothing of a_y and r restarts at the
+next sample (no derivative across the gap), and the roll, q and the trail estimates go on from
+where they stopped (restarting the roll and q at their steady state instead recovered more
+slowly from gaps of 1-100 samples on a 0.5 Hz sine steer: 0.35 against 0.03 N.m of deviation
+from the clean run 0.2 s after a 10-sample gap).
 """
 
 from __future__ import annotations
@@ -73,6 +100,9 @@ from __future__ import annotations
 import math
 
 from .params import EstimatorParameters, parse_grip_table
+
+GRAVITY = 9.81
+"""m/s2, as the bench's plant takes it."""
 
 
 class GripTable:
@@ -106,7 +136,16 @@ class ForceFusion:
         wheelbase = p.cg_to_front_axle + p.cg_to_rear_axle
         self._ay_gain = p.mass * p.cg_to_rear_axle / wheelbase / p.steering_ratio  # (N.m per m) / (m/s2)
         self._r_gain = p.yaw_inertia / wheelbase / p.steering_ratio
-        self.trail0 = p.total_trail
+        # the roll model: phi'' = w2 (G f_y - phi) - c1 phi'; the reading's roll terms
+        w = 2.0 * math.pi * p.roll_frequency
+        h = p.imu_height_above_roll_axis
+        self._roll = p.roll_gradient > 0.0
+        self._w2g, self._w2, self._c1 = w * w * p.roll_gradient, w * w, 2.0 * p.roll_damping_ratio * w
+        self._imu_x = p.imu_position_x
+        self._phi_gain = GRAVITY + h * w * w
+        self._rate_gain = h * self._c1
+        self._inverse = 1.0 / (1.0 - h * self._w2g) if self._roll else 1.0
+        self.trail0 = p.model_trail
         self.L = p.observer_bandwidth
         self.wc = p.fusion_crossover
         self.grip = GripTable(p.grip_table)
@@ -117,14 +156,16 @@ class ForceFusion:
         """Stand down: the next active sample starts every filter anew."""
         self.started = self._restart = False
         self.a1 = self.a2 = self.r1 = self.r2 = 0.0
-        self.phi = self.sxx = self.sxy = 0.0
+        self.roll = self.roll_rate = 0.0
+        self.phi = self.sxx = self.sxy = self.gxx = self.gxy = 0.0
         self.q = 0.0
-        self.trail = self.trail0
+        self.trail = self.grip_trail = self.trail0
         self.force_torque = 0.0  # F_yf / i_s, N.m per m of trail
         self.model_torque = 0.0
 
     def restart(self) -> None:
-        """After a gap: the smoothing (and so the derivative) restarts at the next sample."""
+        """After a gap: the next sample restarts the smoothing of a_y and r (no derivative across the
+        gap); the roll, q and the trail estimates go on from where they stopped."""
         self._restart = True
 
     def _coefficients(self, dt: float) -> None:
@@ -133,16 +174,18 @@ class ForceFusion:
         self._bm = math.exp(-dt / p.model_time_constant)
         self._bl = math.exp(-self.L * dt)
         self._bc = math.exp(-self.wc * dt)
-        lam = math.exp(-dt / p.trail_memory)
-        self._lam = lam
         prior = p.trail_prior_force / p.steering_ratio
+        self._lam = lam = math.exp(-dt / p.trail_memory)
         self._prior = prior * prior / (1.0 - lam)
+        self._glam = glam = math.exp(-dt / p.grip_memory)
+        self._gprior = prior * prior / (1.0 - glam)
 
     def step(self, yaw_rate: float, lateral_accel: float, torque_do: float, dt: float) -> float:
         """Advance one sample of ``dt`` s (speed above ``min_speed``); return T_f, N.m."""
         if dt != self._dt:
             self._coefficients(dt)
         if not self.started or self._restart:
+            self._restart = False
             self.a1 = self.a2 = lateral_accel
             self.r1 = self.r2 = yaw_rate
             rate = 0.0
@@ -154,8 +197,17 @@ class ForceFusion:
             r2 = bm * self.r2 + (1.0 - bm) * self.r1
             rate = (r2 - self.r2) / dt
             self.r2 = r2
-        self._restart = False
-        force = self._ay_gain * self.a2 + self._r_gain * rate  # F_yf / i_s
+        specific = self.a2 - self._imu_x * rate
+        if self._roll:
+            if not self.started:  # the steady roll of the present reading: a = f_y (1 + g G)
+                self.roll_rate = 0.0
+                self.roll = self._w2g / self._w2 * specific / (1.0 + GRAVITY * self._w2g / self._w2)
+            specific = (specific - self._phi_gain * self.roll - self._rate_gain * self.roll_rate) * self._inverse
+            if self.started:
+                self.roll_rate += (self._w2g * specific - self._w2 * self.roll - self._c1 * self.roll_rate) * dt
+                self.roll += self.roll_rate * dt
+        self.specific_force = specific
+        force = self._ay_gain * specific + self._r_gain * rate  # F_yf / i_s
         self.force_torque = force
         if not self.started:
             self.phi = force
@@ -168,6 +220,11 @@ class ForceFusion:
             t0 = self.trail0
             trail = (self.sxy + self._prior * t0) / (self.sxx + self._prior)
             self.trail = 0.0 if trail < 0.0 else (2.0 * t0 if trail > 2.0 * t0 else trail)
+            glam = self._glam
+            self.gxx = glam * self.gxx + phi * phi
+            self.gxy = glam * self.gxy + phi * torque_do
+            trail = (self.gxy + self._gprior * t0) / (self.gxx + self._gprior)
+            self.grip_trail = 0.0 if trail < 0.0 else (2.0 * t0 if trail > 2.0 * t0 else trail)
         model = self.trail * force
         self.model_torque = model
         share = self.wc / self.L
@@ -182,8 +239,8 @@ class ForceFusion:
 
     @property
     def trail_ratio(self) -> float:
-        """t_hat / t_0 (1)."""
-        return self.trail / self.trail0 if self.trail0 > 0.0 else 1.0
+        """The grip estimate's trail over the calibrated one, t_grip / t_0 (1)."""
+        return self.grip_trail / self.trail0
 
     def utilization(self) -> float:
         """The front axle's estimated grip utilisation (1), from the trail ratio."""

@@ -30,7 +30,7 @@ def _table(path: Path, *sections: str) -> dict[str, Any]:
     return out
 
 
-_V = _table(VEHICLE_FILE, "vehicle", "steering", "rack")
+_V = _table(VEHICLE_FILE, "vehicle", "roll", "imu", "steering", "rack")
 _C = _table(CALIBRATION_FILE, "dr", "tuning")
 
 
@@ -96,6 +96,11 @@ class EstimatorParameters:
     yaw_inertia: float = quantity(_V["yaw_inertia"], "kg.m2", "yaw moment of inertia I_z", low=0.0, high=1e6, low_open=True)
     cg_to_front_axle: float = quantity(_V["cg_to_front_axle"], "m", "a: CG to front axle", low=0.0, high=10.0, low_open=True)
     cg_to_rear_axle: float = quantity(_V["cg_to_rear_axle"], "m", "b: CG to rear axle", low=0.0, high=10.0, low_open=True)
+    roll_gradient: float = quantity(_V["roll_gradient"], "rad.s2/m", "steady body roll per lateral specific force (0: no roll compensation of the accelerometer)", low=0.0, high=0.2)
+    roll_frequency: float = quantity(_V["roll_frequency"], "Hz", "undamped natural frequency of body roll", low=0.0, high=20.0, low_open=True)
+    roll_damping_ratio: float = quantity(_V["roll_damping_ratio"], "1", "damping ratio of body roll", low=0.0, high=5.0)
+    imu_position_x: float = quantity(_V["imu_position_x"], "m", "lateral accelerometer's position ahead of the CG", low=-5.0, high=5.0)
+    imu_height_above_roll_axis: float = quantity(_V["imu_height_above_roll_axis"], "m", "lateral accelerometer's height above the roll axis", low=-2.0, high=3.0)
     steering_ratio: float = quantity(_V["steering_ratio"], "1", "i_s: handwheel angle per road-wheel angle", low=1.0, high=100.0)
     steering_arm: float = quantity(_V["steering_arm"], "m", "l_arm: rack travel per road-wheel angle", low=0.0, high=1.0, low_open=True)
     # rack (data sheet)
@@ -123,8 +128,10 @@ class EstimatorParameters:
     process_noise_r: float = quantity(_C["process_noise_r"], "rad2/s3", "Q: spectral density of the yaw-rate process noise", low=0.0, high=1e6)
     measurement_noise: float = quantity(_C["measurement_noise"], "N2.m2", "R: variance of the DO torque as a measurement", low=0.0, high=1e6, low_open=True)
     # force-based fusion, the default torque_fusion (sbw_estimator/force_fusion.py)
+    model_trail: float = quantity(_C["model_trail"], "m", "t_0: total trail of the force-based model (circle test, linear range, roll-compensated a_y)", low=0.0, high=1.0, low_open=True)
     model_time_constant: float = quantity(_C["model_time_constant"], "s", "time constant of each of the two low passes of a_y and yaw rate in the force-based model", low=0.0, high=1.0, low_open=True)
     trail_memory: float = quantity(_C["trail_memory"], "s", "memory of the online trail estimate (exponential forgetting)", low=0.0, high=100.0, low_open=True)
+    grip_memory: float = quantity(1.0, "s", "memory of the trail estimate behind the grip output (exponential forgetting)", low=0.0, high=100.0, low_open=True)
     trail_prior_force: float = quantity(500.0, "N", "weight of the calibrated trail in the online estimate: a front force seen over the whole memory", low=0.0, high=1e5, low_open=True)
     fusion_crossover: float = quantity(_C["fusion_crossover"], "rad/s", "w_c: crossover of the complementary filter (DO below, model above)", low=0.0, high=1e4, low_open=True)
     grip_table: str = quantity(_C["grip_table"], "-", "front-axle utilisation against trail ratio 'util:t/t0, ...' (circle test)")
@@ -141,3 +148,8 @@ class EstimatorParameters:
         validate(self)
         parse_keq_table(self.keq_table)
         parse_grip_table(self.grip_table)
+        w2h = (2.0 * math.pi * self.roll_frequency) ** 2 * self.imu_height_above_roll_axis
+        if w2h * self.roll_gradient >= 0.9:
+            raise ParameterError("roll_gradient", self.roll_gradient,
+                                 f"< 0.9 / ((2 pi roll_frequency)^2 imu_height_above_roll_axis) = {0.9 / w2h!r} "
+                                 "rad.s2/m (else the accelerometer's roll acceleration term cannot be inverted)")

@@ -31,7 +31,7 @@ from .results import atomic_write
 REPO = Path(__file__).resolve().parents[1]
 CALIBRATION_DIR = REPO / "scenarios" / "calibration"
 CIRCLE = "steady_circle"
-TUNING = ("slalom_mu08", "slalom_mu05", "step_mu05", "slalom_rough_c", "slalom_mu03")
+TUNING = ("slalom_mu08", "slalom_mu05", "step_mu05", "slalom_rough_c", "slalom_mu03", "chirp_mu09")
 
 
 SYSTEM = REPO / "systems" / "sbw_plant.ssd"

@@ -50,6 +50,24 @@ def test_open_loop_profiles() -> None:
     assert circle.open_loop_angle(100.0) == pytest.approx(1.0)
 
 
+def test_chirp_sweeps_its_frequency_linearly() -> None:
+    """The zero crossings of a linear chirp: phase f0 tau + (f1 - f0) tau^2 / (2 D) = k / 2."""
+    p = DriverParameters(maneuver="chirp", sine_amplitude=0.3, sine_frequency=0.2, chirp_end_frequency=2.2,
+                         chirp_duration=10.0, sine_start_time=1.0)
+    d = Driver(p)
+    assert d.open_loop_angle(0.99) == 0.0 and d.open_loop_angle(11.01) == 0.0
+    t = [1.0 + 1e-4 * k for k in range(100001)]
+    theta = [d.open_loop_angle(x) for x in t]
+    assert max(abs(v) for v in theta) == pytest.approx(0.3, rel=1e-6)
+    crossings = [t[i] for i in range(1, len(t) - 1) if theta[i - 1] > 0.0 >= theta[i] or theta[i - 1] < 0.0 <= theta[i]]
+    rate = (2.2 - 0.2) / 10.0
+    for k, tc in enumerate(crossings, start=1):
+        tau = (-0.2 + math.sqrt(0.04 + 2.0 * rate * k / 2.0)) / rate  # root of 0.2 tau + rate tau^2 / 2 = k / 2
+        assert tc - 1.0 == pytest.approx(tau, abs=2e-4)
+    # 12 cycles in all: 24 zero crossings, the last at the very end of the sweep (not counted here)
+    assert len(crossings) == 2 * (0.2 * 10 + rate * 100 / 2) - 1
+
+
 def test_csv_profile_interpolates_and_reports_bad_rows(tmp_path) -> None:
     good = tmp_path / "steer.csv"
     good.write_text("time,handwheel_angle\n0,0\n1,0.5\n3,-0.5\n")

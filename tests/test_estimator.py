@@ -341,6 +341,26 @@ def test_defaults_are_the_default_plants_nominal_values() -> None:
     assert p.rack_equivalent_mass == pytest.approx(equivalent_mass(RackParameters(), SteeringLinkage()), rel=1e-3)
 
 
+def test_roll_and_imu_data_are_the_default_plants() -> None:
+    """The roll data sheet from the plant's suspension by the closed forms of a one-DOF roll model
+    (computed here from the plant's data file, not from the plant's code), and the IMU's place."""
+    d = plant_data()
+    v = d["vehicle"]
+    m_s = v["mass"] - 2.0 * (v["unsprung_mass_front"] + v["unsprung_mass_rear"])
+    axis = v["roll_centre_height_front"] + (v["roll_centre_height_rear"] - v["roll_centre_height_front"]) \
+        * v["cg_to_front_axle"] / (v["cg_to_front_axle"] + v["cg_to_rear_axle"])
+    p = EstimatorParameters()
+    assert abs(axis) < 1e-12  # CommonRoad's roll axis on the ground: the heights below are above ground
+    g = v["gravity"]
+    h = p.imu_height_above_roll_axis - v["imu_position_z"]  # the sprung CG's height above the axis
+    stiffness = v["roll_stiffness"] - m_s * g * h
+    inertia = v["roll_inertia"] + m_s * h * h
+    assert p.roll_gradient == pytest.approx(m_s * h / stiffness, rel=1e-6)
+    assert p.roll_frequency == pytest.approx(math.sqrt(stiffness / inertia) / (2 * math.pi), rel=1e-6)
+    assert p.roll_damping_ratio == pytest.approx(v["roll_damping"] / (2 * math.sqrt(stiffness * inertia)), rel=1e-6)
+    assert p.imu_position_x == v["imu_position_x"]
+
+
 BAD = [
     ("mass", -1.0, "(0.0, 100000.0] kg"),
     ("mass", 0.0, "(0.0, 100000.0] kg"),

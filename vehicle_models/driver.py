@@ -4,6 +4,9 @@ Every manoeuvre keeps the speed at ``target_speed`` with a PI controller. The st
 profiles give the handwheel angle ``theta`` (rad):
 
 - ``sine``: ``A sin(2 pi f (t - t0))`` for ``t >= t0`` (``sine_cycles`` periods, 0: endless);
+- ``chirp``: a swept sine (ISO 7401's frequency-response input), the frequency rising linearly
+  from ``sine_frequency`` f0 to ``chirp_end_frequency`` f1 over ``chirp_duration`` D:
+  ``A sin(2 pi (f0 tau + (f1 - f0) tau^2 / (2 D)))``, ``tau = t - t0`` in ``[0, D]``, 0 outside;
 - ``step``: a ramp at ``step_rate`` from 0 to ``step_amplitude`` starting at ``step_time``;
 - ``steady_circle``: ISO 4138 constant-speed, slowly increasing steer,
   ``ramp_rate (t - t0)`` for ``t >= t0`` up to ``ramp_max``;
@@ -33,7 +36,7 @@ _D = default_set("driver")
 _STEER = default_set("steering")
 _VEH = default_set("vehicle")
 
-MANEUVERS = ("dlc", "sine", "steady_circle", "step", "csv")
+MANEUVERS = ("dlc", "sine", "chirp", "steady_circle", "step", "csv")
 
 ISO3888_SECTIONS = (15.0, 30.0, 25.0, 25.0, 15.0, 15.0)
 """m, lengths of the six sections of the ISO 3888-1 course."""
@@ -45,12 +48,14 @@ ISO3888_OFFSET = 3.5
 class DriverParameters:
     """Manoeuvre definition and driver-model constants."""
 
-    maneuver: str = quantity("dlc", "-", "manoeuvre: dlc, sine, steady_circle, step or csv", choices=MANEUVERS)
+    maneuver: str = quantity("dlc", "-", "manoeuvre: dlc, sine, chirp, steady_circle, step or csv", choices=MANEUVERS)
     target_speed: float = quantity(20.0, "m/s", "speed the driver keeps", low=0.0, high=100.0)
     sine_frequency: float = quantity(1.0, "Hz", "frequency of the sine steer", low=0.0, high=20.0, low_open=True)
     sine_amplitude: float = quantity(0.5, "rad", "handwheel amplitude of the sine steer", low=0.0, high=20.0)
     sine_start_time: float = quantity(1.0, "s", "start of the sine steer", low=0.0, high=1e5)
     sine_cycles: float = quantity(0.0, "1", "number of sine periods (0: endless)", low=0.0, high=1e6)
+    chirp_end_frequency: float = quantity(2.0, "Hz", "frequency at the end of the chirp (it starts at sine_frequency)", low=0.0, high=20.0, low_open=True)
+    chirp_duration: float = quantity(10.0, "s", "duration of the chirp's sweep", low=0.0, high=1e5, low_open=True)
     step_amplitude: float = quantity(0.5, "rad", "handwheel angle of the step", low=-20.0, high=20.0)
     step_time: float = quantity(1.0, "s", "start of the step", low=0.0, high=1e5)
     step_rate: float = quantity(10.0, "rad/s", "handwheel rate of the step ramp", low=0.0, high=1e3, low_open=True)
@@ -138,6 +143,12 @@ class Driver:
             if tau < 0.0 or (p.sine_cycles > 0.0 and tau * p.sine_frequency > p.sine_cycles):
                 return 0.0
             return p.sine_amplitude * math.sin(2.0 * math.pi * p.sine_frequency * tau)
+        if p.maneuver == "chirp":
+            tau = t - p.sine_start_time
+            if tau < 0.0 or tau > p.chirp_duration:
+                return 0.0
+            f0, f1 = p.sine_frequency, p.chirp_end_frequency
+            return p.sine_amplitude * math.sin(2.0 * math.pi * (f0 * tau + 0.5 * (f1 - f0) * tau * tau / p.chirp_duration))
         if p.maneuver == "step":
             ramp = max(0.0, t - p.step_time) * p.step_rate
             return math.copysign(min(ramp, abs(p.step_amplitude)), p.step_amplitude)
