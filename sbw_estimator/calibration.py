@@ -18,8 +18,8 @@ Two steps, both on signals only, never on the vehicle model's parameters:
    is run to the limit).
 2. **Tuning** on the tuning manoeuvres (:func:`tune`): first the observer bandwidth L, which
    minimises the DO's own RMSE (the DO ships as an output of its own), by a golden-section search
-   on log L; then, with L fixed, the force-based fusion's crossover, model smoothing and trail
-   memory, and the paper's Q (``process_noise_v``, ``process_noise_r``) and R, each by
+   on log L; then, with L fixed, the force-based fusion's crossover, smoothing time constants
+   and trail memory, and the paper's Q (``process_noise_v``, ``process_noise_r``) and R, each by
    Nelder-Mead on their logarithms, minimising that fusion's mean RMSE over the manoeuvres. One
    set results, for every scenario.
 """
@@ -42,9 +42,10 @@ from .params import EstimatorParameters, format_keq_table
 #: where the Q, R search starts (engineering guesses), so that the result depends on the
 #: calibration's inputs only, not on the calibration file installed before it
 TUNING_START = {"process_noise_v": 0.05, "process_noise_r": 0.005, "measurement_noise": 0.25,
-                "fusion_crossover": 10.0, "model_time_constant": 0.01, "trail_memory": 1.0}
+                "fusion_crossover": 10.0, "model_time_constant": 0.01, "accel_time_constant": 0.01,
+                "trail_memory": 1.0}
 #: the force-based fusion's tuned parameters, in the order of the search
-FORCE_TUNED = ("fusion_crossover", "model_time_constant", "trail_memory")
+FORCE_TUNED = ("fusion_crossover", "model_time_constant", "accel_time_constant", "trail_memory")
 
 #: recorded column names the calibration reads (the bench's, see systems/sbw_hil.ssd)
 SIGNALS = {
@@ -323,8 +324,9 @@ def tune(recordings: Sequence[Mapping[str, np.ndarray]], p: EstimatorParameters,
     torques_do = [_do_series(c, p_l) for c in recordings]
     p_f, force_rmse, n_force = _nelder_mead(lambda q: _force_fusion_rmse(recordings, torques_do, q, settle),
                                             p_l, FORCE_TUNED, max_evaluations)
-    log(f"force-based fusion: crossover {p_f.fusion_crossover:.4g} rad/s, model smoothing "
-        f"{p_f.model_time_constant * 1e3:.3g} ms, trail memory {p_f.trail_memory:.3g} s "
+    log(f"force-based fusion: crossover {p_f.fusion_crossover:.4g} rad/s, smoothing of r "
+        f"{p_f.model_time_constant * 1e3:.3g} ms and of a_y {p_f.accel_time_constant * 1e3:.3g} ms, trail memory "
+        f"{p_f.trail_memory:.3g} s "
         f"(mean RMSE {force_rmse:.4f} N.m, {n_force} evaluations)")
 
     def paper_rmse(q: EstimatorParameters) -> float:
@@ -354,6 +356,7 @@ def calibration_toml(p: EstimatorParameters, provenance: Mapping[str, Any]) -> s
               f"model_trail = {p.model_trail!r}   # m, the force-based model's trail (circle test, linear range)",
               f"fusion_crossover = {p.fusion_crossover!r}   # rad/s",
               f"model_time_constant = {p.model_time_constant!r}   # s",
+              f"accel_time_constant = {p.accel_time_constant!r}   # s",
               f"trail_memory = {p.trail_memory!r}   # s",
               f'grip_table = "{p.grip_table}"  # front-axle utilisation : trail ratio (circle test)', ""]
     return "\n".join(lines)

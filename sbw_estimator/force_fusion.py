@@ -39,9 +39,12 @@ zeros of the roll's ``a_y,meas / f_y``, in the left half plane while ``h_i w_n^2
 (0.53 here; the parameters refuse 0.9 and above). ``roll_gradient = 0`` turns it off. The road
 bank needs nothing: on a bank the tires carry the gravity component, and f_y is what they carry.
 
-a_y and r pass through the same two cascaded first-order low passes (``model_time_constant``
-each) before all this, and r' is the difference quotient of the smoothed r, so that the terms
-stay aligned (a group delay of about two time constants). The model torque is the force times
+a_y and r pass through two cascaded first-order low passes each (``accel_time_constant`` and
+``model_time_constant``) before all this, and r' is the difference quotient of the smoothed r.
+Their group delays (two time constants each) are the model's lag, which is what the fusion's
+output has above the crossover: at 2 Hz, 17 ms of lag is an error of a fifth of the torque. The
+yaw rate's difference quotient needs the heavier smoothing (its noise grows as tau^-3/2); a_y
+does not, so the two are tuned apart. The model torque is the force times
 the total trail t (caster plus pneumatic trail) over the steering ratio, ``T_m = t_hat F_yf / i_s``.
 
 Online trail
@@ -98,6 +101,7 @@ from the clean run 0.2 s after a 10-sample gap).
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 
 from .params import EstimatorParameters, parse_grip_table
 
@@ -121,9 +125,7 @@ class GripTable:
             return util[0]
         if trail_ratio >= ratio[-1]:
             return util[-1]
-        i = 1
-        while ratio[i] < trail_ratio:
-            i += 1
+        i = bisect_left(ratio, trail_ratio)
         w = (trail_ratio - ratio[i - 1]) / (ratio[i] - ratio[i - 1])
         return util[i - 1] + w * (util[i] - util[i - 1])
 
@@ -148,6 +150,7 @@ class ForceFusion:
         self.trail0 = p.model_trail
         self.L = p.observer_bandwidth
         self.wc = p.fusion_crossover
+        self._share = self.wc / self.L
         self.grip = GripTable(p.grip_table)
         self._dt = -1.0
         self.reset()
@@ -172,6 +175,7 @@ class ForceFusion:
         p = self.p
         self._dt = dt
         self._bm = math.exp(-dt / p.model_time_constant)
+        self._ba = math.exp(-dt / p.accel_time_constant)
         self._bl = math.exp(-self.L * dt)
         self._bc = math.exp(-self.wc * dt)
         prior = p.trail_prior_force / p.steering_ratio
@@ -184,58 +188,64 @@ class ForceFusion:
         """Advance one sample of ``dt`` s (speed above ``min_speed``); return T_f, N.m."""
         if dt != self._dt:
             self._coefficients(dt)
-        if not self.started or self._restart:
+        if not self.started:
+            return self._start(yaw_rate, lateral_accel, torque_do)
+        if self._restart:
             self._restart = False
-            self.a1 = self.a2 = lateral_accel
+            self.a1 = self.a2 = a2 = lateral_accel
             self.r1 = self.r2 = yaw_rate
             rate = 0.0
         else:
-            bm = self._bm
-            self.a1 = bm * self.a1 + (1.0 - bm) * lateral_accel
-            self.a2 = bm * self.a2 + (1.0 - bm) * self.a1
-            self.r1 = bm * self.r1 + (1.0 - bm) * yaw_rate
-            r2 = bm * self.r2 + (1.0 - bm) * self.r1
+            # (written out with locals: this runs every sample of the FMU)
+            ba, bm = self._ba, self._bm
+            self.a1 = a1 = ba * self.a1 + (1.0 - ba) * lateral_accel
+            self.a2 = a2 = ba * self.a2 + (1.0 - ba) * a1
+            self.r1 = r1 = bm * self.r1 + (1.0 - bm) * yaw_rate
+            r2 = bm * self.r2 + (1.0 - bm) * r1
             rate = (r2 - self.r2) / dt
             self.r2 = r2
-        specific = self.a2 - self._imu_x * rate
+        specific = a2 - self._imu_x * rate
         if self._roll:
-            if not self.started:  # the steady roll of the present reading: a = f_y (1 + g G)
-                self.roll_rate = 0.0
-                self.roll = self._w2g / self._w2 * specific / (1.0 + GRAVITY * self._w2g / self._w2)
-            specific = (specific - self._phi_gain * self.roll - self._rate_gain * self.roll_rate) * self._inverse
-            if self.started:
-                self.roll_rate += (self._w2g * specific - self._w2 * self.roll - self._c1 * self.roll_rate) * dt
-                self.roll += self.roll_rate * dt
+            roll, roll_rate = self.roll, self.roll_rate
+            specific = (specific - self._phi_gain * roll - self._rate_gain * roll_rate) * self._inverse
+            roll_rate += (self._w2g * specific - self._w2 * roll - self._c1 * roll_rate) * dt
+            self.roll, self.roll_rate = roll + roll_rate * dt, roll_rate
         self.specific_force = specific
-        force = self._ay_gain * specific + self._r_gain * rate  # F_yf / i_s
-        self.force_torque = force
-        if not self.started:
-            self.phi = force
-        else:
-            bl = self._bl
-            self.phi = phi = bl * self.phi + (1.0 - bl) * force
-            lam = self._lam
-            self.sxx = lam * self.sxx + phi * phi
-            self.sxy = lam * self.sxy + phi * torque_do
-            t0 = self.trail0
-            trail = (self.sxy + self._prior * t0) / (self.sxx + self._prior)
-            self.trail = 0.0 if trail < 0.0 else (2.0 * t0 if trail > 2.0 * t0 else trail)
-            glam = self._glam
-            self.gxx = glam * self.gxx + phi * phi
-            self.gxy = glam * self.gxy + phi * torque_do
-            trail = (self.gxy + self._gprior * t0) / (self.gxx + self._gprior)
-            self.grip_trail = 0.0 if trail < 0.0 else (2.0 * t0 if trail > 2.0 * t0 else trail)
-        model = self.trail * force
-        self.model_torque = model
-        share = self.wc / self.L
-        target = (1.0 - share) * torque_do - model
-        if not self.started:
-            self.q = target
-            self.started = True
-        else:
-            bc = self._bc
-            self.q = bc * self.q + (1.0 - bc) * target
-        return model + share * torque_do + self.q
+        self.force_torque = force = self._ay_gain * specific + self._r_gain * rate  # F_yf / i_s
+        bl = self._bl
+        self.phi = phi = bl * self.phi + (1.0 - bl) * force
+        pp, py = phi * phi, phi * torque_do
+        lam, glam, t0 = self._lam, self._glam, self.trail0
+        self.sxx = sxx = lam * self.sxx + pp
+        self.sxy = sxy = lam * self.sxy + py
+        self.gxx = gxx = glam * self.gxx + pp
+        self.gxy = gxy = glam * self.gxy + py
+        trail = (sxy + self._prior * t0) / (sxx + self._prior)
+        self.trail = trail = 0.0 if trail < 0.0 else (2.0 * t0 if trail > 2.0 * t0 else trail)
+        grip = (gxy + self._gprior * t0) / (gxx + self._gprior)
+        self.grip_trail = 0.0 if grip < 0.0 else (2.0 * t0 if grip > 2.0 * t0 else grip)
+        self.model_torque = model = trail * force
+        bc, share = self._bc, self._share
+        self.q = q = bc * self.q + (1.0 - bc) * ((1.0 - share) * torque_do - model)
+        return model + share * torque_do + q
+
+    def _start(self, yaw_rate: float, lateral_accel: float, torque_do: float) -> float:
+        """The first active sample: every filter at its steady state for the present reading,
+        so that T_f = T_do (the trail estimates keep what they have)."""
+        self._restart = False
+        self.a1 = self.a2 = lateral_accel
+        self.r1 = self.r2 = yaw_rate
+        specific = lateral_accel
+        if self._roll:  # the steady roll of the present reading: a = f_y (1 + g G)
+            gain = self._w2g / self._w2
+            specific = lateral_accel / (1.0 + GRAVITY * gain)
+            self.roll, self.roll_rate = gain * specific, 0.0
+        self.specific_force = specific
+        self.force_torque = self.phi = force = self._ay_gain * specific
+        self.model_torque = model = self.trail * force
+        self.q = (1.0 - self._share) * torque_do - model
+        self.started = True
+        return torque_do
 
     @property
     def trail_ratio(self) -> float:

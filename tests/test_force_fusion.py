@@ -93,7 +93,7 @@ def test_response_to_the_model_is_its_high_pass(frequency: float) -> None:
     got = steady_amplitude_phase(out[keep], w, t[keep])
     wb = p.cg_to_front_axle + p.cg_to_rear_axle
     gain = p.model_trail * p.mass * p.cg_to_rear_axle / wb / p.steering_ratio
-    wc, tau = p.fusion_crossover, p.model_time_constant
+    wc, tau = p.fusion_crossover, p.accel_time_constant
     s = 1j * w
     # two first-order smoothing stages, discretised exactly: their zero-order-hold equivalent is
     # within (w dt)^2 of the continuous one at these frequencies
@@ -104,7 +104,7 @@ def test_response_to_the_model_is_its_high_pass(frequency: float) -> None:
 
 def test_a_do_that_is_the_lag_of_what_the_model_sees_is_undone() -> None:
     """T_do = G_L T exactly (the same discretisation as the filter's) and T_m = T: T_f = T."""
-    p = fixed_trail(fusion_crossover=5.0, model_time_constant=1e-6)
+    p = fixed_trail(fusion_crossover=5.0, model_time_constant=1e-6, accel_time_constant=1e-6)
     f = ForceFusion(p)
     t = np.arange(6000) * DT
     wb = p.cg_to_front_axle + p.cg_to_rear_axle
@@ -131,7 +131,7 @@ def test_at_dc_the_fusion_is_the_do() -> None:
 
 @pytest.mark.parametrize("rho", [0.6, 1.0, 1.3])
 def test_trail_follows_the_ratio_the_do_sees(rho: float) -> None:
-    p = dataclasses.replace(P, model_time_constant=1e-6, trail_memory=1.0, grip_memory=1.0)
+    p = dataclasses.replace(P, model_time_constant=1e-6, accel_time_constant=1e-6, trail_memory=1.0, grip_memory=1.0)
     f = ForceFusion(p)
     t = np.arange(8000) * DT
     a_y = 4.0 * np.sin(2 * math.pi * 0.5 * t)
@@ -199,8 +199,9 @@ def test_roll_compensation_recovers_the_specific_force() -> None:
     den = [1.0, 2 * z * w, w * w]
     _, phi, _ = lsim((G * w * w, den), specific, t)
     _, phi_dd, _ = lsim(([G * w * w, 0.0, 0.0], den), specific, t)
-    reading = specific + g * phi - h * phi_dd + p.imu_position_x * 0.2 * 2 * math.pi * 0.8 * np.cos(2 * math.pi * 0.8 * t)
-    f = ForceFusion(dataclasses.replace(p, model_time_constant=1e-6))
+    yaw_accel = 0.2 * 2 * math.pi * 0.8 * np.cos(2 * math.pi * 0.8 * t)
+    reading = specific + g * phi - h * phi_dd + p.imu_position_x * yaw_accel
+    f = ForceFusion(dataclasses.replace(p, model_time_constant=1e-6, accel_time_constant=1e-6))
     got = []
     for r, a in zip(yaw_rate, reading, strict=True):
         f.step(r, a, 0.0, DT)
