@@ -10,15 +10,18 @@ the loop), in parallel over worker processes, and writes into ``DIR``:
   the run's metadata) and ``runs/<scenario>/offline.parquet`` (the bench-side methods, below);
 - ``metrics.csv``: one row per scenario and method, RMSE and maximum error (N.m), lag (ms, and %
   of the period for sine tests), amplitude error (N.m); see :mod:`sim_harness.paper_report`;
+- ``grip.csv``: per scenario the RMSE and maximum error (unit 1) of the estimator's front-axle
+  friction utilisation against the plant's true one;
 - ``runs.json``: per scenario the wall time, the replay check, peak |a_y| and truth, the share of
   samples the saturation logic spent in channel 2, or the error of a failed run;
 - ``report.md`` and its figures (:func:`sim_harness.paper_report.write_paper_report`).
 
-Methods: ``dr``, ``do`` and ``fusion`` are the estimator FMU's outputs in the co-simulation;
+Methods: ``dr``, ``do``, ``fusion_paper`` (the paper's Kalman filter) and ``fusion`` (the product's
+default fusion) are the estimator FMU's outputs in the co-simulation;
 ``dr_nologic`` is the same DR with the saturation logic off and ``oracle`` the UKF on the plant's
-own model (:mod:`sim_harness.oracle`), both computed by the bench on the recorded sensor
-signals. The logic-off DR is the estimator package replayed on those signals with one parameter
-changed; the replay with the shipped parameters is checked against the FMU's own outputs
+own model (:mod:`sim_harness.oracle`; on the paper's scenarios only, :data:`PAPER_SCENARIOS`),
+both computed by the bench on the recorded sensor signals. The logic-off DR is the estimator
+package replayed on those signals with one parameter changed; the replay with the shipped parameters is checked against the FMU's own outputs
 (``replay_difference``, N.m: zero when the FMU is the package with the installed calibration).
 
 An evaluation scenario must not set an estimator parameter (one tuned set serves all):
@@ -51,9 +54,19 @@ ESTIMATOR = "estimator"
 #: metrics.csv columns, in order (units: N.m, N.m, ms, % of the period, N.m)
 COLUMNS = ("scenario", "method", "rmse", "max_error", "lag_ms", "lag_percent", "amplitude_error")
 #: methods in the order of the tables
-METHODS = ("dr", "dr_nologic", "do", "fusion", "oracle")
-#: FMU outputs recorded per method, and the sensor signals the bench-side methods read
-FMU_METHODS = {"dr": "estimator.torque_dr", "do": "estimator.torque_do", "fusion": "estimator.torque_fusion"}
+METHODS = ("dr", "dr_nologic", "do", "fusion_paper", "fusion", "oracle")
+#: FMU outputs recorded per method (fusion_paper: the paper's Kalman filter, kept as a variant;
+#: fusion: the product's default fusion)
+FMU_METHODS = {"dr": "estimator.torque_dr", "do": "estimator.torque_do",
+               "fusion_paper": "estimator.torque_fusion_paper", "fusion": "estimator.torque_fusion"}
+#: the paper's tests (scenarios.md); every other evaluation scenario is the robustness block, which
+#: is scored without the oracle (its 1-2 ms per sample would double the run; it is a bound, not a method)
+PAPER_SCENARIOS = ("dlc_low_mu", "dlc_mu05", "dlc_mu08", "dlc_uneven", "dr_logic_low_mu", "sine_1hz", "sine_1p5hz",
+                   "sine_2hz")
+#: the estimator's front-axle friction utilisation (1) and the plant's true one (1)
+GRIP_ESTIMATE, GRIP_TRUTH = "estimator.front_grip_utilization", "vehicle.front_grip_utilization_true"
+#: grip.csv columns, in order (units: 1, 1; an empty cell where the signals were not recorded)
+GRIP_COLUMNS = ("scenario", "rmse", "max_error")
 
 
 def estimator_overrides(scenario: Scenario) -> list[str]:
@@ -121,11 +134,14 @@ def run_evaluation(path: str, out_dir: str, oracle: bool = True) -> dict[str, An
         c = result.columns
         shipped = EstimatorParameters()
         replay = run_estimator(c, shipped, step=scenario.step_size)
-        difference = max(float(np.max(np.abs(replay[f"torque_{m}"] - c[sig]))) for m, sig in FMU_METHODS.items())
+        # the replay is checked on every FMU output the package's replay also computes
+        compared = [m for m in FMU_METHODS if f"torque_{m}" in replay]
+        difference = max((float(np.max(np.abs(replay[f"torque_{m}"] - c[FMU_METHODS[m]]))) for m in compared),
+                         default=float("nan"))
         offline = {"time": np.asarray(c["time"]),
                    "dr_nologic": run_estimator(c, dataclasses.replace(shipped, saturation_logic=False),
                                                 step=scenario.step_size)["torque_dr"]}
-        if oracle:
+        if oracle and name in PAPER_SCENARIOS:
             mu, plant = plant_overrides(scenario)
             offline["oracle"] = run_oracle(c, mu, **plant)
         table = pa.table({k: pa.array(v, type=pa.float64()) for k, v in offline.items()})
@@ -138,7 +154,15 @@ def run_evaluation(path: str, out_dir: str, oracle: bool = True) -> dict[str, An
                         settle=spec.settle_time, frequency=spec.frequency)
         for row in rows:
             row["scenario"] = name
-        return {"scenario": name, "rows": rows, "replay_difference": difference,
+        grip = None
+        if GRIP_ESTIMATE in c and GRIP_TRUTH in c:
+            from .metrics import max_error, rmse
+
+            args = (c["time"], c[GRIP_ESTIMATE], c[GRIP_TRUTH], spec.settle_time)
+            grip = {"rmse": rmse(*args), "max_error": max_error(*args),
+                    "peak_truth": float(np.max(np.abs(c[GRIP_TRUTH])))}
+        return {"scenario": name, "rows": rows, "replay_difference": difference, "replay_compared": compared,
+                "grip": grip,
                 "saturation_fraction": float(np.mean(np.asarray(c["estimator.saturation_active"], dtype=float))),
                 "input_faults": int(np.sum(np.asarray(c["estimator.input_fault"], dtype=float) > 0.5)),
                 "peak_lateral_accel": float(np.max(np.abs(c["vehicle.lateral_accel"]))),
@@ -221,6 +245,19 @@ def write_metrics_csv(rows: list[dict[str, Any]], path: Path) -> None:
     atomic_write(path, lambda tmp: tmp.write_text(buf.getvalue(), encoding="utf-8"))
 
 
+def write_grip_csv(runs: dict[str, dict[str, Any]], path: Path) -> None:
+    """grip.csv: per scenario the error of estimator.front_grip_utilization against
+    vehicle.front_grip_utilization_true (RMSE and maximum, unit 1); empty cells where a run did not
+    record both (or failed)."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(GRIP_COLUMNS)
+    for name, run in runs.items():
+        grip = run.get("grip") or {}
+        writer.writerow([name, *("" if grip.get(c) is None else grip[c] for c in GRIP_COLUMNS[1:])])
+    atomic_write(path, lambda tmp: tmp.write_text(buf.getvalue(), encoding="utf-8"))
+
+
 def run_paper(out_dir: str | Path, *, workers: int | None = None, oracle: bool = True,
               scenario_dir: Path = EVALUATION_DIR, calibration_dir: str | Path | None = None,
               calibrate: bool = True, log=print) -> PaperResult:
@@ -295,6 +332,7 @@ def _run_into(out: Path, final: Path, scenarios: list[Scenario], workers: int | 
     from .paper_report import write_paper_report
 
     write_metrics_csv(rows, out / "metrics.csv")
+    write_grip_csv(result.runs, out / "grip.csv")
     summary = {"wall_time_s": result.wall_time_s, "workers": n, "oracle": oracle,
                "runs": {k: {f: v for f, v in r.items() if f != "rows"} for k, r in result.runs.items()}}
     atomic_write(out / "runs.json", lambda tmp: tmp.write_text(json.dumps(summary, indent=1), encoding="utf-8"))

@@ -2,8 +2,11 @@
 
 :func:`paper_claims` turns the metric rows into the paper's claims, each with a verdict computed
 from the rows (nothing here is typed in by hand but the paper's own figures, :data:`PAPER`, and
-the physics notes, :data:`WHY`, shown beside a claim that fails). :func:`write_paper_report`
-writes ``report.md`` and the PNG figures next to ``metrics.csv``.
+the physics notes, :data:`WHY`, shown beside a claim of the paper's filter that fails). Each claim
+is judged on ``fusion_paper`` (the paper's Kalman filter: the reproduction) and on ``fusion`` (the
+product's default fusion) side by side. :func:`robustness_table` ranks DR, DO, fusion_paper and
+fusion on every evaluation scenario (the paper's eight and the robustness block).
+:func:`write_paper_report` writes ``report.md`` and the PNG figures next to ``metrics.csv``.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from .paper import PAPER_SCENARIOS
 from .report import _save, _table
 from .results import atomic_write, read_result
 
@@ -31,8 +35,17 @@ UNEVEN = "dlc_uneven"
 LOW_MU = "dlc_low_mu"
 LOGIC = "dr_logic_low_mu"
 SINES = ("sine_1hz", "sine_1p5hz", "sine_2hz")
-LABELS = {"dr": "DR", "dr_nologic": "DR, logic off", "do": "DO", "fusion": "fusion", "oracle": "oracle"}
-COLORS = {"dr": "tab:blue", "dr_nologic": "tab:cyan", "do": "tab:orange", "fusion": "tab:green", "oracle": "tab:purple"}
+#: the two fusions the claims are judged on: the paper's filter (the reproduction) and the product's
+FUSIONS = ("fusion_paper", "fusion")
+#: the estimators ranked in the robustness section
+RANKED = ("dr", "do", "fusion_paper", "fusion")
+LABELS = {"dr": "DR", "dr_nologic": "DR, logic off", "do": "DO", "fusion_paper": "fusion_paper",
+          "fusion": "fusion", "oracle": "oracle"}
+COLORS = {"dr": "tab:blue", "dr_nologic": "tab:cyan", "do": "tab:orange", "fusion_paper": "tab:olive",
+          "fusion": "tab:green", "oracle": "tab:purple"}
+#: the FMU output of each method drawn from the co-simulation
+SIGNALS = {"dr": "estimator.torque_dr", "do": "estimator.torque_do", "fusion_paper": "estimator.torque_fusion_paper",
+           "fusion": "estimator.torque_fusion"}
 
 #: a claimed reduction of DR's maximum error by the saturation logic must be at least this, %
 LOGIC_MIN_REDUCTION = 5.0
@@ -87,25 +100,28 @@ def reduction(other: float, fusion: float) -> float:
     return 100.0 * (other - fusion) / other
 
 
-def paper_claims(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The paper's claims on these rows: ``kind``, ``scenario``, ``claim``, ``holds``, ``measured``."""
+def paper_claims(rows: list[dict[str, Any]], fusion: str = "fusion") -> list[dict[str, Any]]:
+    """The paper's claims on these rows, judged on the method ``fusion`` (``fusion_paper`` or
+    ``fusion``): ``kind``, ``scenario``, ``claim``, ``holds``, ``measured``. The saturation-logic
+    claims concern DR only (the same for either fusion). Only the paper's scenarios
+    (:data:`PAPER_SCENARIOS`) carry its claims."""
     m = index(rows)
-    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
+    scenarios = [s for s in dict.fromkeys(r["scenario"] for r in rows) if s in PAPER_SCENARIOS]
     claims = []
     for s in scenarios:
-        if not all((s, k) in m for k in ("dr", "do", "fusion")):
+        if not all((s, k) in m for k in ("dr", "do", fusion)):
             continue
-        e = {k: m[s, k]["rmse"] for k in ("dr", "do", "fusion")}
+        e = {k: m[s, k]["rmse"] for k in ("dr", "do", fusion)}
         claims.append({"kind": "lowest_rmse", "scenario": s,
-                       "claim": "fusion has the lowest RMSE of DR, DO, fusion",
-                       "holds": e["fusion"] < min(e["dr"], e["do"]),
-                       "measured": f"DR {e['dr']:.3f}, DO {e['do']:.3f}, fusion {e['fusion']:.3f} N.m"})
+                       "claim": "the fusion has the lowest RMSE of DR, DO, fusion",
+                       "holds": e[fusion] < min(e["dr"], e["do"]),
+                       "measured": f"DR {e['dr']:.3f}, DO {e['do']:.3f}, {fusion} {e[fusion]:.3f} N.m"})
         if s.startswith("dlc"):
-            x = {k: m[s, k]["max_error"] for k in ("dr", "do", "fusion")}
+            x = {k: m[s, k]["max_error"] for k in ("dr", "do", fusion)}
             claims.append({"kind": "lowest_max", "scenario": s,
-                           "claim": "fusion has the lowest maximum error of DR, DO, fusion",
-                           "holds": x["fusion"] < min(x["dr"], x["do"]),
-                           "measured": f"DR {x['dr']:.3f}, DO {x['do']:.3f}, fusion {x['fusion']:.3f} N.m"})
+                           "claim": "the fusion has the lowest maximum error of DR, DO, fusion",
+                           "holds": x[fusion] < min(x["dr"], x["do"]),
+                           "measured": f"DR {x['dr']:.3f}, DO {x['do']:.3f}, {fusion} {x[fusion]:.3f} N.m"})
     sines = [s for s in SINES if (s, "do") in m]
     if len(sines) == len(SINES):
         lags = [m[s, "do"]["lag_percent"] for s in sines]
@@ -122,6 +138,44 @@ def paper_claims(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                            "holds": reduction(off, on) >= LOGIC_MIN_REDUCTION,
                            "measured": f"logic off {off:.3f} -> on {on:.3f} N.m ({reduction(off, on):.1f} %)"})
     return claims
+
+
+def paper_figure(kind: str, scenario: str) -> str:
+    """What the paper reports for a claim (its own figures, :data:`PAPER`), or "claimed"."""
+    if kind == "lowest_rmse" and scenario in FLAT:
+        return f"-{PAPER['flat_rmse_vs_dr']:.2f} % vs DR, -{PAPER['flat_rmse_vs_do']:.2f} % vs DO"
+    if kind == "lowest_max" and scenario in FLAT:
+        return f"-{PAPER['flat_max_vs_dr']:.2f} % vs DR, -{PAPER['flat_max_vs_do']:.2f} % vs DO"
+    if kind == "lowest_rmse" and scenario == UNEVEN:
+        return f"-{PAPER['uneven_rmse_vs_dr']:.2f} % vs DR, -{PAPER['uneven_rmse_vs_do']:.2f} % vs DO"
+    if kind == "lowest_max" and scenario == UNEVEN:
+        return f"{PAPER['uneven_max_less_vs_dr']:.2f} N.m less than DR"
+    if kind == "lowest_max" and scenario == LOW_MU:
+        return f"-{PAPER['low_mu_max_vs_dr']:.2f} % vs DR"
+    if kind == "do_lag_grows":
+        return " -> ".join(f"{v:g} %" for v in PAPER["sine_lag_percent"].values()) + " (1, 2 Hz)"
+    if kind == "logic_lowers_max":
+        return f"{PAPER['logic_max_off']} -> {PAPER['logic_max_on']} N.m"
+    return "claimed"
+
+
+def robustness_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per evaluation scenario with rows of all of :data:`RANKED`: the RMSE and maximum error of
+    each (N.m), the method with the lowest of each among :data:`RANKED`, and whether ``fusion``
+    has the lowest RMSE and the lowest maximum error of DR, DO and fusion (ties do not win)."""
+    m = index(rows)
+    out = []
+    for s in dict.fromkeys(r["scenario"] for r in rows):
+        if not all((s, k) in m for k in RANKED):
+            continue
+        e = {k: m[s, k]["rmse"] for k in RANKED}
+        x = {k: m[s, k]["max_error"] for k in RANKED}
+        out.append({"scenario": s, "block": "paper" if s in PAPER_SCENARIOS else "robustness", "rmse": e,
+                    "max_error": x, "rmse_winner": min(RANKED, key=e.__getitem__),
+                    "max_winner": min(RANKED, key=x.__getitem__),
+                    "fusion_lowest_rmse": e["fusion"] < min(e["dr"], e["do"]),
+                    "fusion_lowest_max": x["fusion"] < min(x["dr"], x["do"])})
+    return out
 
 
 class _Runs:
@@ -153,8 +207,8 @@ def _figure(runs: _Runs, name: str, methods: tuple[str, ...], path: Path, title:
     except (OSError, ValueError):
         return False
     t, truth = c["time"], c["vehicle.feedback_torque_true"]
-    series = {"dr": c["estimator.torque_dr"], "do": c["estimator.torque_do"], "fusion": c["estimator.torque_fusion"],
-              **{k: off[k] for k in ("dr_nologic", "oracle") if k in off}}
+    series = {k: c[sig] for k, sig in SIGNALS.items() if sig in c}
+    series.update({k: off[k] for k in ("dr_nologic", "oracle") if k in off})
     fig, ax = plt.subplots(figsize=(9, 4), constrained_layout=True)
     if not errors:
         ax.plot(t, truth, "k", lw=1.8, label="truth (vehicle.feedback_torque_true)")
@@ -178,8 +232,8 @@ def _figure(runs: _Runs, name: str, methods: tuple[str, ...], path: Path, title:
 
 
 def _r_sensitivity(runs: _Runs) -> str:
-    """The uneven road's fusion RMSE replayed with smaller R (more trust in the DO): an analysis of
-    why the fusion loses there, never fed back into the tuning."""
+    """The uneven road's RMSE of the paper's filter (fusion_paper) replayed with smaller R (more
+    trust in the DO): an analysis of why it loses there, never fed back into the tuning."""
     import dataclasses
 
     from sbw_estimator.calibration import run_estimator
@@ -197,11 +251,77 @@ def _r_sensitivity(runs: _Runs) -> str:
     for divisor in (1, 4, 16, 64):
         q = dataclasses.replace(p, measurement_noise=p.measurement_noise / divisor)
         est = run_estimator(c, q, step=step)
-        value = rmse(c["time"], est["torque_fusion"], c["vehicle.feedback_torque_true"], 0.5)
+        # the paper's filter: torque_fusion_paper once the package has it, torque_fusion before
+        value = rmse(c["time"], est.get("torque_fusion_paper", est["torque_fusion"]),
+                     c["vehicle.feedback_torque_true"], 0.5)
         cells.append(f"R/{divisor}: {value:.3f}")
     do = rmse(c["time"], c["estimator.torque_do"], c["vehicle.feedback_torque_true"], 0.5)
     return (f"Sensitivity on `{UNEVEN}` (replayed, not used for tuning; R = {p.measurement_noise:.4g} N2.m2 shipped): "
-            f"fusion RMSE {', '.join(cells)} N.m, against the DO's {do:.3f} N.m.\n")
+            f"fusion_paper RMSE {', '.join(cells)} N.m, against the DO's {do:.3f} N.m.\n")
+
+
+def _robustness_section(rows: list[dict[str, Any]]) -> list[str]:
+    """Every evaluation scenario: RMSE and maximum error of DR, DO, fusion_paper and fusion, the
+    winner of each, and whether fusion beats DR and DO on both everywhere."""
+    table = robustness_table(rows)
+    lines = ["## Robustness: DR, DO, fusion_paper and fusion on every evaluation scenario", "",
+             "Every evaluation scenario (the paper's eight and the robustness block: rough roads, friction, a "
+             "banked road, a loaded car, worn tires, a worn rack, sensor biases; each file says what it tests and "
+             "why its settings), the estimator with its shipped parameters throughout. Best: the lowest of DR, DO, "
+             "fusion_paper and fusion. Computed from `metrics.csv`.", ""]
+    if not table:
+        return lines + ["No scenario has rows of all of DR, DO, fusion_paper and fusion: not analysed.", ""]
+    trow = []
+    for t in table:
+        e, x = t["rmse"], t["max_error"]
+        trow.append([t["scenario"], t["block"], *[_f(e[k]) for k in RANKED], LABELS[t["rmse_winner"]],
+                     *[_f(x[k]) for k in RANKED], LABELS[t["max_winner"]],
+                     "yes" if t["fusion_lowest_rmse"] else "**no**", "yes" if t["fusion_lowest_max"] else "**no**"])
+    lines += [_table(["scenario", "block", *[f"{LABELS[k]} RMSE (N.m)" for k in RANKED], "best RMSE",
+                      *[f"{LABELS[k]} max (N.m)" for k in RANKED], "best max",
+                      "fusion lowest RMSE of DR, DO, fusion", "fusion lowest max of DR, DO, fusion"], trow), ""]
+    n = len(table)
+    lose_rmse = [t["scenario"] for t in table if not t["fusion_lowest_rmse"]]
+    lose_max = [t["scenario"] for t in table if not t["fusion_lowest_max"]]
+    wins = {k: sum(t["rmse_winner"] == k for t in table) for k in RANKED}
+    wins_max = {k: sum(t["max_winner"] == k for t in table) for k in RANKED}
+    if not lose_rmse and not lose_max:
+        verdict = (f"**fusion has the lowest RMSE and the lowest maximum error of DR, DO and fusion on every one of "
+                   f"the {n} evaluation scenarios.**")
+    else:
+        verdict = (f"**fusion does not have the lowest RMSE and the lowest maximum error of DR, DO and fusion on every "
+                   f"evaluation scenario**: lowest RMSE on {n - len(lose_rmse)} of {n}, lowest maximum error on "
+                   f"{n - len(lose_max)} of {n}.")
+        if lose_rmse:
+            verdict += " Not the lowest RMSE on " + ", ".join(f"`{s}`" for s in lose_rmse) + "."
+        if lose_max:
+            verdict += " Not the lowest maximum error on " + ", ".join(f"`{s}`" for s in lose_max) + "."
+    lines += [verdict, "",
+              "Best of the four, scenarios won: RMSE " + ", ".join(f"{LABELS[k]} {wins[k]}" for k in RANKED)
+              + "; maximum error " + ", ".join(f"{LABELS[k]} {wins_max[k]}" for k in RANKED) + ".", "",
+              "Why a method loses on a robustness scenario: not analysed (the files say what each one changes; "
+              "the analysis of the paper's scenarios is in the claims above).", ""]
+    return lines
+
+
+def _grip_section(result) -> list[str]:
+    """estimator.front_grip_utilization against vehicle.front_grip_utilization_true, per scenario."""
+    lines = ["## Front-axle grip utilisation (estimator.front_grip_utilization)", "",
+             "Error of the estimator's front-axle friction utilisation (0..1) against the plant's true one "
+             "(`vehicle.front_grip_utilization_true`) after the settling time; `grip.csv` has the numbers.", ""]
+    grows, missing = [], []
+    for name, run in result.runs.items():
+        grip = run.get("grip")
+        if grip is None:
+            missing.append(name)
+            continue
+        grows.append([name, _f(grip["peak_truth"]), _f(grip["rmse"]), _f(grip["max_error"])])
+    if grows:
+        lines += [_table(["scenario", "peak true utilisation (1)", "RMSE (1)", "max error (1)"], grows), ""]
+    if missing:
+        lines += ["Not recorded (the run lacks one of the two signals, or failed), not analysed: "
+                  + ", ".join(f"`{n}`" for n in missing) + ".", ""]
+    return lines
 
 
 def _f(v: Any, digits: int = 3) -> str:
@@ -212,7 +332,6 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
     """``out/report.md`` with the tables and figures of the paper's evaluation."""
     rows = [r for run in result.runs.values() for r in run.get("rows", [])]
     m = index(rows)
-    claims = paper_claims(rows)
     runs = _Runs(out)
     by_name = {s.name: s for s in scenarios}
     lines = ["# The paper on the co-simulation bench", "",
@@ -243,33 +362,55 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
     lines += [_table(["id", "manoeuvre", "simulated (s)", "peak abs a_y (m/s2)", "peak abs truth (N.m)",
                       "logic on channel 2 (% of samples)", "replay - FMU (N.m)", "seeds"], srows), ""]
 
-    lines += ["## The paper's claim", "",
-              "The paper: the fusion beats both methods it fuses. Each verdict is computed from `metrics.csv`.", ""]
-    crow = [[c["scenario"], c["claim"], "holds" if c["holds"] else "**fails**", c["measured"]] for c in claims]
-    lines += [_table(["scenario", "claim", "verdict", "measured"], crow), ""]
-    failing = [c for c in claims if not c["holds"]]
-    if failing:
-        lines += ["### Where it fails, and why", ""]
+    lines += ["## The paper's claims: the reproduction (fusion_paper) and the product (fusion)", "",
+              "The paper: the fusion beats both methods it fuses. Each claim is judged on `fusion_paper` (the "
+              "paper's Kalman filter, `estimator.torque_fusion_paper`: the reproduction) and on `fusion` (the "
+              "product's default fusion, `estimator.torque_fusion`), each verdict computed from `metrics.csv`; the "
+              "paper's own figure beside them (reductions: 100 (e_fusion - e_other) / e_other). Errors in N.m, "
+              "lags in % of the period.", ""]
+    by_variant = {v: paper_claims(rows, v) for v in FUSIONS}
+    product = {(c["kind"], c["scenario"]): c for c in by_variant["fusion"]}
+    crow = []
+    for c in by_variant["fusion_paper"]:
+        q = product.get((c["kind"], c["scenario"]))
+        q_verdict = "-" if q is None else ("holds" if q["holds"] else "**fails**")
+        crow.append([c["scenario"], c["claim"], paper_figure(c["kind"], c["scenario"]),
+                     "holds" if c["holds"] else "**fails**", c["measured"], q_verdict,
+                     "-" if q is None else q["measured"]])
+    lines += [_table(["scenario", "claim", "paper", "fusion_paper verdict", "fusion_paper measured (N.m or %)",
+                      "fusion verdict", "fusion measured (N.m or %)"], crow), ""]
+    for variant in FUSIONS:
+        failing = [c for c in by_variant[variant] if not c["holds"]]
+        if variant == "fusion":  # the DR-only claims are listed once, under fusion_paper
+            failing = [c for c in failing if c["kind"] in ("lowest_rmse", "lowest_max")]
+        if not failing:
+            continue
+        lines += [f"### Where it fails on {variant}, and why", ""]
         for c in failing:
-            why = WHY.get((c["kind"], c["scenario"]), "No explanation recorded yet: this is new, investigate it.")
+            if variant == "fusion_paper":
+                why = WHY.get((c["kind"], c["scenario"]), "No explanation recorded yet: this is new, investigate it.")
+            else:
+                why = ("not analysed (the notes under fusion_paper explain the paper's filter; the product's "
+                       "fusion has not been analysed on this run).")
             lines += [f"- `{c['scenario']}`, {c['claim']} ({c['measured']}): {why}"]
         lines += [""]
 
-    lines += ["## Table 2 analogue: RMSE and maximum error (N.m)", ""]
-    header = ["scenario"] + [f"{LABELS[k]} RMSE" for k in ("dr", "do", "fusion", "oracle")] + \
-             [f"{LABELS[k]} max" for k in ("dr", "do", "fusion", "oracle")] + \
-             ["fusion vs DR RMSE (%)", "fusion vs DO RMSE (%)", "fusion vs DR max (%)", "fusion vs DO max (%)"]
+    lines += ["## Table 2 analogue: RMSE and maximum error (N.m)", "",
+              "The paper's scenarios; the robustness block's are in the robustness section below.", ""]
+    cols = ("dr", "do", "fusion_paper", "fusion", "oracle")
+    header = ["scenario"] + [f"{LABELS[k]} RMSE (N.m)" for k in cols] + [f"{LABELS[k]} max (N.m)" for k in cols] + \
+             [f"{v} vs {o} {what} (%)" for v in FUSIONS for what in ("RMSE", "max") for o in ("DR", "DO")]
     t2 = []
     for name in result.runs:
-        if (name, "fusion") not in m:
+        if name not in PAPER_SCENARIOS or (name, "fusion_paper") not in m:
             continue
         def g(k: str, col: str, name: str = name) -> Any:
             return m.get((name, k), {}).get(col)
 
-        red = [reduction(g(o, col), g("fusion", col)) for col in ("rmse", "max_error") for o in ("dr", "do")]
-        t2.append([name, *[_f(g(k, "rmse")) for k in ("dr", "do", "fusion", "oracle")],
-                   *[_f(g(k, "max_error")) for k in ("dr", "do", "fusion", "oracle")],
-                   _f(red[0], 1), _f(red[1], 1), _f(red[2], 1), _f(red[3], 1)])
+        red = [None if g(v, col) is None else reduction(g(o, col), g(v, col))
+               for v in FUSIONS for col in ("rmse", "max_error") for o in ("dr", "do")]
+        t2.append([name, *[_f(g(k, "rmse")) for k in cols], *[_f(g(k, "max_error")) for k in cols],
+                   *[_f(r, 1) for r in red]])
     lines += [_table(header, t2), ""]
 
     lines += ["### Headline reductions beside the paper's", "",
@@ -277,8 +418,9 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
     hl = []
 
     def head(what: str, name: str, other: str, col: str, paper: float) -> None:
-        if (name, other) in m and (name, "fusion") in m:
-            hl.append([what, name, _f(reduction(m[name, other][col], m[name, "fusion"][col]), 2), f"{paper:.2f}"])
+        if (name, other) in m and all((name, v) in m for v in FUSIONS):
+            hl.append([what, name, *[_f(reduction(m[name, other][col], m[name, v][col]), 2) for v in FUSIONS],
+                       f"{paper:.2f}"])
 
     for name in FLAT:
         head("flat road, fusion vs DR, RMSE", name, "dr", "rmse", PAPER["flat_rmse_vs_dr"])
@@ -288,16 +430,18 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
     head("uneven road, fusion vs DO, RMSE", UNEVEN, "do", "rmse", PAPER["uneven_rmse_vs_do"])
     head("uneven road, fusion vs DR, RMSE", UNEVEN, "dr", "rmse", PAPER["uneven_rmse_vs_dr"])
     head("low friction, fusion vs DR, max error", LOW_MU, "dr", "max_error", PAPER["low_mu_max_vs_dr"])
-    lines += [_table(["claim", "scenario", "bench (%)", "paper (%)"], hl), ""]
-    if (UNEVEN, "fusion") in m:
-        do, fu = m[UNEVEN, "do"], m[UNEVEN, "fusion"]
-        lag_less = "-" if None in (do["lag_ms"], fu["lag_ms"]) else f"{do['lag_ms'] - fu['lag_ms']:.1f}"
-        lines += [f"Uneven road, DO minus fusion: lag {lag_less} ms (paper: "
-                  f"{PAPER['uneven_lag_ms_less']:.0f} ms less for the fusion), amplitude error "
-                  f"{do['amplitude_error'] - fu['amplitude_error']:.2f} N.m "
-                  f"(paper: {PAPER['uneven_amplitude_less']:.2f} "
-                  f"N.m less). DR minus fusion, max error: {m[UNEVEN, 'dr']['max_error'] - fu['max_error']:.2f} N.m "
-                  f"(paper: {PAPER['uneven_max_less_vs_dr']:.2f} N.m).", ""]
+    lines += [_table(["claim", "scenario", "fusion_paper (%)", "fusion (%)", "paper (%)"], hl), ""]
+    if all((UNEVEN, v) in m for v in FUSIONS):
+        do = m[UNEVEN, "do"]
+        for v in FUSIONS:
+            fu = m[UNEVEN, v]
+            lag_less = "-" if None in (do["lag_ms"], fu["lag_ms"]) else f"{do['lag_ms'] - fu['lag_ms']:.1f}"
+            lines += [f"Uneven road, DO minus {v}: lag {lag_less} ms (paper: "
+                      f"{PAPER['uneven_lag_ms_less']:.0f} ms less for the fusion), amplitude error "
+                      f"{do['amplitude_error'] - fu['amplitude_error']:.2f} N.m "
+                      f"(paper: {PAPER['uneven_amplitude_less']:.2f} "
+                      f"N.m less). DR minus {v}, max error: {m[UNEVEN, 'dr']['max_error'] - fu['max_error']:.2f} N.m "
+                      f"(paper: {PAPER['uneven_max_less_vs_dr']:.2f} N.m).", ""]
         lines += [_r_sensitivity(runs)]
 
     lines += ["## Table 1 analogue: the DO alone under sine steer", "",
@@ -310,9 +454,11 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
         r = m[name, "do"]
         t1.append([name, f"{f:g}", _f(r["lag_ms"], 1), _f(r["lag_percent"], 2),
                    _f(PAPER["sine_lag_percent"].get(f), 1), _f(r["max_error"]), _f(PAPER["sine_max_error"].get(f), 2),
-                   _f(m[name, "fusion"]["lag_ms"], 1), _f(m[name, "fusion"]["max_error"])])
+                   *[_f(m.get((name, v), {}).get(col), d) for v in FUSIONS
+                     for col, d in (("lag_ms", 1), ("max_error", 3))]])
     lines += [_table(["scenario", "frequency (Hz)", "DO lag (ms)", "DO lag (% of period)", "paper lag (%)",
-                      "DO max error (N.m)", "paper max error (N.m)", "fusion lag (ms)", "fusion max error (N.m)"], t1),
+                      "DO max error (N.m)", "paper max error (N.m)", "fusion_paper lag (ms)",
+                      "fusion_paper max error (N.m)", "fusion lag (ms)", "fusion max error (N.m)"], t1),
               "", "The paper gives 1 and 2 Hz only (6.7 % and 16 %, 2.07 and 2.74 N.m); `-` where it gives none.", ""]
 
     lines += ["## The saturation logic on and off (DR, N.m)", ""]
@@ -334,6 +480,9 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
                   "(steer rate and lateral jerk of opposite sign) takes for saturation, and channel 2 then holds "
                   "an angle the tire has already passed. The fusion does not use the logic (its measurement "
                   "equation takes the measured angle), so these runs leave it untouched.", ""]
+
+    lines += _robustness_section(rows)
+    lines += _grip_section(result)
 
     lines += ["## Figures", ""]
     every = ("dr", "do", "fusion", "oracle")

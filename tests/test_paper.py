@@ -28,10 +28,20 @@ from sim_harness.scenario import ScenarioError
 REPO = Path(__file__).resolve().parents[1]
 EVALUATION = REPO / "scenarios" / "evaluation"
 SCENARIOS = sorted(p.stem for p in EVALUATION.glob("*.toml"))
-DLCS = [s for s in SCENARIOS if s.startswith("dlc")]
+#: the paper's tests (they have stored reference runs); every other file is the robustness block
+PAPER_SCENARIOS = sorted(p.stem for p in (REPO / "tests" / "reference").glob("*.csv"))
+ROBUSTNESS = [s for s in SCENARIOS if s not in PAPER_SCENARIOS]
+DLCS = [s for s in PAPER_SCENARIOS if s.startswith("dlc")]
 SINES = ["sine_1hz", "sine_1p5hz", "sine_2hz"]
+#: the fusion the paper's claims are judged on here (the paper's Kalman filter)
+PAPER_FUSION = "fusion_paper"
+#: scenarios with a sine frequency in [metrics] (lag also in % of the period)
+SINE_TESTS = {p.stem for p in EVALUATION.glob("*.toml")
+              if "frequency" in tomllib.loads(p.read_text(encoding="utf-8")).get("metrics", {})}
 
-#: (claim kind, scenario) where this bench contradicts the paper; the report explains each one
+#: (claim kind, scenario) where this bench contradicts the paper; the report explains each one.
+#: The claims are the paper's, so they are judged here on its filter (fusion_paper: the reproduction);
+#: the product's fusion is judged beside it in the report, and its acceptance is asserted elsewhere.
 KNOWN_FAILURES = {
     ("lowest_rmse", "dlc_uneven"): "road torque outside the fusion's bicycle model",
     ("lowest_max", "dlc_uneven"): "road torque outside the fusion's bicycle model",
@@ -47,7 +57,11 @@ def test_no_evaluation_scenario_sets_an_estimator_parameter() -> None:
     """Read as plain TOML (not through the scenario loader) and in the .ssd's XML."""
     import xml.etree.ElementTree as ET
 
-    assert len(SCENARIOS) == 8
+    from sim_harness.paper import PAPER_SCENARIOS as RUNNER_PAPER
+
+    assert len(PAPER_SCENARIOS) == 8 and set(PAPER_SCENARIOS) <= set(SCENARIOS)
+    assert sorted(RUNNER_PAPER) == PAPER_SCENARIOS
+    assert len(ROBUSTNESS) >= 10
     for path in EVALUATION.glob("*.toml"):
         data = tomllib.loads(path.read_text(encoding="utf-8"))
         assert data["kind"] == "evaluation"
@@ -121,14 +135,16 @@ def metrics(paper_run) -> dict[tuple[str, str], dict[str, float]]:
 
 
 def test_metrics_csv_has_every_scenario_and_method(metrics) -> None:
-    assert set(metrics) == {(s, m) for s in SCENARIOS for m in METHODS}
+    """Every method on the paper's scenarios; all but the oracle on the robustness block."""
+    assert set(metrics) == ({(s, m) for s in PAPER_SCENARIOS for m in METHODS}
+                            | {(s, m) for s in ROBUSTNESS for m in METHODS if m != "oracle"})
     for (scenario, method), row in metrics.items():
         for column in ("rmse", "max_error", "amplitude_error"):
             assert math.isfinite(row[column]), (scenario, method, column)
         # a lag is undefined only where an estimate does not follow the truth's shape (DR on ice)
         assert math.isfinite(row["lag_ms"]) if row["lag_ms"] is not None else method in ("dr", "dr_nologic")
         assert 0.0 < row["rmse"] <= row["max_error"]
-        assert (row["lag_percent"] is not None) == (scenario.startswith("sine") and row["lag_ms"] is not None)
+        assert (row["lag_percent"] is not None) == (scenario in SINE_TESTS and row["lag_ms"] is not None)
 
 
 def test_the_fmu_is_the_package_and_never_faulted(paper_run) -> None:
@@ -142,9 +158,10 @@ def test_the_fmu_is_the_package_and_never_faulted(paper_run) -> None:
 
 
 def test_the_oracle_is_the_bound(metrics) -> None:
-    """The oracle knows the plant: it beats every estimator on RMSE by a wide margin everywhere."""
-    for s in SCENARIOS:
-        best = min(metrics[s, m]["rmse"] for m in ("dr", "dr_nologic", "do", "fusion"))
+    """The oracle knows the plant: it beats every estimator on RMSE by a wide margin on the paper's
+    scenarios (on the robustness block it is only recorded)."""
+    for s in PAPER_SCENARIOS:
+        best = min(metrics[s, m]["rmse"] for m in ("dr", "dr_nologic", "do", "fusion_paper", "fusion"))
         assert metrics[s, "oracle"]["rmse"] < 0.2 * best, s
 
 
@@ -155,12 +172,12 @@ def test_the_low_mu_lane_change_saturates_the_front_tires(paper_run) -> None:
     assert runs["dr_logic_low_mu"]["saturation_fraction"] > 0.05
 
 
-def _holds(metrics, kind: str, scenario: str) -> bool:
+def _holds(metrics, kind: str, scenario: str, fusion: str = PAPER_FUSION) -> bool:
     m = metrics
     if kind == "lowest_rmse":
-        return m[scenario, "fusion"]["rmse"] < min(m[scenario, "dr"]["rmse"], m[scenario, "do"]["rmse"])
+        return m[scenario, fusion]["rmse"] < min(m[scenario, "dr"]["rmse"], m[scenario, "do"]["rmse"])
     if kind == "lowest_max":
-        return m[scenario, "fusion"]["max_error"] < min(m[scenario, "dr"]["max_error"], m[scenario, "do"]["max_error"])
+        return m[scenario, fusion]["max_error"] < min(m[scenario, "dr"]["max_error"], m[scenario, "do"]["max_error"])
     if kind == "do_lag_grows":
         lags = [m[s, "do"]["lag_percent"] for s in SINES]
         return lags[0] < lags[1] < lags[2]
@@ -170,7 +187,7 @@ def _holds(metrics, kind: str, scenario: str) -> bool:
     raise AssertionError(kind)
 
 
-CLAIMS = ([("lowest_rmse", s) for s in SCENARIOS] + [("lowest_max", s) for s in DLCS]
+CLAIMS = ([("lowest_rmse", s) for s in PAPER_SCENARIOS] + [("lowest_max", s) for s in DLCS]
           + [("do_lag_grows", ", ".join(SINES)), ("logic_lowers_max", "dr_logic_low_mu"),
              ("logic_lowers_max", "dlc_low_mu")])
 
@@ -185,21 +202,25 @@ def test_the_papers_claim(metrics, kind: str, scenario: str) -> None:
 
 
 def test_the_report_prints_the_verdicts_the_metrics_give(paper_run, metrics) -> None:
+    """The claims table: scenario, claim, paper, fusion_paper verdict and measured, fusion verdict
+    and measured; both verdicts recomputed here."""
     text = (paper_run / "report.md").read_text(encoding="utf-8")
-    kinds = {"fusion has the lowest RMSE": "lowest_rmse", "fusion has the lowest maximum error": "lowest_max",
+    kinds = {"the fusion has the lowest RMSE": "lowest_rmse", "the fusion has the lowest maximum error": "lowest_max",
              "the DO's lag": "do_lag_grows", "the saturation logic lowers": "logic_lowers_max"}
-    seen = set()
+    seen, failing = set(), 0
     for line in text.splitlines():
         cells = [c.strip() for c in line.strip("|").split("|")]
-        if len(cells) != 4 or cells[2] not in ("holds", "**fails**"):
+        if len(cells) != 7 or cells[3] not in ("holds", "**fails**"):
             continue
         kind = next(k for prefix, k in kinds.items() if cells[1].startswith(prefix))
-        assert (cells[2] == "holds") == _holds(metrics, kind, cells[0]), cells
+        assert (cells[3] == "holds") == _holds(metrics, kind, cells[0], PAPER_FUSION), cells
+        assert (cells[5] == "holds") == _holds(metrics, kind, cells[0], "fusion"), cells
         seen.add((kind, cells[0]))
+        failing += cells[3] == "**fails**"
     assert seen == set(CLAIMS)
-    # every failing claim has its explanation, none is left unexplained
+    # every failing claim of the paper's filter has its explanation, none is left unexplained
     assert "No explanation recorded" not in text
-    assert text.count("**fails**") == len(KNOWN_FAILURES)
+    assert failing == len(KNOWN_FAILURES)
 
 
 def test_the_uneven_road_explanation_holds_on_this_run(paper_run, metrics) -> None:
@@ -209,14 +230,15 @@ def test_the_uneven_road_explanation_holds_on_this_run(paper_run, metrics) -> No
     line = next(x for x in text.splitlines() if x.startswith("Sensitivity on `dlc_uneven`"))
     values = [float(v) for v in re.findall(r"R/\d+: ([0-9.]+)", line)]
     assert len(values) == 4
-    assert values[0] == pytest.approx(metrics["dlc_uneven", "fusion"]["rmse"], abs=5e-4)
+    assert values[0] == pytest.approx(metrics["dlc_uneven", PAPER_FUSION]["rmse"], abs=5e-4)
     assert min(values) > metrics["dlc_uneven", "do"]["rmse"]
 
 
 def test_the_report_has_the_papers_tables_and_figures(paper_run) -> None:
     text = (paper_run / "report.md").read_text(encoding="utf-8")
     for heading in ("## Table 2 analogue", "## Table 1 analogue", "## The saturation logic on and off",
-                    "### Headline reductions beside the paper's"):
+                    "### Headline reductions beside the paper's", "## Robustness: DR, DO, fusion_paper and fusion",
+                    "## Front-axle grip utilisation"):
         assert heading in text
     assert "| 36.58 |" in text and "| 39.11 |" in text  # the paper's headline figures, beside ours
     figures = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", text)
@@ -260,7 +282,7 @@ def test_a_failing_scenario_is_reported_and_the_others_complete(plant_fmus, tmp_
     with open(out / "metrics.csv", newline="", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
     assert {r["scenario"] for r in rows} == {"sine_2hz"}
-    assert {r["method"] for r in rows} == {"dr", "dr_nologic", "do", "fusion"}  # no oracle asked for
+    assert {r["method"] for r in rows} == {"dr", "dr_nologic", "do", "fusion_paper", "fusion"}  # no oracle asked for
     assert "error" in json.loads((out / "runs.json").read_text(encoding="utf-8"))["runs"]["bad_mu"]
 
 
@@ -288,7 +310,12 @@ def test_an_interrupted_run_leaves_the_previous_results_as_they_were(plant_fmus,
 # ------------------------------------------------------------- stored reference runs
 
 
-@pytest.mark.parametrize("scenario", SCENARIOS)
+#: the references were made when estimator.torque_fusion was the paper's Kalman filter, which is now
+#: estimator.torque_fusion_paper (torque_fusion is the product's new fusion)
+RENAMED = {"estimator.torque_fusion": "estimator.torque_fusion_paper"}
+
+
+@pytest.mark.parametrize("scenario", PAPER_SCENARIOS)
 def test_the_run_equals_its_stored_reference(paper_run, scenario: str) -> None:
     """tests/reference/<scenario>.csv (tests/reference/make_reference.py, every 10 ms) holds the
     truth, the estimator's outputs and their sensor inputs of a run made before any speed work:
@@ -306,6 +333,7 @@ def test_the_run_equals_its_stored_reference(paper_run, scenario: str) -> None:
     rows = np.arange(0, len(columns["time"]), 10)
     assert len(rows) == ref.shape[0]
     for j, name in enumerate(names):
+        name = RENAMED.get(name, name) if RENAMED.get(name) in columns else name
         got = np.asarray(columns[name], dtype=float)[rows]
         tolerance = 1e-9 * np.maximum(1.0, np.abs(ref[:, j]))
         worst = int(np.argmax(np.abs(got - ref[:, j]) - tolerance))
@@ -350,3 +378,141 @@ def test_the_runner_rebuilds_missing_or_stale_fmus_of_the_build_folder(tmp_path,
         os.utime(fmus / f"{name}.fmu", (sources_time + 30, sources_time + 30))
     paper._ensure_fmus([scenario], log=lambda *_: None)
     assert builds == [fmus, fmus]
+
+
+# ------------------------------------------------------------- the robustness block
+
+
+def test_the_robustness_scenarios_load_and_change_only_the_plant() -> None:
+    """Each robustness file loads, records what the report scores (both fusions and the grip
+    signals), seeds every noise source, says in its first comment line what it tests, and sets
+    no estimator parameter (the runner checks that too: evaluation_scenarios)."""
+    from sim_harness.paper import FMU_METHODS, GRIP_ESTIMATE, GRIP_TRUTH
+    from sim_harness.scenario import load_scenario
+
+    loaded = {s.name: s for s in evaluation_scenarios(EVALUATION)}
+    assert sorted(loaded) == SCENARIOS
+    for name in ROBUSTNESS:
+        s = load_scenario(EVALUATION / f"{name}.toml")
+        text = (EVALUATION / f"{name}.toml").read_text(encoding="utf-8")
+        assert text.startswith("# Robustness (not in the paper): "), name
+        assert s.kind == "evaluation" and s.metrics.estimates == FMU_METHODS, name
+        assert {GRIP_ESTIMATE, GRIP_TRUTH, *FMU_METHODS.values()} <= set(s.record), name
+        assert set(s.seeds) == {"vehicle.sensor_seed", "vehicle.road_seed", "rack.noise_seed"}, name
+        assert {k.split(".")[0] for k in s.overrides} <= {"driver", "vehicle", "rack"}, name
+    seeds = [tuple(loaded[n].seeds.values()) for n in SCENARIOS]
+    assert len(set(seeds)) == len(seeds)  # no two scenarios share their noise
+
+
+def test_the_robustness_scenarios_set_what_they_say() -> None:
+    """The mismatches against the plant's shipped data (vehicle_cr2.toml, the tire file): +15 %
+    mass and yaw inertia, -15 % cornering stiffness (checked on the tire's own force curve), +35 %
+    rack friction and twice the current offset, the SMI700's offset limits (3 deg/s, 50 mg)."""
+    import dataclasses
+    import math
+
+    from sim_harness.scenario import load_scenario
+    from vehicle_models.rack import CurrentSensorParameters, RackParameters
+    from vehicle_models.tire import default_tire, lateral_force_and_aligning_moment
+    from vehicle_models.vehicle import VehicleParameters
+
+    def params(name: str) -> dict:
+        return load_scenario(EVALUATION / f"{name}.toml").parameters
+
+    v, r, c = VehicleParameters(), RackParameters(), CurrentSensorParameters()
+    p = params("loaded_80kmh")
+    assert p["vehicle.mass"] == pytest.approx(1.15 * v.mass, rel=1e-7)
+    assert p["vehicle.yaw_inertia"] == pytest.approx(1.15 * v.yaw_inertia, rel=1e-7)
+    p = params("worn_rack_80kmh")
+    assert p["rack.coulomb_friction"] == pytest.approx(1.35 * r.coulomb_friction)
+    assert p["rack.static_friction"] == pytest.approx(1.35 * r.static_friction)
+    assert p["rack.current_offset"] == pytest.approx(2.0 * c.current_offset)
+    lky = params("worn_tires_80kmh")["vehicle.tire_lky"]
+    tire = default_tire()
+    worn = dataclasses.replace(tire, lky=lky)
+    for fz in (2500.0, 4000.0, 5500.0):
+        def slope(t, fz=fz):
+            h = 1e-5
+            return (lateral_force_and_aligning_moment(t, h, fz, 1.0)[0]
+                    - lateral_force_and_aligning_moment(t, -h, fz, 1.0)[0]) / (2 * h)
+        assert slope(worn) / slope(tire) == pytest.approx(0.85, abs=1e-3), fz
+    for name, sign in (("sensor_bias_pos_80kmh", 1.0), ("sensor_bias_neg_sine_1hz", -1.0)):
+        p = params(name)
+        assert p["vehicle.yaw_rate_bias"] == pytest.approx(sign * math.radians(3.0), rel=1e-4)
+        assert p["vehicle.lateral_accel_bias"] == pytest.approx(sign * 0.050 * 9.80665, rel=1e-3)
+    assert 0.05 <= params("bank_008_80kmh")["vehicle.road_bank_angle"] <= 0.1
+    mus = {params(n)["vehicle.mu"] for n in SCENARIOS}
+    assert min(mus) == 0.2 and max(mus) == 1.0 and len(mus) >= 6
+    rough = {(params(n)["vehicle.road_class"], params(n)["driver.target_speed"]) for n in ROBUSTNESS
+             if params(n)["vehicle.road_class"] > 0}
+    assert {cls for cls, _ in rough} == {2, 3, 4}  # ISO 8608 B, C, D
+    assert min(u for _, u in rough) <= 50 / 3.6 + 0.01 and max(u for _, u in rough) >= 100 / 3.6 - 0.01
+
+
+def _table_rows(text: str, heading: str) -> list[list[str]]:
+    """The cells of the first markdown table after ``heading`` (header and rule left out)."""
+    body = text.split(heading, 1)[1].split("\n## ", 1)[0]
+    lines = [x for x in body.splitlines() if x.startswith("|")]
+    return [[c.strip() for c in x.strip().strip("|").split("|")] for x in lines[2:]]
+
+
+def test_the_robustness_table_is_the_metrics(paper_run, metrics) -> None:
+    """Winners and fusion's verdicts, recomputed from metrics.csv (read with the csv module above),
+    on every evaluation scenario; and the summary sentence agrees with them."""
+    text = (paper_run / "report.md").read_text(encoding="utf-8")
+    rows = _table_rows(text, "## Robustness: DR, DO, fusion_paper and fusion")
+    ranked = ("dr", "do", "fusion_paper", "fusion")
+    label = {"dr": "DR", "do": "DO", "fusion_paper": "fusion_paper", "fusion": "fusion"}
+    assert sorted(r[0] for r in rows) == SCENARIOS
+    lose = {"rmse": [], "max_error": []}
+    for cells in rows:
+        s = cells[0]
+        assert cells[1] == ("paper" if s in PAPER_SCENARIOS else "robustness")
+        for col, first in (("rmse", 2), ("max_error", 7)):
+            values = {k: metrics[s, k][col] for k in ranked}
+            assert [float(x) for x in cells[first:first + 4]] == pytest.approx([values[k] for k in ranked], abs=5e-4)
+            assert cells[first + 4] == label[min(values, key=values.get)], (s, col)
+            wins = values["fusion"] < min(values["dr"], values["do"])
+            assert cells[12 if col == "rmse" else 13] == ("yes" if wins else "**no**"), (s, col)
+            if not wins:
+                lose[col].append(s)
+    if not lose["rmse"] and not lose["max_error"]:
+        assert "**fusion has the lowest RMSE and the lowest maximum error of DR, DO and fusion on every one" in text
+    else:
+        n = len(SCENARIOS)
+        assert (f"lowest RMSE on {n - len(lose['rmse'])} of {n}, lowest maximum error on "
+                f"{n - len(lose['max_error'])} of {n}.") in text
+
+
+def test_the_grip_error_is_reported_from_the_signals(paper_run) -> None:
+    """grip.csv (read with the csv module) has every scenario, errors in 0..1 (unit 1), and the
+    report's grip table shows the same numbers."""
+    import numpy as np
+
+    from sim_harness.results import read_result
+
+    with open(paper_run / "grip.csv", newline="", encoding="utf-8") as fh:
+        grip = {r["scenario"]: r for r in csv.DictReader(fh)}
+    assert sorted(grip) == SCENARIOS
+    table = {r[0]: r for r in _table_rows((paper_run / "report.md").read_text(encoding="utf-8"),
+                                          "## Front-axle grip utilisation")}
+    for s, r in grip.items():
+        e, x = float(r["rmse"]), float(r["max_error"])
+        assert 0.0 <= e <= x <= 1.0 + 1e-9, s
+        assert [float(v) for v in table[s][2:4]] == pytest.approx([e, x], abs=5e-4)
+    c, _ = read_result(paper_run / "runs" / "dlc_mu08" / "result.parquet")
+    keep = np.asarray(c["time"]) - c["time"][0] >= 0.5
+    est, truth = (np.asarray(c[k])[keep] for k in ("estimator.front_grip_utilization",
+                                                     "vehicle.front_grip_utilization_true"))
+    err = est - truth
+    assert float(grip["dlc_mu08"]["max_error"]) == pytest.approx(float(np.max(np.abs(err))), rel=1e-12)
+
+
+def test_the_drivability_check_follows_the_drivers_course() -> None:
+    """sim_harness.drivability keeps its own copy of the ISO 3888-1 centre line (it must not import
+    vehicle_models before the FMUs do): it is the driver's."""
+    from sim_harness.drivability import dlc_path
+    from vehicle_models.driver import dlc_path as driver_path
+
+    for x in [i * 0.7 for i in range(-10, 250)]:
+        assert dlc_path(x, 30.0) == pytest.approx(driver_path(x, 30.0), abs=1e-12)
