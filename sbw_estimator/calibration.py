@@ -15,7 +15,7 @@ Two steps, both on signals only, never on the vehicle model's parameters:
    ``T = t_0 F_yf / i_s`` (``F_yf = m b f_y / l`` in a steady turn, f_y the roll-compensated a_y)
    and :func:`fit_grip_table` its grip table: in each bin the trail ratio ``T / (t_0 F_yf / i_s)``
    against the front axle's utilisation, |a_y| over the test's largest steady |a_y| (the circle
-   is run to the limit).
+   is run to the limit), and the front force at that limit (``front_force_limit``).
 2. **Tuning** on the tuning manoeuvres (:func:`tune`): first the observer bandwidth L, which
    minimises the DO's own RMSE (the DO ships as an output of its own), by a golden-section search
    on log L; then, with L fixed, the force-based fusion's crossover, smoothing time constants
@@ -358,6 +358,7 @@ def calibration_toml(p: EstimatorParameters, provenance: Mapping[str, Any]) -> s
               f"model_time_constant = {p.model_time_constant!r}   # s",
               f"accel_time_constant = {p.accel_time_constant!r}   # s",
               f"trail_memory = {p.trail_memory!r}   # s",
+              f"front_force_limit = {p.front_force_limit!r}   # N, front force at the circle test's limit",
               f'grip_table = "{p.grip_table}"  # front-axle utilisation : trail ratio (circle test)', ""]
     return "\n".join(lines)
 
@@ -369,4 +370,6 @@ def circle_parameters(columns: Mapping[str, np.ndarray], p: EstimatorParameters)
     ays, ks = fit_keq_table(points)
     p2 = dataclasses.replace(p, keq_table=format_keq_table(ays, ks))
     p3 = dataclasses.replace(p2, total_trail=fit_total_trail(points, p2), model_trail=fit_model_trail(points, p2))
-    return dataclasses.replace(p3, grip_table=fit_grip_table(points, p3)), points
+    top = max(points, key=lambda pt: pt.lateral_accel)
+    return dataclasses.replace(p3, grip_table=fit_grip_table(points, p3),
+                               front_force_limit=steady_front_force(top, p3)), points

@@ -140,8 +140,8 @@ class FusionEstimator:
             force = self.force
             out.torque_fusion = force.step(yaw_rate, lateral_accel, out.torque_do, dt)
             out.torque_model = force.model_torque
-            out.trail_ratio = ratio = force.grip_trail / force.trail0
-            out.front_grip_utilization = force.grip(ratio)
+            out.trail_ratio = force.grip_trail / force.trail0
+            out.front_grip_utilization = force.utilization()
             out.saturation_active = self.dr.logic.saturated
             out.model_active = True
             out.keq, out.delta_e = rec.keq, rec.delta_e

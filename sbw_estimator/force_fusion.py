@@ -84,10 +84,19 @@ that drifts): the complementary form keeps one tunable crossover instead of four
 
 Grip
 ----
-``front_grip_utilization`` (1): ``trail_ratio`` mapped through ``grip_table``, pairs of
-(utilisation, trail ratio) measured in the circular test (utilisation there is |a_y| over the
-test's largest steady |a_y|, the front axle's limit on an understeering car), interpolated on the
-trail ratio. The plant's truth is ``front_grip_utilization_true``.
+``front_grip_utilization`` (1) is the front axle's force over an estimate of its limit,
+``|F_yf| / F_max``. ``grip_table`` holds pairs of (utilisation, trail ratio) measured in the
+circular test (utilisation there is |a_y| over the test's largest steady |a_y|, the front axle's
+limit on an understeering car), and ``front_force_limit`` the front force at that limit on the
+test's road. The pneumatic trail falls only near the limit (the table's trail ratio stays within
+a few per cent of 1 up to about 0.7), so the table tells the utilisation only there: where
+``trail_ratio`` reads a utilisation of at least ``GRIP_INFORMATIVE`` (0.7), ``F_max`` follows
+``|phi| i_s / table(trail_ratio)`` (the trail's own regressor, so both see the same lag) with the
+time constant ``GRIP_ADAPT_TIME``; elsewhere it relaxes towards ``front_force_limit`` with
+``GRIP_RELAX_TIME``. These three constants were chosen, not tuned: 0.7 is where the table's
+ratio has fallen by 5 %, well outside the ratio estimate's scatter; 0.3 s adapts within a lane
+change; 5 s forgets a patch of ice within a few of them. The plant's truth is
+``front_grip_utilization_true``.
 
 Start-up and gaps: the filters start at the present sample, the roll and ``q`` at their steady
 state, so ``T_f = T_do`` at the first sample. Below ``min_speed`` the branch stands down and
@@ -107,6 +116,12 @@ from .params import EstimatorParameters, parse_grip_table
 
 GRAVITY = 9.81
 """m/s2, as the bench's plant takes it."""
+GRIP_INFORMATIVE = 0.7
+"""The utilisation from which the trail ratio is taken to tell the front axle's limit (1)."""
+GRIP_ADAPT_TIME = 0.3
+"""s, time constant of the limit estimate where the trail tells it."""
+GRIP_RELAX_TIME = 5.0
+"""s, time constant of its return to ``front_force_limit`` elsewhere."""
 
 
 class GripTable:
@@ -152,6 +167,8 @@ class ForceFusion:
         self.wc = p.fusion_crossover
         self._share = self.wc / self.L
         self.grip = GripTable(p.grip_table)
+        self.force_limit = p.front_force_limit
+        self._ratio = p.steering_ratio
         self._dt = -1.0
         self.reset()
 
@@ -160,6 +177,7 @@ class ForceFusion:
         self.started = self._restart = False
         self.a1 = self.a2 = self.r1 = self.r2 = 0.0
         self.roll = self.roll_rate = 0.0
+        self.force_max = self.force_limit
         self.phi = self.sxx = self.sxy = self.gxx = self.gxy = 0.0
         self.q = 0.0
         self.trail = self.grip_trail = self.trail0
@@ -181,6 +199,7 @@ class ForceFusion:
         prior = p.trail_prior_force / p.steering_ratio
         self._lam = lam = math.exp(-dt / p.trail_memory)
         self._prior = prior * prior / (1.0 - lam)
+        self._adapt, self._relax = 1.0 - math.exp(-dt / GRIP_ADAPT_TIME), 1.0 - math.exp(-dt / GRIP_RELAX_TIME)
         self._glam = glam = math.exp(-dt / p.grip_memory)
         self._gprior = prior * prior / (1.0 - glam)
 
@@ -253,5 +272,14 @@ class ForceFusion:
         return self.grip_trail / self.trail0
 
     def utilization(self) -> float:
-        """The front axle's estimated grip utilisation (1), from the trail ratio."""
-        return self.grip(self.trail_ratio)
+        """Advance the front axle's limit estimate by the last sample and return the estimated
+        utilisation ``|F_yf| / F_max`` (1, at most 1); see the module docstring."""
+        from_table = self.grip(self.grip_trail / self.trail0)
+        limit = self.force_limit
+        if from_table >= GRIP_INFORMATIVE:
+            target = min(abs(self.phi) * self._ratio / from_table, limit)
+            self.force_max += (target - self.force_max) * self._adapt
+        else:
+            self.force_max += (limit - self.force_max) * self._relax
+        share = abs(self.force_torque) * self._ratio / self.force_max
+        return share if share < 1.0 else 1.0

@@ -135,6 +135,7 @@ class EstimatorParameters:
     grip_memory: float = quantity(1.0, "s", "memory of the trail estimate behind the grip output (exponential forgetting)", low=0.0, high=100.0, low_open=True)
     trail_prior_force: float = quantity(500.0, "N", "weight of the calibrated trail in the online estimate: a front force seen over the whole memory", low=0.0, high=1e5, low_open=True)
     fusion_crossover: float = quantity(_C["fusion_crossover"], "rad/s", "w_c: crossover of the complementary filter (DO below, model above)", low=0.0, high=1e4, low_open=True)
+    front_force_limit: float = quantity(_C["front_force_limit"], "N", "front axle's lateral force at the circle test's limit (the grip output's reference)", low=0.0, high=1e6, low_open=True)
     grip_table: str = quantity(_C["grip_table"], "-", "front-axle utilisation against trail ratio 'util:t/t0, ...' (circle test)")
     min_speed: float = quantity(2.0, "m/s", "below this speed the model-based parts stand down", low=0.1, high=50.0)
     # input plausibility (a value outside is a fault)

@@ -180,6 +180,38 @@ def test_shipped_grip_table_falls_towards_the_limit() -> None:
     assert util[-1] == 1.0 and ratio[-1] < 0.9 * ratio[0]
 
 
+def _steady_turn_with_trail(rho: float, a_y: float = 5.0, seconds: float = 4.0) -> tuple[ForceFusion, float]:
+    """A steady turn whose DO sees rho times the model's torque; returns the filter and the last
+    utilisation."""
+    # a table of the circle test's shape: flat to about half the limit, falling to 0.55 at it
+    p = dataclasses.replace(P, grip_memory=0.5, trail_memory=0.5,
+                            grip_table="0.15:1.0, 0.6:0.99, 0.8:0.92, 0.95:0.7, 1:0.55")
+    f = ForceFusion(p)
+    wb = p.cg_to_front_axle + p.cg_to_rear_axle
+    torque = rho * p.model_trail * p.mass * p.cg_to_rear_axle * a_y / wb / p.steering_ratio
+    util = 0.0
+    for _ in range(int(seconds / DT)):
+        f.step(0.0, a_y, torque, DT)
+        util = f.utilization()
+    return f, util
+
+
+def test_utilisation_is_the_force_over_the_limit_where_the_trail_says_nothing() -> None:
+    f, util = _steady_turn_with_trail(1.0)
+    assert f.grip(f.trail_ratio) < 0.7
+    assert f.force_max == pytest.approx(P.front_force_limit, rel=1e-6)
+    assert util == pytest.approx(abs(f.force_torque) * P.steering_ratio / P.front_force_limit, rel=1e-9)
+
+
+def test_utilisation_is_the_table_where_the_trail_has_fallen() -> None:
+    """A trail at 0.6 of its linear value: near the limit by the table, and the limit estimate
+    follows the force: the utilisation is the table's (the regressor is steady, phi = F)."""
+    f, util = _steady_turn_with_trail(0.6)
+    from_table = f.grip(f.trail_ratio)
+    assert from_table > 0.9
+    assert util == pytest.approx(from_table, rel=1e-3)
+
+
 # --- inside the estimator ---------------------------------------------------------------------
 
 def test_roll_compensation_recovers_the_specific_force() -> None:
