@@ -11,8 +11,11 @@ from typing import Any
 from .report import _save, _table
 from .results import atomic_write
 
-METHOD_ORDER = ("dr", "do", "fusion", "oracle")
-COLORS = {"dr": "tab:blue", "do": "tab:orange", "fusion": "tab:green", "oracle": "tab:purple"}
+METHOD_ORDER = ("dr", "do", "fusion_paper", "fusion", "oracle")
+COLORS = {"dr": "tab:blue", "do": "tab:orange", "fusion_paper": "tab:olive", "fusion": "tab:green",
+          "oracle": "tab:purple"}
+#: the worst runs listed in the report, per metric
+WORST = 10
 
 
 def _numeric(values: list[Any]) -> bool:
@@ -184,6 +187,7 @@ def write_sweep_report(sweep, result) -> Path:
                    and _fusion_best(result.records[run.run_id]["rows"]))
         ok = len(result.runs) - len(failed)
         lines += [f"The fusion has the lowest RMSE of DR, DO and fusion in {wins} of {ok} complete runs.", ""]
+        lines += _wins_section(result, labels)
         lines += ["## Plots", ""]
         for key in [k for k in sweep.grid if len(sweep.grid[k]) > 1]:
             name = f"rmse_vs_{_slug(key)}.png"
@@ -229,3 +233,55 @@ def parameter_units(sweep) -> dict[str, str]:
 def _fusion_best(rows: list[dict[str, Any]]) -> bool:
     e = {r["method"]: r["rmse"] for r in rows}
     return all(k in e for k in ("dr", "do", "fusion")) and e["fusion"] < min(e["dr"], e["do"])
+
+
+def fusion_wins(result) -> dict[str, Any]:
+    """Over the complete runs whose metrics include dr, do and fusion: per metric (``rmse``,
+    ``max_error``) the number of runs where the fusion is below DR, below DO, below both (strictly:
+    a tie is no win), and per run the margin ``fusion - min(DR, DO)`` (N.m; > 0: the fusion loses).
+
+    Returns ``{"runs": n, "rmse": {"vs_dr", "vs_do", "vs_both"}, "max_error": {...},
+    "margins": [(run_id, params, {"rmse": margin, "max_error": margin}), ...]}``."""
+    counts = {k: {"vs_dr": 0, "vs_do": 0, "vs_both": 0} for k in ("rmse", "max_error")}
+    margins = []
+    for run in result.runs:
+        rec = result.records[run.run_id]
+        if rec.get("status") != "ok":
+            continue
+        by = {r["method"]: r for r in rec.get("rows") or []}
+        if not all(m in by for m in ("dr", "do", "fusion")):
+            continue
+        margin = {}
+        for k in counts:
+            f, dr, do = by["fusion"][k], by["dr"][k], by["do"][k]
+            counts[k]["vs_dr"] += f < dr
+            counts[k]["vs_do"] += f < do
+            counts[k]["vs_both"] += f < min(dr, do)
+            margin[k] = f - min(dr, do)
+        margins.append((run.run_id, run.params, margin))
+    return {"runs": len(margins), **counts, "margins": margins}
+
+
+def _wins_section(result, labels: dict[str, str]) -> list[str]:
+    w = fusion_wins(result)
+    n = w["runs"]
+    if n == 0:
+        return ["The runs' metrics do not include dr, do and fusion: no win shares.", ""]
+
+    def share(k: int) -> str:
+        return f"{k} of {n} ({100.0 * k / n:.1f} %)"
+
+    rows = [[label, share(w[k]["vs_dr"]), share(w[k]["vs_do"]), share(w[k]["vs_both"])]
+            for k, label in (("rmse", "RMSE"), ("max_error", "maximum error"))]
+    lines = ["## Where the fusion wins", "",
+             f"Complete runs with DR, DO and fusion: {n}. A win is a strictly lower error (N.m) than the other "
+             "method's in the same run.", "",
+             _table(["metric", "fusion below DR (runs, %)", "fusion below DO (runs, %)",
+                     "fusion below both (runs, %)"], rows), ""]
+    keys = sorted({k for _, params, _ in w["margins"] for k in params})
+    for k, label in (("rmse", "RMSE"), ("max_error", "maximum error")):
+        worst = sorted(w["margins"], key=lambda item, k=k: -item[2][k])[:WORST]
+        wrows = [[run_id, f"{m[k]:+.3f}", *[params.get(p, "-") for p in keys]] for run_id, params, m in worst]
+        lines += [f"### The {len(worst)} worst runs by fusion {label} minus the better of DR and DO", "",
+                  _table(["run", f"fusion {label} - min(DR, DO) (N.m)", *[labels.get(p, p) for p in keys]], wrows), ""]
+    return lines

@@ -174,8 +174,8 @@ def test_an_invalid_grid_point_is_reported_and_the_others_complete(embedded) -> 
     for rec in failed:
         assert "parameter 'mu' = -1.0 is invalid: allowed (0.0, 1.5]" in rec["error"]
     t = pq.read_table(result.out / "metrics.parquet").to_pydict()
-    assert len(t["run_id"]) == 4 * 3 + 2
-    assert sorted(set(t["method"]) - {None}) == ["do", "dr", "fusion"]
+    assert len(t["run_id"]) == 4 * 4 + 2  # dr, do, fusion_paper, fusion per complete run
+    assert sorted(set(t["method"]) - {None}) == ["do", "dr", "fusion", "fusion_paper"]
     ok = [i for i, s in enumerate(t["status"]) if s == "ok"]
     assert all(np.isfinite(t["rmse"][i]) and t["rmse"][i] > 0 for i in ok)
     assert {t["vehicle.mu"][i] for i in ok} == {0.5, 0.8}
@@ -188,6 +188,39 @@ def test_an_invalid_grid_point_is_reported_and_the_others_complete(embedded) -> 
     data = ds.dataset(result.out / "timeseries", partitioning="hive")
     assert sorted(set(data.to_table(columns=["run_id"]).column("run_id").to_pylist())) == sorted(
         r.run_id for r in result.runs if result.records[r.run_id]["status"] == "ok")
+
+
+def test_the_win_shares_and_worst_runs_are_the_runs_metrics(embedded) -> None:
+    """The report's win shares of the fusion against DR, DO and both, and its worst runs, recomputed
+    from the per-run records (runs/<id>.json, plain json) without the report's code."""
+    runs = [json.loads(p.read_text(encoding="utf-8")) for p in (embedded.out / "runs").glob("*.json")]
+    ok = [r for r in runs if r["status"] == "ok"]
+    assert len(ok) == 4
+    text = (embedded.out / "report.md").read_text(encoding="utf-8")
+    section = text.split("## Where the fusion wins", 1)[1]
+    assert f"Complete runs with DR, DO and fusion: {len(ok)}." in section
+    lines = {c[0]: c for c in ([x.strip() for x in line.strip().strip("|").split("|")]
+                               for line in section.splitlines() if line.startswith("| "))}
+    margins = {}
+    for metric, label in (("rmse", "RMSE"), ("max_error", "maximum error")):
+        below = {"dr": 0, "do": 0, "both": 0}
+        for r in ok:
+            e = {row["method"]: row[metric] for row in r["rows"]}
+            below["dr"] += e["fusion"] < e["dr"]
+            below["do"] += e["fusion"] < e["do"]
+            below["both"] += e["fusion"] < e["dr"] and e["fusion"] < e["do"]
+            margins.setdefault(metric, []).append((e["fusion"] - min(e["dr"], e["do"]), r["run_id"]))
+        n = len(ok)
+        assert lines[label][1:] == [f"{below[k]} of {n} ({100.0 * below[k] / n:.1f} %)" for k in ("dr", "do", "both")]
+        heading = f"### The {n} worst runs by fusion {label} minus the better of DR and DO"
+        rows = [[c.strip() for c in x.strip().strip("|").split("|")]
+                for x in text.split(heading, 1)[1].split("\n\n", 2)[1].splitlines()[2:]]
+        expected = dict((i, m) for m, i in margins[metric])
+        assert sorted(c[0] for c in rows) == sorted(expected)  # all 4 listed (at most 10 are)
+        shown = [float(c[1]) for c in rows]
+        assert shown == pytest.approx([expected[c[0]] for c in rows], abs=5e-4)
+        assert shown == sorted(shown, reverse=True)  # the worst first
+        assert all(c[2:] for c in rows)  # the runs' parameters beside them
 
 
 def test_a_rerun_skips_complete_runs_and_retries_failed_ones(bench, embedded) -> None:
