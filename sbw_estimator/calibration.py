@@ -138,7 +138,7 @@ def steady_front_force(point: SteadyPoint, p: EstimatorParameters) -> float:
     """The front axle's lateral force in a steady turn, N: ``m b f_y / l`` with the specific force
     ``f_y = a_y / (1 + g G)`` (the accelerometer reads the body's roll ``G f_y`` too), as the
     force-based model reads it."""
-    specific = point.lateral_accel / (1.0 + GRAVITY * p.roll_gradient)
+    specific = float(point.lateral_accel) / (1.0 + GRAVITY * p.roll_gradient)
     return p.mass * p.cg_to_rear_axle / (p.cg_to_front_axle + p.cg_to_rear_axle) * specific
 
 

@@ -3,8 +3,9 @@
     .venv/bin/python tests/reference/make_reference.py results/paper
 
 Each file keeps, every 10th row (10 ms), the signals a change to the models, the FMU plumbing or
-the master must not move: the truth, the estimator's three outputs and the sensor signals they
-come from, written with 17 significant digits. ``tests/test_paper.py`` compares the session's
+the master must not move: the truth, the estimator's torques and the sensor signals they come
+from, written with 17 significant digits. Only the paper's eight scenarios have references (the
+robustness block is scored, not stored). ``tests/test_paper.py`` compares the session's
 run of every evaluation scenario against them (within 1e-9). Regenerate only for a change that
 is meant to change the results, and say so in the commit.
 """
@@ -18,14 +19,18 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 SIGNALS = ("vehicle.feedback_torque_true", "estimator.torque_dr", "estimator.torque_do", "estimator.torque_fusion",
-           "rack.steer_angle", "rack.motor_current", "vehicle.yaw_rate", "vehicle.lateral_accel")
+           "estimator.torque_fusion_paper", "rack.steer_angle", "rack.motor_current", "vehicle.yaw_rate",
+           "vehicle.lateral_accel")
+#: the paper's evaluation scenarios, the ones with a stored reference
+PAPER = ("dlc_low_mu", "dlc_mu05", "dlc_mu08", "dlc_uneven", "dr_logic_low_mu", "sine_1hz", "sine_1p5hz", "sine_2hz")
 EVERY = 10
 
 
 def main(run_dir: str) -> None:
     from sim_harness.results import read_result
 
-    for result in sorted(Path(run_dir, "runs").glob("*/result.parquet")):
+    for name in PAPER:
+        result = Path(run_dir, "runs", name, "result.parquet")
         columns, meta = read_result(result)
         rows = np.arange(0, len(columns["time"]), EVERY)
         names = ("time", *SIGNALS)
