@@ -21,8 +21,9 @@ default fusion) are the estimator FMU's outputs in the co-simulation;
 ``dr_nologic`` is the same DR with the saturation logic off and ``oracle`` the UKF on the plant's
 own model (:mod:`sim_harness.oracle`; on the paper's scenarios only, :data:`PAPER_SCENARIOS`),
 both computed by the bench on the recorded sensor signals. The logic-off DR is the estimator
-package replayed on those signals with one parameter changed; the replay with the shipped parameters is checked against the FMU's own outputs
-(``replay_difference``, N.m: zero when the FMU is the package with the installed calibration).
+package replayed on those signals with one parameter changed; the replay with the shipped
+parameters is checked against the FMU's own outputs (``replay_difference``, N.m: zero when the
+FMU is the package with the installed calibration).
 
 An evaluation scenario must not set an estimator parameter (one tuned set serves all):
 :func:`evaluation_scenarios` refuses one that does.

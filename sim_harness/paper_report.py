@@ -51,15 +51,26 @@ SIGNALS = {"dr": "estimator.torque_dr", "do": "estimator.torque_do", "fusion_pap
 LOGIC_MIN_REDUCTION = 5.0
 
 _ROAD = (
-    "The road's unevenness moves the wheels' vertical loads and so the tires' forces and aligning moments at "
-    "the road's wavelengths; that part of the feedback torque is in the rack force, which the DO observes "
-    "through the motor current, but not in the bicycle model (states v and r, no road input) the fusion "
-    "predicts with. The fusion weighs the DO against a model that cannot follow the road's torque, so it "
-    "smooths away part of the truth the DO carries, and its peaks grow where the model and the road disagree. "
-    "Trusting the DO more does not cure it: the sensitivity line under the headline table replays the "
-    "fusion on this run with R divided by 4, 16 and 64 (an analysis, not a tuning). The paper's DO lagged "
-    "by tens of ms more than this one (its fusion removed 40 ms of DO lag); with "
-    "less lag to remove, the fusion has less to gain.")
+    "The error above 3 Hz decides it (the evidence line: the error's RMSE below and above 3 Hz). Below 3 Hz "
+    "fusion_paper has the lowest error of the three; above 3 Hz it has not. There the road's unevenness moves "
+    "the wheels' vertical loads, and so the tires' forces and aligning moments, at the road's wavelengths: that "
+    "torque is in the rack force, which the DO observes through the motor current up to its bandwidth, but not "
+    "in the bicycle model (states v and r, no road input) the filter predicts with, and the filter's gain "
+    "passes only part of the DO's content. Trusting the DO more does not cure it: the sensitivity line under "
+    "the headline table replays the filter on this run with R divided by 4, 16 and 64 (an analysis, not a "
+    "tuning).")
+_UNEVEN_MAX = (
+    "At the sample of the largest error (the evidence line) the truth has a narrow peak that all three "
+    "estimates miss by several N.m; the DO, which carries the road's content furthest, misses it least.")
+_LOW_MU_MAX = (
+    "At the sample of the largest error (the evidence line) DR's model torque, the dry-road stiffness on a "
+    "saturated ice tire, is several times the truth, and the filter, which predicts with that model and "
+    "corrects it with the DO, sits between the two: further from the truth than the DO.")
+_SINE_LAG = (
+    "The phase decides it (the lags of the metrics, in the evidence line): DR reads the steering angle "
+    "directly and leads the truth, the DO lags it by about 30 ms, and the paper's filter, which corrects its "
+    "model with the DO, lags too. At these frequencies its lag costs more than DR's model error: its error "
+    "below 3 Hz, at the steering frequency, is above DR's.")
 _ICE_MODEL = (
     "Nothing in the estimator knows mu. Its k_eq(|a_y|) table comes from the dry-road circle test, so at the "
     "|a_y| of about 2 m/s2 that ice allows it gives the linear stiffness, while on ice the front tires are at "
@@ -67,7 +78,10 @@ _ICE_MODEL = (
 #: why a claim fails on this bench: shown beside a failing claim (keyed by claim kind, scenario)
 WHY = {
     ("lowest_rmse", UNEVEN): _ROAD,
-    ("lowest_max", UNEVEN): "As for its RMSE, just above: the road's torque peaks are outside the fusion's model.",
+    ("lowest_max", UNEVEN): _UNEVEN_MAX,
+    ("lowest_max", LOW_MU): _LOW_MU_MAX,
+    ("lowest_rmse", "sine_1p5hz"): _SINE_LAG,
+    ("lowest_rmse", "sine_2hz"): _SINE_LAG,
     ("lowest_rmse", LOGIC): _ICE_MODEL + (
         "Past the limit for a large share of the run, the fusion's prediction uses that model and the DO "
         "measurement only pulls it back by the gain that R, tuned on the mu = 0.8 and 0.5 manoeuvres, allows; "
@@ -89,6 +103,46 @@ WHY = {
         "holds little (the scenario table gives the share of samples in channel 2). On the ramp past the "
         "limit (dr_logic_low_mu) it does what Fig. 5 shows."),
 }
+
+
+#: the corner of the error split of the evidence lines, Hz
+SPLIT_HZ = 3.0
+#: the estimates the evidence lines compare
+EVIDENCE = ("dr", "do", "fusion_paper")
+
+
+def evidence(columns: dict[str, np.ndarray], settle: float, lags: dict[str, float | None]) -> dict[str, Any]:
+    """What the explanations of a failing claim rest on, computed from one run's signals: the sample
+    of fusion_paper's largest error (time, truth and each estimate, N.m; the measured a_y, m/s2), the
+    RMSE of each estimate's error below and above :data:`SPLIT_HZ` (zero-phase second-order
+    Butterworth on the error, N.m) and the metrics' lags (ms)."""
+    from scipy.signal import butter, filtfilt
+
+    t = np.asarray(columns["time"], dtype=float)
+    truth = np.asarray(columns["vehicle.feedback_torque_true"], dtype=float)
+    sel = t - t[0] >= settle
+    est = {k: np.asarray(columns[SIGNALS[k]], dtype=float) for k in EVIDENCE}
+    i = int(np.argmax(np.where(sel, np.abs(est["fusion_paper"] - truth), -1.0)))
+    fs = 1.0 / float(np.median(np.diff(t)))
+    b, a = butter(2, SPLIT_HZ / (0.5 * fs))
+    below, above = {}, {}
+    for k, e in est.items():
+        err = e - truth
+        low = filtfilt(b, a, err)
+        below[k] = float(np.sqrt(np.mean(low[sel] ** 2)))
+        above[k] = float(np.sqrt(np.mean((err - low)[sel] ** 2)))
+    return {"time": float(t[i]), "truth": float(truth[i]), "at_max": {k: float(e[i]) for k, e in est.items()},
+            "lateral_accel": float(columns["vehicle.lateral_accel"][i]), "below": below, "above": above,
+            "lags": dict(lags)}
+
+
+def evidence_line(ev: dict[str, Any]) -> str:
+    at = ", ".join(f"{LABELS[k]} {v:.2f}" for k, v in ev["at_max"].items())
+    split = "; ".join(f"{LABELS[k]} {ev['below'][k]:.3f} / {ev['above'][k]:.3f}" for k in EVIDENCE)
+    lags = ", ".join(f"{LABELS[k]} {'-' if v is None else f'{v:.0f}'}" for k, v in ev["lags"].items())
+    return (f"Evidence (this run): fusion_paper's largest error at t = {ev['time']:.3f} s, truth "
+            f"{ev['truth']:.2f} N.m, {at} N.m, a_y {ev['lateral_accel']:.2f} m/s2; error RMSE below / above "
+            f"{SPLIT_HZ:g} Hz (N.m): {split}; lag (ms, > 0 late): {lags}.")
 
 
 def index(rows: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, Any]]:
@@ -389,6 +443,12 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
         for c in failing:
             if variant == "fusion_paper":
                 why = WHY.get((c["kind"], c["scenario"]), "No explanation recorded yet: this is new, investigate it.")
+                if c["kind"] in ("lowest_rmse", "lowest_max") and c["scenario"] in result.runs \
+                        and "error" not in result.runs[c["scenario"]]:
+                    cols, _ = runs(c["scenario"])
+                    settle = by_name[c["scenario"]].metrics.settle_time
+                    lags = {k: m.get((c["scenario"], k), {}).get("lag_ms") for k in EVIDENCE}
+                    why += " " + evidence_line(evidence(cols, settle, lags))
             else:
                 why = ("not analysed (the notes under fusion_paper explain the paper's filter; the product's "
                        "fusion has not been analysed on this run).")

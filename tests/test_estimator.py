@@ -37,7 +37,7 @@ K = 60000.0
 BASE = dict(keq_table=f"0:{K!r}", total_trail=0.05, observer_bandwidth=40.0, process_noise_v=0.05,
             process_noise_r=0.005, measurement_noise=0.25, min_speed=2.0)
 INPUTS = ("steer_angle", "vehicle_speed", "yaw_rate", "lateral_accel", "motor_current", "rack_position")
-TORQUES = ("torque_dr", "torque_do", "torque_fusion")
+TORQUES = ("torque_dr", "torque_do", "torque_fusion", "torque_fusion_paper")
 
 
 def params(**changes) -> EstimatorParameters:
@@ -102,7 +102,7 @@ def assert_same_state(a: dict, b: dict, skip_out: tuple[str, ...] = ()) -> None:
     assert a == b
 
 
-N_REF = 2000
+N_REF = 2400
 FAULT_AT = 1250  # t = 1.25 s: δ rising towards its peak, T ~ 4 N.m
 
 
@@ -205,15 +205,18 @@ def test_plausible_ranges_are_the_documented_ones() -> None:
 
 def check_recovery(reference, e: FusionEstimator, start: int) -> None:
     """Valid samples from `start` on: from start + 0.2 s on, within 2 % of the signal's peak or 0.05 N.m of the
-    clean run."""
-    _, signals, _, outs, _ = reference
+    clean run; torque_fusion from start + 0.2 s + 1 / (zeta w_n) on, the decay time of the body-roll model
+    its accelerometer compensation runs (0.35 s: its roll state missed the gap's samples)."""
+    p, signals, _, outs, _ = reference
     tolerance = {name: max(0.02 * max(abs(o[name]) for o in outs), 0.05) for name in TORQUES}
     back = start + round(0.2 / DT)
-    for i in range(start, back + 300):
+    roll_decay = 1.0 / (p.roll_damping_ratio * 2.0 * math.pi * p.roll_frequency)
+    back_fusion = back + round(roll_decay / DT)
+    for i in range(start, back_fusion + 300):
         out = e.step(DT, *sample(signals, i))
         assert not out.input_fault
-        if i >= back:
-            for name in TORQUES:
+        for name in TORQUES:
+            if i >= (back_fusion if name == "torque_fusion" else back):
                 assert abs(getattr(out, name) - outs[i][name]) <= tolerance[name], (name, i)
 
 

@@ -46,6 +46,9 @@ KNOWN_FAILURES = {
     ("lowest_rmse", "dlc_uneven"): "road torque outside the fusion's bicycle model",
     ("lowest_max", "dlc_uneven"): "road torque outside the fusion's bicycle model",
     ("lowest_rmse", "dr_logic_low_mu"): "no mu in the estimator: dry-road k_eq table on ice",
+    ("lowest_max", "dlc_low_mu"): "the filter sits between its ice-blind model and the DO",
+    ("lowest_rmse", "sine_1p5hz"): "the filter lags with the DO where DR leads",
+    ("lowest_rmse", "sine_2hz"): "the filter lags with the DO where DR leads",
     ("logic_lowers_max", "dlc_low_mu"): "DR's error on ice is there before the logic acts",
 }
 
@@ -234,6 +237,48 @@ def test_the_uneven_road_explanation_holds_on_this_run(paper_run, metrics) -> No
     assert min(values) > metrics["dlc_uneven", "do"]["rmse"]
 
 
+def test_the_product_fusion_has_the_lowest_rmse_and_maximum_error_everywhere(metrics) -> None:
+    """The acceptance of the product's fusion: on every evaluation scenario (the paper's eight and the
+    robustness block) the lowest RMSE and the lowest maximum error of DR, DO and fusion."""
+    assert len(SCENARIOS) >= 18
+    losses = []
+    for s in SCENARIOS:
+        for col in ("rmse", "max_error"):
+            best_other = min(metrics[s, "dr"][col], metrics[s, "do"][col])
+            if not metrics[s, "fusion"][col] < best_other:
+                losses.append((s, col, metrics[s, "fusion"][col], best_other))
+    assert not losses
+
+
+def test_the_explanations_hold_on_this_run(paper_run, metrics) -> None:
+    """Each failing claim's explanation rests on relations between the signals; they are recomputed
+    here from the run (paper_report.evidence) and must hold, or the explanation is wrong."""
+    from sim_harness.paper_report import evidence
+    from sim_harness.results import read_result
+
+    def ev(name: str) -> dict:
+        columns, _ = read_result(paper_run / "runs" / name / "result.parquet")
+        return evidence(columns, 0.5, {k: metrics[name, k]["lag_ms"] for k in ("dr", "do", "fusion_paper")})
+
+    uneven = ev("dlc_uneven")
+    # below 3 Hz the paper's filter is the best of the three, above 3 Hz (the road's torque) it is not
+    assert uneven["below"]["fusion_paper"] < min(uneven["below"]["dr"], uneven["below"]["do"])
+    assert uneven["above"]["fusion_paper"] > uneven["above"]["do"]
+    # at its largest error the truth peaks and every estimate falls short by over 3 N.m, the DO least
+    short = {k: uneven["truth"] - v for k, v in uneven["at_max"].items()}
+    assert min(short.values()) > 3.0 and short["do"] == min(short.values())
+    ice = ev("dlc_low_mu")
+    err = {k: abs(v - ice["truth"]) for k, v in ice["at_max"].items()}
+    assert err["dr"] > 3 * err["fusion_paper"] and err["do"] < err["fusion_paper"]
+    assert min(ice["at_max"]["do"], ice["at_max"]["dr"]) < ice["at_max"]["fusion_paper"] \
+        < max(ice["at_max"]["do"], ice["at_max"]["dr"])
+    for name in ("sine_1p5hz", "sine_2hz"):
+        sine = ev(name)
+        assert sine["lags"]["dr"] < 0 < sine["lags"]["fusion_paper"] < sine["lags"]["do"], name
+        assert 20 < sine["lags"]["do"] < 40, name
+        assert sine["below"]["fusion_paper"] > sine["below"]["dr"], name
+
+
 def test_the_report_has_the_papers_tables_and_figures(paper_run) -> None:
     text = (paper_run / "report.md").read_text(encoding="utf-8")
     for heading in ("## Table 2 analogue", "## Table 1 analogue", "## The saturation logic on and off",
@@ -310,15 +355,11 @@ def test_an_interrupted_run_leaves_the_previous_results_as_they_were(plant_fmus,
 # ------------------------------------------------------------- stored reference runs
 
 
-#: the references were made when estimator.torque_fusion was the paper's Kalman filter, which is now
-#: estimator.torque_fusion_paper (torque_fusion is the product's new fusion)
-RENAMED = {"estimator.torque_fusion": "estimator.torque_fusion_paper"}
-
-
 @pytest.mark.parametrize("scenario", PAPER_SCENARIOS)
 def test_the_run_equals_its_stored_reference(paper_run, scenario: str) -> None:
     """tests/reference/<scenario>.csv (tests/reference/make_reference.py, every 10 ms) holds the
-    truth, the estimator's outputs and their sensor inputs of a run made before any speed work:
+    truth, the estimator's torques and their sensor inputs (regenerated once when the plant gained
+    body roll, road bank and the IMU on the sprung mass and the estimator its force-based fusion):
     a change that is not meant to change results (plumbing, the master, a faster model) must
     reproduce them within 1e-9 (relative to max(1, |value|))."""
     import numpy as np
@@ -333,7 +374,6 @@ def test_the_run_equals_its_stored_reference(paper_run, scenario: str) -> None:
     rows = np.arange(0, len(columns["time"]), 10)
     assert len(rows) == ref.shape[0]
     for j, name in enumerate(names):
-        name = RENAMED.get(name, name) if RENAMED.get(name) in columns else name
         got = np.asarray(columns[name], dtype=float)[rows]
         tolerance = 1e-9 * np.maximum(1.0, np.abs(ref[:, j]))
         worst = int(np.argmax(np.abs(got - ref[:, j]) - tolerance))
