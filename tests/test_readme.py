@@ -39,5 +39,5 @@ def test_readme_shows_the_latest_paper_results() -> None:
     from sim_harness.paper_report import README_END, README_START
 
     block = README.read_text().split(README_START, 1)[1].split(README_END, 1)[0]
-    assert "| scenario | claim | verdict | measured |" in block
+    assert "| scenario | claim | paper | fusion_paper verdict |" in block and "| fusion verdict |" in block
     assert "Table 2 analogue" in block and "Table 1 analogue" in block and "| 36.58 |" in block
