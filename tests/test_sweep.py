@@ -357,3 +357,33 @@ record = "scenario"
 
     scenario = load_scenario(bench / "scenarios" / "sine_2hz.toml")
     assert set(scenario.record) | {"oracle.torque", "time"} <= set(data.column_names)
+
+
+# ------------------------------------------------------------- the robustness sweep's acceptance
+
+
+def test_the_robustness_sweep_fusion_beats_dr_and_do_in_95_percent_of_runs(plant_fmus, tmp_path) -> None:
+    """sweeps/robustness.toml, all 216 runs, on this session's FMUs (about 8 minutes on two
+    workers): the fusion's RMSE and its maximum error are below both DR's and DO's in at least 95 %
+    of the runs each. (A subset of the draws is no substitute: its share is not the sweep's.)"""
+    import tomllib
+
+    from sim_harness.sweep_report import fusion_wins
+
+    system_on("sbw_hil.ssd", plant_fmus, tmp_path / "systems")
+    (tmp_path / "scenarios" / "evaluation").mkdir(parents=True)
+    (tmp_path / "sweeps").mkdir()
+    name = "dlc_mu05.toml"
+    (tmp_path / "scenarios" / "evaluation" / name).write_text(
+        (REPO / "scenarios" / "evaluation" / name).read_text(encoding="utf-8"), encoding="utf-8")
+    text = (REPO / "sweeps" / "robustness.toml").read_text(encoding="utf-8")
+    assert tomllib.loads(text)["random"]["draws"] == 8
+    path = tmp_path / "sweeps" / "robustness.toml"
+    path.write_text(text, encoding="utf-8")
+    result = run_sweep(path, tmp_path / "out", workers=2, **QUIET)
+    assert len(result.runs) == 216 and not result.failed
+    wins = fusion_wins(result)
+    assert wins["runs"] == 216
+    for metric in ("rmse", "max_error"):
+        worst = sorted(wins["margins"], key=lambda m: -m[2][metric])[:3]
+        assert wins[metric]["vs_both"] >= 0.95 * wins["runs"], (metric, wins[metric], worst)
