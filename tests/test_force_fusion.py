@@ -121,7 +121,8 @@ def test_a_do_that_is_the_lag_of_what_the_model_sees_is_undone() -> None:
 
 
 def test_at_dc_the_fusion_is_the_do() -> None:
-    f = ForceFusion(P)
+    # (short trail memories, so that the model torque settles within the run and q with it)
+    f = ForceFusion(dataclasses.replace(P, trail_memory=0.5, grip_memory=0.5))
     n = 20000
     out = run(f, [0.1] * n, [2.0] * n, [4.2] * n)
     assert out[-1] == pytest.approx(4.2, rel=1e-6)

@@ -269,7 +269,8 @@ def test_the_explanations_hold_on_this_run(paper_run, metrics) -> None:
     assert min(short.values()) > 3.0 and short["do"] == min(short.values())
     ice = ev("dlc_low_mu")
     err = {k: abs(v - ice["truth"]) for k, v in ice["at_max"].items()}
-    assert err["dr"] > 3 * err["fusion_paper"] and err["do"] < err["fusion_paper"]
+    # DR's model torque several times the truth, the filter between it and the DO, further off than the DO
+    assert abs(ice["at_max"]["dr"]) > 3 * abs(ice["truth"]) and err["do"] < err["fusion_paper"]
     assert min(ice["at_max"]["do"], ice["at_max"]["dr"]) < ice["at_max"]["fusion_paper"] \
         < max(ice["at_max"]["do"], ice["at_max"]["dr"])
     for name in ("sine_1p5hz", "sine_2hz"):

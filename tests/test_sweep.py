@@ -120,7 +120,7 @@ def test_kept_instances_reset_between_runs_give_the_runs_of_fresh_ones(bench) ->
     scenario = load_scenario(bench / "scenarios" / "sine_2hz.toml")
     variants = [{**scenario.overrides, "vehicle.mu": 0.5}, {"driver.maneuver": "dlc", "vehicle.speed_init": 20.0},
                 {**scenario.overrides, "estimator.measurement_noise": 3.0}]
-    record = ["vehicle.feedback_torque_true", "estimator.torque_fusion", "rack.motor_current"]
+    record = ["vehicle.feedback_torque_true", "estimator.torque_fusion_paper", "rack.motor_current"]
 
     def runs() -> list[dict[str, np.ndarray]]:
         out = []
@@ -144,7 +144,8 @@ def test_kept_instances_reset_between_runs_give_the_runs_of_fresh_ones(bench) ->
     for a, b, c in zip(fresh, kept, again, strict=True):
         for name in a:
             assert np.array_equal(a[name], b[name]) and np.array_equal(a[name], c[name]), name
-    assert not np.array_equal(fresh[0]["estimator.torque_fusion"], fresh[2]["estimator.torque_fusion"])
+    # (R, measurement_noise, is the paper filter's: it shows in torque_fusion_paper)
+    assert not np.array_equal(fresh[0]["estimator.torque_fusion_paper"], fresh[2]["estimator.torque_fusion_paper"])
 
 
 def test_a_run_over_its_wall_time_limit_stops_with_a_timeout(bench) -> None:
@@ -328,7 +329,7 @@ draws = 3
     assert not result.failed and result.skipped == len(done_before)
     t = pq.read_table(out / "metrics.parquet").to_pydict()
     ids = [r.run_id for r in result.runs]
-    assert sorted(t["run_id"]) == sorted(ids * 3)  # every run, each with its three methods, once
+    assert sorted(t["run_id"]) == sorted(ids * 4)  # every run, each with its four methods, once
     assert sorted(p.stem for p in (out / "runs").glob("*.json")) == sorted(ids)
     assert not list(out.rglob("*.part"))
 
@@ -350,7 +351,7 @@ record = "scenario"
     (run,) = result.runs
     assert run.params["vehicle.speed_init"] == 22.22  # the scenario's driver.target_speed
     rows = {r["method"]: r for r in result.records[run.run_id]["rows"]}
-    assert sorted(rows) == ["do", "dr", "fusion", "oracle"]
+    assert sorted(rows) == ["do", "dr", "fusion", "fusion_paper", "oracle"]
     assert rows["oracle"]["rmse"] < 0.2 * min(rows[m]["rmse"] for m in ("dr", "do", "fusion"))
     data = pq.read_table(tmp_path / "out" / "timeseries" / f"run_id={run.run_id}" / "data.parquet")
     from sim_harness.scenario import load_scenario
