@@ -27,10 +27,9 @@ equations divide by u.
 from __future__ import annotations
 
 import math
-from bisect import bisect_right
 from dataclasses import dataclass
 
-from .params import EstimatorParameters, parse_keq_table
+from .params import EstimatorParameters, interpolate, parse_keq_table
 
 
 class KeqTable:
@@ -40,15 +39,7 @@ class KeqTable:
         self.ay, self.k = parse_keq_table(text)
 
     def __call__(self, lateral_accel: float) -> float:
-        x = abs(lateral_accel)
-        ay, k = self.ay, self.k
-        if x <= ay[0]:
-            return k[0]
-        if x >= ay[-1]:
-            return k[-1]
-        i = bisect_right(ay, x) - 1
-        w = (x - ay[i]) / (ay[i + 1] - ay[i])
-        return k[i] + w * (k[i + 1] - k[i])
+        return interpolate(self.ay, self.k, abs(lateral_accel))
 
 
 class _RateFilter:

@@ -110,9 +110,8 @@ from the clean run 0.2 s after a 10-sample gap).
 from __future__ import annotations
 
 import math
-from bisect import bisect_left
 
-from .params import EstimatorParameters, parse_grip_table
+from .params import EstimatorParameters, interpolate, parse_grip_table
 
 GRAVITY = 9.81
 """m/s2, as the bench's plant takes it."""
@@ -135,14 +134,7 @@ class GripTable:
         self.util = tuple(u for _, u in pairs)
 
     def __call__(self, trail_ratio: float) -> float:
-        ratio, util = self.ratio, self.util
-        if trail_ratio <= ratio[0]:
-            return util[0]
-        if trail_ratio >= ratio[-1]:
-            return util[-1]
-        i = bisect_left(ratio, trail_ratio)
-        w = (trail_ratio - ratio[i - 1]) / (ratio[i] - ratio[i - 1])
-        return util[i - 1] + w * (util[i] - util[i - 1])
+        return interpolate(self.ratio, self.util, trail_ratio)
 
 
 class ForceFusion:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from bisect import bisect_right
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,38 @@ _V = _table(VEHICLE_FILE, "vehicle", "roll", "imu", "steering", "rack")
 _C = _table(CALIBRATION_FILE, "dr", "tuning")
 
 
+def _parse_pairs(text: str, name: str, allowed: str) -> tuple[list[float], list[float]]:
+    """``"x:y, x:y, ..."`` -> ([x, ...], [y, ...]), finite numbers; a ParameterError naming the
+    parameter and ``allowed`` for anything else."""
+    xs, ys = [], []
+    try:
+        for item in str(text).split(","):
+            x, y = (float(v) for v in item.split(":"))
+            xs.append(x)
+            ys.append(y)
+    except ValueError:
+        raise ParameterError(name, text, allowed) from None
+    if not all(math.isfinite(v) for v in xs + ys):
+        raise ParameterError(name, text, allowed)
+    return xs, ys
+
+
+def _increasing(values: list[float]) -> bool:
+    return all(b > a for a, b in zip(values, values[1:], strict=False))
+
+
+def interpolate(xs: tuple[float, ...], ys: tuple[float, ...], x: float) -> float:
+    """The piecewise-linear function through (xs, ys), xs strictly increasing, constant beyond
+    its ends."""
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[-1]:
+        return ys[-1]
+    i = bisect_right(xs, x) - 1
+    w = (x - xs[i]) / (xs[i + 1] - xs[i])
+    return ys[i] + w * (ys[i + 1] - ys[i])
+
+
 def parse_keq_table(text: str, name: str = "keq_table") -> tuple[tuple[float, ...], tuple[float, ...]]:
     """``"ay:k, ay:k, ..."`` -> (|a_y| points in m/s2, increasing; k_eq in N/rad, > 0).
 
@@ -43,16 +76,8 @@ def parse_keq_table(text: str, name: str = "keq_table") -> tuple[tuple[float, ..
         For anything else, naming the parameter and the allowed form.
     """
     allowed = "'ay:k, ay:k, ...' with ay >= 0 m/s2 strictly increasing and k > 0 N/rad (at least one pair)"
-    ays, ks = [], []
-    try:
-        for item in str(text).split(","):
-            ay, k = (float(p) for p in item.split(":"))
-            ays.append(ay)
-            ks.append(k)
-    except ValueError:
-        raise ParameterError(name, text, allowed) from None
-    ok = ays and all(math.isfinite(a) and a >= 0 for a in ays) and all(math.isfinite(k) and k > 0 for k in ks)
-    if not ok or any(b <= a for a, b in zip(ays, ays[1:], strict=False)):
+    ays, ks = _parse_pairs(text, name, allowed)
+    if not (ays and all(a >= 0 for a in ays) and all(k > 0 for k in ks) and _increasing(ays)):
         raise ParameterError(name, text, allowed)
     return tuple(ays), tuple(ks)
 
@@ -68,17 +93,9 @@ def parse_grip_table(text: str, name: str = "grip_table") -> tuple[tuple[float, 
     """
     allowed = ("'util:ratio, util:ratio, ...' with utilisation in [0, 1] strictly increasing and the "
                "trail ratio in [0, 2] strictly decreasing (at least two pairs)")
-    utils, ratios = [], []
-    try:
-        for item in str(text).split(","):
-            u, r = (float(v) for v in item.split(":"))
-            utils.append(u)
-            ratios.append(r)
-    except ValueError:
-        raise ParameterError(name, text, allowed) from None
+    utils, ratios = _parse_pairs(text, name, allowed)
     ok = len(utils) >= 2 and all(0.0 <= u <= 1.0 for u in utils) and all(0.0 <= r <= 2.0 for r in ratios)
-    if not ok or any(b <= a for a, b in zip(utils, utils[1:], strict=False)) \
-            or any(b >= a for a, b in zip(ratios, ratios[1:], strict=False)):
+    if not (ok and _increasing(utils) and _increasing(ratios[::-1])):
         raise ParameterError(name, text, allowed)
     return tuple(utils), tuple(ratios)
 
