@@ -433,6 +433,7 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
                      "-" if q is None else q["measured"]])
     lines += [_table(["scenario", "claim", "paper", "fusion_paper verdict", "fusion_paper measured (N.m or %)",
                       "fusion verdict", "fusion measured (N.m or %)"], crow), ""]
+    evidence_lines: dict[str, str] = {}
     for variant in FUSIONS:
         failing = [c for c in by_variant[variant] if not c["holds"]]
         if variant == "fusion":  # the DR-only claims are listed once, under fusion_paper
@@ -443,12 +444,14 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
         for c in failing:
             if variant == "fusion_paper":
                 why = WHY.get((c["kind"], c["scenario"]), "No explanation recorded yet: this is new, investigate it.")
-                if c["kind"] in ("lowest_rmse", "lowest_max") and c["scenario"] in result.runs \
-                        and "error" not in result.runs[c["scenario"]]:
-                    cols, _ = runs(c["scenario"])
-                    settle = by_name[c["scenario"]].metrics.settle_time
-                    lags = {k: m.get((c["scenario"], k), {}).get("lag_ms") for k in EVIDENCE}
-                    why += " " + evidence_line(evidence(cols, settle, lags))
+                name = c["scenario"]
+                if c["kind"] in ("lowest_rmse", "lowest_max") and name in result.runs \
+                        and "error" not in result.runs[name]:
+                    if name not in evidence_lines:  # (an RMSE and a max claim share one run's evidence)
+                        lags = {k: m.get((name, k), {}).get("lag_ms") for k in EVIDENCE}
+                        ev = evidence(runs(name)[0], by_name[name].metrics.settle_time, lags)
+                        evidence_lines[name] = evidence_line(ev)
+                    why += " " + evidence_lines[name]
             else:
                 why = ("not analysed (the notes under fusion_paper explain the paper's filter; the product's "
                        "fusion has not been analysed on this run).")
