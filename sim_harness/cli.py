@@ -16,7 +16,9 @@ Commands::
     sbw-fusion host-env [--shell sh|fish]
 
 Exit status: 0 success; 1 a run stopped early (its rows are written, marked incomplete);
-2 bad input (the message names the file, the element and what is allowed).
+2 bad input (the message names the file, the element and what is allowed). ``validate``:
+0 all valid, 1 fmpy's validator found problems, 2 an archive refused by the check every
+command uses (:func:`sim_harness.archive.check_archive`).
 """
 
 from __future__ import annotations
@@ -59,6 +61,8 @@ def _cmd_build(args) -> int:
 def _cmd_validate(args) -> int:
     from fmpy.validation import validate_fmu
 
+    from .archive import UnsafeArchiveError, check_archive
+
     targets = [Path(p) for p in (args.paths or ["build/fmus"])]
     fmus: list[Path] = []
     for p in targets:
@@ -70,8 +74,14 @@ def _cmd_validate(args) -> int:
             raise FileNotFoundError(f"{p}: no such FMU or folder")
     if not fmus:
         raise FileNotFoundError(f"no .fmu files in {', '.join(map(str, targets))} (run `sbw-fusion build`)")
-    bad = 0
+    bad = refused = 0
     for fmu in fmus:
+        try:  # the archive check extraction uses (simulate, run, ...): refused here too
+            check_archive(fmu)
+        except UnsafeArchiveError as exc:
+            refused += 1
+            print(f"{fmu}: 1 problem(s)\n  - {exc}")
+            continue
         try:
             problems = validate_fmu(str(fmu))
         except Exception as exc:  # noqa: BLE001 - fmpy's validator raises on unreadable archives
@@ -83,6 +93,10 @@ def _cmd_validate(args) -> int:
                 print(f"  - {problem}")
         else:
             print(f"{fmu}: valid")
+    if refused:
+        print(f"sbw-fusion validate: error: {refused} archive(s) refused (unsafe or unreadable), "
+              "as simulate and run refuse them", file=sys.stderr)
+        return EXIT_BAD_INPUT
     return 1 if bad else 0
 
 

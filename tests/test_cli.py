@@ -202,7 +202,8 @@ def test_validate(plant_fmus, tmp_path):
     broken = tmp_path / "Broken.fmu"
     broken.write_bytes(b"not a zip")
     done = cli("validate", broken)
-    assert done.returncode == 1 and "Broken.fmu: 1 problem(s)" in done.stdout
+    assert done.returncode == 2 and "Broken.fmu: 1 problem(s)" in done.stdout  # refused as simulate does
+    assert f"{broken}: not a readable zip archive" in done.stdout and ": valid" not in done.stdout
 
 
 def test_metadata_json_is_valid_json(plant_ssd, tmp_path):
