@@ -32,6 +32,9 @@ import tempfile
 import zipfile
 from collections.abc import Sequence
 from pathlib import Path
+from xml.etree import ElementTree
+
+from fmu_src import pythonfmu_070
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 FMU_SRC = REPO_ROOT / "fmu_src"
@@ -100,7 +103,7 @@ def _local_dependencies(script: Path) -> tuple[set[str], set[str]]:
 def _stage(script: Path, project_files: Sequence[Path], stage: Path) -> list[Path]:
     """Copy what the FMU needs under ``stage``; return the paths to hand to pythonfmu."""
     modules, packages = _local_dependencies(script)
-    modules.add("slave_base")
+    modules.update(_local_dependencies(FMU_SRC / "slave_base.py")[0] | {"slave_base"})
     fmu_src = stage / "fmu_src"
     fmu_src.mkdir(parents=True)
     shutil.copy2(FMU_SRC / "__init__.py", fmu_src / "__init__.py")
@@ -160,11 +163,23 @@ def build_fmu(script: Path, dest_dir: Path, project_files: Sequence[Path] = ()) 
         sys.path.insert(0, str(REPO_ROOT))  # the script imports fmu_src and vehicle_models
     try:
         _import_from_repo(script)
+        class_name = _model_class_name(script)
         with tempfile.TemporaryDirectory(prefix="sbw_fmu_stage_") as tmp:
-            staged = _stage(script, project_files, Path(tmp))
+            stage = Path(tmp)
+            staged = _stage(script, project_files, stage / "resources")
+            # The entry module pythonfmu loads is a stub; the model is <stem>_impl (see
+            # fmu_src/pythonfmu_070.py: the loader leaks what the entry module defines).
+            impl = f"{script.stem}_impl"
+            shutil.copy2(script, stage / "resources" / f"{impl}.py")
+            staged.append(stage / "resources" / f"{impl}.py")
+            entry = stage / script.name
+            entry.write_text(pythonfmu_070.entry_module_source(class_name, impl, class_name),
+                             encoding="utf-8")
+            sys.path.insert(0, str(stage / "resources"))
+            _forget_modules(script.stem, impl)
             try:
                 fmu = FmuBuilder.build_FMU(
-                    script,
+                    entry,
                     dest=dest_dir,
                     project_files=staged,
                     canGetAndSetFMUstate=True,
@@ -172,12 +187,38 @@ def build_fmu(script: Path, dest_dir: Path, project_files: Sequence[Path] = ()) 
                 )
             except Exception as exc:
                 raise FmuBuildError(f"building {script.name} failed: {exc}") from exc
+            finally:
+                _forget_modules(script.stem, impl)
+                for folder in (str(stage), str(stage / "resources")):
+                    while folder in sys.path:  # pythonfmu leaves the script's folder there
+                        sys.path.remove(folder)
     finally:
         if added_root:
             sys.path.remove(str(REPO_ROOT))
     add_shim(Path(fmu))
     _validate(Path(fmu))
     return Path(fmu)
+
+
+def _model_class_name(script: Path) -> str:
+    """The name of the Fmi2Slave subclass of ``script`` (the one pythonfmu would build)."""
+    from pythonfmu.builder import get_model_class
+
+    folder = str(script.parent)
+    sys.path.insert(0, folder)
+    try:
+        return get_model_class(script).__name__
+    except Exception as exc:
+        raise FmuBuildError(f"{script.name}: {exc}") from exc
+    finally:
+        sys.path.remove(folder)
+        _forget_modules(script.stem)
+
+
+def _forget_modules(*names: str) -> None:
+    """Drop top-level modules of a build from ``sys.modules`` (the next build imports its own)."""
+    for name in names:
+        sys.modules.pop(name, None)
 
 
 def _import_from_repo(script: Path) -> None:
@@ -196,8 +237,12 @@ def _import_from_repo(script: Path) -> None:
         importlib.import_module(name)
 
 
-def compile_shim(out: Path) -> Path:
+def compile_shim(out: Path, model: str = "", guid: str = "") -> Path:
     """Compile :data:`SHIM_SOURCE` into the shared library ``out`` with ``gcc``.
+
+    ``model`` and ``guid``: the FMU's model identifier and GUID, compiled in: fmi2Instantiate
+    refuses another GUID and fmi2DeSerializeFMUstate a state of another model or GUID (empty:
+    neither is checked, for tests of the shim alone).
 
     Raises
     ------
@@ -210,7 +255,11 @@ def compile_shim(out: Path) -> Path:
             f"gcc was not found on PATH: it is needed to compile the FMU shim "
             f"{SHIM_SOURCE.relative_to(REPO_ROOT)} (install gcc, e.g. apt-get install gcc)"
         )
+    for what, value in (("model identifier", model), ("GUID", guid)):
+        if not all(c.isalnum() or c in "-_{}" for c in value):
+            raise FmuBuildError(f"the {what} {value!r} cannot be compiled into the shim")
     command = [gcc, "-O2", "-fPIC", "-shared", "-pthread", "-Wall", "-o", str(out),
+               f'-DSBW_MODEL_IDENTIFIER="{model}"', f'-DSBW_GUID="{guid}"',
                str(SHIM_SOURCE), "-ldl"]
     done = subprocess.run(command, capture_output=True, text=True, check=False)
     if done.returncode != 0:
@@ -230,7 +279,9 @@ def add_shim(fmu: Path) -> None:
     binary = f"binaries/linux64/{identifier}.so"
     moved = f"binaries/linux64/{identifier}_pythonfmu.so"
     with tempfile.TemporaryDirectory(prefix="sbw_fmu_shim_") as tmp:
-        shim = compile_shim(Path(tmp) / f"{identifier}.so").read_bytes()
+        with zipfile.ZipFile(fmu) as zin:
+            guid = ElementTree.fromstring(zin.read("modelDescription.xml")).get("guid", "")
+        shim = compile_shim(Path(tmp) / f"{identifier}.so", identifier, guid).read_bytes()
         handle, tmp_name = tempfile.mkstemp(prefix=f".{fmu.name}.", suffix=".tmp", dir=fmu.parent)
         os.close(handle)
         try:

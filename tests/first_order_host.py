@@ -60,6 +60,9 @@ class Instance:
                                                 self.vr["p11"]])))
         return rows
 
-    def free(self) -> None:
-        self.fmu.terminate()
+    def free(self, terminate: bool = True) -> None:
+        """Terminate and free; ``terminate=False`` after a failed call (FMI 2.0 then allows only
+        reset, getters, FMU states and free)."""
+        if terminate:
+            self.fmu.terminate()
         self.fmu.freeInstance()

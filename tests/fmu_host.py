@@ -60,6 +60,9 @@ class Host:
             rows.append(self.reals(outputs))
         return rows
 
-    def free(self) -> None:
-        self.fmu.terminate()
+    def free(self, terminate: bool = True) -> None:
+        """Terminate and free; ``terminate=False`` where FMI 2.0 does not allow fmi2Terminate
+        (before initialisation, after a failed call)."""
+        if terminate:
+            self.fmu.terminate()
         self.fmu.freeInstance()

@@ -115,9 +115,10 @@ static int run_round(int round, int argc, char **argv) {
     for (int n = 0; n < steps; n++) CHECK(fmi2DoStep(c, n * h, h, fmi2True), 23)
     CHECK(fmi2GetReal(c, &vr, 1, &y), 24)
     printf("round %d: end = %.17g\n", round, y);
+    CHECK(fmi2Terminate(c), 25)
+    /* values may be read after fmi2Terminate; a failed call then leaves only free (FMI 2.0) */
     printf("round %d: unknown vr status = %d\n", round, (int)fmi2GetReal(c, &bad, 1, &y));
     printf("round %d: NULL component status = %d\n", round, (int)fmi2GetReal(NULL, &vr, 1, &y));
-    CHECK(fmi2Terminate(c), 25)
     fmi2FreeInstance(c);
     dlclose(lib);
     printf("round %d: stepped and freed\n", round);

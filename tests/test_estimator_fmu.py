@@ -186,21 +186,23 @@ def test_reset_starts_afresh(plant_fmus, unzipdirs) -> None:
             host.fmu.reset()
         assert runs[1] == runs[0] and runs[2] == runs[0]
     finally:
-        host.free()
+        host.free(terminate=False)  # (reset: instantiated)
 
 
 def test_unknown_value_reference_is_an_error(plant_fmus, unzipdirs) -> None:
     host = Host(plant_fmus[NAME], unzipdirs[NAME])
     try:
-        host.init()
         bad = max(v.valueReference for v in host.md.modelVariables) + 1
         for call in (lambda: host.fmu.getReal([bad]), lambda: host.fmu.setReal([bad], [1.0]),
                      lambda: host.fmu.getBoolean([bad]), lambda: host.fmu.getString([bad])):
+            host.init()
             with pytest.raises(FMICallException) as info:
                 call()
             assert info.value.status == 3
+            host.fmu.reset()  # FMI 2.0: after fmi2Error only reset, restore or free
         assert f"unknown value reference {bad}" in host.log_text()
-        assert len(rows(host, 10)) == 10  # not sticky: the instance goes on
+        host.init()
+        assert len(rows(host, 10)) == 10
     finally:
         host.free()
 

@@ -23,7 +23,8 @@ from fmpy.validation import validate_fmu
 from pythonfmu import Fmi2Slave
 
 from fmu_src.build import build_fmu
-from fmu_src.slave_base import SbwSlave, unit_exponents
+from fmu_src.slave_base import SbwSlave
+from fmu_src.units import unit_exponents
 
 
 def load_model_module():
@@ -219,7 +220,7 @@ def test_missing_package_is_a_readable_error(model):
     with pytest.raises(FMICallException):
         inst.fmu.exitInitializationMode()
     assert "missing Python package 'no_such_package_sbw'" in inst.log_text()
-    inst.free()
+    inst.free(terminate=False)
 
 
 def test_nan_in_the_model_state_fails_the_step(model):
@@ -231,7 +232,8 @@ def test_nan_in_the_model_state_fails_the_step(model):
     assert "output 'y' is nan after the step at t=0.05" in inst.log_text()
     with pytest.raises(FMICallException):  # and it stays failed until reset
         inst.step()
-    inst.free()
+    assert "fmi2DoStep: not allowed in the state error" in inst.log_text()
+    inst.free(terminate=False)
 
 
 def test_bad_step_arguments_fail(model):
@@ -246,10 +248,12 @@ def test_bad_step_arguments_fail(model):
     with pytest.raises(FMICallException):
         inst.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=H)
     assert "does not match the end of the last step" in inst.log_text()
-    inst.free()
+    inst.free(terminate=False)
 
 
 def test_unknown_value_reference_is_an_error(model):
+    """An unknown reference or a wrong type is fmi2Error, and (FMI 2.0) the instance is then in
+    the state error until it is reset."""
     inst = Instance(model)
     calls = [
         lambda: inst.fmu.getReal([9999]),
@@ -260,11 +264,16 @@ def test_unknown_value_reference_is_an_error(model):
         lambda: inst.fmu.getReal([inst.vr["saturated"]]),  # wrong type
     ]
     for call in calls:
+        inst.init()
         inst.logs.clear()
         with pytest.raises(FMICallException):
             call()
-        assert "value reference 9999" in inst.log_text() or "is a bool" in inst.log_text()
-    inst.init()  # not sticky: the instance still works
+        assert "value reference 9999 (valid: 0.." in inst.log_text() or "is a bool" in inst.log_text()
+        with pytest.raises(FMICallException):
+            inst.step()
+        assert "fmi2DoStep: not allowed in the state error" in inst.log_text()
+        inst.fmu.reset()
+    inst.init()  # after a reset the instance works again
     assert inst.step()[0][0] == pytest.approx(analytic_y(H), abs=1e-12)
     inst.free()
 
@@ -286,6 +295,7 @@ def test_process_survives_many_failed_calls(fmu_path):
                     fmu.getReal([9999])
                 except FMICallException:
                     pass
+            fmu.reset()  # the failed calls left it in the state error
             fmu.setupExperiment(startTime=0.0)
             fmu.enterInitializationMode()
             fmu.exitInitializationMode()
@@ -305,8 +315,11 @@ def test_reset_reproduces_the_first_run(model):
     inst.init(gain=3.0)
     first = inst.step(25)
     inst.fmu.reset()
+    inst.fmu.setupExperiment(startTime=0.0)
+    inst.fmu.enterInitializationMode()  # values can be read from here on
     assert inst.fmu.getReal([inst.vr["gain"]]) == [GAIN]  # parameters back to defaults
     assert inst.fmu.getInteger([inst.vr["step_count"]]) == [0]
+    inst.fmu.reset()
     inst.init(gain=3.0)
     assert inst.step(25) == first
     inst.fmu.reset()
@@ -348,6 +361,8 @@ def test_batched_get_and_set_keep_every_check_on_a_repeated_batch():
         assert slave.get_integer([vr["step_count"]]) == [slave.step_count]
     with pytest.raises(FmuCallError, match="parameter 'gain' is fixed after initialization"):
         slave.set_real([vr["gain"], vr["u"]], [4.0, 0.5])  # the same batch, remembered before init
+    assert (slave.gain, slave.u) == (3.0, 0.5)  # all or nothing: u was not set either
+    slave._sbw_state = "stepComplete"  # (each failure puts it in the state error; go on here)
     slave.set_real([vr["u"]], [0.25])
     slave.set_real([vr["u"]], [0.75])
     assert slave.u == 0.75

@@ -1,4 +1,4 @@
-"""The shim's fast path for Real inputs and outputs (fmu_src/shim/fmi2_shim.c, slave_base._Mirror).
+"""The shim's fast path for Real inputs and outputs (fmu_src/shim/fmi2_shim.c, fmu_src.fast_path).
 
 After initialisation, fmi2GetReal of Real inputs and outputs and fmi2SetReal of Real inputs are
 served by the shim from memory the Python slave shares with it, without a call into Python.
@@ -17,13 +17,13 @@ import pytest
 from first_order_host import GAIN, TAU, H, Instance, analytic_y
 from fmpy.fmi1 import FMICallException
 
-from fmu_src import slave_base
+from fmu_src import fast_path, slave_base
 
 
 def slave_of(name: str, besides=None):
     """The Python slave behind the FMU instance called ``name`` (the host runs it in-process);
     ``besides``: one to leave out (a slave that failed a call outlives its reset: see
-    slave_base._WRAPPER_STEALS_REFERENCES)."""
+    pythonfmu_070.ACTIVE)."""
     found = [o for o in gc.get_objects()
              if isinstance(o, slave_base.SbwSlave) and o.instance_name == name and o is not besides]
     assert len(found) == 1, found
@@ -101,12 +101,12 @@ def test_after_an_error_every_call_is_checked_again(model):
     inst.init(nan_time=0.05)
     inst.step(5)
     with pytest.raises(FMICallException):
-        inst.step()  # y becomes NaN: the step fails (sticky)
+        inst.step()  # y becomes NaN: the step fails, and the instance is in the state error
     slave = slave_of("fast3")
     assert not slave._sbw_mirror.block.fast
     with pytest.raises(FMICallException):
         inst.fmu.setReal([inst.vr["u"]], [1.0])  # refused, as without the fast path
-    assert "an earlier call failed" in inst.log_text()
+    assert "fmi2SetReal: not allowed in the state error" in inst.log_text()
     inst.fmu.reset()  # pythonfmu builds a new slave, which attaches a new mirror
     fresh = slave_of("fast3", besides=slave)
     assert fresh._sbw_mirror is not None and not fresh._sbw_mirror.block.fast
@@ -127,7 +127,7 @@ def test_the_fast_path_changes_no_result(plant_ssd, monkeypatch):
                   "driver.sine_start_time": 0.1}
     runs = []
     for flag in ("1", "0"):
-        monkeypatch.setenv(slave_base.FAST_PATH_ENV, flag)
+        monkeypatch.setenv(fast_path.FAST_PATH_ENV, flag)
         with load_system(plant_ssd) as system:
             result = simulate_system(system, 1.0, 1e-3, record=record, parameters=parameters)
         assert result.complete, result.error

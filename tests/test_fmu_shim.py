@@ -111,10 +111,12 @@ def test_unknown_value_reference_is_fmi2_error(model):
         lambda: inst.fmu.setReal([9999], [1.0]),
     ]
     for call in calls:
+        inst.init()
         inst.logs.clear()
         assert call_status(call) == FMI2_ERROR
         assert any("value reference 9999" in m for _, _, m in inst.logs)
         assert all(c is not None for _, c, _ in inst.logs)
+        inst.fmu.reset()  # the failure left it in the state error
     inst.init()
     assert inst.step()[0][0] == pytest.approx(analytic_y(H), abs=1e-12)
     inst.free()
@@ -129,7 +131,7 @@ def test_failing_step_is_fmi2_error(model):
     assert info.value.status == FMI2_ERROR
     assert any("output 'y' is nan" in m for _, _, m in inst.logs)
     assert call_status(lambda: inst.fmu.doStep(0.0, -H)) == FMI2_ERROR
-    inst.free()
+    inst.free(terminate=False)
 
 
 # --- running through the shim -------------------------------------------------------------

@@ -5,8 +5,7 @@
  * binaries/linux64/<modelIdentifier>.so; pythonfmu's own binary goes next to it as
  * binaries/linux64/<modelIdentifier>_pythonfmu.so. The shim exports the FMI 2.0
  * co-simulation API and forwards every call to the pythonfmu binary, fixing what pythonfmu
- * 0.7.0 gets wrong for our hosts (see "Behaviour every FMU owes its host" in
- * shared/design/fmu-interfaces.md):
+ * 0.7.0 gets wrong for our hosts (the behaviour every FMU owes its host):
  *
  * - pythonfmu reports every Python exception as fmi2Fatal, although the Python instance is
  *   still alive and usable (the base class has already logged a message that names the
@@ -27,7 +26,7 @@
  *
  * Fast path for Real and Boolean inputs and outputs. Every pythonfmu call costs microseconds
  * (a Python list per call, PyObject_CallMethod with a format string, the log buffer), most of a
- * small FMU's step. The Python slave (fmu_src/slave_base.py) therefore keeps a mirror of its
+ * small FMU's step. The Python slave (fmu_src/fast_path.py) therefore keeps a mirror of its
  * Real and Boolean inputs and outputs in plain memory (SbwMirror below) and hands it to the
  * shim while it is constructed: sbw_shim_attach(), which the slave calls through ctypes during
  * fmi2Instantiate (and during fmi2Reset, which makes pythonfmu construct a new slave). While
@@ -94,6 +93,13 @@
 
 #include "fmi2_types.h"
 
+#ifndef SBW_MODEL_IDENTIFIER
+#define SBW_MODEL_IDENTIFIER "" /* fmu_src/build.py compiles the FMU's own in */
+#endif
+#ifndef SBW_GUID
+#define SBW_GUID "" /* the FMU's GUID; "" (a test build of the shim alone): not checked */
+#endif
+
 #define SHIM_EXPORT __attribute__((visibility("default")))
 #define SHIM_MAGIC 0x53425753u /* "SBWS": tells a live ShimInstance from garbage */
 #define REAL_SUFFIX "_pythonfmu.so"
@@ -116,8 +122,8 @@ typedef struct {
 #undef X
 } RealApi;
 
-/* The slave's mirror of its Real and Boolean inputs and outputs (ctypes.Structure _MirrorBlock
- * in fmu_src/slave_base.py: the same layout). Owned by the Python slave, which outlives every use:
+/* The slave's mirror of its Real and Boolean inputs and outputs (ctypes.Structure MirrorBlock
+ * in fmu_src/fast_path.py: the same layout). Owned by the Python slave, which outlives every use:
  * the shim forgets it before pythonfmu drops the slave (fmi2FreeInstance, fmi2Reset). */
 #define MIRROR_MAGIC 0x4D574253u /* "SBWM" */
 #define MIRROR_VERSION 2u
@@ -396,6 +402,13 @@ SHIM_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
         shim_log(s, fmi2Error, "fmi2Instantiate: fmuGUID and fmuResourceLocation must not be NULL");
         goto fail;
     }
+    if (SBW_GUID[0] != '\0' && strcmp(fmuGUID, SBW_GUID) != 0) {
+        shim_log(s, fmi2Error,
+                 "fmi2Instantiate: the GUID %s is not this FMU's (%s): the modelDescription.xml "
+                 "the host read and the binary are not from the same build",
+                 fmuGUID, SBW_GUID);
+        goto fail;
+    }
     if (!load_real_library(s, loggingOn)) goto fail;
     {
         const fmi2CallbackFunctions wrapped = {
@@ -590,10 +603,95 @@ SHIM_EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUst
     FORWARD(fmi2SerializeFMUstate, FMUstate, serializedState, size);
 }
 
+/* ---- serialized FMU states ------------------------------------------------------------------
+ * The header of fmu_src/fmu_state.py's format, checked here before the bytes reach Python, so
+ * that a foreign, truncated or corrupted state is refused by fmi2DeSerializeFMUstate itself
+ * with a message (pythonfmu's wrapper calls the Python side on the class, which cannot log):
+ *   magic "SBWSTATE" | uint32 version | uint32 model length | uint32 GUID length |
+ *   uint64 payload length | uint32 CRC-32 of the payload | model | GUID | payload. */
+#define STATE_MAGIC "SBWSTATE"
+#define STATE_VERSION 1u
+#define STATE_HEADER 32u
+#define STATE_MAX_NAME 256u
+#define STATE_MAX_PAYLOAD (1ull << 30)
+
+static uint64_t le(const unsigned char *p, int n) {
+    uint64_t v = 0;
+    for (int i = n - 1; i >= 0; i--) v = (v << 8) | p[i];
+    return v;
+}
+
+static uint32_t crc32_of(const unsigned char *p, size_t n) { /* zlib's CRC-32 */
+    uint32_t crc = 0xFFFFFFFFu;
+    for (size_t i = 0; i < n; i++) {
+        crc ^= p[i];
+        for (int k = 0; k < 8; k++) crc = (crc >> 1) ^ (0xEDB88320u & (0u - (crc & 1u)));
+    }
+    return ~crc;
+}
+
+/* NULL if `b` is a whole state of this FMU; else why not (written into `why`). */
+static const char *state_problem(const unsigned char *b, size_t n, char *why, size_t size) {
+    uint64_t n_model, n_guid, n_payload, total;
+    uint32_t crc;
+    if (n < 8 || memcmp(b, STATE_MAGIC, 8) != 0)
+        return "not a serialized FMU state of this project (no SBWSTATE magic)";
+    if (n < STATE_HEADER) {
+        snprintf(why, size, "truncated: %zu bytes, the header alone has %u", n, STATE_HEADER);
+        return why;
+    }
+    if (le(b + 8, 4) != STATE_VERSION) {
+        snprintf(why, size, "state format version %u; this FMU reads version %u",
+                 (unsigned)le(b + 8, 4), STATE_VERSION);
+        return why;
+    }
+    n_model = le(b + 12, 4), n_guid = le(b + 16, 4), n_payload = le(b + 20, 8);
+    if (n_model > STATE_MAX_NAME || n_guid > STATE_MAX_NAME || n_payload > STATE_MAX_PAYLOAD)
+        return "corrupted header: a length is out of range";
+    total = STATE_HEADER + n_model + n_guid + n_payload;
+    if (n < total) {
+        snprintf(why, size, "truncated: %zu of %llu bytes", n, (unsigned long long)total);
+        return why;
+    }
+    if (n > total) {
+        snprintf(why, size, "%llu bytes after the end of the state",
+                 (unsigned long long)(n - total));
+        return why;
+    }
+    if (SBW_MODEL_IDENTIFIER[0] != '\0' &&
+        (n_model != strlen(SBW_MODEL_IDENTIFIER) ||
+         memcmp(b + STATE_HEADER, SBW_MODEL_IDENTIFIER, n_model) != 0)) {
+        snprintf(why, size, "a state of model '%.*s', not of '%s'", (int)n_model,
+                 (const char *)b + STATE_HEADER, SBW_MODEL_IDENTIFIER);
+        return why;
+    }
+    if (SBW_GUID[0] != '\0' && (n_guid != strlen(SBW_GUID) ||
+                                memcmp(b + STATE_HEADER + n_model, SBW_GUID, n_guid) != 0)) {
+        snprintf(why, size, "a state with GUID %.*s, but this FMU's GUID is %s (another build "
+                 "of the model)", (int)n_guid, (const char *)b + STATE_HEADER + n_model, SBW_GUID);
+        return why;
+    }
+    crc = crc32_of(b + total - n_payload, (size_t)n_payload);
+    if (crc != (uint32_t)le(b + 28, 4)) {
+        snprintf(why, size, "corrupted: the payload's CRC-32 is 0x%08x, the header says 0x%08x",
+                 crc, (unsigned)le(b + 28, 4));
+        return why;
+    }
+    return NULL;
+}
+
 SHIM_EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
                                                const fmi2Byte serializedState[], size_t size,
                                                fmi2FMUstate *FMUstate) {
-    if (FMUstate == NULL || (size > 0 && serializedState == NULL)) return fmi2Error;
+    char why[512];
+    const char *problem;
+    ShimInstance *s = live(c);
+    if (s == NULL || FMUstate == NULL || (size > 0 && serializedState == NULL)) return fmi2Error;
+    problem = state_problem((const unsigned char *)serializedState, size, why, sizeof why);
+    if (problem != NULL) {
+        shim_log(s, fmi2Error, "fmi2DeSerializeFMUstate: refused %zu bytes: %s", size, problem);
+        return fmi2Error;
+    }
     FORWARD(fmi2DeSerializeFMUstate, serializedState, size, FMUstate);
 }
 
