@@ -50,6 +50,9 @@ MAX_DEPTH = 200
 DTYPES = frozenset({"|b1", "|i1", "|u1", "<i2", "<u2", "<i4", "<u4", "<i8", "<u8", "<f4", "<f8", "<c16"})
 TAGS = ("L", "T", "D", "A", "N", "G", "O", "X", "R")
 _PLAIN = (type(None), bool, int, float, str)
+_BIT_GENERATORS = {cls.__name__: cls for cls in (np.random.PCG64, np.random.PCG64DXSM,
+                                                 np.random.MT19937, np.random.Philox,
+                                                 np.random.SFC64)}
 
 
 class StateFormatError(ValueError):
@@ -314,12 +317,12 @@ class _Applier:
             self._register(result_a)
             return result_a
         if tag == "G":
-            if type(template) is not np.random.Generator:
-                raise StateFormatError(f"{path}: a random generator in the state, "
-                                       f"{_describe(template)} here")
-            if type(template.bit_generator).__name__ != body[0]:
-                raise StateFormatError(f"{path}: a {body[0]} generator in the state, a "
-                                       f"{type(template.bit_generator).__name__} here")
+            if (type(template) is not np.random.Generator
+                    or type(template.bit_generator).__name__ != body[0]):
+                if body[0] not in _BIT_GENERATORS:
+                    raise StateFormatError(f"{path}: a {body[0]!r} generator in the state, not "
+                                           f"one of numpy's {sorted(_BIT_GENERATORS)}")
+                template = np.random.Generator(_BIT_GENERATORS[body[0]]())
             self._register(template)
             try:
                 template.bit_generator.state = self.value(body[1], None, path)
@@ -362,9 +365,9 @@ def set_fields(obj: Any, values: dict[str, Any], current: dict[str, Any] | None 
 
 
 def resolver(packages: frozenset[str]) -> Callable[[str], type | None]:
-    """The classes a state may create objects of: plain classes (no ``__new__`` of their own)
-    of modules already imported from the top-level ``packages``, looked up by name in the
-    modules' and classes' dicts (no import, no attribute hook runs)."""
+    """The classes a state may create objects of: plain classes (no ``__new__`` or ``__del__``
+    of their own) of modules already imported from the top-level ``packages``, looked up by name
+    in the modules' and classes' dicts (no import, no attribute hook runs)."""
 
     def resolve(qualname: str) -> type | None:
         module_name, _, name = qualname.partition(":")
@@ -377,7 +380,8 @@ def resolver(packages: frozenset[str]) -> Callable[[str], type | None]:
             if obj is None:
                 return None
         if (not isinstance(obj, type) or obj.__new__ is not object.__new__
-                or f"{obj.__module__}:{obj.__qualname__}" != qualname):
+                or f"{obj.__module__}:{obj.__qualname__}" != qualname
+                or any("__del__" in vars(k) for k in obj.__mro__)):  # a finalizer would run
             return None
         return obj
 

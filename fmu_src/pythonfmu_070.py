@@ -21,8 +21,9 @@ by reading the wrapper's source (``PySlaveInstance.cpp`` of that release):
   loader's namespace it binds one tiny, long-lived :class:`_LoaderMarker` whose MRO the loader
   sees as two entries with cached one-line reprs, it gives the module dict its reference back,
   and the model class lives in a module of its own; the MRO list the loader leaks for the
-  marker is freed by :func:`release_loader_leaks`. What is left is one 20-byte string per
-  instantiation (the UTF-8 copy of a repr), which no Python code can reach.
+  marker is freed by :func:`release_loader_leaks`. What is left is one 53-byte bytes object
+  per instantiation (the UTF-8 copy of the marker's second repr), which no Python code can
+  reach: about 50 KB per 1000 instantiations, against 10 MB before.
 - **``sys.path`` grows by one entry per instance** (the resources folder, inserted again on
   every instantiation, with a leaked reference): :func:`dedupe_sys_path`.
 """

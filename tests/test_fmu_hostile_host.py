@@ -16,6 +16,7 @@ co-simulation), written out below, not from the code under test.
 
 from __future__ import annotations
 
+import itertools
 import pickle
 import struct
 import subprocess
@@ -419,20 +420,25 @@ def cycles(n):
         fmu.instantiate(loggingOn=False)
         fmu.fmi2FreeInstance(fmu.component)
 cycles(1000)  # warm-up: imports, caches, the allocator's arenas
-before = rss()
-cycles(1000)
-print(rss() - before)
+marks = [rss()]
+for _ in range(3):
+    cycles(1000)
+    marks.append(rss())
+print(*marks)
 os._exit(0)
 """
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_a_thousand_instantiate_free_cycles_grow_memory_by_less_than_a_megabyte(plant_fmus, name) -> None:
+    """Resident memory over three blocks of 1000 cycles after a warm-up: less than 1 MiB per
+    block on average (Python's allocator takes memory in 1 MiB arenas, so one block can step)."""
     done = subprocess.run([sys.executable, "-c", LEAK_SCRIPT, str(plant_fmus[name])],
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-2000:]
-    growth = int(done.stdout.split()[-1])
-    assert growth < 1 << 20, f"{name}: resident memory grew by {growth / 1024:.0f} KiB"
+    marks = [int(m) for m in done.stdout.split()[-4:]]
+    blocks = [f"{(b - a) / 1024:.0f}" for a, b in itertools.pairwise(marks)]
+    assert marks[-1] - marks[0] < 3 << 20, f"{name}: KiB per 1000 cycles: {', '.join(blocks)}"
 
 
 def test_the_loader_leaves_no_class_object_behind(plant_fmus, unzipped) -> None:
