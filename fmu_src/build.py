@@ -4,19 +4,26 @@
 ``Driver.fmu`` into ``build/fmus/`` (scripts that do not exist yet are skipped with a message).
 
 Inside an FMU, pythonfmu's wrapper puts ``resources/`` first on ``sys.path`` and imports the
-script as a top-level module, so the project packages are laid out there as in the repository:
-``resources/fmu_src/{__init__,slave_base,...}.py`` (only the modules the script imports) and
-``resources/vehicle_models/`` (whole package with ``data/``), never ``__pycache__``. Every built
-modelDescription is checked with ``fmpy.validation.validate_fmu``; its GUID is a hash of the
-bundled sources (see ``SbwSlave._stable_guid``), so an unchanged model keeps its GUID. Set
+module named in ``resources/slavemodule.txt``, so the project packages are laid out there as in
+the repository: ``resources/fmu_src/`` (the modules the script and the base class import) and
+``resources/vehicle_models/`` (whole package with ``data/``), never ``__pycache__``. The script
+itself is bundled as ``resources/<stem>_impl.py``; the module pythonfmu loads,
+``resources/<stem>.py``, is a stub (pythonfmu 0.7.0's loader leaks what that module defines:
+see ``fmu_src/pythonfmu_070.py``). Every built modelDescription is checked with
+``fmpy.validation.validate_fmu``; its GUID is a hash of the bundled sources (see
+``fmu_src.model_description.stable_guid``), so an unchanged model keeps its GUID. Set
 ``SOURCE_DATE_EPOCH`` to also pin ``generationDateAndTime``.
 
-After pythonfmu, :func:`add_shim` compiles ``fmu_src/shim/fmi2_shim.c`` with ``gcc`` and makes it
-the FMU's Linux binary ``binaries/linux64/<modelIdentifier>.so``; pythonfmu's binary moves next
-to it as ``<modelIdentifier>_pythonfmu.so`` and every call is forwarded to it, with fmi2Fatal
-from a live instance turned into fmi2Error and NULL log categories replaced (see the comment
-at the top of the C file). Without ``gcc`` the build fails. The Windows binary
-(``binaries/win64``) is pythonfmu's own, unchanged: it still reports fmi2Fatal.
+After pythonfmu, :func:`add_shim` compiles ``fmu_src/shim/fmi2_shim.c`` with ``gcc``, with the
+FMU's model identifier and GUID compiled in, and makes it the FMU's Linux binary
+``binaries/linux64/<modelIdentifier>.so``; pythonfmu's binary moves next to it as
+``<modelIdentifier>_pythonfmu.so`` and every call is forwarded to it, with fmi2Fatal from a live
+instance turned into fmi2Error, NULL log categories replaced, a foreign GUID refused at
+fmi2Instantiate and a foreign or damaged state refused at fmi2DeSerializeFMUstate (see the
+comment at the top of the C file). Without ``gcc`` the build fails. The Windows binary
+(``binaries/win64``) is pythonfmu's own, unchanged: it still reports fmi2Fatal and checks
+neither the GUID nor a state's header (the Python side still refuses a bad state, at
+fmi2SetFMUstate).
 """
 
 from __future__ import annotations

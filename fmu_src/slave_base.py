@@ -314,7 +314,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
     @_fmi_call("fmi2SetFMUstate")
     def _set_fmu_state(self, state: Any) -> None:
         if isinstance(state, BrokenState):
-            raise FmuCallError(f"this FMU state could not be serialized: {state.reason}")
+            raise FmuCallError(f"cannot restore this FMU state: {state.reason}")
         if isinstance(state, fmu_state.Decoded):
             self._check_identity(state.model, state.guid)
             try:
@@ -358,7 +358,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
         return attributes
 
     def _check_plain(self, plain: dict[str, Any]) -> None:
-        kinds = {float: (float,), int: (int,), bool: (bool,), str: (str,)}
+        kinds = {float: (float, int), int: (int,), bool: (bool,), str: (str,)}  # a Real may hold an int
         for name, info in self._sbw_info.items():
             if name not in plain:
                 raise fmu_state.StateFormatError(f"it lacks the variable {name!r}")
