@@ -15,7 +15,7 @@ all: test
 
 venv: $(INSTALLED)
 
-$(INSTALLED): pyproject.toml setup.py vehicle_models/_kernels.c sim_harness/_stepper.c
+$(INSTALLED): pyproject.toml setup.py vehicle_models/_kernels.c sim_harness/cosim/_stepper.c
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'

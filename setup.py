@@ -16,7 +16,8 @@ setup(
             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math", "-fno-builtin-pow", "-std=c11"],
             libraries=["m"],
         ),
-        # the co-simulation master's stepping loop (sim_harness/master.py runs it when built)
-        Extension("sim_harness._stepper", sources=["sim_harness/_stepper.c"], extra_compile_args=["-O2", "-std=c11"]),
+        # the co-simulation master's stepping loop (sim_harness/cosim/master.py runs it when built)
+        Extension("sim_harness.cosim._stepper", sources=["sim_harness/cosim/_stepper.c"],
+                  extra_compile_args=["-O2", "-std=c11"]),
     ]
 )

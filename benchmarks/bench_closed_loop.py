@@ -40,10 +40,11 @@ def main(argv: list[str] | None = None) -> int:
     from bench_estimator_fmu import PASS_THROUGH
 
     from fmu_src.build import build_fmu
-    from sim_harness import master
-    from sim_harness.master import Component, simulate, simulate_system
-    from sim_harness.scenario import load_scenario
-    from sim_harness.ssp import load_system
+    from sim_harness.cosim import instances
+    from sim_harness.cosim.master import Component, simulate, simulate_system
+    from sim_harness.cosim.ssp import load_system
+    from sim_harness.cosim.stepping import LOOP_ENV
+    from sim_harness.studies.scenario import load_scenario
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=5.0)
@@ -58,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     trivial = build_fmu(script, Path(floor_dir.name) / "fmus")
 
     costs: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
-    instance_init, buffer_init = master._Instance.__init__, master._Buffer.__init__
+    instance_init, buffer_init = instances.Instance.__init__, instances.Buffer.__init__
 
     def timed(function, name: str, what: str):
         """``function`` (an FMI function the master calls), adding its time to ``costs``."""
@@ -97,12 +98,12 @@ def main(argv: list[str] | None = None) -> int:
         run()  # warm: extraction, imports
         for _ in range(args.repeats):
             for loop in ("compiled", "python"):
-                os.environ[master.LOOP_ENV] = loop
+                os.environ[LOOP_ENV] = loop
                 for seconds in (args.seconds, short):
                     walls[loop, seconds].append(run(seconds))
-        os.environ.pop(master.LOOP_ENV, None)
+        os.environ.pop(LOOP_ENV, None)
         # the master binds the FMI functions when it builds its instances and buffers: wrap them there
-        master._Instance.__init__, master._Buffer.__init__ = timed_instance_init, timed_buffer_init
+        instances.Instance.__init__, instances.Buffer.__init__ = timed_instance_init, timed_buffer_init
         try:
             for _ in range(args.repeats):
                 costs.clear()
@@ -111,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
                 per["(master loop, recording)"] = {"rest": total / n_steps - sum(sum(c.values()) for c in per.values())}
                 breakdown.append(per)
         finally:
-            master._Instance.__init__, master._Buffer.__init__ = instance_init, buffer_init
+            instances.Instance.__init__, instances.Buffer.__init__ = instance_init, buffer_init
         names = [c.name for c in system.components]
 
     record = ["trivial.torque_fusion"]
@@ -157,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    from sim_harness.process import run_then_exit
+    from sim_harness.cosim.process import run_then_exit
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     run_then_exit(main)

@@ -20,7 +20,7 @@ each block's median step. The goal: the estimator's step costs at most 4x the tr
 Then the package alone: ``sbw_estimator.estimator.FusionEstimator.step`` on the same samples
 (median per step, same blocks), and a cProfile summary of it (top 10 by cumulative time) for
 the package's author. The process hosted pythonfmu FMUs, so it leaves through
-:func:`sim_harness.process.exit_now`.
+:func:`sim_harness.cosim.process.exit_now`.
 """
 
 from __future__ import annotations
@@ -47,8 +47,8 @@ from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2ValueReference  # noqa: E402
 
 from fmu_src.build import FMU_SRC, build_fmu  # noqa: E402
 from sbw_estimator.estimator import FusionEstimator  # noqa: E402
-from sim_harness.master import make_callbacks  # noqa: E402
-from sim_harness.process import run_then_exit  # noqa: E402
+from sim_harness.cosim.master import make_callbacks  # noqa: E402
+from sim_harness.cosim.process import run_then_exit  # noqa: E402
 
 H = 1e-3
 GOAL = 4.0  # estimator doStep / trivial doStep, at most

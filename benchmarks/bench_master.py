@@ -3,11 +3,11 @@
     .venv/bin/python benchmarks/bench_master.py [--repeats 5] [--steps 2000]
 
 (a) VehiclePlant.fmu alone, ``--steps`` steps of 1 ms, recording all its Real outputs every
-    step: ``sim_harness.master.simulate`` against ``fmpy.simulate_fmu`` (co-simulation,
+    step: ``sim_harness.cosim.master.simulate`` against ``fmpy.simulate_fmu`` (co-simulation,
     ``output_interval`` = the step, ``validate=False``).
 (b) systems/sbw_plant.ssd (three FMUs), ``--steps`` macro steps of 1 ms, recording the bench's
-    17 default signals every step: ``sim_harness.master.simulate_system`` (Jacobi, libcosim's
-    algorithm, and Gauss-Seidel) against ``sim_harness.libcosim.run_libcosim`` on the same
+    17 default signals every step: ``sim_harness.cosim.master.simulate_system`` (Jacobi, libcosim's
+    algorithm, and Gauss-Seidel) against ``sim_harness.cosim.libcosim.run_libcosim`` on the same
     ``.ssd`` file, unchanged (libcosim's default worker-thread pool), and, for reference, on a
     copy annotated to step the FMUs in the calling thread (``worker_threads=0``).
 
@@ -21,7 +21,7 @@ contenders are interleaved and repeated, and medians are taken. Two figures per 
 
 The goals (within 1.2x of fmpy per FMU step; faster than libcosim on the unchanged .ssd) are
 judged on the marginal figure and the whole-run figure is shown next to it. The process hosts pythonfmu FMUs, so it
-leaves through :func:`sim_harness.process.exit_now`.
+leaves through :func:`sim_harness.cosim.process.exit_now`.
 """
 
 from __future__ import annotations
@@ -47,11 +47,11 @@ import numpy as np  # noqa: E402
 # So import the project's copies (the FMUs' sources) first, as the test suite does.
 import fmu_src.slave_base  # noqa: E402, F401
 import vehicle_models  # noqa: E402, F401
-from sim_harness.bench import DEFAULT_RECORD  # noqa: E402
-from sim_harness.libcosim import run_libcosim  # noqa: E402
-from sim_harness.master import Component, simulate, simulate_system  # noqa: E402
-from sim_harness.process import run_then_exit  # noqa: E402
-from sim_harness.ssp import load_system  # noqa: E402
+from sim_harness.cosim.libcosim import run_libcosim  # noqa: E402
+from sim_harness.cosim.master import Component, simulate, simulate_system  # noqa: E402
+from sim_harness.cosim.process import run_then_exit  # noqa: E402
+from sim_harness.cosim.ssp import load_system  # noqa: E402
+from sim_harness.studies.bench import DEFAULT_RECORD  # noqa: E402
 
 H = 1e-3
 LIBCOSIM = "libcosim, .ssd unchanged (Jacobi)"
@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"sbw-fusion master vs fmpy {fmpy.__version__} and libcosim (libcosimpy); {os.cpu_count()} CPU(s)")
     print(f"check: ours and fmpy.simulate_fmu record the same {len(outputs)} outputs; "
           f"largest relative difference {worst:.1e} (fmpy steps t(n+1) - t(n), not h)")
-    single = measure({"ours (sim_harness.master.simulate)": ours_single,
+    single = measure({"ours (sim_harness.cosim.master.simulate)": ours_single,
                       "fmpy.simulate_fmu": fmpy_single}, steps, args.repeats)
     fig_a = report("(a) VehiclePlant.fmu alone", single, 1, steps, args.repeats)
 
@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
           "  'in the calling thread' runs a copy annotated with numWorkerThreads=0 (run_libcosim(worker_threads=0))")
 
     print("\nratios (ours / theirs, per FMU step)")
-    ours_a, fmpy_a = fig_a["ours (sim_harness.master.simulate)"], fig_a["fmpy.simulate_fmu"]
+    ours_a, fmpy_a = fig_a["ours (sim_harness.cosim.master.simulate)"], fig_a["fmpy.simulate_fmu"]
     ratio_line("(a) ours / fmpy", ours_a, fmpy_a, f"<= {GOAL_FMPY}x", ours_a[2] <= GOAL_FMPY * fmpy_a[2])
     for theirs, short, goal in ((LIBCOSIM, "libcosim", "< 1x"), (LIBCOSIM_0, "libcosim in-thread", None)):
         for name in ("ours, Jacobi (simulate_system)", "ours, Gauss-Seidel (simulate_system)"):

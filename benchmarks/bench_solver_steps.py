@@ -48,9 +48,9 @@ VARIANTS = {  # name: (vehicle.solver_step, rack.rack_solver_step), s
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sim_harness.master import simulate_system
-    from sim_harness.scenario import load_scenario
-    from sim_harness.ssp import load_system
+    from sim_harness.cosim.master import simulate_system
+    from sim_harness.cosim.ssp import load_system
+    from sim_harness.studies.scenario import load_scenario
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
@@ -106,6 +106,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    from sim_harness.process import run_then_exit
+    from sim_harness.cosim.process import run_then_exit
 
     run_then_exit(main)

@@ -33,8 +33,8 @@ def sweep_file(folder: Path, runs: int) -> Path:
 
 
 def main() -> None:
-    from sim_harness.process import run_then_exit
-    from sim_harness.sweep import run_sweep
+    from sim_harness.cosim.process import run_then_exit
+    from sim_harness.studies.sweep import run_sweep
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=24)

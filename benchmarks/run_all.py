@@ -109,7 +109,7 @@ def markdown(results: dict) -> str:
     mas = results.get("master", {})
     if "us_per_fmu_step" in mas:
         f = mas["us_per_fmu_step"]
-        ours, fm = f.get("ours (sim_harness.master.simulate)"), f.get("fmpy.simulate_fmu")
+        ours, fm = f.get("ours (sim_harness.cosim.master.simulate)"), f.get("fmpy.simulate_fmu")
         if ours and fm:
             lines.append(f"| VehiclePlant.fmu alone: ours vs fmpy.simulate_fmu, per step | {ours:.1f} vs {fm:.1f} us = "
                          f"{ours / fm:.2f}x | <= 1.2x |")

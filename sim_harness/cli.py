@@ -18,7 +18,7 @@ Commands::
 Exit status: 0 success; 1 a run stopped early (its rows are written, marked incomplete);
 2 bad input (the message names the file, the element and what is allowed). ``validate``:
 0 all valid, 1 fmpy's validator found problems, 2 an archive refused by the check every
-command uses (:func:`sim_harness.archive.check_archive`).
+command uses (:func:`sim_harness.cosim.archive.check_archive`).
 """
 
 from __future__ import annotations
@@ -29,8 +29,7 @@ import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 
-EXIT_INCOMPLETE = 1
-EXIT_BAD_INPUT = 2
+from .cosim.errors import EXIT_BAD_INPUT, EXIT_INCOMPLETE, HarnessError
 
 
 def _value(text: str):
@@ -61,7 +60,7 @@ def _cmd_build(args) -> int:
 def _cmd_validate(args) -> int:
     from fmpy.validation import validate_fmu
 
-    from .archive import UnsafeArchiveError, check_archive
+    from .cosim.archive import UnsafeArchiveError, check_archive
 
     targets = [Path(p) for p in (args.paths or ["build/fmus"])]
     fmus: list[Path] = []
@@ -115,9 +114,9 @@ def _report_run(result, written: Sequence[Path]) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    from .master import simulate_system
-    from .results import FORMATS, meta_path, write_result
-    from .ssp import load_system
+    from .cosim.master import simulate_system
+    from .cosim.results import FORMATS, meta_path, write_result
+    from .cosim.ssp import load_system
 
     out = Path(args.output)
     if out.suffix.lower() not in FORMATS:
@@ -132,8 +131,8 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from .report import write_report
-    from .scenario import load_scenario, run_scenario
+    from .studies.report import write_report
+    from .studies.scenario import load_scenario, run_scenario
 
     scenario = load_scenario(args.scenario)
     out = Path(args.out)
@@ -145,21 +144,21 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from .report import write_report
+    from .studies.report import write_report
 
     print(f"wrote {write_report(Path(args.dir))}")
     return 0
 
 
 def _cmd_calibrate(args) -> int:
-    from .calibrate import calibrate
+    from .studies.calibrate import calibrate
 
     print(f"wrote {calibrate(Path(args.out), install=args.install)}")
     return 0
 
 
 def _cmd_paper(args) -> int:
-    from .paper import run_paper
+    from .studies.paper import run_paper
 
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers}: allowed an integer >= 1")
@@ -172,7 +171,7 @@ def _cmd_paper(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from .sweep import run_sweep
+    from .studies.sweep import run_sweep
 
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers}: allowed an integer >= 1")
@@ -188,7 +187,7 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_host_env(args) -> int:
-    from .hostenv import format_environment, host_environment
+    from .cosim.hostenv import format_environment, host_environment
 
     print(format_environment(host_environment(), shell=args.shell))
     return 0
@@ -259,29 +258,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (see the module docstring)."""
-    from .master import SystemDefinitionError
-    from .scenario import ScenarioError
-    from .sweep import SweepError
+    from fmu_src.build import FmuBuildError
+
+    from .cosim.errors import exit_status
 
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (SystemDefinitionError, ScenarioError, SweepError, ValueError, FileNotFoundError, KeyError) as exc:
+    except (FmuBuildError, FileNotFoundError, KeyError, ValueError, HarnessError) as exc:
+        # the harness's own errors carry their exit status; a missing file, a bad key or value
+        # and a failed FMU build found by the libraries are bad input too
         text = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
         print(f"sbw-fusion {args.command}: error: {text}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except Exception as exc:  # noqa: BLE001 - any other failure: a message, not a traceback dump
-        from fmu_src.build import FmuBuildError
-
-        if isinstance(exc, FmuBuildError):
-            print(f"sbw-fusion {args.command}: error: {exc}", file=sys.stderr)
-            return EXIT_BAD_INPUT
-        raise
+        status = exit_status(exc)
+        return EXIT_BAD_INPUT if status is None else status
 
 
 def console_main() -> None:
-    """Entry point: leaves through :func:`sim_harness.process.exit_now` (FMUs were hosted)."""
-    from .process import run_then_exit
+    """Entry point: leaves through :func:`sim_harness.cosim.process.exit_now` (FMUs were hosted)."""
+    from .cosim.process import run_then_exit
 
     run_then_exit(main, usage_status=2, crash_status=3)
 

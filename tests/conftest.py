@@ -36,8 +36,8 @@ def pytest_sessionfinish(session, exitstatus) -> None:
 @pytest.hookimpl(trylast=True)
 def pytest_unconfigure(config) -> None:
     """The session hosted pythonfmu FMUs in this process: leave without their C exit
-    handlers (a use-after-free in pythonfmu 0.7.0, see sim_harness/process.py)."""
-    from sim_harness.process import exit_now
+    handlers (a use-after-free in pythonfmu 0.7.0, see sim_harness/cosim/process.py)."""
+    from sim_harness.cosim.process import exit_now
 
     exit_now(getattr(config, "_sbw_exitstatus", 1))
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from fmpy.fmi2 import FMU2Slave
 
-from sim_harness.master import make_callbacks
+from sim_harness.cosim.master import make_callbacks
 
 MODEL_SCRIPT = Path(__file__).parent / "fmu_models" / "first_order.py"
 TAU, GAIN, U = 0.5, 2.0, 1.0  # the test model's defaults

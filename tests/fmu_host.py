@@ -7,7 +7,7 @@ from pathlib import Path
 import fmpy
 from fmpy.fmi2 import FMU2Slave
 
-from sim_harness.master import make_callbacks
+from sim_harness.cosim.master import make_callbacks
 
 
 class Host:

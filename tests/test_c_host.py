@@ -1,7 +1,7 @@
 """The FMUs in a host without Python of its own: a C program that dlopens the FMU binary.
 
 Such a host (Simulink on Linux, for one) gets libpython through ``LD_PRELOAD`` and the rest of
-:func:`sim_harness.hostenv.host_environment`; the C shim (fmu_src/shim/fmi2_shim.c) then owns
+:func:`sim_harness.cosim.hostenv.host_environment`; the C shim (fmu_src/shim/fmi2_shim.c) then owns
 the interpreter. Before that, the process died at exit (SIGABRT from the heap pythonfmu's
 ELF destructor corrupts, or SIGSEGV when Py_FinalizeEx ran inside exit() after scipy's
 _uarray had run its static destructors): here every run must end with exit code 0.
@@ -27,8 +27,8 @@ from test_estimator_fmu import EXCITATION as ESTIMATOR_INPUTS
 import fmu_src.build as build
 from fmu_src.build import build_fmu
 from sbw_estimator.estimator import FusionEstimator
-from sim_harness import hostenv
-from sim_harness.hostenv import (
+from sim_harness.cosim import hostenv
+from sim_harness.cosim.hostenv import (
     HostEnvironmentError,
     format_environment,
     host_environment,
@@ -241,7 +241,7 @@ def inherited_env(**extra: str) -> dict[str, str]:
     return env
 
 
-# --- sim_harness.hostenv --------------------------------------------------------------------
+# --- sim_harness.cosim.hostenv --------------------------------------------------------------------
 
 def test_host_environment_names_this_python():
     env = host_environment()

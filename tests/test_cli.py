@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim_harness.master import file_sha256
-from sim_harness.results import read_result
+from sim_harness.cosim.master import file_sha256
+from sim_harness.cosim.results import read_result
 
 REPO = Path(__file__).resolve().parents[1]
 ENTRY = Path(sys.executable).parent / "sbw-fusion"
@@ -214,7 +214,7 @@ def test_metadata_json_is_valid_json(plant_ssd, tmp_path):
 
 
 def test_host_env_prints_what_host_environment_returns():
-    from sim_harness.hostenv import host_environment
+    from sim_harness.cosim.hostenv import host_environment
 
     done = cli("host-env")
     assert done.returncode == 0

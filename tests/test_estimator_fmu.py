@@ -29,8 +29,8 @@ from fmu_host import Host
 from sbw_common.params import parameter_fields
 from sbw_estimator.estimator import FusionEstimator
 from sbw_estimator.params import EstimatorParameters
-from sim_harness.bench import PLANT_CONNECTIONS, plant_components
-from sim_harness.master import Component, Connection, simulate
+from sim_harness.cosim.master import Component, Connection, simulate
+from sim_harness.studies.bench import PLANT_CONNECTIONS, plant_components
 
 NAME = "SbwTorqueEstimator"
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -330,7 +330,7 @@ import json, sys
 sys.modules["vehicle_models"] = None  # importing it now raises ImportError
 import fmpy
 import numpy as np
-from sim_harness.process import exit_now
+from sim_harness.cosim.process import exit_now
 
 fmu, inputs = sys.argv[1], json.loads(sys.argv[2])
 signals = np.array([(0.0, *inputs.values()), (0.5, *inputs.values())],

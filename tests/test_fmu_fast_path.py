@@ -118,8 +118,8 @@ def test_after_an_error_every_call_is_checked_again(model):
 
 def test_the_fast_path_changes_no_result(plant_ssd, monkeypatch):
     """The plant's closed loop (three FMUs, 1 s) with and without the fast path: identical."""
-    from sim_harness.master import simulate_system
-    from sim_harness.ssp import load_system
+    from sim_harness.cosim.master import simulate_system
+    from sim_harness.cosim.ssp import load_system
 
     record = ["vehicle.feedback_torque_true", "vehicle.yaw_rate", "rack.motor_current", "rack.steer_angle",
               "driver.handwheel_angle", "vehicle.x"]

@@ -318,7 +318,7 @@ def _instantiate_raw(fmu: Path, unzipdir: str, guid: str) -> tuple[bool, list[st
     md = fmpy.read_model_description(str(fmu))
     from fmpy.fmi2 import FMU2Slave
 
-    from sim_harness.master import make_callbacks
+    from sim_harness.cosim.master import make_callbacks
 
     messages: list[str] = []
     slave = FMU2Slave(guid=guid, unzipDirectory=unzipdir,

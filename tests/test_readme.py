@@ -35,8 +35,8 @@ def test_readme_names_only_real_cli_commands() -> None:
 
 
 def test_readme_shows_the_latest_paper_results() -> None:
-    """The block `python -m sim_harness.paper_report --readme README.md results/paper` fills."""
-    from sim_harness.paper_report import README_END, README_START
+    """The block `python -m sim_harness.studies.paper_report --readme README.md results/paper` fills."""
+    from sim_harness.studies.paper_report import README_END, README_START
 
     block = README.read_text().split(README_START, 1)[1].split(README_END, 1)[0]
     assert "| scenario | claim | paper | fusion_paper verdict |" in block and "| fusion verdict |" in block

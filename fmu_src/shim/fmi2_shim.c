@@ -21,7 +21,7 @@
  *   get fmi2Error.
  *
  * - A host without a Python interpreter of its own (a C program that dlopens this file, with
- *   libpython preloaded: see sim_harness/hostenv.py) can load, step and free the FMU and then
+ *   libpython preloaded: see sim_harness/cosim/hostenv.py) can load, step and free the FMU and then
  *   exit normally. See "Interpreter lifetime" below.
  *
  * Fast path for Real and Boolean inputs and outputs. Every pythonfmu call costs microseconds

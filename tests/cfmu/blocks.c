@@ -1,6 +1,6 @@
 /*
  * blocks.c - plain C FMI 2.0 co-simulation FMUs for testing the co-simulation master
- * (sim_harness/master.py) against analytic answers. Nothing here uses pythonfmu or the
+ * (sim_harness/cosim/master.py) against analytic answers. Nothing here uses pythonfmu or the
  * project's FMU base class: these FMUs are written directly against the FMI 2.0 C API.
  *
  * One source, four blocks; tests/cfmu_builder.py chooses the block and its variable table

@@ -27,7 +27,7 @@ EVERY = 10
 
 
 def main(run_dir: str) -> None:
-    from sim_harness.results import read_result
+    from sim_harness.cosim.results import read_result
 
     for name in PAPER:
         result = Path(run_dir, "runs", name, "result.parquet")

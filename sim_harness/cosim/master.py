@@ -1,0 +1,259 @@
+"""A fixed-step co-simulation master for FMI 2.0 co-simulation FMUs, on fmpy.
+
+fmpy simulates one FMU; this couples several, any FMI 2.0 co-simulation FMUs (not only this
+project's). Before any FMU is instantiated, everything is checked: each FMU archive (no entry
+may escape its folder), its modelDescription, every connection (known components and variables,
+output to input, same type, same unit, no input driven twice), every parameter and every
+recorded signal; all problems are reported together in one :class:`SystemDefinitionError`.
+
+Then each FMU is extracted and instantiated once. Every communication point is
+``t_n = t0 + n h`` from a step counter (no drift). The FMUs step in
+
+- **Gauss-Seidel** order (default): components step in the listed order, and each one's inputs
+  are set, just before its ``doStep``, from the outputs its sources have at that moment: a
+  source listed earlier has already stepped to ``t_{n+1}``, a source listed later has not
+  (still ``t_n``). Listed in signal-flow order, a chain has no delay; a feedback loop has one
+  step of delay on the connection that goes against the order;
+- **Jacobi** order: all inputs are set from the outputs at ``t_n``, then all FMUs step, so
+  every connection adds one step of delay (this is what libcosim's fixed-step algorithm does).
+
+After ``fmi2ExitInitializationMode`` every connection is transferred once, so the first step
+starts from consistent initial values. Values are exchanged with one batched ``fmi2Get*`` /
+``fmi2Set*`` call per FMU and type, into buffers allocated once. Signals are recorded every
+``output_interval``. The stepping loop runs compiled (``sim_harness/cosim/_stepper.c``, built at
+install: the same calls in the same order, no Python between them) when it is built and every
+FMI function is a C function; otherwise, or with ``SBW_MASTER_LOOP=python``, in Python; both
+record the same values (``tests/test_master_stepper.py``).
+
+A run in which an FMU call returns fmi2Error, fmi2Fatal or fmi2Discard stops; the result keeps
+the rows up to that point, ``complete = False``, and the FMU's log messages are in
+:attr:`RunResult.log` and the metadata.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .fmus import extracted, file_sha256, make_callbacks, read_fmu_description, variable_unit
+from .instances import POOL, Instance
+from .results import RunResult
+from .stepping import run_plan
+from .system import ALGORITHMS, Component, Connection, SystemDefinitionError, check_system
+
+
+def _grid(start_time: float, stop_time: float, step_size: float, output_interval: float | None) -> tuple[int, int]:
+    for name, value in (("start_time", start_time), ("stop_time", stop_time), ("step_size", step_size)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"{name} = {value!r}: allowed a finite number of seconds")
+    if not step_size > 0.0:
+        raise ValueError(f"step_size = {step_size!r} s: allowed (0, inf) s")
+    n_steps = int(round((stop_time - start_time) / step_size))
+    if n_steps < 1 or abs(start_time + n_steps * step_size - stop_time) > 1e-9 * max(1.0, abs(stop_time)):
+        raise ValueError(
+            f"stop_time - start_time = {stop_time - start_time!r} s is not a positive multiple of "
+            f"step_size = {step_size!r} s"
+        )
+    if output_interval is None:
+        return n_steps, 1
+    every = int(round(output_interval / step_size)) if output_interval > 0 else 0
+    if every < 1 or abs(every * step_size - output_interval) > 1e-9 * output_interval:
+        raise ValueError(f"output_interval = {output_interval!r} s: allowed a positive multiple of "
+                         f"step_size = {step_size!r} s")
+    return n_steps, every
+
+
+def simulate(
+    components: Sequence[Component],
+    connections: Sequence[Connection],
+    stop_time: float,
+    step_size: float,
+    record: Sequence[str] | None = None,
+    *,
+    start_time: float = 0.0,
+    output_interval: float | None = None,
+    algorithm: str = "gauss-seidel",
+    where: str = "",
+    metadata: Mapping[str, Any] | None = None,
+    timeout: float | None = None,
+) -> RunResult:
+    """Co-simulate ``components`` coupled by ``connections``.
+
+    Parameters
+    ----------
+    components
+        The FMU instances, in Gauss-Seidel stepping order.
+    connections
+        Output-to-input couplings (Real, Integer or Boolean variables).
+    stop_time, step_size, start_time
+        Time grid, s: ``t_n = start_time + n step_size`` up to ``stop_time``.
+    record
+        Signals to record, as ``"component.variable"``; None: every output of every FMU.
+    output_interval
+        Recording interval, s (a multiple of ``step_size``; default: every step).
+    algorithm
+        ``"gauss-seidel"`` (default) or ``"jacobi"``.
+    where
+        Where the system came from (a file name), for error messages and the metadata.
+    metadata
+        Extra entries for :attr:`RunResult.metadata` (e.g. the scenario).
+    timeout
+        Wall-time limit, s, checked every 256 steps: a run over it stops like one whose FMU
+        failed (rows kept, ``complete`` false, the error says so). None: no limit. It cannot
+        interrupt a single FMU call that never returns.
+
+    Returns
+    -------
+    RunResult
+        With metadata: ``algorithm``, ``start_time``, ``stop_time``, ``step_size``,
+        ``output_interval``, ``components`` (FMU file, SHA-256, GUID, parameters set),
+        ``connections``, ``units`` (of every column, "1" when the FMU declares none),
+        ``seeds`` (every parameter whose name ends in ``seed``), ``versions`` (Python and packages),
+        ``complete``, ``error``, ``log``, ``rows``, ``wall_time_s``.
+
+    Raises
+    ------
+    SystemDefinitionError
+        Any problem with the FMUs, connections, parameters or records, before instantiation.
+    ValueError
+        An invalid time grid or algorithm.
+    """
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"algorithm = {algorithm!r}: allowed {', '.join(ALGORITHMS)}")
+    n_steps, every = _grid(start_time, stop_time, step_size, output_interval)
+    plan = check_system(components, connections, record, where)
+    meta: dict[str, Any] = {
+        "system": where or None,
+        "algorithm": algorithm,
+        "start_time": start_time,
+        "stop_time": stop_time,
+        "step_size": step_size,
+        "output_interval": step_size * every,
+        "components": {
+            c.name: {
+                "fmu": str(Path(c.fmu).resolve()),
+                "sha256": file_sha256(c.fmu),
+                "guid": plan.mds[c.name].guid,
+                "model_name": plan.mds[c.name].modelName,
+                "generation_tool": plan.mds[c.name].generationTool,
+                "parameters": {k: val for k, (_, val) in plan.parameters[c.name].items()},
+            }
+            for c in components
+        },
+        "connections": [str(c) for c in connections],
+        "units": {"time": "s"} | {r: variable_unit(v) or "1" for r, _, v in plan.records},
+        "seeds": {f"{c}.{k}": val for c, ps in plan.parameters.items() for k, (_, val) in ps.items()
+                  if k.endswith("seed")},
+        "versions": package_versions(),
+    }
+    meta.update(metadata or {})
+    log: list[str] = []
+    instances: dict[str, Instance] = {}
+    wall = time.perf_counter()
+    try:
+        error = None
+        try:
+            for comp in components:
+                sha = meta["components"][comp.name]["sha256"]
+                instances[comp.name] = POOL.take(comp, plan.mds[comp.name], extracted(comp.fmu, sha), sha, log)
+        except Exception as exc:  # noqa: BLE001 - instantiation failures are FMU errors
+            error = f"instantiating: {exc}"
+        if error is None:
+            deadline = None if timeout is None else wall + float(timeout)
+            result = run_plan(components, instances, plan, start_time, step_size, n_steps, every, algorithm, log,
+                          deadline)
+        else:
+            result = RunResult(columns={"time": np.empty(0)} | {r: np.empty(0) for r, _, _ in plan.records},
+                               complete=False, log=log, error=error)
+    finally:
+        for name, inst in instances.items():
+            POOL.give_back(inst, meta["components"][name]["sha256"])
+    meta.update(complete=result.complete, error=result.error, log=list(log),
+                rows=len(result.columns["time"]), wall_time_s=time.perf_counter() - wall)
+    result.metadata = meta
+    return result
+
+
+def simulate_system(
+    system,
+    stop_time: float | None = None,
+    step_size: float | None = None,
+    *,
+    record: Sequence[str] | None = None,
+    algorithm: str = "gauss-seidel",
+    output_interval: float | None = None,
+    parameters: Mapping[str, Any] | None = None,
+    metadata: Mapping[str, Any] | None = None,
+    timeout: float | None = None,
+) -> RunResult:
+    """Co-simulate a :class:`sim_harness.cosim.ssp.System` (see :func:`sim_harness.cosim.ssp.load_system`).
+
+    ``stop_time`` defaults to the system's DefaultExperiment, ``step_size`` to the smallest
+    default step of its FMUs. ``parameters`` maps ``"component.variable"`` to a value and
+    overrides the system's parameter bindings. Everything else is as :func:`simulate`.
+    """
+    names = system.names
+    overrides: dict[str, dict[str, Any]] = {n: {} for n in names}
+    problems = []
+    for key, value in dict(parameters or {}).items():
+        comp, dot, var = key.partition(".")
+        if not dot or comp not in overrides:
+            problems.append(f"{system.path}: parameter override '{key}': unknown component '{comp}' "
+                            f"(have {', '.join(names)}; write component.variable)")
+            continue
+        overrides[comp][var] = value
+    if problems:
+        raise SystemDefinitionError(problems)
+    components = [
+        Component(c.name, c.fmu, {**{k: pv.value for k, pv in c.parameters.items()}, **overrides[c.name]})
+        for c in system.components
+    ]
+    start = system.start_time or 0.0
+    if stop_time is None:
+        stop_time = system.stop_time
+        if stop_time is None:
+            raise ValueError(f"{system.path}: no stop time given and no DefaultExperiment stopTime in the system")
+    if step_size is None:
+        steps = []
+        for c in components:
+            md, _ = read_fmu_description(c.fmu)
+            if md is not None and md.defaultExperiment is not None and md.defaultExperiment.stepSize:
+                steps.append(float(md.defaultExperiment.stepSize))
+        if not steps:
+            raise ValueError(f"{system.path}: no step size given and no FMU declares a default step")
+        step_size = min(steps)
+    return simulate(components, system.connections, stop_time, step_size, record, start_time=start,
+                    output_interval=output_interval, algorithm=algorithm, where=str(system.path),
+                    metadata=metadata, timeout=timeout)
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of Python and of the packages a run depends on (absent ones are skipped)."""
+    return dict(_package_versions())
+
+
+@functools.lru_cache(maxsize=1)
+def _package_versions() -> dict[str, str]:  # read once per process (importlib.metadata is slow)
+    import platform
+    from importlib import metadata as im
+
+    out = {"python": platform.python_version()}
+    for pkg in ("sbw-fusion", "fmpy", "pythonfmu", "numpy", "scipy", "filterpy", "pyarrow", "libcosimpy"):
+        try:
+            out[pkg] = im.version(pkg)
+        except im.PackageNotFoundError:
+            continue
+    return out
+
+
+__all__ = [
+    "ALGORITHMS", "Component", "Connection", "RunResult", "SystemDefinitionError", "check_system",
+    "file_sha256", "make_callbacks", "package_versions", "read_fmu_description", "simulate", "simulate_system",
+    "variable_unit",
+]

@@ -1,0 +1,407 @@
+"""Read an SSP 1.0 system (``.ssp`` archive or ``.ssd`` file) into a checked :class:`System`.
+
+What is read: the top-level ``System``'s ``Component`` elements (FMUs, in document order, which
+is the Gauss-Seidel stepping order), their ``Connectors`` (kind, type, unit), their
+``ParameterBindings`` (inline ``ssv:ParameterSet`` values or a ``source`` ``.ssv`` file), the
+``Connections`` between component connectors, and the ``DefaultExperiment``.
+
+Everything is checked before any FMU is instantiated, and every problem found is reported at
+once in one :class:`SystemDefinitionError`, each line naming the file, the line in it and the
+element: the document against the SSP 1.0 schema (the XSDs fmpy ships), FMU files that do not
+exist or whose archive entries escape their folder (zip slip), connectors the FMU does not have
+or declares with another causality, type or unit, connections to unknown components or
+connectors, from an input or into an output, between different types or units (no unit
+conversion is done), an input connected twice, and parameters the FMU does not have or whose
+value does not parse as the FMU's type.
+
+Not supported (refused with a message rather than ignored): nested systems, connections to the
+system's own connectors, signal dictionaries, parameter mappings, and transformations on
+connections.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .archive import UnsafeArchiveError, check_archive, safe_extract
+from .fmus import read_fmu_description, variable_unit
+from .system import Connection, SystemDefinitionError, link_problems
+
+NS = {
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+}
+TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
+#: SSP connector kind -> the FMI 2.0 causality it must match
+KIND_CAUSALITY = {
+    "input": "input",
+    "output": "output",
+    "parameter": "parameter",
+    "calculatedParameter": "calculatedParameter",
+}
+
+
+@dataclass(frozen=True)
+class Connector:
+    """A component connector: ``kind`` is input/output/parameter/calculatedParameter."""
+
+    name: str
+    kind: str
+    type: str | None
+    unit: str | None
+    line: int | None = None
+
+
+@dataclass(frozen=True)
+class ComponentSpec:
+    """One FMU component of a system, its connectors and parameter values."""
+
+    name: str
+    fmu: Path
+    connectors: dict[str, Connector]
+    parameters: dict[str, Any]
+    line: int | None = None
+
+
+@dataclass
+class System:
+    """A checked SSP system: components in stepping order and the connections between them."""
+
+    name: str
+    path: Path
+    components: list[ComponentSpec]
+    connections: list[Connection]
+    start_time: float | None = None
+    stop_time: float | None = None
+    _tmpdir: Any = field(default=None, repr=False)  # keeps an extracted .ssp alive
+
+    def component(self, name: str) -> ComponentSpec:
+        for comp in self.components:
+            if comp.name == name:
+                return comp
+        raise KeyError(f"{self.path}: no component '{name}' (have {', '.join(self.names)})")
+
+    @property
+    def names(self) -> list[str]:
+        return [c.name for c in self.components]
+
+    def close(self) -> None:
+        """Remove the folder an ``.ssp`` archive was extracted to (no-op for an ``.ssd``)."""
+        if self._tmpdir is not None:
+            self._tmpdir.cleanup()
+            self._tmpdir = None
+
+    def __enter__(self) -> System:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# --- reading ------------------------------------------------------------------------------
+
+def load_system(path: str | Path, *, check_fmus: bool = True) -> System:
+    """Read and check an SSP system from an ``.ssp`` archive or an ``.ssd`` file.
+
+    Component sources are resolved relative to the ``.ssd`` file's folder (for an archive: its
+    root, where ``SystemStructure.ssd`` is). With ``check_fmus`` (default), every FMU's
+    modelDescription is read and the connectors, connections and parameters are checked
+    against it.
+
+    Raises
+    ------
+    SystemDefinitionError
+        Listing every problem found, each with file, line and element.
+    FileNotFoundError
+        If ``path`` does not exist.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"system file {path} does not exist")
+    tmpdir = None
+    if path.suffix.lower() == ".ssp":
+        try:
+            check_archive(path)
+        except UnsafeArchiveError as exc:
+            raise SystemDefinitionError([str(exc)]) from None
+        tmpdir = tempfile.TemporaryDirectory(prefix="sbw_ssp_")
+        safe_extract(path, tmpdir.name)
+        ssd_file = Path(tmpdir.name) / "SystemStructure.ssd"
+        if not ssd_file.is_file():
+            tmpdir.cleanup()
+            raise SystemDefinitionError([f"{path}: the archive has no SystemStructure.ssd at its root"])
+        label = f"{path}!SystemStructure.ssd"
+    else:
+        ssd_file, label = path, str(path)
+    try:
+        system = _read_ssd(ssd_file, label, check_fmus)
+    except BaseException:
+        if tmpdir is not None:
+            tmpdir.cleanup()
+        raise
+    system.path = path
+    system._tmpdir = tmpdir
+    return system
+
+
+def _schema():
+    from fmpy.ssp import ssd as fmpy_ssd
+    from lxml import etree
+
+    xsd = Path(fmpy_ssd.__file__).parent / "schema" / "SystemStructureDescription.xsd"
+    return etree.XMLSchema(file=str(xsd))
+
+
+def _read_ssd(ssd_file: Path, label: str, check_fmus: bool) -> System:
+    from lxml import etree
+
+    problems: list[str] = []
+
+    def where(el) -> str:
+        return f"{label}:{el.sourceline}"
+
+    try:
+        tree = etree.parse(str(ssd_file))
+    except etree.XMLSyntaxError as exc:
+        raise SystemDefinitionError([f"{label}: not well-formed XML: {exc}"]) from None
+    schema = _schema()
+    if not schema.validate(tree):
+        raise SystemDefinitionError(
+            [f"{label}:{e.line}: SSP 1.0 schema: {e.message}" for e in schema.error_log])
+    root = tree.getroot()
+    system_el = root.find("ssd:System", NS)
+    base = ssd_file.parent
+
+    for tag, what in (("ssd:Elements/ssd:System", "nested systems"),
+                      ("ssd:Elements/ssd:SignalDictionaryReference", "signal dictionary references"),
+                      ("ssd:SignalDictionaries", "signal dictionaries")):
+        for el in system_el.findall(tag, NS):
+            problems.append(f"{where(el)}: {what} are not supported")
+
+    components: list[ComponentSpec] = []
+    seen: set[str] = set()
+    for el in system_el.findall("ssd:Elements/ssd:Component", NS):
+        name = el.get("name")
+        ctype = el.get("type", "application/x-fmu-sharedlibrary")
+        if name in seen:
+            problems.append(f"{where(el)}: component name '{name}' is used twice")
+            continue
+        seen.add(name)
+        if ctype != "application/x-fmu-sharedlibrary":
+            problems.append(f"{where(el)}: component '{name}' has type '{ctype}': only FMUs "
+                            "(application/x-fmu-sharedlibrary) are supported")
+            continue
+        connectors: dict[str, Connector] = {}
+        for c in el.findall("ssd:Connectors/ssd:Connector", NS):
+            cname = c.get("name")
+            ctyp, unit = None, None
+            for t in TYPES:
+                te = c.find(f"ssc:{t}", NS)
+                if te is not None:
+                    ctyp, unit = t, te.get("unit")
+            if cname in connectors:
+                problems.append(f"{where(c)}: component '{name}': connector '{cname}' is declared twice")
+            connectors[cname] = Connector(cname, c.get("kind"), ctyp, unit, c.sourceline)
+        parameters = _read_bindings(el, name, base, label, problems)
+        components.append(ComponentSpec(name, (base / el.get("source")).resolve(), connectors,
+                                        parameters, el.sourceline))
+
+    by_name = {c.name: c for c in components}
+    connections: list[Connection] = []
+    driven: dict[tuple[str, str], int] = {}
+    for el in system_el.findall("ssd:Connections/ssd:Connection", NS):
+        start, sc = el.get("startElement"), el.get("startConnector")
+        end, ec = el.get("endElement"), el.get("endConnector")
+        text = f"connection {start}.{sc} -> {end}.{ec}"
+        if start is None or end is None:
+            problems.append(f"{where(el)}: {text}: connections to the system's own connectors "
+                            "are not supported")
+            continue
+        if len(el):
+            problems.append(f"{where(el)}: {text}: transformations on connections are not supported")
+        ok = True
+        ends = []
+        for elem, conn in ((start, sc), (end, ec)):
+            comp = by_name.get(elem)
+            if comp is None:
+                problems.append(f"{where(el)}: {text}: unknown component '{elem}' (have "
+                                f"{', '.join(by_name) or 'none'})")
+                ok = False
+            elif conn not in comp.connectors:
+                problems.append(f"{where(el)}: {text}: component '{elem}' has no connector '{conn}'")
+                ok = False
+            else:
+                ends.append(comp.connectors[conn])
+        if not ok:
+            continue
+        src, dst = ends
+        problems.extend(f"{where(el)}: {text}: {p}" for p in link_problems(
+            (src.kind, src.type, src.unit), (dst.kind, dst.type, dst.unit)))
+        key = (end, ec)
+        if key in driven:
+            problems.append(f"{where(el)}: {text}: input {end}.{ec} is already connected "
+                            f"(line {driven[key]})")
+        driven[key] = el.sourceline
+        connections.append(Connection(start, sc, end, ec))
+
+    start_time = stop_time = None
+    exp = root.find("ssd:DefaultExperiment", NS)
+    if exp is not None:
+        start_time = float(exp.get("startTime")) if exp.get("startTime") else None
+        stop_time = float(exp.get("stopTime")) if exp.get("stopTime") else None
+
+    if check_fmus:
+        for comp in components:
+            problems.extend(_check_against_fmu(comp, label))
+    if problems:
+        raise SystemDefinitionError(problems)
+    return System(system_el.get("name"), ssd_file, components, connections, start_time, stop_time)
+
+
+def _parse_value(typ: str, text: str | None) -> Any:
+    if text is None:
+        raise ValueError("no value attribute")
+    if typ == "Real":
+        return float(text)
+    if typ in ("Integer", "Enumeration"):
+        return int(text)
+    if typ == "Boolean":
+        if text in ("true", "1"):
+            return True
+        if text in ("false", "0"):
+            return False
+        raise ValueError(f"'{text}' is not a Boolean (true/false)")
+    return text
+
+
+def _read_bindings(el, comp: str, base: Path, label: str, problems: list[str]) -> dict[str, Any]:
+    from lxml import etree
+
+    values: dict[str, Any] = {}
+    for b in el.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+        line = f"{label}:{b.sourceline}"
+        if b.find("ssd:ParameterMapping", NS) is not None:
+            problems.append(f"{line}: component '{comp}': parameter mappings are not supported")
+        sets = list(b.findall("ssd:ParameterValues/ssv:ParameterSet", NS))
+        src_label = label
+        if b.get("source"):
+            ssv = base / b.get("source")
+            if not ssv.is_file():
+                problems.append(f"{line}: component '{comp}': parameter file {ssv} does not exist")
+                continue
+            try:
+                sets.append(etree.parse(str(ssv)).getroot())
+            except etree.XMLSyntaxError as exc:
+                problems.append(f"{ssv}: not well-formed XML: {exc}")
+                continue
+            src_label = str(ssv)
+        for ps in sets:
+            for p in ps.findall("ssv:Parameters/ssv:Parameter", NS):
+                name = p.get("name")
+                if b.get("prefix"):
+                    name = name.removeprefix(b.get("prefix"))
+                for t in TYPES:
+                    te = p.find(f"ssv:{t}", NS)
+                    if te is None:
+                        continue
+                    try:
+                        values[name] = _ParameterValue(t, _parse_value(t, te.get("value")), te.get("unit"),
+                                                       f"{src_label}:{p.sourceline}")
+                    except ValueError as exc:
+                        problems.append(f"{src_label}:{p.sourceline}: component '{comp}': parameter "
+                                        f"'{name}': {exc}")
+                    break
+    return values
+
+
+@dataclass(frozen=True)
+class _ParameterValue:
+    type: str
+    value: Any
+    unit: str | None
+    where: str
+
+
+def _check_against_fmu(comp: ComponentSpec, label: str) -> list[str]:
+    problems: list[str] = []
+    md, problem = read_fmu_description(comp.fmu)
+    if problem:
+        return [f"{label}:{comp.line}: component '{comp.name}': {problem}"]
+    variables = {v.name: v for v in md.modelVariables}
+    for c in comp.connectors.values():
+        at = f"{label}:{c.line}: connector {comp.name}.{c.name}"
+        v = variables.get(c.name)
+        if v is None:
+            problems.append(f"{at}: {comp.fmu.name} has no variable '{c.name}'")
+            continue
+        want = KIND_CAUSALITY.get(c.kind)
+        if want is None:
+            problems.append(f"{at}: kind '{c.kind}' is not supported for an FMU "
+                            f"(allowed: {', '.join(KIND_CAUSALITY)})")
+        elif v.causality != want:
+            problems.append(f"{at}: kind '{c.kind}' but the FMU declares causality '{v.causality}'")
+        if c.type is not None and c.type != v.type:
+            problems.append(f"{at}: type {c.type} but the FMU declares {v.type}")
+        fmu_unit = variable_unit(v)
+        if c.unit is not None and c.unit != fmu_unit:
+            problems.append(f"{at}: unit '{c.unit}' but the FMU declares '{fmu_unit}'")
+    for name, pv in comp.parameters.items():
+        at = f"{pv.where}: parameter {comp.name}.{name}"
+        v = variables.get(name)
+        if v is None:
+            problems.append(f"{at}: {comp.fmu.name} has no variable '{name}'")
+            continue
+        if v.causality not in ("parameter", "input") or v.variability == "constant":
+            problems.append(f"{at}: causality '{v.causality}', variability '{v.variability}' "
+                            "cannot be set")
+        if pv.type != v.type:
+            problems.append(f"{at}: type {pv.type} but the FMU declares {v.type}")
+        elif pv.type == "Real" and not math.isfinite(pv.value):
+            problems.append(f"{at}: value {pv.value} is not finite")
+        if pv.unit is not None and pv.unit != variable_unit(v):
+            problems.append(f"{at}: unit '{pv.unit}' but the FMU declares '{variable_unit(v)}'")
+    return problems
+
+
+def parameter_values(comp: ComponentSpec) -> dict[str, Any]:
+    """``name -> value`` of a component's parameter bindings."""
+    return {name: pv.value for name, pv in comp.parameters.items()}
+
+
+def pack_ssp(ssd: str | Path, dest: str | Path) -> Path:
+    """Pack an ``.ssd`` and the FMUs it references into an ``.ssp`` archive at ``dest``.
+
+    The FMUs go to ``resources/<file name>`` and the archive's ``SystemStructure.ssd`` points
+    there; the archive is written to a temporary name and renamed, so it is whole or absent.
+    """
+    from lxml import etree
+
+    ssd, dest = Path(ssd), Path(dest)
+    system = load_system(ssd)
+    tree = etree.parse(str(ssd))
+    for el in tree.getroot().iter(f"{{{NS['ssd']}}}Component"):
+        el.set("source", "resources/" + Path(el.get("source")).name)
+    tmp = dest.with_name(dest.name + ".part")
+    try:
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr("SystemStructure.ssd", etree.tostring(tree, xml_declaration=True, encoding="UTF-8"))
+            for comp in system.components:
+                zf.write(comp.fmu, "resources/" + comp.fmu.name)
+        os.replace(tmp, dest)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return dest
+
+
+__all__ = [
+    "ComponentSpec", "Connector", "System", "SystemDefinitionError", "UnsafeArchiveError",
+    "check_archive", "load_system", "pack_ssp", "parameter_values", "safe_extract", "variable_unit",
+]

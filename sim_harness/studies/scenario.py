@@ -1,0 +1,270 @@
+"""Scenarios: TOML files naming a system, its parameter changes, the time grid and the seeds.
+
+A scenario file (see ``scenarios/`` for real ones)::
+
+    name = "plant_dlc_mu08"                  # required, [A-Za-z0-9_-]+
+    description = "..."
+    kind = "example"                         # evaluation | calibration | example
+    system = "../systems/sbw_hil.ssd"        # required, relative to this file (.ssd or .ssp)
+    stop_time = 8.0                          # s, required
+    step_size = 0.001                        # s, default 0.001
+    output_interval = 0.01                   # s, a multiple of step_size, default step_size
+    algorithm = "gauss-seidel"               # or "jacobi"
+    record = ["vehicle.feedback_torque_true"]  # default: every output of every FMU
+
+    [parameters]                             # component.variable = value
+    "driver.maneuver" = "dlc"
+    vehicle.mu = 0.8                         # (dotted keys and [parameters.vehicle] work too)
+
+    [seeds]                                  # component.variable = integer >= 0
+    "vehicle.sensor_seed" = 1
+
+    [metrics]                                # optional
+    truth = "vehicle.feedback_torque_true"
+    settle_time = 1.0                        # s, excluded from the metrics
+    frequency = 1.0                          # Hz, sine tests: lag also in % of the period
+    [metrics.estimates]                      # method name = component.variable
+    fusion = "estimator.torque_fusion"
+
+Every key is checked: an unknown key or a value of the wrong type is a :class:`ScenarioError`
+naming the file, the key, what is allowed and what was found. Whether the components and
+variables exist is checked against the system's FMUs before anything is instantiated
+(:func:`sim_harness.cosim.master.check_system`).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import shutil
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..cosim.errors import InputError
+from ..cosim.master import ALGORITHMS
+
+KINDS = ("evaluation", "calibration", "example")
+_NAME = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+class ScenarioError(InputError):
+    """A scenario file is invalid (message names the file, the key and the allowed values)."""
+
+
+@dataclass(frozen=True)
+class MetricsSpec:
+    """Which recorded signal is the truth, which are estimates, and the evaluation window."""
+
+    truth: str
+    estimates: dict[str, str] = field(default_factory=dict)
+    settle_time: float = 0.0
+    frequency: float | None = None
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A parsed scenario file (see the module docstring for the keys and their units)."""
+
+    name: str
+    path: Path
+    system: Path
+    stop_time: float
+    step_size: float = 1e-3
+    output_interval: float | None = None
+    algorithm: str = "gauss-seidel"
+    description: str = ""
+    kind: str = "example"
+    record: tuple[str, ...] | None = None
+    parameters: dict[str, Any] = field(default_factory=dict)
+    seeds: dict[str, int] = field(default_factory=dict)
+    metrics: MetricsSpec | None = None
+
+    @property
+    def overrides(self) -> dict[str, Any]:
+        """Parameters and seeds together, as the master takes them."""
+        return {**self.parameters, **self.seeds}
+
+
+_TOP = {
+    "name": "a name of letters, digits, '_' and '-'",
+    "description": "a string",
+    "kind": f"one of {', '.join(KINDS)}",
+    "system": "a path to an .ssd or .ssp file, relative to the scenario file",
+    "stop_time": "a number of seconds > 0",
+    "step_size": "a number of seconds > 0",
+    "output_interval": "a number of seconds > 0 (a multiple of step_size)",
+    "algorithm": f"one of {', '.join(ALGORITHMS)}",
+    "record": "a list of 'component.variable' strings",
+    "parameters": "a table of component.variable = number, boolean or string",
+    "seeds": "a table of component.variable = integer >= 0",
+    "metrics": "a table with truth, estimates, settle_time, frequency",
+}
+_METRICS = {
+    "truth": "a 'component.variable' string",
+    "estimates": "a table of method = 'component.variable'",
+    "settle_time": "a number of seconds >= 0",
+    "frequency": "a number of hertz > 0",
+}
+
+
+def _flatten(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in table.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and check a scenario file.
+
+    Raises
+    ------
+    ScenarioError
+        Unreadable TOML, a missing required key, an unknown key or a value of the wrong type.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"scenario file {path} does not exist")
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+
+    def fail(key: str, allowed: str, value: Any = None, what: str = "") -> ScenarioError:
+        found = f", got {type(value).__name__} {value!r}" if value is not None else ""
+        return ScenarioError(f"{path}: {what or 'key'} '{key}' must be {allowed}{found}")
+
+    for key in raw:
+        if key not in _TOP:
+            raise ScenarioError(f"{path}: unknown key '{key}'; allowed keys: {', '.join(_TOP)}")
+    for key in ("name", "system", "stop_time"):
+        if key not in raw:
+            raise ScenarioError(f"{path}: required key '{key}' is missing ({_TOP[key]})")
+
+    def string(key: str, table=raw, spec=_TOP) -> str:
+        value = table[key]
+        if not isinstance(value, str):
+            raise fail(key, spec[key], value)
+        return value
+
+    def number(key: str, low: float, inclusive: bool, table=raw, spec=_TOP) -> float:
+        value = table[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                or value < low or (value == low and not inclusive):
+            raise fail(key, spec[key], value)
+        return float(value)
+
+    name = string("name")
+    if not _NAME.match(name):
+        raise fail("name", _TOP["name"], name)
+    system = (path.parent / string("system")).resolve()
+    if system.suffix.lower() not in (".ssd", ".ssp"):
+        raise fail("system", _TOP["system"], raw["system"])
+    kw: dict[str, Any] = {"name": name, "path": path.resolve(), "system": system,
+                          "stop_time": number("stop_time", 0.0, False)}
+    if "step_size" in raw:
+        kw["step_size"] = number("step_size", 0.0, False)
+    if "output_interval" in raw:
+        kw["output_interval"] = number("output_interval", 0.0, False)
+    if "description" in raw:
+        kw["description"] = string("description")
+    for key, allowed in (("kind", KINDS), ("algorithm", ALGORITHMS)):
+        if key in raw:
+            if string(key) not in allowed:
+                raise fail(key, _TOP[key], raw[key])
+            kw[key] = raw[key]
+    if "record" in raw:
+        rec = raw["record"]
+        if not isinstance(rec, list) or not all(isinstance(r, str) and "." in r for r in rec):
+            raise fail("record", _TOP["record"], rec)
+        kw["record"] = tuple(rec)
+    for key in ("parameters", "seeds"):
+        if key not in raw:
+            continue
+        if not isinstance(raw[key], dict):
+            raise fail(key, _TOP[key], raw[key])
+        table = _flatten(raw[key])
+        for k, v in table.items():
+            if "." not in k:
+                raise fail(f"{key}.{k}", "named component.variable", what="key")
+            if key == "seeds":
+                if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                    raise fail(f"{key}.{k}", "an integer >= 0", v)
+            elif isinstance(v, (list, dict)) or (isinstance(v, float) and not math.isfinite(v)):
+                raise fail(f"{key}.{k}", "a finite number, a boolean or a string", v)
+            elif not isinstance(v, (int, float, bool, str)):
+                raise fail(f"{key}.{k}", "a finite number, a boolean or a string", v)
+        kw[key] = table
+    both = set(kw.get("parameters", {})) & set(kw.get("seeds", {}))
+    if both:
+        raise ScenarioError(f"{path}: {', '.join(sorted(both))} set both in [parameters] and [seeds]")
+    if "metrics" in raw:
+        m = raw["metrics"]
+        if not isinstance(m, dict):
+            raise fail("metrics", _TOP["metrics"], m)
+        for key in m:
+            if key not in _METRICS:
+                raise ScenarioError(f"{path}: unknown key 'metrics.{key}'; allowed keys: {', '.join(_METRICS)}")
+        if "truth" not in m:
+            raise ScenarioError(f"{path}: required key 'metrics.truth' is missing ({_METRICS['truth']})")
+        mk: dict[str, Any] = {"truth": string("truth", m, _METRICS)}
+        if "estimates" in m:
+            est = m["estimates"]
+            if not isinstance(est, dict) or not all(isinstance(v, str) and "." in v for v in est.values()):
+                raise fail("metrics.estimates", _METRICS["estimates"], est)
+            mk["estimates"] = dict(est)
+        if "settle_time" in m:
+            mk["settle_time"] = number("settle_time", 0.0, True, m, _METRICS)
+            if mk["settle_time"] >= kw["stop_time"]:
+                raise fail("metrics.settle_time", f"below stop_time = {kw['stop_time']} s", m["settle_time"])
+        if "frequency" in m:
+            mk["frequency"] = number("frequency", 0.0, False, m, _METRICS)
+        kw["metrics"] = MetricsSpec(**mk)
+    return Scenario(**kw)
+
+
+def simulate_scenario(scenario: Scenario, record: list[str] | None, *, metadata: dict[str, Any] | None = None,
+                      timeout: float | None = None):
+    """Co-simulate ``scenario`` on its system (its grid, algorithm, parameters and seeds),
+    recording ``record`` (None: every output); returns the RunResult, writes nothing."""
+    from ..cosim.master import simulate_system
+    from ..cosim.ssp import load_system
+
+    with load_system(scenario.system) as system:
+        return simulate_system(system, scenario.stop_time, scenario.step_size, record=record,
+                               algorithm=scenario.algorithm, output_interval=scenario.output_interval,
+                               parameters=scenario.overrides, metadata=metadata, timeout=timeout)
+
+
+def run_scenario(scenario: Scenario, out_dir: str | Path, *, formats: tuple[str, ...] = (".parquet", ".csv")):
+    """Run a scenario; write ``out_dir/result.parquet``, ``result.csv`` (+ ``result.meta.json``)
+    and a copy of the scenario file as ``out_dir/scenario.toml``. Returns the RunResult.
+
+    The record list always includes the metrics' truth and estimates.
+    """
+    from ..cosim.results import write_result
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    record = list(scenario.record) if scenario.record is not None else None
+    if record is not None and scenario.metrics is not None:
+        for sig in (scenario.metrics.truth, *scenario.metrics.estimates.values()):
+            if sig not in record:
+                record.append(sig)
+    meta = {"scenario": {"name": scenario.name, "file": str(scenario.path), "kind": scenario.kind,
+                         "description": scenario.description,
+                         "metrics": None if scenario.metrics is None else {
+                             "truth": scenario.metrics.truth, "estimates": scenario.metrics.estimates,
+                             "settle_time": scenario.metrics.settle_time,
+                             "frequency": scenario.metrics.frequency}}}
+    result = simulate_scenario(scenario, record, metadata=meta)
+    for fmt in formats:
+        write_result(result, out / f"result{fmt}")
+    shutil.copyfile(scenario.path, out / "scenario.toml")
+    return result

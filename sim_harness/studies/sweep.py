@@ -1,0 +1,491 @@
+"""``sbw-fusion sweep``: batch co-simulations over a grid and Monte Carlo draws, on Dask.
+
+A sweep file (TOML; ``sweeps/`` has examples)::
+
+    name = "mu_speed"                               # required, [A-Za-z0-9_-]+
+    scenario = "../scenarios/evaluation/dlc_mu08.toml"   # required, relative to this file
+    seed = 1                                        # seed of the Monte Carlo draws (default 0)
+    timeout = 300.0                                 # s of wall time per run (default 600)
+    oracle = false                                  # also run the oracle (1.3 ms per sample)
+    record = "metrics"                              # time series kept: "metrics" (truth and
+                                                    # estimates) or "scenario" (its record list)
+
+    [grid]                                          # every combination of these values
+    "vehicle.mu" = [0.3, 0.5, 0.8]
+    "driver.target_speed" = [15.0, 20.0]
+
+    [random]                                        # per grid point, `draws` draws of these
+    draws = 4
+    "vehicle.sensor_seed" = { integers = [0, 1000000] }   # [low, high), integers
+    "rack.current_noise" = { uniform = [0.4, 0.8] }       # [low, high)
+    "vehicle.mass" = { normal = [1500.0, 50.0] }          # mean, standard deviation
+
+    [same]                                          # parameters that copy another's value
+    "vehicle.speed_init" = "driver.target_speed"
+
+Swept names are ``component.variable`` (FMU parameters, estimator ones included: a sweep is a
+sensitivity study, not an evaluation) or the scenario's ``stop_time`` and ``step_size``. Draw
+``d`` uses ``numpy.random.default_rng([seed, d])``, the same for every grid point (common random
+numbers), so a run is a pure function of the sweep file and the seed. A run's identity is a hash
+of the scenario file, the GUIDs of the system's FMUs and its parameters: editing the sweep adds
+or drops runs without touching the others' results.
+
+Output, in ``DIR``:
+
+- ``runs/<run_id>.json``: one per finished run (parameters, status, metric rows or the error,
+  wall time, worker), written last and atomically: its presence marks the run complete;
+- ``timeseries/run_id=<run_id>/data.parquet``: the run's recorded signals with units (a Hive-
+  partitioned dataset: ``pyarrow.dataset.dataset(DIR / "timeseries", partitioning="hive")``);
+- ``metrics.parquet``: one row per run and method (dr, do, fusion[, oracle]) with every swept
+  parameter as a column, and one row per failed run (method null, ``error`` set);
+- ``report.md`` and PNG plots of the error against the swept parameters
+  (:mod:`sim_harness.studies.sweep_report`).
+
+Running the same sweep again skips runs whose ``runs/<run_id>.json`` says ``ok``; failed runs
+are tried again. Every file is written to a temporary name and renamed, so an interrupted
+sweep leaves no partial file (and temporary names from a killed process are removed on the next
+start). A failing run (FMU error, NaN, timeout, a bad parameter) is recorded with its message
+and the sweep goes on; the exit status says how many failed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import os
+import re
+import socket
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from ..cosim.errors import InputError
+from ..cosim.results import atomic_write
+from .scenario import Scenario, ScenarioError, load_scenario
+
+_NAME = re.compile(r"^[A-Za-z0-9_-]+$")
+_SCENARIO_KEYS = ("stop_time", "step_size")
+_TOP = {"name", "description", "scenario", "seed", "timeout", "oracle", "record", "grid", "random", "same"}
+DISTRIBUTIONS = {"integers": "[low, high)", "uniform": "[low, high)", "normal": "[mean, std]"}
+
+
+class SweepError(InputError):
+    """A sweep file is invalid (the message names the file, the key and what is allowed)."""
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A parsed sweep file (see the module docstring)."""
+
+    name: str
+    path: Path
+    scenario: Scenario
+    seed: int = 0
+    timeout: float = 600.0
+    oracle: bool = False
+    record: str = "metrics"
+    grid: dict[str, list[Any]] = field(default_factory=dict)
+    draws: int = 1
+    random: dict[str, tuple[str, float, float]] = field(default_factory=dict)
+    same: dict[str, str] = field(default_factory=dict)
+    description: str = ""
+
+    @property
+    def swept(self) -> list[str]:
+        """Every parameter a run sets beyond the scenario (columns of metrics.parquet)."""
+        return [*self.grid, *self.random, *self.same]
+
+
+def _check_name(path: Path, key: str, name: str) -> str:
+    if not isinstance(name, str) or not (name in _SCENARIO_KEYS or re.fullmatch(r"[A-Za-z_]\w*\.\w+", name)):
+        raise SweepError(f"{path}: [{key}] name {name!r}: allowed 'component.variable' or one of "
+                         f"{', '.join(_SCENARIO_KEYS)}")
+    return name
+
+
+def _scalar(value: Any) -> bool:
+    return isinstance(value, (bool, int, float, str))
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Read and check a sweep file. Raises :class:`SweepError` (or the scenario's ScenarioError)."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SweepError(f"{path}: no such sweep file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SweepError(f"{path}: not valid TOML: {exc}") from None
+    unknown = sorted(set(raw) - _TOP)
+    if unknown:
+        raise SweepError(f"{path}: unknown key(s) {', '.join(unknown)}: allowed {', '.join(sorted(_TOP))}")
+    name = raw.get("name")
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise SweepError(f"{path}: 'name' must be a string of [A-Za-z0-9_-]+, found {name!r}")
+    if not isinstance(raw.get("scenario"), str):
+        raise SweepError(f"{path}: 'scenario' must be the path of a scenario file, relative to the sweep file")
+    scenario = load_scenario(path.parent / raw["scenario"])
+    if scenario.metrics is None or not scenario.metrics.estimates:
+        raise SweepError(f"{path}: scenario {scenario.path} has no [metrics.estimates]: a sweep scores estimates")
+    seed = raw.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise SweepError(f"{path}: 'seed' must be an integer >= 0, found {seed!r}")
+    timeout = raw.get("timeout", 600.0)
+    if isinstance(timeout, bool) or not isinstance(timeout, (int, float)) or not 0 < timeout < math.inf:
+        raise SweepError(f"{path}: 'timeout' must be a number of seconds in (0, inf), found {timeout!r}")
+    oracle = raw.get("oracle", False)
+    if not isinstance(oracle, bool):
+        raise SweepError(f"{path}: 'oracle' must be true or false, found {oracle!r}")
+    record = raw.get("record", "metrics")
+    if record not in ("metrics", "scenario"):
+        raise SweepError(f"{path}: 'record' must be 'metrics' or 'scenario', found {record!r}")
+    grid: dict[str, list[Any]] = {}
+    for key, values in dict(raw.get("grid", {})).items():
+        _check_name(path, "grid", key)
+        if not isinstance(values, list) or not values or not all(_scalar(v) for v in values):
+            raise SweepError(f"{path}: [grid] {key} must be a non-empty list of numbers, booleans or strings")
+        grid[key] = values
+    rand = dict(raw.get("random", {}))
+    draws = rand.pop("draws", 1)
+    if isinstance(draws, bool) or not isinstance(draws, int) or draws < 1:
+        raise SweepError(f"{path}: [random] draws must be an integer >= 1, found {draws!r}")
+    random: dict[str, tuple[str, float, float]] = {}
+    for key, spec in rand.items():
+        _check_name(path, "random", key)
+        ok = isinstance(spec, dict) and len(spec) == 1 and next(iter(spec)) in DISTRIBUTIONS
+        if ok:
+            (dist, args), = spec.items()
+            ok = (isinstance(args, list) and len(args) == 2
+                  and all(isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) for a in args))
+        if not ok:
+            raise SweepError(f"{path}: [random] {key} must be one of "
+                             + ", ".join(f"{{ {d} = {a} }}" for d, a in DISTRIBUTIONS.items()) + f", found {spec!r}")
+        lo, hi = float(args[0]), float(args[1])
+        if (dist in ("integers", "uniform") and not lo < hi) or (dist == "normal" and not hi >= 0):
+            raise SweepError(f"{path}: [random] {key} = {{ {dist} = {args} }}: allowed {DISTRIBUTIONS[dist]} "
+                             "with low < high (normal: std >= 0)")
+        random[key] = (dist, lo, hi)
+    same = {}
+    for key, source in dict(raw.get("same", {})).items():
+        _check_name(path, "same", key)
+        if not isinstance(source, str):
+            raise SweepError(f"{path}: [same] {key} must name another parameter, found {source!r}")
+        same[key] = source
+    twice = sorted((set(grid) & set(random)) | (set(same) & (set(grid) | set(random))))
+    if twice:
+        raise SweepError(f"{path}: {', '.join(twice)} swept in more than one of [grid], [random], [same]")
+    return Sweep(name=name, path=path, scenario=scenario, seed=seed, timeout=float(timeout), oracle=oracle,
+                 record=record, grid=grid, draws=draws, random=random, same=same,
+                 description=str(raw.get("description", "")))
+
+
+# ------------------------------------------------------------------ expansion into runs
+
+
+@dataclass(frozen=True)
+class Run:
+    """One co-simulation of a sweep."""
+
+    run_id: str
+    index: int
+    params: dict[str, Any]
+
+
+def _draw(rng, dist: str, lo: float, hi: float) -> Any:
+    if dist == "integers":
+        return int(rng.integers(math.ceil(lo), math.ceil(hi)))
+    if dist == "uniform":
+        return float(rng.uniform(lo, hi))
+    return float(rng.normal(lo, hi))
+
+
+def expand(sweep: Sweep, identity: str = "") -> list[Run]:
+    """The sweep's runs, in order: grid points (the last key fastest), then draws per point.
+
+    ``identity`` (the scenario and FMU fingerprint, :func:`fingerprint`) enters each run id.
+    """
+    import numpy as np
+
+    draws = []
+    for d in range(sweep.draws):
+        rng = np.random.default_rng([sweep.seed, d])
+        draws.append({k: _draw(rng, *spec) for k, spec in sweep.random.items()})
+    runs = []
+    keys = list(sweep.grid)
+    for point in itertools.product(*(sweep.grid[k] for k in keys)):
+        for drawn in draws:
+            params = dict(zip(keys, point, strict=True)) | drawn
+            for key, source in sweep.same.items():
+                if source in params:
+                    params[key] = params[source]
+                elif source in sweep.scenario.overrides:
+                    params[key] = sweep.scenario.overrides[source]
+                else:
+                    raise SweepError(f"{sweep.path}: [same] {key} = {source!r}: {source} is neither swept nor set "
+                                     "by the scenario")
+            text = json.dumps({"identity": identity, "params": params}, sort_keys=True)
+            runs.append(Run(hashlib.sha256(text.encode()).hexdigest()[:16], len(runs), params))
+    return runs
+
+
+def fingerprint(sweep: Sweep) -> str:
+    """SHA-256 of the scenario file and the GUIDs of its system's FMUs (what a result depends on
+    beyond the run's parameters)."""
+    from ..cosim.master import read_fmu_description
+    from ..cosim.ssp import load_system
+
+    h = hashlib.sha256(sweep.scenario.path.read_bytes())
+    with load_system(sweep.scenario.system, check_fmus=False) as system:
+        for c in system.components:
+            md, problem = read_fmu_description(c.fmu)
+            if md is None:
+                raise SweepError(f"{sweep.path}: {problem} (build the FMUs: make fmus)")
+            h.update(f"{c.name}:{md.guid}".encode())
+    return h.hexdigest()
+
+
+# ------------------------------------------------------------------ one run, on a worker
+
+
+def run_one(sweep_file: str, run: Run, out_dir: str) -> dict[str, Any]:
+    """Worker task: co-simulate and score one run; write its time series and record. Never
+    raises for a failing run: the record carries ``status = "error"`` and the message."""
+    from ..cosim.instances import POOL
+
+    POOL.keep()  # each worker process: extract once, instantiate once, reset per run
+    start = time.perf_counter()
+    record: dict[str, Any] = {"run_id": run.run_id, "index": run.index, "params": run.params,
+                              "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    out = Path(out_dir)
+    try:
+        record.update(_simulate_and_score(load_sweep(sweep_file), run, out))
+    except Exception as exc:  # noqa: BLE001 - the sweep records it and goes on
+        record.update(status="error", error=f"{type(exc).__name__}: {exc}")
+    record["wall_time_s"] = time.perf_counter() - start
+    _write_record(out, record)
+    return record
+
+
+def _write_record(out: Path, record: dict[str, Any]) -> None:
+    """``out/runs/<run_id>.json``, atomically: its presence marks the run finished."""
+    text = json.dumps(record, indent=1, default=float)
+    atomic_write(out / "runs" / f"{record['run_id']}.json", lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
+def _simulate_and_score(sweep: Sweep, run: Run, out: Path) -> dict[str, Any]:
+    import numpy as np
+
+    from ..cosim.results import write_result
+    from .metrics import evaluate
+    from .scenario import simulate_scenario
+
+    scenario = sweep.scenario
+    top = {k: v for k, v in run.params.items() if k in _SCENARIO_KEYS}
+    params = {k: v for k, v in run.params.items() if k not in _SCENARIO_KEYS}
+    scenario = replace(scenario, **{k: float(v) for k, v in top.items()},
+                       parameters={**scenario.parameters, **params})
+    spec = scenario.metrics
+    record = list(spec.estimates.values()) + [spec.truth]
+    if sweep.oracle:
+        from .oracle import SIGNALS
+
+        record += [s for s in SIGNALS if s not in record]
+    if sweep.record == "scenario" and scenario.record is not None:
+        record += [s for s in scenario.record if s not in record]
+    meta = {"sweep": {"name": sweep.name, "file": str(sweep.path), "run_id": run.run_id, "params": run.params}}
+    result = simulate_scenario(scenario, record, metadata=meta, timeout=sweep.timeout)
+    if not result.complete:
+        raise RuntimeError(result.error)
+    c = result.columns
+    estimates = {m: c[s] for m, s in spec.estimates.items()}
+    for m, values in estimates.items():
+        if not np.all(np.isfinite(values)):
+            raise FloatingPointError(f"estimate {m} ({spec.estimates[m]}) has non-finite samples")
+    if sweep.oracle:
+        from .oracle import run_oracle
+        from .paper import plant_overrides
+
+        mu, plant = plant_overrides(scenario)
+        estimates["oracle"] = run_oracle(c, mu, **plant)
+        c = {**c, "oracle.torque": estimates["oracle"]}
+        result.columns = c
+        result.metadata["units"]["oracle.torque"] = "N.m"
+    rows = evaluate(c["time"], c[spec.truth], estimates, settle=spec.settle_time, frequency=spec.frequency)
+    folder = out / "timeseries" / f"run_id={run.run_id}"
+    folder.mkdir(parents=True, exist_ok=True)
+    write_result(result, folder / "data.parquet")
+    return {"status": "ok", "rows": rows, "simulated_s": float(c["time"][-1]),
+            "cosim_wall_time_s": float(result.metadata["wall_time_s"])}
+
+
+# ------------------------------------------------------------------ the sweep, on a client
+
+
+@dataclass
+class SweepResult:
+    out: Path
+    runs: list[Run]
+    records: dict[str, dict[str, Any]]
+    skipped: int
+    wall_time_s: float
+    compute_time_s: float = 0.0  # from the first submission to the last result (no cluster start-up)
+    finished_at: list[float] = field(default_factory=list)  # s after the first submission, per result
+
+    @property
+    def failed(self) -> list[dict[str, Any]]:
+        return [r for r in self.records.values() if r.get("status") != "ok"]
+
+
+def _completed(out: Path, runs: list[Run]) -> dict[str, dict[str, Any]]:
+    done = {}
+    for run in runs:
+        path = out / "runs" / f"{run.run_id}.json"
+        if path.is_file():
+            try:
+                rec = json.loads(path.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                continue
+            if rec.get("status") == "ok" and (out / "timeseries" / f"run_id={run.run_id}" / "data.parquet").is_file():
+                done[run.run_id] = rec
+    return done
+
+
+def _remove_partials(out: Path) -> None:
+    """Temporary files of an interrupted sweep (``.<name>.<pid>.part``, see atomic_write)."""
+    for path in out.rglob(".*.part"):
+        path.unlink(missing_ok=True)
+
+
+def _terminal_progress(total: int):
+    """A progress bar on stderr: redrawn in place on a terminal, a line per tenth otherwise."""
+    tty = sys.stderr.isatty()
+    shown = [-1]
+
+    def show(done: int, total: int, failed: int, elapsed: float) -> None:
+        width = 30
+        filled = width * done // max(total, 1)
+        text = (f"sweep [{'#' * filled}{'.' * (width - filled)}] {done}/{total} runs, {failed} failed, "
+                f"{elapsed:.0f} s")
+        if tty:
+            print("\r" + text, end="\n" if done == total else "", file=sys.stderr, flush=True)
+        elif 10 * done // max(total, 1) > shown[0] or done == total:
+            shown[0] = 10 * done // max(total, 1)
+            print(text, file=sys.stderr, flush=True)
+
+    return show
+
+
+def run_sweep(sweep_file: str | Path, out_dir: str | Path, *, workers: int | None = None,
+              scheduler: str | None = None, connect_timeout: float = 20.0, progress=None,
+              log=print) -> SweepResult:
+    """Run a sweep into ``out_dir`` on an embedded LocalCluster (``workers`` processes, default one
+    per core) or on the Dask scheduler at ``scheduler`` (``tcp://host:port``, reached within
+    ``connect_timeout`` s or a :class:`SweepError`)."""
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    start = time.perf_counter()
+    sweep = load_sweep(sweep_file)
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out {out}: exists and is not a folder")
+    runs = expand(sweep, fingerprint(sweep))
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    (out / "timeseries").mkdir(exist_ok=True)
+    _remove_partials(out)
+    records = _completed(out, runs)
+    todo = [r for r in runs if r.run_id not in records]
+    skipped = len(records)
+    log(f"sweep {sweep.name}: {len(runs)} runs, {skipped} already complete, {len(todo)} to run")
+    if progress is None:
+        progress = _terminal_progress(len(todo))
+    compute = 0.0
+    finished: list[float] = []
+    if todo:
+        cluster = None
+        if scheduler is None:
+            n = max(1, workers or os.cpu_count() or 1)
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+            address = cluster
+        else:
+            address = scheduler
+        try:
+            try:
+                client = Client(address, timeout=f"{connect_timeout}s")
+            except (OSError, TimeoutError) as exc:
+                raise SweepError(f"cannot reach the Dask scheduler at {scheduler}: {exc} "
+                                 "(allowed: the address of a running scheduler, tcp://HOST:PORT)") from None
+            with client:
+                submitted = time.perf_counter()
+                futures = [client.submit(run_one, str(sweep.path.resolve()), run, str(out.resolve()),
+                                         key=f"{sweep.name}-{run.run_id}", pure=False, retries=0)
+                           for run in todo]
+                failed = 0
+                for i, future in enumerate(as_completed(futures), 1):
+                    try:
+                        rec = future.result()
+                    except Exception as exc:  # noqa: BLE001 - a worker died under the run
+                        run = todo[futures.index(future)]
+                        rec = {"run_id": run.run_id, "index": run.index, "params": run.params,
+                               "status": "error", "error": f"worker lost: {type(exc).__name__}: {exc}"}
+                        _write_record(out, rec)
+                    records[rec["run_id"]] = rec
+                    finished.append(time.perf_counter() - submitted)
+                    failed += rec.get("status") != "ok"
+                    progress(i, len(todo), failed, time.perf_counter() - start)
+                compute = time.perf_counter() - submitted
+        finally:
+            if cluster is not None:
+                cluster.close()
+    ordered = {r.run_id: records[r.run_id] for r in runs}
+    result = SweepResult(out, runs, ordered, skipped, time.perf_counter() - start, compute, finished)
+    write_metrics(sweep, result)
+    from .sweep_report import write_sweep_report
+
+    write_sweep_report(sweep, result)
+    result.wall_time_s = time.perf_counter() - start
+    return result
+
+
+def metrics_table(sweep: Sweep, result: SweepResult):
+    """metrics.parquet's table: run_id, status, error, the swept parameters, method and metrics."""
+    import pyarrow as pa
+
+    columns: dict[str, list] = {k: [] for k in ("run_id", "index", "status", "error", *sweep.swept, "method",
+                                                 "rmse", "max_error", "lag_ms", "lag_percent", "amplitude_error",
+                                                 "wall_time_s")}
+    for run in result.runs:
+        rec = result.records[run.run_id]
+        rows = rec.get("rows") if rec.get("status") == "ok" else [None]
+        for row in rows:
+            columns["run_id"].append(run.run_id)
+            columns["index"].append(run.index)
+            columns["status"].append(rec.get("status"))
+            columns["error"].append(rec.get("error"))
+            for k in sweep.swept:
+                columns[k].append(run.params.get(k))
+            columns["method"].append(None if row is None else row["method"])
+            for m in ("rmse", "max_error", "lag_ms", "lag_percent", "amplitude_error"):
+                columns[m].append(None if row is None else row.get(m))
+            columns["wall_time_s"].append(rec.get("wall_time_s"))
+    units = {"rmse": "N.m", "max_error": "N.m", "lag_ms": "ms", "lag_percent": "%", "amplitude_error": "N.m",
+             "wall_time_s": "s"}
+    table = pa.table(columns)
+    return table.replace_schema_metadata({"units": json.dumps(units), "sweep": sweep.name})
+
+
+def write_metrics(sweep: Sweep, result: SweepResult) -> Path:
+    import pyarrow.parquet as pq
+
+    table = metrics_table(sweep, result)
+    path = result.out / "metrics.parquet"
+    atomic_write(path, lambda tmp: pq.write_table(table, tmp))
+    return path
+
+
+__all__ = ["Run", "Sweep", "SweepError", "SweepResult", "expand", "load_sweep", "run_one", "run_sweep",
+           "ScenarioError"]

@@ -1,0 +1,559 @@
+"""``sbw-fusion paper``: the paper's claims on the bench, read back from a real run's metrics.csv.
+
+One session-scoped run of every evaluation scenario (``scenarios/evaluation/``) on
+``systems/sbw_hil.ssd`` with this session's freshly built FMUs (a copy of the tree in a temporary
+folder; the repository is not written). The orderings are recomputed here from ``metrics.csv``
+with the csv module, not with the report's code, and compared with the paper's claims and with
+the verdicts the report prints. Where the bench contradicts the paper, :data:`KNOWN_FAILURES`
+says so, and the test insists the claim still fails (a strict expected failure): a scenario that
+starts to agree with the paper must be taken off the list, and with it the report's explanation.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+import shutil
+import tomllib
+from pathlib import Path
+
+import pytest
+from session_systems import system_on
+
+from sim_harness.studies.paper import COLUMNS, METHODS, evaluation_scenarios, run_paper
+from sim_harness.studies.scenario import ScenarioError
+
+REPO = Path(__file__).resolve().parents[2]
+EVALUATION = REPO / "scenarios" / "evaluation"
+SCENARIOS = sorted(p.stem for p in EVALUATION.glob("*.toml"))
+#: the paper's tests (they have stored reference runs); every other file is the robustness block
+PAPER_SCENARIOS = sorted(p.stem for p in (REPO / "tests" / "reference").glob("*.csv"))
+ROBUSTNESS = [s for s in SCENARIOS if s not in PAPER_SCENARIOS]
+DLCS = [s for s in PAPER_SCENARIOS if s.startswith("dlc")]
+SINES = ["sine_1hz", "sine_1p5hz", "sine_2hz"]
+#: the fusion the paper's claims are judged on here (the paper's Kalman filter)
+PAPER_FUSION = "fusion_paper"
+#: scenarios with a sine frequency in [metrics] (lag also in % of the period)
+SINE_TESTS = {p.stem for p in EVALUATION.glob("*.toml")
+              if "frequency" in tomllib.loads(p.read_text(encoding="utf-8")).get("metrics", {})}
+
+#: (claim kind, scenario) where this bench contradicts the paper; the report explains each one.
+#: The claims are the paper's, so they are judged here on its filter (fusion_paper: the reproduction);
+#: the product's fusion is judged beside it in the report, and its acceptance is asserted elsewhere.
+KNOWN_FAILURES = {
+    ("lowest_rmse", "dlc_uneven"): "road torque outside the fusion's bicycle model",
+    ("lowest_max", "dlc_uneven"): "road torque outside the fusion's bicycle model",
+    ("lowest_rmse", "dr_logic_low_mu"): "no mu in the estimator: dry-road k_eq table on ice",
+    ("lowest_max", "dlc_low_mu"): "the filter sits between its ice-blind model and the DO",
+    ("lowest_rmse", "sine_1p5hz"): "the filter lags with the DO where DR leads",
+    ("lowest_rmse", "sine_2hz"): "the filter lags with the DO where DR leads",
+    ("logic_lowers_max", "dlc_low_mu"): "DR's error on ice is there before the logic acts",
+}
+
+
+# ------------------------------------------------------------- one tuned set for every scenario
+
+
+def test_no_evaluation_scenario_sets_an_estimator_parameter() -> None:
+    """Read as plain TOML (not through the scenario loader) and in the .ssd's XML."""
+    import xml.etree.ElementTree as ET
+
+    from sim_harness.studies.paper import PAPER_SCENARIOS as RUNNER_PAPER
+
+    assert len(PAPER_SCENARIOS) == 8 and set(PAPER_SCENARIOS) <= set(SCENARIOS)
+    assert sorted(RUNNER_PAPER) == PAPER_SCENARIOS
+    assert len(ROBUSTNESS) >= 10
+    for path in EVALUATION.glob("*.toml"):
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        assert data["kind"] == "evaluation"
+        assert data["system"] == "../../systems/sbw_hil.ssd"
+        for table in ("parameters", "seeds"):
+            flat = []
+            for key, value in data.get(table, {}).items():
+                flat += [f"{key}.{k}" for k in value] if isinstance(value, dict) else [key]
+            assert not [k for k in flat if k.split(".")[0] == "estimator"], (path.name, table)
+    ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription"}
+    root = ET.parse(REPO / "systems" / "sbw_hil.ssd").getroot()
+    (estimator,) = [c for c in root.iter(f"{{{ns['ssd']}}}Component") if c.get("name") == "estimator"]
+    assert estimator.find("ssd:ParameterBindings", ns) is None
+    assert estimator.get("source") == "../build/fmus/SbwTorqueEstimator.fmu"
+
+
+def test_the_runner_refuses_a_scenario_that_tunes_the_estimator(tmp_path) -> None:
+    folder = tmp_path / "scenarios" / "evaluation"
+    folder.mkdir(parents=True)
+    (tmp_path / "systems").mkdir()
+    shutil.copy(REPO / "systems" / "sbw_hil.ssd", tmp_path / "systems")
+    text = (EVALUATION / "dlc_mu08.toml").read_text(encoding="utf-8")
+    tuned = text.replace("[parameters]\n", '[parameters]\n"estimator.measurement_noise" = 1.0\n')
+    (folder / "dlc_mu08.toml").write_text(tuned, encoding="utf-8")
+    with pytest.raises(ScenarioError, match=r"dlc_mu08.toml: an evaluation scenario must not set an estimator "
+                                            r"parameter .* estimator.measurement_noise"):
+        evaluation_scenarios(folder)
+    (folder / "dlc_mu08.toml").write_text(text.replace('kind = "evaluation"', 'kind = "calibration"'), encoding="utf-8")
+    with pytest.raises(ScenarioError, match="kind must be 'evaluation'"):
+        evaluation_scenarios(folder)
+
+
+def test_the_installed_calibration_is_that_of_the_current_inputs(plant_fmus) -> None:
+    """The shipped calibration.toml records the hash of what it was computed from (calibration
+    scenarios, plant system, plant FMU GUIDs, estimator sources); the FMUs built in this session
+    from the current sources must give the same hash, or the calibration is stale
+    (``sbw-fusion calibrate --install``; ``sbw-fusion paper`` does it by itself)."""
+    from sim_harness.studies.calibrate import inputs_key, installed_key
+
+    plant = [plant_fmus[n] for n in ("Driver", "SbwRackActuator", "VehiclePlant")]
+    assert installed_key() == inputs_key(plant)
+
+
+# ------------------------------------------------------------- the run
+
+
+@pytest.fixture(scope="session")
+def paper_run(plant_fmus, tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("paper")
+    system_on("sbw_hil.ssd", plant_fmus, root / "systems")
+    shutil.copytree(EVALUATION, root / "scenarios" / "evaluation")
+    out = root / "out"
+    result = run_paper(out, workers=2, scenario_dir=root / "scenarios" / "evaluation", calibrate=False,
+                       log=lambda *_: None)
+    assert not result.failed, {n: result.runs[n]["error"] for n in result.failed}
+    return out
+
+
+@pytest.fixture(scope="session")
+def metrics(paper_run) -> dict[tuple[str, str], dict[str, float]]:
+    with open(paper_run / "metrics.csv", newline="", encoding="utf-8") as fh:
+        reader = csv.DictReader(fh)
+        assert tuple(reader.fieldnames) == COLUMNS
+        rows = list(reader)
+    out = {}
+    for r in rows:
+        key = (r["scenario"], r["method"])
+        assert key not in out, key
+        out[key] = {c: (float(r[c]) if r[c] != "" else None) for c in COLUMNS[2:]}
+    return out
+
+
+def test_metrics_csv_has_every_scenario_and_method(metrics) -> None:
+    """Every method on the paper's scenarios; all but the oracle on the robustness block."""
+    assert set(metrics) == ({(s, m) for s in PAPER_SCENARIOS for m in METHODS}
+                            | {(s, m) for s in ROBUSTNESS for m in METHODS if m != "oracle"})
+    for (scenario, method), row in metrics.items():
+        for column in ("rmse", "max_error", "amplitude_error"):
+            assert math.isfinite(row[column]), (scenario, method, column)
+        # a lag is undefined only where an estimate does not follow the truth's shape (DR on ice)
+        assert math.isfinite(row["lag_ms"]) if row["lag_ms"] is not None else method in ("dr", "dr_nologic")
+        assert 0.0 < row["rmse"] <= row["max_error"]
+        assert (row["lag_percent"] is not None) == (scenario in SINE_TESTS and row["lag_ms"] is not None)
+
+
+def test_the_fmu_is_the_package_and_never_faulted(paper_run) -> None:
+    """Replaying sbw_estimator on the recorded sensor signals with the shipped parameters gives
+    the FMU's own outputs (so the bench-side logic-off DR is the FMU's DR with one switch)."""
+    runs = json.loads((paper_run / "runs.json").read_text(encoding="utf-8"))["runs"]
+    assert sorted(runs) == SCENARIOS
+    for name, run in runs.items():
+        assert run["replay_difference"] <= 1e-9, name
+        assert run["input_faults"] == 0, name
+
+
+def test_the_oracle_is_the_bound(metrics) -> None:
+    """The oracle knows the plant: it beats every estimator on RMSE by a wide margin on the paper's
+    scenarios (on the robustness block it is only recorded)."""
+    for s in PAPER_SCENARIOS:
+        best = min(metrics[s, m]["rmse"] for m in ("dr", "dr_nologic", "do", "fusion_paper", "fusion"))
+        assert metrics[s, "oracle"]["rmse"] < 0.2 * best, s
+
+
+def test_the_low_mu_lane_change_saturates_the_front_tires(paper_run) -> None:
+    """scenarios.md: the low-mu DLC must saturate the front tires: |a_y| reaches mu g (0.2 g)."""
+    runs = json.loads((paper_run / "runs.json").read_text(encoding="utf-8"))["runs"]
+    assert runs["dlc_low_mu"]["peak_lateral_accel"] > 0.2 * 9.81 * 0.95
+    assert runs["dr_logic_low_mu"]["saturation_fraction"] > 0.05
+
+
+def _holds(metrics, kind: str, scenario: str, fusion: str = PAPER_FUSION) -> bool:
+    m = metrics
+    if kind == "lowest_rmse":
+        return m[scenario, fusion]["rmse"] < min(m[scenario, "dr"]["rmse"], m[scenario, "do"]["rmse"])
+    if kind == "lowest_max":
+        return m[scenario, fusion]["max_error"] < min(m[scenario, "dr"]["max_error"], m[scenario, "do"]["max_error"])
+    if kind == "do_lag_grows":
+        lags = [m[s, "do"]["lag_percent"] for s in SINES]
+        return lags[0] < lags[1] < lags[2]
+    if kind == "logic_lowers_max":
+        off, on = m[scenario, "dr_nologic"]["max_error"], m[scenario, "dr"]["max_error"]
+        return 100.0 * (off - on) / off >= 5.0
+    raise AssertionError(kind)
+
+
+CLAIMS = ([("lowest_rmse", s) for s in PAPER_SCENARIOS] + [("lowest_max", s) for s in DLCS]
+          + [("do_lag_grows", ", ".join(SINES)), ("logic_lowers_max", "dr_logic_low_mu"),
+             ("logic_lowers_max", "dlc_low_mu")])
+
+
+@pytest.mark.parametrize(("kind", "scenario"), CLAIMS, ids=[f"{k}-{s}" for k, s in CLAIMS])
+def test_the_papers_claim(metrics, kind: str, scenario: str) -> None:
+    holds = _holds(metrics, kind, scenario)
+    if (kind, scenario) in KNOWN_FAILURES:
+        assert not holds, f"{kind} on {scenario} now agrees with the paper: take it off KNOWN_FAILURES and WHY"
+    else:
+        assert holds, f"{kind} on {scenario}: the bench no longer agrees with the paper"
+
+
+def test_the_report_prints_the_verdicts_the_metrics_give(paper_run, metrics) -> None:
+    """The claims table: scenario, claim, paper, fusion_paper verdict and measured, fusion verdict
+    and measured; both verdicts recomputed here."""
+    text = (paper_run / "report.md").read_text(encoding="utf-8")
+    kinds = {"the fusion has the lowest RMSE": "lowest_rmse", "the fusion has the lowest maximum error": "lowest_max",
+             "the DO's lag": "do_lag_grows", "the saturation logic lowers": "logic_lowers_max"}
+    seen, failing = set(), 0
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) != 7 or cells[3] not in ("holds", "**fails**"):
+            continue
+        kind = next(k for prefix, k in kinds.items() if cells[1].startswith(prefix))
+        assert (cells[3] == "holds") == _holds(metrics, kind, cells[0], PAPER_FUSION), cells
+        assert (cells[5] == "holds") == _holds(metrics, kind, cells[0], "fusion"), cells
+        seen.add((kind, cells[0]))
+        failing += cells[3] == "**fails**"
+    assert seen == set(CLAIMS)
+    # every failing claim of the paper's filter has its explanation, none is left unexplained
+    assert "No explanation recorded" not in text
+    assert failing == len(KNOWN_FAILURES)
+
+
+def test_the_uneven_road_explanation_holds_on_this_run(paper_run, metrics) -> None:
+    """The report explains the fusion's loss on the uneven road by the road torque outside its
+    model, not by a mistuned R: its replay with R / 4, 16, 64 stays above the DO's RMSE."""
+    text = (paper_run / "report.md").read_text(encoding="utf-8")
+    line = next(x for x in text.splitlines() if x.startswith("Sensitivity on `dlc_uneven`"))
+    values = [float(v) for v in re.findall(r"R/\d+: ([0-9.]+)", line)]
+    assert len(values) == 4
+    assert values[0] == pytest.approx(metrics["dlc_uneven", PAPER_FUSION]["rmse"], abs=5e-4)
+    assert min(values) > metrics["dlc_uneven", "do"]["rmse"]
+
+
+def test_the_product_fusion_has_the_lowest_rmse_and_maximum_error_everywhere(metrics) -> None:
+    """The acceptance of the product's fusion: on every evaluation scenario (the paper's eight and the
+    robustness block) the lowest RMSE and the lowest maximum error of DR, DO and fusion."""
+    assert len(SCENARIOS) >= 18
+    losses = []
+    for s in SCENARIOS:
+        for col in ("rmse", "max_error"):
+            best_other = min(metrics[s, "dr"][col], metrics[s, "do"][col])
+            if not metrics[s, "fusion"][col] < best_other:
+                losses.append((s, col, metrics[s, "fusion"][col], best_other))
+    assert not losses
+
+
+def test_the_explanations_hold_on_this_run(paper_run, metrics) -> None:
+    """Each failing claim's explanation rests on relations between the signals; they are recomputed
+    here from the run (paper_report.evidence) and must hold, or the explanation is wrong."""
+    from sim_harness.cosim.results import read_result
+    from sim_harness.studies.paper_report import evidence
+
+    def ev(name: str) -> dict:
+        columns, _ = read_result(paper_run / "runs" / name / "result.parquet")
+        return evidence(columns, 0.5, {k: metrics[name, k]["lag_ms"] for k in ("dr", "do", "fusion_paper")})
+
+    uneven = ev("dlc_uneven")
+    # below 3 Hz the paper's filter is the best of the three, above 3 Hz (the road's torque) it is not
+    assert uneven["below"]["fusion_paper"] < min(uneven["below"]["dr"], uneven["below"]["do"])
+    assert uneven["above"]["fusion_paper"] > uneven["above"]["do"]
+    # at its largest error the truth peaks and every estimate falls short by over 3 N.m, the DO least
+    short = {k: uneven["truth"] - v for k, v in uneven["at_max"].items()}
+    assert min(short.values()) > 3.0 and short["do"] == min(short.values())
+    ice = ev("dlc_low_mu")
+    err = {k: abs(v - ice["truth"]) for k, v in ice["at_max"].items()}
+    # DR's model torque several times the truth, the filter between it and the DO, further off than the DO
+    assert abs(ice["at_max"]["dr"]) > 3 * abs(ice["truth"]) and err["do"] < err["fusion_paper"]
+    assert min(ice["at_max"]["do"], ice["at_max"]["dr"]) < ice["at_max"]["fusion_paper"] \
+        < max(ice["at_max"]["do"], ice["at_max"]["dr"])
+    for name in ("sine_1p5hz", "sine_2hz"):
+        sine = ev(name)
+        assert sine["lags"]["dr"] < 0 < sine["lags"]["fusion_paper"] < sine["lags"]["do"], name
+        assert 20 < sine["lags"]["do"] < 40, name
+        assert sine["below"]["fusion_paper"] > sine["below"]["dr"], name
+
+
+def test_the_report_has_the_papers_tables_and_figures(paper_run) -> None:
+    text = (paper_run / "report.md").read_text(encoding="utf-8")
+    for heading in ("## Table 2 analogue", "## Table 1 analogue", "## The saturation logic on and off",
+                    "### Headline reductions beside the paper's", "## Robustness: DR, DO, fusion_paper and fusion",
+                    "## Front-axle grip utilisation"):
+        assert heading in text
+    assert "| 36.58 |" in text and "| 39.11 |" in text  # the paper's headline figures, beside ours
+    figures = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", text)
+    assert sorted(figures) == ["fig12_low_mu_dlc.png", "fig13_uneven_dlc.png", "fig14_uneven_errors.png",
+                               "fig5_saturation_logic.png"]
+    for name in figures:
+        assert (paper_run / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_paper_refuses_bad_workers(tmp_path, capsys) -> None:
+    from sim_harness.cli import main
+
+    assert main(["paper", "--out", str(tmp_path / "p"), "--workers", "0"]) == 2
+    assert "--workers 0: allowed an integer >= 1" in capsys.readouterr().err
+    assert not (tmp_path / "p").exists()
+
+
+# ------------------------------------------------------------- failures lose nothing
+
+
+def _bench_tree(root: Path, plant_fmus) -> Path:
+    """``root/systems/sbw_hil.ssd`` on this session's FMUs, and an empty ``root/scenarios/evaluation``."""
+    system_on("sbw_hil.ssd", plant_fmus, root / "systems")
+    folder = root / "scenarios" / "evaluation"
+    folder.mkdir(parents=True)
+    return folder
+
+
+def test_a_failing_scenario_is_reported_and_the_others_complete(plant_fmus, tmp_path) -> None:
+    folder = _bench_tree(tmp_path, plant_fmus)
+    text = (EVALUATION / "sine_2hz.toml").read_text(encoding="utf-8").replace("stop_time = 5.5", "stop_time = 1.5")
+    (folder / "sine_2hz.toml").write_text(text, encoding="utf-8")
+    bad = text.replace('name = "sine_2hz"', 'name = "bad_mu"').replace('"vehicle.mu" = 0.8', '"vehicle.mu" = -1.0')
+    (folder / "bad_mu.toml").write_text(bad, encoding="utf-8")
+    out = tmp_path / "out"
+    result = run_paper(out, workers=2, oracle=False, scenario_dir=folder, calibrate=False, log=lambda *_: None)
+    assert result.failed == ["bad_mu"]
+    assert "mu" in result.runs["bad_mu"]["error"]
+    report = (out / "report.md").read_text(encoding="utf-8")
+    assert "**INCOMPLETE**" in report and "`bad_mu`" in report
+    with open(out / "metrics.csv", newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    assert {r["scenario"] for r in rows} == {"sine_2hz"}
+    assert {r["method"] for r in rows} == {"dr", "dr_nologic", "do", "fusion_paper", "fusion"}  # no oracle asked for
+    assert "error" in json.loads((out / "runs.json").read_text(encoding="utf-8"))["runs"]["bad_mu"]
+
+
+def test_an_interrupted_run_leaves_the_previous_results_as_they_were(plant_fmus, tmp_path, monkeypatch) -> None:
+    import sim_harness.studies.paper as paper
+
+    folder = _bench_tree(tmp_path, plant_fmus)
+    shutil.copy(EVALUATION / "sine_2hz.toml", folder)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "report.md").write_text("the previous complete run\n", encoding="utf-8")
+
+    def interrupted(work, *args, **kwargs):
+        (work / "metrics.csv").write_text("scenario,method\nhalf", encoding="utf-8")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(paper, "_run_into", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_paper(out, scenario_dir=folder, calibrate=False, log=lambda *_: None)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "scenarios", "systems"]  # no partial folder
+    assert [p.name for p in out.iterdir()] == ["report.md"]
+    assert (out / "report.md").read_text(encoding="utf-8") == "the previous complete run\n"
+
+
+# ------------------------------------------------------------- stored reference runs
+
+
+@pytest.mark.parametrize("scenario", PAPER_SCENARIOS)
+def test_the_run_equals_its_stored_reference(paper_run, scenario: str) -> None:
+    """tests/reference/<scenario>.csv (tests/reference/make_reference.py, every 10 ms) holds the
+    truth, the estimator's torques and their sensor inputs (regenerated once when the plant gained
+    body roll, road bank and the IMU on the sprung mass and the estimator its force-based fusion):
+    a change that is not meant to change results (plumbing, the master, a faster model) must
+    reproduce them within 1e-9 (relative to max(1, |value|))."""
+    import numpy as np
+
+    from sim_harness.cosim.results import read_result
+
+    path = REPO / "tests" / "reference" / f"{scenario}.csv"
+    with open(path, encoding="utf-8") as fh:
+        names = [h.rsplit(" [", 1)[0] for h in fh.readline().strip().split(",")]
+    ref = np.loadtxt(path, delimiter=",", skiprows=1)
+    columns, _ = read_result(paper_run / "runs" / scenario / "result.parquet")
+    rows = np.arange(0, len(columns["time"]), 10)
+    assert len(rows) == ref.shape[0]
+    for j, name in enumerate(names):
+        got = np.asarray(columns[name], dtype=float)[rows]
+        tolerance = 1e-9 * np.maximum(1.0, np.abs(ref[:, j]))
+        worst = int(np.argmax(np.abs(got - ref[:, j]) - tolerance))
+        assert np.all(np.abs(got - ref[:, j]) <= tolerance), (name, ref[worst, 0], got[worst], ref[worst, j])
+
+
+def test_the_runner_rebuilds_missing_or_stale_fmus_of_the_build_folder(tmp_path, monkeypatch) -> None:
+    """As ``make fmus``: an FMU of build/fmus older than any source (fmu_src, vehicle_models,
+    sbw_estimator, sbw_common) or missing is rebuilt; up to date ones are left alone."""
+    import os
+
+    import sim_harness.studies.paper as paper
+
+    for folder in paper.FMU_SOURCES:
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "model.py").write_text("x = 1\n", encoding="utf-8")
+    fmus = tmp_path / "build" / "fmus"
+    fmus.mkdir(parents=True)
+    names = ("Driver", "SbwRackActuator", "VehiclePlant", "SbwTorqueEstimator")
+    for name in names:
+        (fmus / f"{name}.fmu").write_bytes(b"PK")
+    (tmp_path / "systems").mkdir()
+    shutil.copy(REPO / "systems" / "sbw_hil.ssd", tmp_path / "systems")
+    (tmp_path / "scenarios" / "evaluation").mkdir(parents=True)
+    shutil.copy(EVALUATION / "sine_2hz.toml", tmp_path / "scenarios" / "evaluation")
+    from sim_harness.studies.scenario import load_scenario
+
+    scenario = load_scenario(tmp_path / "scenarios" / "evaluation" / "sine_2hz.toml")
+    builds = []
+    monkeypatch.setattr(paper, "REPO", tmp_path)
+    monkeypatch.setattr(paper, "build_fmus", lambda dest, log: builds.append(dest))
+    sources_time = (tmp_path / "fmu_src" / "model.py").stat().st_mtime
+    for name in names:
+        os.utime(fmus / f"{name}.fmu", (sources_time + 10, sources_time + 10))
+    paper._ensure_fmus([scenario], log=lambda *_: None)
+    assert builds == []
+    os.utime(tmp_path / "vehicle_models" / "model.py", (sources_time + 20, sources_time + 20))
+    paper._ensure_fmus([scenario], log=lambda *_: None)
+    assert builds == [fmus]
+    (fmus / "Driver.fmu").unlink()
+    for name in names[1:]:
+        os.utime(fmus / f"{name}.fmu", (sources_time + 30, sources_time + 30))
+    paper._ensure_fmus([scenario], log=lambda *_: None)
+    assert builds == [fmus, fmus]
+
+
+# ------------------------------------------------------------- the robustness block
+
+
+def test_the_robustness_scenarios_load_and_change_only_the_plant() -> None:
+    """Each robustness file loads, records what the report scores (both fusions and the grip
+    signals), seeds every noise source, says in its first comment line what it tests, and sets
+    no estimator parameter (the runner checks that too: evaluation_scenarios)."""
+    from sim_harness.studies.paper import FMU_METHODS, GRIP_ESTIMATE, GRIP_TRUTH
+    from sim_harness.studies.scenario import load_scenario
+
+    loaded = {s.name: s for s in evaluation_scenarios(EVALUATION)}
+    assert sorted(loaded) == SCENARIOS
+    for name in ROBUSTNESS:
+        s = load_scenario(EVALUATION / f"{name}.toml")
+        text = (EVALUATION / f"{name}.toml").read_text(encoding="utf-8")
+        assert text.startswith("# Robustness (not in the paper): "), name
+        assert s.kind == "evaluation" and s.metrics.estimates == FMU_METHODS, name
+        assert {GRIP_ESTIMATE, GRIP_TRUTH, *FMU_METHODS.values()} <= set(s.record), name
+        assert set(s.seeds) == {"vehicle.sensor_seed", "vehicle.road_seed", "rack.noise_seed"}, name
+        assert {k.split(".")[0] for k in s.overrides} <= {"driver", "vehicle", "rack"}, name
+    seeds = [tuple(loaded[n].seeds.values()) for n in SCENARIOS]
+    assert len(set(seeds)) == len(seeds)  # no two scenarios share their noise
+
+
+def test_the_robustness_scenarios_set_what_they_say() -> None:
+    """The mismatches against the plant's shipped data (vehicle_cr2.toml, the tire file): +15 %
+    mass and yaw inertia, -15 % cornering stiffness (checked on the tire's own force curve), +35 %
+    rack friction and twice the current offset, the SMI700's offset limits (3 deg/s, 50 mg)."""
+    import dataclasses
+    import math
+
+    from sim_harness.studies.scenario import load_scenario
+    from vehicle_models.rack import CurrentSensorParameters, RackParameters
+    from vehicle_models.tire import default_tire, lateral_force_and_aligning_moment
+    from vehicle_models.vehicle import VehicleParameters
+
+    def params(name: str) -> dict:
+        return load_scenario(EVALUATION / f"{name}.toml").parameters
+
+    v, r, c = VehicleParameters(), RackParameters(), CurrentSensorParameters()
+    p = params("loaded_80kmh")
+    assert p["vehicle.mass"] == pytest.approx(1.15 * v.mass, rel=1e-7)
+    assert p["vehicle.yaw_inertia"] == pytest.approx(1.15 * v.yaw_inertia, rel=1e-7)
+    p = params("worn_rack_80kmh")
+    assert p["rack.coulomb_friction"] == pytest.approx(1.35 * r.coulomb_friction)
+    assert p["rack.static_friction"] == pytest.approx(1.35 * r.static_friction)
+    assert p["rack.current_offset"] == pytest.approx(2.0 * c.current_offset)
+    lky = params("worn_tires_80kmh")["vehicle.tire_lky"]
+    tire = default_tire()
+    worn = dataclasses.replace(tire, lky=lky)
+    for fz in (2500.0, 4000.0, 5500.0):
+        def slope(t, fz=fz):
+            h = 1e-5
+            return (lateral_force_and_aligning_moment(t, h, fz, 1.0)[0]
+                    - lateral_force_and_aligning_moment(t, -h, fz, 1.0)[0]) / (2 * h)
+        assert slope(worn) / slope(tire) == pytest.approx(0.85, abs=1e-3), fz
+    for name, sign in (("sensor_bias_pos_80kmh", 1.0), ("sensor_bias_neg_sine_1hz", -1.0)):
+        p = params(name)
+        assert p["vehicle.yaw_rate_bias"] == pytest.approx(sign * math.radians(3.0), rel=1e-4)
+        assert p["vehicle.lateral_accel_bias"] == pytest.approx(sign * 0.050 * 9.80665, rel=1e-3)
+    assert 0.05 <= params("bank_008_80kmh")["vehicle.road_bank_angle"] <= 0.1
+    mus = {params(n)["vehicle.mu"] for n in SCENARIOS}
+    assert min(mus) == 0.2 and max(mus) == 1.0 and len(mus) >= 6
+    rough = {(params(n)["vehicle.road_class"], params(n)["driver.target_speed"]) for n in ROBUSTNESS
+             if params(n)["vehicle.road_class"] > 0}
+    assert {cls for cls, _ in rough} == {2, 3, 4}  # ISO 8608 B, C, D
+    assert min(u for _, u in rough) <= 50 / 3.6 + 0.01 and max(u for _, u in rough) >= 100 / 3.6 - 0.01
+
+
+def _table_rows(text: str, heading: str) -> list[list[str]]:
+    """The cells of the first markdown table after ``heading`` (header and rule left out)."""
+    body = text.split(heading, 1)[1].split("\n## ", 1)[0]
+    lines = [x for x in body.splitlines() if x.startswith("|")]
+    return [[c.strip() for c in x.strip().strip("|").split("|")] for x in lines[2:]]
+
+
+def test_the_robustness_table_is_the_metrics(paper_run, metrics) -> None:
+    """Winners and fusion's verdicts, recomputed from metrics.csv (read with the csv module above),
+    on every evaluation scenario; and the summary sentence agrees with them."""
+    text = (paper_run / "report.md").read_text(encoding="utf-8")
+    rows = _table_rows(text, "## Robustness: DR, DO, fusion_paper and fusion")
+    ranked = ("dr", "do", "fusion_paper", "fusion")
+    label = {"dr": "DR", "do": "DO", "fusion_paper": "fusion_paper", "fusion": "fusion"}
+    assert sorted(r[0] for r in rows) == SCENARIOS
+    lose = {"rmse": [], "max_error": []}
+    for cells in rows:
+        s = cells[0]
+        assert cells[1] == ("paper" if s in PAPER_SCENARIOS else "robustness")
+        for col, first in (("rmse", 2), ("max_error", 7)):
+            values = {k: metrics[s, k][col] for k in ranked}
+            assert [float(x) for x in cells[first:first + 4]] == pytest.approx([values[k] for k in ranked], abs=5e-4)
+            assert cells[first + 4] == label[min(values, key=values.get)], (s, col)
+            wins = values["fusion"] < min(values["dr"], values["do"])
+            assert cells[12 if col == "rmse" else 13] == ("yes" if wins else "**no**"), (s, col)
+            if not wins:
+                lose[col].append(s)
+    if not lose["rmse"] and not lose["max_error"]:
+        assert "**fusion has the lowest RMSE and the lowest maximum error of DR, DO and fusion on every one" in text
+    else:
+        n = len(SCENARIOS)
+        assert (f"lowest RMSE on {n - len(lose['rmse'])} of {n}, lowest maximum error on "
+                f"{n - len(lose['max_error'])} of {n}.") in text
+
+
+def test_the_grip_error_is_reported_from_the_signals(paper_run) -> None:
+    """grip.csv (read with the csv module) has every scenario, errors in 0..1 (unit 1), and the
+    report's grip table shows the same numbers."""
+    import numpy as np
+
+    from sim_harness.cosim.results import read_result
+
+    with open(paper_run / "grip.csv", newline="", encoding="utf-8") as fh:
+        grip = {r["scenario"]: r for r in csv.DictReader(fh)}
+    assert sorted(grip) == SCENARIOS
+    table = {r[0]: r for r in _table_rows((paper_run / "report.md").read_text(encoding="utf-8"),
+                                          "## Front-axle grip utilisation")}
+    for s, r in grip.items():
+        e, x = float(r["rmse"]), float(r["max_error"])
+        assert 0.0 <= e <= x <= 1.0 + 1e-9, s
+        assert [float(v) for v in table[s][2:4]] == pytest.approx([e, x], abs=5e-4)
+    c, _ = read_result(paper_run / "runs" / "dlc_mu08" / "result.parquet")
+    keep = np.asarray(c["time"]) - c["time"][0] >= 0.5
+    est, truth = (np.asarray(c[k])[keep] for k in ("estimator.front_grip_utilization",
+                                                     "vehicle.front_grip_utilization_true"))
+    err = est - truth
+    assert float(grip["dlc_mu08"]["max_error"]) == pytest.approx(float(np.max(np.abs(err))), rel=1e-12)
+
+
+def test_the_drivability_check_follows_the_drivers_course() -> None:
+    """sim_harness.studies.drivability keeps its own copy of the ISO 3888-1 centre line (it must not import
+    vehicle_models before the FMUs do): it is the driver's."""
+    from sim_harness.studies.drivability import dlc_path
+    from vehicle_models.driver import dlc_path as driver_path
+
+    for x in [i * 0.7 for i in range(-10, 250)]:
+        assert dlc_path(x, 30.0) == pytest.approx(driver_path(x, 30.0), abs=1e-12)

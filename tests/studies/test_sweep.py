@@ -1,0 +1,391 @@
+"""Sweeps on Dask (sim_harness.studies.sweep): the file, the expansion, kept FMU instances, a real
+scheduler with two worker processes, an invalid grid point, a sweep killed mid-way and resumed.
+
+The co-simulations are the bench of ``systems/sbw_hil.ssd`` on this session's FMUs, over the
+2 Hz sine scenario cut to 1 s of simulated time, so that each run takes well under a second.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from session_systems import system_on
+
+from sim_harness.cosim import master
+from sim_harness.cosim.instances import POOL
+from sim_harness.studies.sweep import SweepError, expand, fingerprint, load_sweep, run_sweep
+
+REPO = Path(__file__).resolve().parents[2]
+QUIET = dict(log=lambda *_: None, progress=lambda *_: None)
+
+
+@pytest.fixture(scope="session")
+def bench(plant_fmus, tmp_path_factory) -> Path:
+    """``root/systems/sbw_hil.ssd`` on this session's FMUs and ``root/scenarios/sine_2hz.toml``."""
+    root = tmp_path_factory.mktemp("sweep_bench")
+    system_on("sbw_hil.ssd", plant_fmus, root / "systems")
+    (root / "scenarios").mkdir()
+    scenario = (REPO / "scenarios" / "evaluation" / "sine_2hz.toml").read_text(encoding="utf-8")
+    scenario = scenario.replace('"../../systems/sbw_hil.ssd"', '"../systems/sbw_hil.ssd"')
+    (root / "scenarios" / "sine_2hz.toml").write_text(scenario, encoding="utf-8")
+    return root
+
+
+def sweep_file(folder: Path, name: str, body: str) -> Path:
+    path = folder / f"{name}.toml"
+    path.write_text(f'name = "{name}"\nscenario = "scenarios/sine_2hz.toml"\nseed = 7\ntimeout = 60.0\n{body}',
+                    encoding="utf-8")
+    return path
+
+
+SMALL = """
+[grid]
+"stop_time" = [1.0]
+"vehicle.mu" = [0.5, 0.8, -1.0]
+[random]
+draws = 2
+"vehicle.sensor_seed" = { integers = [0, 100000] }
+"""
+
+
+def table(path: Path) -> dict[str, list]:
+    t = pq.read_table(path).to_pydict()
+    order = sorted(range(len(t["run_id"])), key=lambda i: (t["run_id"][i], str(t["method"][i])))
+    return {k: [v[i] for i in order] for k, v in t.items() if k != "wall_time_s"}
+
+
+# ------------------------------------------------------------- the file and its runs
+
+
+@pytest.mark.parametrize(("body", "message"), [
+    ('colour = "red"\n', "unknown key.*colour"),
+    ('[grid]\n"vehicle.mu" = []\n', r"\[grid\] vehicle.mu must be a non-empty list"),
+    ('[grid]\nmu = [0.5]\n', r"name 'mu': allowed 'component.variable'"),
+    ('[random]\n"vehicle.mu" = { beta = [1, 2] }\n', r"\[random\] vehicle.mu must be one of"),
+    ('[random]\n"vehicle.mu" = { uniform = [0.8, 0.2] }\n', "low < high"),
+    ('[random]\ndraws = 0\n', "draws must be an integer >= 1"),
+    ('[grid]\n"vehicle.mu" = [0.5]\n[random]\n"vehicle.mu" = { uniform = [0.1, 0.2] }\n', "more than one of"),
+])
+def test_a_bad_sweep_file_is_refused_with_what_is_allowed(bench, body: str, message: str) -> None:
+    with pytest.raises(SweepError, match=message):
+        load_sweep(sweep_file(bench, "bad", body))
+
+
+def test_the_runs_are_the_grid_times_numpys_seeded_draws(bench) -> None:
+    path = sweep_file(bench, "grid", """
+[grid]
+"vehicle.mu" = [0.5, 0.8]
+"driver.target_speed" = [18.0, 20.0, 22.0]
+[random]
+draws = 3
+"vehicle.sensor_seed" = { integers = [0, 1000] }
+"rack.current_noise" = { uniform = [0.4, 0.8] }
+[same]
+"vehicle.speed_init" = "driver.target_speed"
+""")
+    sweep = load_sweep(path)
+    runs = expand(sweep, fingerprint(sweep))
+    assert len(runs) == 2 * 3 * 3
+    draws = []
+    for d in range(3):
+        rng = np.random.default_rng([7, d])
+        draws.append((int(rng.integers(0, 1000)), float(rng.uniform(0.4, 0.8))))
+    k = 0
+    for mu in (0.5, 0.8):
+        for speed in (18.0, 20.0, 22.0):
+            for seed, noise in draws:
+                assert runs[k].params == {"vehicle.mu": mu, "driver.target_speed": speed, "vehicle.sensor_seed": seed,
+                                          "rack.current_noise": noise, "vehicle.speed_init": speed}
+                k += 1
+    assert len({r.run_id for r in runs}) == len(runs)
+    assert [r.run_id for r in expand(load_sweep(path), fingerprint(sweep))] == [r.run_id for r in runs]
+    # another identity (a changed scenario or FMU) gives other ids
+    assert not {r.run_id for r in expand(sweep, "other")} & {r.run_id for r in runs}
+
+
+def test_kept_instances_reset_between_runs_give_the_runs_of_fresh_ones(bench) -> None:
+    """fmi2Reset brings parameters back to their defaults: a parameter set in one run must not
+    leak into the next. Three different runs in a row on kept instances equal fresh ones."""
+    from sim_harness.cosim.ssp import load_system
+    from sim_harness.studies.scenario import load_scenario
+
+    scenario = load_scenario(bench / "scenarios" / "sine_2hz.toml")
+    variants = [{**scenario.overrides, "vehicle.mu": 0.5}, {"driver.maneuver": "dlc", "vehicle.speed_init": 20.0},
+                {**scenario.overrides, "estimator.measurement_noise": 3.0}]
+    record = ["vehicle.feedback_torque_true", "estimator.torque_fusion_paper", "rack.motor_current"]
+
+    def runs() -> list[dict[str, np.ndarray]]:
+        out = []
+        with load_system(scenario.system) as system:
+            for params in variants:
+                result = master.simulate_system(system, 0.6, 0.001, record=record, parameters=params)
+                assert result.complete, result.error
+                out.append(result.columns)
+        return out
+
+    fresh = runs()
+    POOL.keep()
+    try:
+        kept = runs()
+        first_instances = dict(POOL.kept)
+        again = runs()
+        assert len(first_instances) == 4 and all(POOL.kept[k] is v for k, v in first_instances.items())
+    finally:
+        POOL.release()
+    assert POOL.kept is None
+    for a, b, c in zip(fresh, kept, again, strict=True):
+        for name in a:
+            assert np.array_equal(a[name], b[name]) and np.array_equal(a[name], c[name]), name
+    # (R, measurement_noise, is the paper filter's: it shows in torque_fusion_paper)
+    assert not np.array_equal(fresh[0]["estimator.torque_fusion_paper"], fresh[2]["estimator.torque_fusion_paper"])
+
+
+def test_a_run_over_its_wall_time_limit_stops_with_a_timeout(bench) -> None:
+    from sim_harness.cosim.ssp import load_system
+
+    with load_system(bench / "systems" / "sbw_hil.ssd") as system:
+        result = master.simulate_system(system, 5.0, 0.001, record=["vehicle.yaw_rate"], timeout=1e-6)
+    assert not result.complete
+    assert result.error.startswith("timeout: the run took longer than its wall-time limit")
+    assert len(result.columns["time"]) >= 1
+
+
+# ------------------------------------------------------------- sweeps on a cluster
+
+
+@pytest.fixture(scope="session")
+def embedded(bench, tmp_path_factory):
+    out = tmp_path_factory.mktemp("embedded") / "out"
+    return run_sweep(sweep_file(bench, "small", SMALL), out, workers=2, **QUIET)
+
+
+def test_an_invalid_grid_point_is_reported_and_the_others_complete(embedded) -> None:
+    result = embedded
+    assert len(result.runs) == 6
+    failed = result.failed
+    assert sorted(r["params"]["vehicle.mu"] for r in failed) == [-1.0, -1.0]
+    for rec in failed:
+        assert "parameter 'mu' = -1.0 is invalid: allowed (0.0, 1.5]" in rec["error"]
+    t = pq.read_table(result.out / "metrics.parquet").to_pydict()
+    assert len(t["run_id"]) == 4 * 4 + 2  # dr, do, fusion_paper, fusion per complete run
+    assert sorted(set(t["method"]) - {None}) == ["do", "dr", "fusion", "fusion_paper"]
+    ok = [i for i, s in enumerate(t["status"]) if s == "ok"]
+    assert all(np.isfinite(t["rmse"][i]) and t["rmse"][i] > 0 for i in ok)
+    assert {t["vehicle.mu"][i] for i in ok} == {0.5, 0.8}
+    report = (result.out / "report.md").read_text(encoding="utf-8")
+    assert "## Failed runs" in report and report.count("'mu' = -1.0 is invalid") == 2
+    assert (result.out / "rmse_vs_vehicle_mu.png").read_bytes()[:4] == b"\x89PNG"
+    # the time series of each complete run, as one Hive-partitioned dataset
+    import pyarrow.dataset as ds
+
+    data = ds.dataset(result.out / "timeseries", partitioning="hive")
+    assert sorted(set(data.to_table(columns=["run_id"]).column("run_id").to_pylist())) == sorted(
+        r.run_id for r in result.runs if result.records[r.run_id]["status"] == "ok")
+
+
+def test_the_win_shares_and_worst_runs_are_the_runs_metrics(embedded) -> None:
+    """The report's win shares of the fusion against DR, DO and both, and its worst runs, recomputed
+    from the per-run records (runs/<id>.json, plain json) without the report's code."""
+    runs = [json.loads(p.read_text(encoding="utf-8")) for p in (embedded.out / "runs").glob("*.json")]
+    ok = [r for r in runs if r["status"] == "ok"]
+    assert len(ok) == 4
+    text = (embedded.out / "report.md").read_text(encoding="utf-8")
+    section = text.split("## Where the fusion wins", 1)[1]
+    assert f"Complete runs with DR, DO and fusion: {len(ok)}." in section
+    lines = {c[0]: c for c in ([x.strip() for x in line.strip().strip("|").split("|")]
+                               for line in section.splitlines() if line.startswith("| "))}
+    margins = {}
+    for metric, label in (("rmse", "RMSE"), ("max_error", "maximum error")):
+        below = {"dr": 0, "do": 0, "both": 0}
+        for r in ok:
+            e = {row["method"]: row[metric] for row in r["rows"]}
+            below["dr"] += e["fusion"] < e["dr"]
+            below["do"] += e["fusion"] < e["do"]
+            below["both"] += e["fusion"] < e["dr"] and e["fusion"] < e["do"]
+            margins.setdefault(metric, []).append((e["fusion"] - min(e["dr"], e["do"]), r["run_id"]))
+        n = len(ok)
+        assert lines[label][1:] == [f"{below[k]} of {n} ({100.0 * below[k] / n:.1f} %)" for k in ("dr", "do", "both")]
+        heading = f"### The {n} worst runs by fusion {label} minus the better of DR and DO"
+        rows = [[c.strip() for c in x.strip().strip("|").split("|")]
+                for x in text.split(heading, 1)[1].split("\n\n", 2)[1].splitlines()[2:]]
+        expected = dict((i, m) for m, i in margins[metric])
+        assert sorted(c[0] for c in rows) == sorted(expected)  # all 4 listed (at most 10 are)
+        shown = [float(c[1]) for c in rows]
+        assert shown == pytest.approx([expected[c[0]] for c in rows], abs=5e-4)
+        assert shown == sorted(shown, reverse=True)  # the worst first
+        assert all(c[2:] for c in rows)  # the runs' parameters beside them
+
+
+def test_a_rerun_skips_complete_runs_and_retries_failed_ones(bench, embedded) -> None:
+    before = {p.name: p.stat().st_mtime_ns for p in (embedded.out / "timeseries").rglob("*.parquet")}
+    again = run_sweep(sweep_file(bench, "small", SMALL), embedded.out, workers=1, **QUIET)
+    assert again.skipped == 4 and len(again.failed) == 2
+    assert {p.name: p.stat().st_mtime_ns for p in (embedded.out / "timeseries").rglob("*.parquet")} == before
+    assert table(again.out / "metrics.parquet") == table(embedded.out / "metrics.parquet")
+
+
+def test_cli_sweep_exit_status_and_bad_input(bench, embedded, tmp_path, capsys) -> None:
+    from sim_harness.cli import main
+
+    path = sweep_file(bench, "small", SMALL)
+    assert main(["sweep", str(path), "--out", str(embedded.out), "--workers", "1"]) == 1  # two runs fail
+    assert "FAILED run" in capsys.readouterr().err
+    assert main(["sweep", str(path), "--out", str(tmp_path / "x"), "--workers", "0"]) == 2
+    assert main(["sweep", str(path), "--out", str(tmp_path / "x"), "--workers", "1",
+                 "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    assert main(["sweep", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "--workers 0: allowed an integer >= 1" in err and "no such sweep file" in err
+    assert not (tmp_path / "x").exists()
+
+
+def test_an_unreachable_scheduler_is_a_clear_error(bench, tmp_path) -> None:
+    with pytest.raises(SweepError, match=r"cannot reach the Dask scheduler at tcp://127.0.0.1:9"):
+        run_sweep(sweep_file(bench, "small", SMALL), tmp_path / "out", scheduler="tcp://127.0.0.1:9",
+                  connect_timeout=2.0, **QUIET)
+    assert not list((tmp_path / "out" / "runs").glob("*"))
+
+
+def _start(*args: str, **kwargs) -> subprocess.Popen:
+    dask = Path(sys.executable).with_name("dask")
+    return subprocess.Popen([str(dask), *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, **kwargs)
+
+
+def test_a_real_scheduler_and_two_workers_give_the_embedded_clusters_metrics(bench, embedded, tmp_path) -> None:
+    """``dask scheduler`` and two ``dask worker`` processes on loopback, as a user's cluster; the
+    sweep through ``--scheduler`` equals the one on the embedded LocalCluster, and both workers
+    took runs."""
+    address_file = tmp_path / "scheduler.json"
+    procs = [_start("scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                    "--scheduler-file", str(address_file))]
+    try:
+        deadline = time.monotonic() + 60
+        while not address_file.is_file() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        address = json.loads(address_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        for i in range(2):
+            procs.append(_start("worker", address, "--nworkers", "1", "--nthreads", "1", "--no-dashboard",
+                                "--name", f"w{i}"))
+        from dask.distributed import Client
+
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=60)
+        remote = run_sweep(sweep_file(bench, "small", SMALL), tmp_path / "remote", scheduler=address, **QUIET)
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    assert table(remote.out / "metrics.parquet") == table(embedded.out / "metrics.parquet")
+    workers = {rec["worker"] for rec in remote.records.values()}
+    assert len(workers) == 2
+
+
+def test_a_sweep_killed_mid_way_completes_on_the_next_run(bench, tmp_path) -> None:
+    path = sweep_file(bench, "long", """
+[grid]
+"stop_time" = [1.5]
+"vehicle.mu" = [0.4, 0.6, 0.8, 1.0]
+[random]
+draws = 3
+"vehicle.sensor_seed" = { integers = [0, 100000] }
+""")
+    out = tmp_path / "out"
+    cli = Path(sys.executable).with_name("sbw-fusion")
+    job = subprocess.Popen([str(cli), "sweep", str(path), "--out", str(out), "--workers", "2"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+
+        def records() -> int:
+            return len(list((out / "runs").glob("*.json"))) if (out / "runs").is_dir() else 0
+
+        while records() < 3 and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        os.killpg(job.pid, signal.SIGKILL)  # the client and its cluster's processes, mid-way
+        job.wait(timeout=30)
+    done_before = list((out / "runs").glob("*.json"))
+    assert 3 <= len(done_before) < 12, "kill it mid-way: the test needs some runs done and some not"
+    # what it left is whole: every record parses and each ok record's time series reads
+    for rec_path in done_before:
+        rec = json.loads(rec_path.read_text(encoding="utf-8"))
+        assert rec["status"] == "ok"
+        pq.read_table(out / "timeseries" / f"run_id={rec['run_id']}" / "data.parquet")
+    assert not (out / "metrics.parquet").exists()  # written only when the sweep finishes
+    result = run_sweep(path, out, workers=2, **QUIET)
+    assert not result.failed and result.skipped == len(done_before)
+    t = pq.read_table(out / "metrics.parquet").to_pydict()
+    ids = [r.run_id for r in result.runs]
+    assert sorted(t["run_id"]) == sorted(ids * 4)  # every run, each with its four methods, once
+    assert sorted(p.stem for p in (out / "runs").glob("*.json")) == sorted(ids)
+    assert not list(out.rglob("*.part"))
+
+
+def test_a_sweep_with_the_oracle_and_the_scenarios_record(bench, tmp_path) -> None:
+    """``oracle = true`` adds the oracle's rows (and its estimate to the time series), ``record =
+    "scenario"`` keeps the scenario's whole record list; a [same] source may be a value the
+    scenario sets (here the driver's target speed) rather than a swept one."""
+    path = sweep_file(bench, "oracle", """oracle = true
+record = "scenario"
+[grid]
+"stop_time" = [1.2]
+"vehicle.mu" = [0.8]
+[same]
+"vehicle.speed_init" = "driver.target_speed"
+""")
+    result = run_sweep(path, tmp_path / "out", workers=1, **QUIET)
+    assert not result.failed
+    (run,) = result.runs
+    assert run.params["vehicle.speed_init"] == 22.22  # the scenario's driver.target_speed
+    rows = {r["method"]: r for r in result.records[run.run_id]["rows"]}
+    assert sorted(rows) == ["do", "dr", "fusion", "fusion_paper", "oracle"]
+    assert rows["oracle"]["rmse"] < 0.2 * min(rows[m]["rmse"] for m in ("dr", "do", "fusion"))
+    data = pq.read_table(tmp_path / "out" / "timeseries" / f"run_id={run.run_id}" / "data.parquet")
+    from sim_harness.studies.scenario import load_scenario
+
+    scenario = load_scenario(bench / "scenarios" / "sine_2hz.toml")
+    assert set(scenario.record) | {"oracle.torque", "time"} <= set(data.column_names)
+
+
+# ------------------------------------------------------------- the robustness sweep's acceptance
+
+
+def test_the_robustness_sweep_fusion_beats_dr_and_do_in_95_percent_of_runs(plant_fmus, tmp_path) -> None:
+    """sweeps/robustness.toml, all 216 runs, on this session's FMUs (about 8 minutes on two
+    workers): the fusion's RMSE and its maximum error are below both DR's and DO's in at least 95 %
+    of the runs each. (A subset of the draws is no substitute: its share is not the sweep's.)"""
+    import tomllib
+
+    from sim_harness.studies.sweep_report import fusion_wins
+
+    system_on("sbw_hil.ssd", plant_fmus, tmp_path / "systems")
+    (tmp_path / "scenarios" / "evaluation").mkdir(parents=True)
+    (tmp_path / "sweeps").mkdir()
+    name = "dlc_mu05.toml"
+    (tmp_path / "scenarios" / "evaluation" / name).write_text(
+        (REPO / "scenarios" / "evaluation" / name).read_text(encoding="utf-8"), encoding="utf-8")
+    text = (REPO / "sweeps" / "robustness.toml").read_text(encoding="utf-8")
+    assert tomllib.loads(text)["random"]["draws"] == 8
+    path = tmp_path / "sweeps" / "robustness.toml"
+    path.write_text(text, encoding="utf-8")
+    result = run_sweep(path, tmp_path / "out", workers=2, **QUIET)
+    assert len(result.runs) == 216 and not result.failed
+    wins = fusion_wins(result)
+    assert wins["runs"] == 216
+    for metric in ("rmse", "max_error"):
+        worst = sorted(wins["margins"], key=lambda m: -m[2][metric])[:3]
+        assert wins[metric]["vs_both"] >= 0.95 * wins["runs"], (metric, wins[metric], worst)
