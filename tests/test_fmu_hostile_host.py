@@ -7,7 +7,7 @@ Each test drives the built FMUs through fmpy's low-level API, as a host program 
 3. a set call is all or nothing;
 4. instantiate/free cycles do not leak (10 KB per cycle once);
 5. one communication step is bounded (h = 1e6 s once blocked the plant for minutes);
-6. (``sbw-fusion validate`` and ``simulate`` share one archive check: tests/test_archive_check.py)
+6. (``sbw-fusion validate`` and ``simulate`` share one archive check: tests/cosim/test_archive_check.py)
 7. value references are printed unsigned (4294967295 was reported as -1).
 
 The expected states come from the standard's table of allowed calls (FMI 2.0.x, section 4.2.4,

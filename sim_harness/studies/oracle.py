@@ -34,7 +34,7 @@ would shorten the relaxation time by 2.5 %), explicit Euler for ``u, v, r`` and 
 rate, a second-order Taylor step for the roll angle: one model evaluation per sigma point.
 Against the plant's RK4 the one-step error is below 1e-5 (m/s, rad/s, rad) in ``u, v, r`` and
 the slip angles (measured on the DLC recordings), 2e-9 rad in the roll angle and 6e-6 rad/s in
-the roll rate (on a 1 Hz sine steer at 22 m/s; ``tests/test_oracle.py`` checks it), so the process
+the roll rate (on a 1 Hz sine steer at 22 m/s; ``tests/studies/test_oracle.py`` checks it), so the process
 noise is small: the ``q_*`` of :class:`OracleSettings` are 1 to 250 times those one-step
 variances per second (u 1e-8, v 1e-7, r 1e-8, slip angles 1e-8, roll angle 1e-12, roll rate
 1e-6 against measured 1e-10, 9e-9, 2e-9, 1.3e-8, 4e-15, 3.6e-8), except

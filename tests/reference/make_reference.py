@@ -5,7 +5,7 @@
 Each file keeps, every 10th row (10 ms), the signals a change to the models, the FMU plumbing or
 the master must not move: the truth, the estimator's torques and the sensor signals they come
 from, written with 17 significant digits. Only the paper's eight scenarios have references (the
-robustness block is scored, not stored). ``tests/test_paper.py`` compares the session's
+robustness block is scored, not stored). ``tests/studies/test_paper.py`` compares the session's
 run of every evaluation scenario against them (within 1e-9). Regenerate only for a change that
 is meant to change the results, and say so in the commit.
 """
