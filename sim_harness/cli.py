@@ -7,7 +7,7 @@ Commands::
     sbw-fusion simulate SYSTEM.ssd|.ssp --output FILE.csv|.parquet
                         [--stop-time T] [--step H] [--output-interval DT]
                         [--algorithm gauss-seidel|jacobi] [--record comp.var ...]
-                        [--set comp.var=VALUE ...]
+                        [--set comp.var=VALUE ...] [--allow-outside-fmus]
     sbw-fusion run SCENARIO.toml --out DIR [--no-report]
     sbw-fusion report DIR
     sbw-fusion calibrate [--out results/calibration] [--install]
@@ -16,7 +16,9 @@ Commands::
     sbw-fusion host-env [--shell sh|fish]
 
 Exit status: 0 success; 1 a run stopped early (its rows are written, marked incomplete);
-2 bad input (the message names the file, the element and what is allowed). ``validate``:
+2 bad input (the message names the file, the element and what is allowed). A system loads FMUs
+only from inside its .ssp, or its .ssd's folder and below (and build/fmus): ``--allow-outside-fmus``
+(simulate, run, paper, sweep) lifts that. ``validate``:
 0 all valid, 1 fmpy's validator found problems, 2 an archive refused by the check every
 command uses (:func:`sim_harness.cosim.archive.check_archive`).
 """
@@ -24,6 +26,7 @@ command uses (:func:`sim_harness.cosim.archive.check_archive`).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tomllib
 from collections.abc import Sequence
@@ -48,6 +51,12 @@ def _parse_sets(items: Sequence[str]) -> dict:
             raise ValueError(f"--set {item!r}: write component.variable=VALUE")
         out[key.strip()] = _value(text.strip())
     return out
+
+
+def _add_outside_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--allow-outside-fmus", action="store_true",
+                   help="let the system load FMUs from outside its .ssp archive or its .ssd's folder "
+                   "(default: refused; they would run native code from anywhere)")
 
 
 def _cmd_build(args) -> int:
@@ -218,12 +227,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="signals to record (default: every output of every FMU)")
     p.add_argument("--set", action="append", default=[], metavar="COMP.VAR=VALUE",
                    help="override a parameter (repeatable); VALUE is a TOML literal or a bare string")
+    _add_outside_option(p)
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("run", help="run a scenario file into a folder")
     p.add_argument("scenario", help="scenario .toml file")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-report", action="store_true", help="do not write report.md")
+    _add_outside_option(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("report", help="write report.md (figures, metrics) for a run folder")
@@ -240,6 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (make demo: results/paper)")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     p.add_argument("--no-oracle", action="store_true", help="skip the oracle (the slowest part)")
+    _add_outside_option(p)
     p.set_defaults(func=_cmd_paper)
 
     p = sub.add_parser("sweep", help="run a sweep file (grid and Monte Carlo draws) on Dask")
@@ -248,6 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="worker processes of the embedded LocalCluster "
                    "(default: one per core)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
+    _add_outside_option(p)
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("host-env", help="print the environment a host without Python needs for our FMUs")
@@ -263,6 +276,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .cosim.errors import exit_status
 
     args = build_parser().parse_args(argv)
+    allow_outside = os.environ.get("SBW_ALLOW_OUTSIDE_FMUS")
+    if getattr(args, "allow_outside_fmus", False):  # for every system this process and its workers load
+        os.environ["SBW_ALLOW_OUTSIDE_FMUS"] = "1"
     try:
         return args.func(args)
     except (FmuBuildError, FileNotFoundError, KeyError, ValueError, HarnessError) as exc:
@@ -272,6 +288,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sbw-fusion {args.command}: error: {text}", file=sys.stderr)
         status = exit_status(exc)
         return EXIT_BAD_INPUT if status is None else status
+    finally:
+        if getattr(args, "allow_outside_fmus", False):
+            if allow_outside is None:
+                os.environ.pop("SBW_ALLOW_OUTSIDE_FMUS", None)
+            else:
+                os.environ["SBW_ALLOW_OUTSIDE_FMUS"] = allow_outside
 
 
 def console_main() -> None:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from session_systems import source_for, variant_of
 
 from sim_harness.cosim.master import file_sha256
 from sim_harness.cosim.results import read_result
@@ -92,8 +93,8 @@ def test_simulate_bad_input_is_a_message_and_exit_2(plant_ssd, tmp_path, args, m
 
 
 def test_bad_system_names_the_file_and_writes_nothing(plant_ssd, tmp_path):
-    bad = tmp_path / "bad.ssd"
-    bad.write_text(plant_ssd.read_text().replace('endConnector="rack_force"', 'endConnector="rack_farce"'))
+    bad = variant_of(plant_ssd, tmp_path,
+                     plant_ssd.read_text().replace('endConnector="rack_force"', 'endConnector="rack_farce"'), "bad.ssd")
     done = cli("simulate", bad, "--stop-time", "0.01", "--output", tmp_path / "r.csv")
     assert done.returncode == 2
     assert f"{bad}:" in done.stderr and "component 'rack' has no connector 'rack_farce'" in done.stderr
@@ -107,7 +108,7 @@ def test_missing_system_file(tmp_path):
 
 def test_fmu_error_mid_run_keeps_the_rows_and_marks_them_incomplete(cfmus, tmp_path):
     """A C ramp FMU fails deliberately in the step from 0.05 s: 51 rows (0 ... 0.05 s) stay."""
-    ssd = tmp_path / "fail.ssd"
+    ssd = tmp_path / "fail.ssd"  # the FMUs beside it: a system loads FMUs from its folder and below
     ssd.write_text(f"""<?xml version="1.0" encoding="UTF-8"?>
 <ssd:SystemStructureDescription version="1.0" name="fail"
     xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
@@ -115,7 +116,7 @@ def test_fmu_error_mid_run_keeps_the_rows_and_marks_them_incomplete(cfmus, tmp_p
     xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues">
   <ssd:System name="fail">
     <ssd:Elements>
-      <ssd:Component name="src" source="{cfmus['ramp']}">
+      <ssd:Component name="src" source="{source_for(cfmus['ramp'], tmp_path)}">
         <ssd:Connectors><ssd:Connector name="y" kind="output"><ssc:Real unit="1"/></ssd:Connector></ssd:Connectors>
         <ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>
           <ssv:ParameterSet version="1.0" name="p"><ssv:Parameters>
@@ -123,7 +124,7 @@ def test_fmu_error_mid_run_keeps_the_rows_and_marks_them_incomplete(cfmus, tmp_p
           </ssv:Parameters></ssv:ParameterSet>
         </ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>
       </ssd:Component>
-      <ssd:Component name="lag" source="{cfmus['first_order']}">
+      <ssd:Component name="lag" source="{source_for(cfmus['first_order'], tmp_path)}">
         <ssd:Connectors><ssd:Connector name="u" kind="input"><ssc:Real unit="1"/></ssd:Connector></ssd:Connectors>
       </ssd:Component>
     </ssd:Elements>

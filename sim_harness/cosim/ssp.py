@@ -8,7 +8,9 @@ is the Gauss-Seidel stepping order), their ``Connectors`` (kind, type, unit), th
 Everything is checked before any FMU is instantiated, and every problem found is reported at
 once in one :class:`SystemDefinitionError`, each line naming the file, the line in it and the
 element: the document against the SSP 1.0 schema (the XSDs fmpy ships), FMU files that do not
-exist or whose archive entries escape their folder (zip slip), connectors the FMU does not have
+exist or whose archive entries escape their folder (zip slip), FMU sources outside the system
+(:func:`source_problem`: an ``.ssp`` loads FMUs only from inside itself, an ``.ssd`` only from its
+folder and below, or from :data:`TRUSTED_FMU_DIRS`), connectors the FMU does not have
 or declares with another causality, type or unit, connections to unknown components or
 connectors, from an input or into an output, between different types or units (no unit
 conversion is done), an input connected twice, and parameters the FMU does not have or whose
@@ -26,12 +28,23 @@ import os
 import tempfile
 import zipfile
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 from .archive import UnsafeArchiveError, check_archive, safe_extract
+from .errors import InputError
 from .fmus import read_fmu_description, variable_unit
 from .system import Connection, SystemDefinitionError, link_problems
+
+#: environment variable: "1" lets every system load FMUs from anywhere (the command line's
+#: ``--allow-outside-fmus`` sets it, so worker processes see it too)
+ALLOW_OUTSIDE_ENV = "SBW_ALLOW_OUTSIDE_FMUS"
+#: environment variable: folders (``os.pathsep``-separated) a bare ``.ssd`` may also load FMUs from,
+#: replacing the default :data:`TRUSTED_FMU_DIRS`
+FMU_DIRS_ENV = "SBW_FMU_DIRS"
+#: the folder ``sbw-fusion build`` writes this checkout's FMUs to (``systems/*.ssd`` use
+#: ``../build/fmus/``): FMUs built from this repository's own sources
+TRUSTED_FMU_DIRS = (Path(__file__).resolve().parents[2] / "build" / "fmus",)
 
 NS = {
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
@@ -107,13 +120,20 @@ class System:
 
 # --- reading ------------------------------------------------------------------------------
 
-def load_system(path: str | Path, *, check_fmus: bool = True) -> System:
+def load_system(path: str | Path, *, check_fmus: bool = True, allow_outside_sources: bool | None = None) -> System:
     """Read and check an SSP system from an ``.ssp`` archive or an ``.ssd`` file.
 
     Component sources are resolved relative to the ``.ssd`` file's folder (for an archive: its
     root, where ``SystemStructure.ssd`` is). With ``check_fmus`` (default), every FMU's
     modelDescription is read and the connectors, connections and parameters are checked
     against it.
+
+    FMU sources must stay inside the archive (``.ssp``) or inside the ``.ssd``'s folder and
+    below, or lie in a trusted folder (bare ``.ssd`` only: :data:`TRUSTED_FMU_DIRS`, replaced by
+    the environment variable ``SBW_FMU_DIRS``): an absolute path, ``..`` above the top or a
+    symlink out is a problem naming the component, the source and the line, unless
+    ``allow_outside_sources`` is true (None: true if the environment variable
+    ``SBW_ALLOW_OUTSIDE_FMUS`` is ``1``). See :func:`source_problem`.
 
     Raises
     ------
@@ -125,14 +145,18 @@ def load_system(path: str | Path, *, check_fmus: bool = True) -> System:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"system file {path} does not exist")
+    if allow_outside_sources is None:
+        allow_outside_sources = _env_allows_outside()
     tmpdir = None
     if path.suffix.lower() == ".ssp":
         try:
             check_archive(path)
+            tmpdir = tempfile.TemporaryDirectory(prefix="sbw_ssp_")
+            safe_extract(path, tmpdir.name)
         except UnsafeArchiveError as exc:
+            if tmpdir is not None:
+                tmpdir.cleanup()
             raise SystemDefinitionError([str(exc)]) from None
-        tmpdir = tempfile.TemporaryDirectory(prefix="sbw_ssp_")
-        safe_extract(path, tmpdir.name)
         ssd_file = Path(tmpdir.name) / "SystemStructure.ssd"
         if not ssd_file.is_file():
             tmpdir.cleanup()
@@ -140,8 +164,10 @@ def load_system(path: str | Path, *, check_fmus: bool = True) -> System:
         label = f"{path}!SystemStructure.ssd"
     else:
         ssd_file, label = path, str(path)
+    trusted = () if tmpdir is not None else trusted_fmu_dirs()
     try:
-        system = _read_ssd(ssd_file, label, check_fmus)
+        system = _read_ssd(ssd_file, label, check_fmus, None if allow_outside_sources else trusted,
+                           archive=tmpdir is not None)
     except BaseException:
         if tmpdir is not None:
             tmpdir.cleanup()
@@ -149,6 +175,60 @@ def load_system(path: str | Path, *, check_fmus: bool = True) -> System:
     system.path = path
     system._tmpdir = tmpdir
     return system
+
+
+def _env_allows_outside() -> bool:
+    text = os.environ.get(ALLOW_OUTSIDE_ENV, "").strip()
+    if text not in ("", "0", "1"):
+        raise InputError(f"environment variable {ALLOW_OUTSIDE_ENV}={text!r}: allowed 1 (allow FMUs from "
+                         "outside the system), 0 or unset (do not)")
+    return text == "1"
+
+
+def trusted_fmu_dirs() -> tuple[Path, ...]:
+    """Folders a bare ``.ssd`` may load FMUs from besides its own: ``SBW_FMU_DIRS`` if set
+    (``os.pathsep``-separated; empty: none), else :data:`TRUSTED_FMU_DIRS`."""
+    text = os.environ.get(FMU_DIRS_ENV)
+    if text is None:
+        return TRUSTED_FMU_DIRS
+    return tuple(Path(p).resolve() for p in text.split(os.pathsep) if p.strip())
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    return path == folder or folder in path.parents
+
+
+def source_problem(source: str, base: Path, trusted: tuple[Path, ...] = (), *, archive: bool = False) -> str | None:
+    """Why the FMU ``source`` (as written in the ``.ssd`` in folder ``base``) must not be loaded,
+    as the rest of a sentence (None if it may): it is outside ``base`` (for an archive: outside
+    the archive), by an absolute path, a drive letter or URI scheme, ``..`` above ``base``, or a
+    symlink resolving out of it; and it is not inside one of the ``trusted`` folders."""
+    where = "the archive" if archive else f"the folder of the .ssd ({base})"
+    target = (base / source).resolve()
+    if any(_inside(target, Path(t).resolve()) for t in trusted):
+        return None
+    parts = PurePosixPath(source.replace("\\", "/")).parts
+    reason = None
+    if source.startswith(("/", "\\")) or Path(source).is_absolute():
+        reason = "an absolute path"
+    elif parts and ":" in parts[0]:
+        reason = "a drive letter or URI scheme"
+    else:
+        depth = 0
+        for part in parts:
+            depth += -1 if part == ".." else (0 if part == "." else 1)
+            if depth < 0:
+                reason = "'..' above the top"
+                break
+    if reason is None and not _inside(target, base.resolve()):
+        reason = f"it resolves to {target} through a symlink"
+    if reason is None:
+        return None
+    allowed = ("an .ssp loads FMUs only from inside itself" if archive else
+               "an .ssd loads FMUs only from its folder and below"
+               + (f" or from {', '.join(map(str, trusted))} ({FMU_DIRS_ENV})" if trusted else ""))
+    return (f"is outside {where} ({reason}); {allowed}; to load it anyway pass allow_outside_sources=True "
+            f"(command line: --allow-outside-fmus)")
 
 
 def _schema():
@@ -159,7 +239,10 @@ def _schema():
     return etree.XMLSchema(file=str(xsd))
 
 
-def _read_ssd(ssd_file: Path, label: str, check_fmus: bool) -> System:
+def _read_ssd(ssd_file: Path, label: str, check_fmus: bool, trusted: tuple[Path, ...] | None, *,
+              archive: bool = False) -> System:
+    """``trusted``: None lets FMU sources point anywhere; else the folders a bare ``.ssd``'s
+    sources may also point into (empty for an archive: ``archive``, extracted to ``ssd_file``'s folder)."""
     from lxml import etree
 
     problems: list[str] = []
@@ -187,6 +270,7 @@ def _read_ssd(ssd_file: Path, label: str, check_fmus: bool) -> System:
 
     components: list[ComponentSpec] = []
     seen: set[str] = set()
+    outside: set[str] = set()  # components whose FMU is refused: not read at all
     for el in system_el.findall("ssd:Elements/ssd:Component", NS):
         name = el.get("name")
         ctype = el.get("type", "application/x-fmu-sharedlibrary")
@@ -210,8 +294,13 @@ def _read_ssd(ssd_file: Path, label: str, check_fmus: bool) -> System:
                 problems.append(f"{where(c)}: component '{name}': connector '{cname}' is declared twice")
             connectors[cname] = Connector(cname, c.get("kind"), ctyp, unit, c.sourceline)
         parameters = _read_bindings(el, name, base, label, problems)
-        components.append(ComponentSpec(name, (base / el.get("source")).resolve(), connectors,
-                                        parameters, el.sourceline))
+        source = el.get("source")
+        if trusted is not None:
+            problem = source_problem(source, base, trusted, archive=archive)
+            if problem:
+                problems.append(f"{where(el)}: component '{name}': FMU source '{source}' {problem}")
+                outside.add(name)
+        components.append(ComponentSpec(name, (base / source).resolve(), connectors, parameters, el.sourceline))
 
     by_name = {c.name: c for c in components}
     connections: list[Connection] = []
@@ -259,7 +348,8 @@ def _read_ssd(ssd_file: Path, label: str, check_fmus: bool) -> System:
 
     if check_fmus:
         for comp in components:
-            problems.extend(_check_against_fmu(comp, label))
+            if comp.name not in outside:
+                problems.extend(_check_against_fmu(comp, label))
     if problems:
         raise SystemDefinitionError(problems)
     return System(system_el.get("name"), ssd_file, components, connections, start_time, stop_time)
@@ -375,16 +465,17 @@ def parameter_values(comp: ComponentSpec) -> dict[str, Any]:
     return {name: pv.value for name, pv in comp.parameters.items()}
 
 
-def pack_ssp(ssd: str | Path, dest: str | Path) -> Path:
+def pack_ssp(ssd: str | Path, dest: str | Path, *, allow_outside_sources: bool | None = None) -> Path:
     """Pack an ``.ssd`` and the FMUs it references into an ``.ssp`` archive at ``dest``.
 
     The FMUs go to ``resources/<file name>`` and the archive's ``SystemStructure.ssd`` points
     there; the archive is written to a temporary name and renamed, so it is whole or absent.
+    ``allow_outside_sources``: as :func:`load_system` reads the ``.ssd``.
     """
     from lxml import etree
 
     ssd, dest = Path(ssd), Path(dest)
-    system = load_system(ssd)
+    system = load_system(ssd, allow_outside_sources=allow_outside_sources)
     tree = etree.parse(str(ssd))
     for el in tree.getroot().iter(f"{{{NS['ssd']}}}Component"):
         el.set("source", "resources/" + Path(el.get("source")).name)
@@ -403,5 +494,6 @@ def pack_ssp(ssd: str | Path, dest: str | Path) -> Path:
 
 __all__ = [
     "ComponentSpec", "Connector", "System", "SystemDefinitionError", "UnsafeArchiveError",
-    "check_archive", "load_system", "pack_ssp", "parameter_values", "safe_extract", "variable_unit",
+    "check_archive", "load_system", "pack_ssp", "parameter_values", "safe_extract", "source_problem",
+    "trusted_fmu_dirs", "variable_unit",
 ]

@@ -30,6 +30,7 @@ import shutil
 import signal
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +38,7 @@ import pytest
 
 from sim_harness.cosim.libcosim import run_libcosim
 from sim_harness.cosim.master import simulate_system
-from sim_harness.cosim.ssp import load_system
+from sim_harness.cosim.ssp import FMU_DIRS_ENV, load_system
 
 SSD = Path(__file__).resolve().parents[2] / "systems" / "sbw_plant.ssd"
 STOP, H = 6.0, 1e-3
@@ -57,7 +58,7 @@ LONGITUDINAL = ("vehicle.x", "vehicle.vehicle_speed_true")
 
 
 @pytest.fixture(scope="module")
-def ssd(plant_fmus, tmp_path_factory) -> Path:
+def ssd(plant_fmus, tmp_path_factory) -> Iterator[Path]:
     """A byte-identical copy of systems/sbw_plant.ssd with the session's FMUs at ../build/fmus."""
     root = tmp_path_factory.mktemp("sbw_plant")
     (root / "systems").mkdir()
@@ -68,7 +69,9 @@ def ssd(plant_fmus, tmp_path_factory) -> Path:
     copy = root / "systems" / SSD.name
     shutil.copyfile(SSD, copy)
     assert copy.read_bytes() == SSD.read_bytes()
-    return copy
+    with pytest.MonkeyPatch.context() as mp:  # its ../build/fmus trusted as the checkout's build/fmus is
+        mp.setenv(FMU_DIRS_ENV, str(fmus))
+        yield copy
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from session_systems import SYSTEMS
+from session_systems import SYSTEMS, variant_of
 
 import sim_harness.cosim.instances as instances
 from sim_harness.cosim.archive import UnsafeArchiveError, check_archive, safe_extract
@@ -35,9 +35,7 @@ def no_instances(monkeypatch):
 def variant(plant_ssd: Path, tmp_path: Path, old: str, new: str, count: int = 1) -> Path:
     text = plant_ssd.read_text(encoding="utf-8")
     assert text.count(old) >= count, old
-    path = tmp_path / "variant.ssd"
-    path.write_text(text.replace(old, new, count), encoding="utf-8")
-    return path
+    return variant_of(plant_ssd, tmp_path, text.replace(old, new, count))
 
 
 def problems_of(path: Path) -> list[str]:
@@ -143,8 +141,7 @@ def test_mismatched_units(plant_ssd, tmp_path, no_instances):
         '<ssc:Unit name="kN"><ssc:BaseUnit kg="1" m="1" s="-2" factor="1000"/></ssc:Unit>')
     text = text.replace('<ssd:Connector name="rack_force" kind="input"><ssc:Real unit="N"/>',
                         '<ssd:Connector name="rack_force" kind="input"><ssc:Real unit="kN"/>')
-    path = tmp_path / "units.ssd"
-    path.write_text(text, encoding="utf-8")
+    path = variant_of(plant_ssd, tmp_path, text, "units.ssd")
     msgs = problems_of(path)
     assert any("connector rack.rack_force: unit 'kN' but the FMU declares 'N'" in m for m in msgs), msgs
     assert any("vehicle.rack_force -> rack.rack_force: units differ ('N' -> 'kN')" in m for m in msgs), msgs
@@ -168,7 +165,7 @@ def test_connection_into_an_output(plant_ssd, tmp_path, no_instances):
 
 
 def test_missing_fmu_file(plant_ssd, plant_fmus, tmp_path, no_instances):
-    path = variant(plant_ssd, tmp_path, str(plant_fmus["Driver"]), str(tmp_path / "nowhere" / "Driver.fmu"))
+    path = variant(plant_ssd, tmp_path, 'source="fmus/Driver.fmu"', 'source="nowhere/Driver.fmu"')
     (msg,) = problems_of(path)
     assert str(path) in msg and "component 'driver'" in msg
     assert f"FMU file {tmp_path}/nowhere/Driver.fmu does not exist" in msg
@@ -195,8 +192,7 @@ def test_all_problems_are_reported_at_once(plant_ssd, tmp_path, no_instances):
     text = plant_ssd.read_text(encoding="utf-8")
     text = text.replace('endConnector="handwheel_angle"/>', 'endConnector="handwheel_angl"/>')
     text = text.replace('startConnector="yaw" endElement="driver"', 'startConnector="yaww" endElement="driver"')
-    path = tmp_path / "many.ssd"
-    path.write_text(text, encoding="utf-8")
+    path = variant_of(plant_ssd, tmp_path, text, "many.ssd")
     assert len(problems_of(path)) == 2
 
 
@@ -266,7 +262,7 @@ def test_zip_slip_fmu_in_a_system_is_refused_before_instantiation(plant_ssd, pla
         for item in src.infolist():
             dst.writestr(item, src.read(item))
         dst.writestr("resources/../../../pwned.py", "raise SystemExit")
-    path = variant(plant_ssd, tmp_path, str(plant_fmus["Driver"]), str(evil))
+    path = variant(plant_ssd, tmp_path, 'source="fmus/Driver.fmu"', 'source="Driver.fmu"')  # evil, beside it
     (msg,) = problems_of(path)
     assert "component 'driver'" in msg and "archive entry 'resources/../../../pwned.py' escapes" in msg
     with pytest.raises(SystemDefinitionError, match="escapes"):
