@@ -18,7 +18,9 @@ Commands::
 Exit status: 0 success; 1 a run stopped early (its rows are written, marked incomplete);
 2 bad input (the message names the file, the element and what is allowed). A system loads FMUs
 only from inside its .ssp, or its .ssd's folder and below (and build/fmus): ``--allow-outside-fmus``
-(simulate, run, paper, sweep) lifts that. ``validate``:
+(simulate, run, paper, sweep) lifts that. Outputs (simulate, run, paper, sweep) are checked before
+any work, locked against a second writer and replaced whole; one holding something other than a
+previous result of the same run is refused unless ``--force``. ``validate``:
 0 all valid, 1 fmpy's validator found problems, 2 an archive refused by the check every
 command uses (:func:`sim_harness.cosim.archive.check_archive`).
 """
@@ -26,6 +28,8 @@ command uses (:func:`sim_harness.cosim.archive.check_archive`).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import os
 import sys
 import tomllib
@@ -57,6 +61,40 @@ def _add_outside_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--allow-outside-fmus", action="store_true",
                    help="let the system load FMUs from outside its .ssp archive or its .ssd's folder "
                    "(default: refused; they would run native code from anywhere)")
+
+
+def _add_force_option(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--force", action="store_true",
+                   help=f"replace {what} even if it holds something other than a previous result of the same run "
+                   "(default: refused)")
+
+
+def _with_output(guard):
+    """Run the command inside ``guard(args)``: its output checked (before any work), locked and
+    refused if it holds something else (sim_harness.studies.outputs)."""
+    def wrap(cmd):
+        @functools.wraps(cmd)
+        def run(args) -> int:
+            with guard(args):
+                return cmd(args)
+        return run
+    return wrap
+
+
+def _simulate_output(args):
+    from .cosim.results import FORMATS
+    from .studies.outputs import simulation_file
+
+    if Path(args.output).suffix.lower() not in FORMATS:
+        return contextlib.nullcontext()  # the command refuses the extension
+    return simulation_file(args.output, args.system, force=args.force)
+
+
+def _sweep_output(args):
+    from .studies.outputs import sweep_folder
+    from .studies.sweep import load_sweep
+
+    return sweep_folder(load_sweep(args.sweep).name, args.out, force=args.force)  # in place: resumable
 
 
 def _cmd_build(args) -> int:
@@ -122,6 +160,7 @@ def _report_run(result, written: Sequence[Path]) -> int:
     return 0
 
 
+@_with_output(_simulate_output)
 def _cmd_simulate(args) -> int:
     from .cosim.master import simulate_system
     from .cosim.results import FORMATS, meta_path, write_result
@@ -140,15 +179,19 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_run(args) -> int:
+    from .studies.outputs import run_folder
     from .studies.report import write_report
     from .studies.scenario import load_scenario, run_scenario
 
     scenario = load_scenario(args.scenario)
     out = Path(args.out)
-    result = run_scenario(scenario, out)
+    with run_folder(scenario.name, out, force=args.force) as folder:  # written beside, swapped in whole
+        result = run_scenario(scenario, folder.work)
+        if not args.no_report:
+            write_report(folder.work)
     written = [out / "result.parquet", out / "result.csv", out / "result.meta.json"]
     if not args.no_report:
-        written.append(write_report(out))
+        written.append(out / "report.md")
     return _report_run(result, written)
 
 
@@ -171,7 +214,7 @@ def _cmd_paper(args) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers}: allowed an integer >= 1")
-    result = run_paper(Path(args.out), workers=args.workers, oracle=not args.no_oracle)
+    result = run_paper(Path(args.out), workers=args.workers, oracle=not args.no_oracle, force=args.force)
     print(f"wrote {Path(args.out) / 'report.md'} and {Path(args.out) / 'metrics.csv'}")
     for name in result.failed:
         print(f"FAILED {name}: {result.runs[name]['error']}", file=sys.stderr)
@@ -179,6 +222,7 @@ def _cmd_paper(args) -> int:
     return EXIT_INCOMPLETE if result.failed else 0
 
 
+@_with_output(_sweep_output)
 def _cmd_sweep(args) -> int:
     from .studies.sweep import run_sweep
 
@@ -228,6 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="COMP.VAR=VALUE",
                    help="override a parameter (repeatable); VALUE is a TOML literal or a bare string")
     _add_outside_option(p)
+    _add_force_option(p, "--output")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("run", help="run a scenario file into a folder")
@@ -235,6 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-report", action="store_true", help="do not write report.md")
     _add_outside_option(p)
+    _add_force_option(p, "--out")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("report", help="write report.md (figures, metrics) for a run folder")
@@ -252,6 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     p.add_argument("--no-oracle", action="store_true", help="skip the oracle (the slowest part)")
     _add_outside_option(p)
+    _add_force_option(p, "--out")
     p.set_defaults(func=_cmd_paper)
 
     p = sub.add_parser("sweep", help="run a sweep file (grid and Monte Carlo draws) on Dask")
@@ -261,6 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: one per core)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
     _add_outside_option(p)
+    _add_force_option(p, "--out (a sweep empties it first, then runs in place)")
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("host-env", help="print the environment a host without Python needs for our FMUs")

@@ -126,6 +126,27 @@ def write_result(result, path: str | Path) -> Path:
     return path
 
 
+def result_metadata(path: str | Path) -> dict[str, Any] | None:
+    """The metadata of a result file written by :func:`write_result`, read without its data
+    (Parquet: the schema; CSV: ``<name>.meta.json``), or None if ``path`` is not one."""
+    path = Path(path)
+    try:
+        if path.suffix.lower() == ".parquet":
+            import pyarrow.parquet as pq
+
+            raw = (pq.read_schema(path).metadata or {}).get(META_KEY)
+            meta = json.loads(raw) if raw else None
+        elif path.suffix.lower() == ".csv":
+            meta = json.loads(meta_path(path).read_text(encoding="utf-8"))
+        else:
+            return None
+    except (OSError, ValueError, ImportError):
+        return None
+    except Exception:  # noqa: BLE001 - pyarrow raises its own errors for a file that is not Parquet
+        return None
+    return meta if isinstance(meta, dict) and "columns" in meta else None
+
+
 def read_result(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """``(columns, metadata)`` of a result file written by :func:`write_result`."""
     path = Path(path)

@@ -36,8 +36,6 @@ import io
 import json
 import multiprocessing
 import os
-import shutil
-import tempfile
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -261,50 +259,34 @@ def write_grip_csv(runs: dict[str, dict[str, Any]], path: Path) -> None:
 
 def run_paper(out_dir: str | Path, *, workers: int | None = None, oracle: bool = True,
               scenario_dir: Path = EVALUATION_DIR, calibration_dir: str | Path | None = None,
-              calibrate: bool = True, log=print) -> PaperResult:
+              calibrate: bool = True, force: bool = False, log=print) -> PaperResult:
     """Run the paper's evaluation into ``out_dir`` (see the module docstring).
 
-    ``calibrate=False`` skips the check of the installed calibration (tests, which must not
-    rewrite the repository, check it on their own).
+    ``out_dir`` is checked (writable, no file in the way) and locked before anything runs, and
+    refused if it holds something other than a previous paper evaluation unless ``force``
+    (:func:`sim_harness.studies.outputs.paper_folder`). ``calibrate=False`` skips the check of
+    the installed calibration (tests, which must not rewrite the repository, check it on their own).
     """
     from .calibrate import ensure_calibrated
+    from .outputs import paper_folder
 
     start = time.perf_counter()
     out = Path(out_dir)
     scenarios = evaluation_scenarios(scenario_dir)
-    if out.exists() and not out.is_dir():
-        raise FileExistsError(f"--out {out}: exists and is not a folder (allowed: a folder, or a new path)")
-    _ensure_fmus(scenarios, log)
-    if calibrate and ensure_calibrated(calibration_dir or REPO / "results" / "calibration", log=log):
-        from ..cosim.ssp import load_system
-
-        with load_system(SYSTEM, check_fmus=False) as system:
-            estimator = next(c.fmu for c in system.components if c.name == ESTIMATOR)
-        build_fmus(estimator.parent, log)  # the estimator FMU ships the new calibration
     # Everything is written into a fresh sibling folder and swapped in at the end: DIR holds either
     # the previous complete run or this one, never a mix, and an interrupted run leaves DIR as it was.
-    out.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    try:
-        result = _run_into(work, out, scenarios, workers, oracle, start, log)
-        _swap_in(work, out)
-    except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
-        raise
+    with paper_folder(out, force=force) as folder:
+        _ensure_fmus(scenarios, log)
+        if calibrate and ensure_calibrated(calibration_dir or REPO / "results" / "calibration", log=log):
+            from ..cosim.ssp import load_system
+
+            with load_system(SYSTEM, check_fmus=False) as system:
+                estimator = next(c.fmu for c in system.components if c.name == ESTIMATOR)
+            build_fmus(estimator.parent, log)  # the estimator FMU ships the new calibration
+        result = _run_into(folder.work, out, scenarios, workers, oracle, start, log)
     result.out = out
     result.wall_time_s = time.perf_counter() - start  # the report's figures included
     return result
-
-
-def _swap_in(work: Path, out: Path) -> None:
-    """Replace ``out`` by ``work`` (two renames; the old folder is deleted after the second)."""
-    old = None
-    if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        out.rename(old)
-    work.rename(out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def _run_into(out: Path, final: Path, scenarios: list[Scenario], workers: int | None, oracle: bool,

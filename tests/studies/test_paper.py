@@ -346,8 +346,8 @@ def test_an_interrupted_run_leaves_the_previous_results_as_they_were(plant_fmus,
         raise KeyboardInterrupt
 
     monkeypatch.setattr(paper, "_run_into", interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        run_paper(out, scenario_dir=folder, calibrate=False, log=lambda *_: None)
+    with pytest.raises(KeyboardInterrupt):  # forced: report.md here is no paper result; still kept
+        run_paper(out, scenario_dir=folder, calibrate=False, force=True, log=lambda *_: None)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "scenarios", "systems"]  # no partial folder
     assert [p.name for p in out.iterdir()] == ["report.md"]
     assert (out / "report.md").read_text(encoding="utf-8") == "the previous complete run\n"

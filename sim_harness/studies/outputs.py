@@ -1,0 +1,107 @@
+"""Whose result a folder or file holds, for the commands that write them (``run``, ``paper``,
+``sweep``, ``simulate``), and their :class:`~sim_harness.cosim.outdir.ResultFolder`.
+
+A result folder written since output folders are marked says whose it is in its
+``.sbw-fusion.json``; the ``recognise_*`` functions read it from the files of one written before
+(the metadata of ``result.parquet``, ``runs.json``, ``metrics.parquet``, a sweep's time series), so
+an existing result or an interrupted sweep is still "a previous result of the same run".
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..cosim.outdir import ResultFile, ResultFolder
+from ..cosim.results import result_metadata
+
+PAPER_IDENTITY = "the paper's evaluation"
+#: what a sweep writes into its folder, in place (checked before it starts)
+SWEEP_FILES, SWEEP_FOLDERS = ("metrics.parquet", "report.md"), ("runs", "timeseries")
+
+
+def run_identity(name: str) -> str:
+    return f"the run of scenario '{name}'"
+
+
+def sweep_identity(name: str) -> str:
+    return f"the sweep '{name}'"
+
+
+def simulation_identity(system: str | Path) -> str:
+    return f"a simulation of {Path(system).resolve()}"
+
+
+def recognise_run(folder: Path) -> str | None:
+    """The identity of the ``sbw-fusion run`` result in ``folder`` (from its result's metadata)."""
+    for name in ("result.parquet", "result.csv"):
+        meta = result_metadata(folder / name)
+        scenario = (meta or {}).get("scenario") or {}
+        if scenario.get("name"):
+            return run_identity(scenario["name"])
+    return None
+
+
+def recognise_paper(folder: Path) -> str | None:
+    """:data:`PAPER_IDENTITY` if ``folder`` holds a paper evaluation (``runs.json`` and ``metrics.csv``)."""
+    try:
+        runs = json.loads((folder / "runs.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return PAPER_IDENTITY if isinstance(runs, dict) and "runs" in runs and (folder / "metrics.csv").is_file() else None
+
+
+def recognise_sweep(folder: Path) -> str | None:
+    """The identity of the sweep in ``folder``: the name in ``metrics.parquet``, else in the
+    metadata of one of its runs' time series (an interrupted sweep has no metrics yet)."""
+    try:
+        import pyarrow.parquet as pq
+
+        meta = pq.read_schema(folder / "metrics.parquet").metadata or {}
+        if meta.get(b"sweep"):
+            return sweep_identity(meta[b"sweep"].decode())
+    except Exception:  # noqa: BLE001 - missing or not Parquet: look at the runs
+        pass
+    for data in sorted((folder / "timeseries").glob("run_id=*/data.parquet"))[:1]:
+        sweep = ((result_metadata(data) or {}).get("sweep") or {})
+        if sweep.get("name"):
+            return sweep_identity(sweep["name"])
+    return None
+
+
+def run_folder(scenario_name: str, out: str | Path, *, force: bool = False) -> ResultFolder:
+    """The result folder of ``sbw-fusion run`` (written beside ``out`` and swapped in)."""
+    return ResultFolder(out, identity=run_identity(scenario_name), force=force, recognise=recognise_run)
+
+
+def paper_folder(out: str | Path, *, force: bool = False) -> ResultFolder:
+    """The result folder of ``sbw-fusion paper`` (written beside ``out`` and swapped in)."""
+    return ResultFolder(out, identity=PAPER_IDENTITY, force=force, recognise=recognise_paper)
+
+
+def sweep_folder(sweep_name: str, out: str | Path, *, force: bool = False) -> ResultFolder:
+    """The result folder of a sweep: written in place, so that an interrupted sweep resumes
+    (:func:`sim_harness.studies.sweep.run_sweep` skips its complete runs); the hook a caller of
+    ``run_sweep`` (the command line) wraps it in."""
+    return ResultFolder(out, identity=sweep_identity(sweep_name), force=force, recognise=recognise_sweep,
+                        in_place=True, files=SWEEP_FILES, folders=SWEEP_FOLDERS)
+
+
+def simulation_file(path: str | Path, system: str | Path, *, force: bool = False) -> ResultFile:
+    """The result file of ``sbw-fusion simulate`` (and a CSV's ``.meta.json``): overwritten
+    only if it holds a simulation of the same system, or with ``force``."""
+    from ..cosim.results import meta_path
+
+    path = Path(path)
+    identity = simulation_identity(system)
+
+    def recognise(p: Path) -> str | None:
+        meta = result_metadata(p)
+        return simulation_identity(meta["system"]) if meta and meta.get("system") else None
+
+    also = [meta_path(path)] if path.suffix.lower() == ".csv" else []
+    return ResultFile(path, identity=identity, force=force, recognise=recognise, also=also)
+
+
+__all__ = ["PAPER_IDENTITY", "paper_folder", "recognise_paper", "recognise_run", "recognise_sweep", "run_folder",
+           "run_identity", "simulation_file", "simulation_identity", "sweep_folder", "sweep_identity"]
