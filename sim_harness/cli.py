@@ -8,7 +8,8 @@ Commands::
                         [--stop-time T] [--step H] [--output-interval DT]
                         [--algorithm gauss-seidel|jacobi] [--record comp.var ...]
                         [--set comp.var=VALUE ...] [--allow-outside-fmus]
-    sbw-fusion run SCENARIO.toml --out DIR [--no-report]
+                        [--max-record-mb MB] [--max-steps N]
+    sbw-fusion run SCENARIO.toml --out DIR [--no-report] [--max-record-mb MB] [--max-steps N]
     sbw-fusion report DIR
     sbw-fusion calibrate [--out results/calibration] [--install]
     sbw-fusion paper --out DIR [--workers N] [--no-oracle]
@@ -95,6 +96,24 @@ def _sweep_output(args):
     from .studies.sweep import load_sweep
 
     return sweep_folder(load_sweep(args.sweep).name, args.out, force=args.force)  # in place: resumable
+
+
+def _add_limit_options(p: argparse.ArgumentParser) -> None:
+    from .cosim.limits import DEFAULT_MAX_RECORD_MB, DEFAULT_MAX_STEPS
+
+    p.add_argument("--max-record-mb", type=float, default=None, metavar="MB",
+                   help="refuse a run whose record (rows x columns x 8 bytes) is larger "
+                   f"(default {DEFAULT_MAX_RECORD_MB:g})")
+    p.add_argument("--max-steps", type=float, default=None, metavar="N",
+                   help=f"refuse a run of more steps (default {DEFAULT_MAX_STEPS:.0e})")
+
+
+def _limits(args):
+    """The size limits of every run of the command (sim_harness.cosim.limits), as a context."""
+    from .cosim.limits import Limits, allowing, current
+
+    base, mb, steps = current(), getattr(args, "max_record_mb", None), getattr(args, "max_steps", None)
+    return allowing(Limits(base.max_record_mb if mb is None else mb, base.max_steps if steps is None else steps))
 
 
 def _cmd_build(args) -> int:
@@ -273,6 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a parameter (repeatable); VALUE is a TOML literal or a bare string")
     _add_outside_option(p)
     _add_force_option(p, "--output")
+    _add_limit_options(p)
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("run", help="run a scenario file into a folder")
@@ -281,6 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-report", action="store_true", help="do not write report.md")
     _add_outside_option(p)
     _add_force_option(p, "--out")
+    _add_limit_options(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("report", help="write report.md (figures, metrics) for a run folder")
@@ -328,7 +349,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if getattr(args, "allow_outside_fmus", False):  # for every system this process and its workers load
         os.environ["SBW_ALLOW_OUTSIDE_FMUS"] = "1"
     try:
-        return args.func(args)
+        with _limits(args):
+            return args.func(args)
     except (FmuBuildError, FileNotFoundError, KeyError, ValueError, HarnessError) as exc:
         # the harness's own errors carry their exit status; a missing file, a bad key or value
         # and a failed FMU build found by the libraries are bad input too

@@ -75,21 +75,77 @@ def test_simulate_defaults_come_from_the_system_and_the_fmus(plant_ssd, tmp_path
     (["--output", "r.txt"], "--output r.txt: extension '.txt' is not supported; allowed .csv, .parquet"),
     (["--output", "r.csv", "--step", "0"], "step_size = 0.0 s: allowed (0, inf) s"),
     (["--output", "r.csv", "--stop-time", "0.0105"], "is not a positive multiple of step_size"),
-    (["--output", "r.csv", "--set", "vehicle.mu=-1"], "parameter 'mu' = -1"),
+    (["--output", "r.csv", "--set", "vehicle.mu=-1"],
+     "sbw_plant.ssd: parameter vehicle.mu (Real): -1.0 is outside the range the FMU declares for it: "
+     "allowed (0.0, 1.5]"),
+    (["--output", "r.csv", "--set", "vehicle.mu=99"], "parameter vehicle.mu (Real): 99.0 is outside the range"),
+    (["--output", "r.csv", "--set", "vehicle.road_class=7"],
+     "parameter vehicle.road_class (Integer): 7 is outside the range the FMU declares for it: allowed one of 0, 1, 2"),
+    (["--output", "r.csv", "--set", "driver.maneuver=zigzag"],
+     "parameter driver.maneuver (String): 'zigzag' is outside the range the FMU declares for it: allowed one of 'dlc'"),
     (["--output", "r.csv", "--set", "vehicle.mu"], "--set 'vehicle.mu': write component.variable=VALUE"),
     (["--output", "r.csv", "--record", "vehicle.nothing"], "record 'vehicle.nothing': component 'vehicle'"),
 ])  # fmt: skip
 def test_simulate_bad_input_is_a_message_and_exit_2(plant_ssd, tmp_path, args, message):
     done = cli("simulate", plant_ssd, "--stop-time", "0.02", *args, cwd=tmp_path)
-    if "mu=-1" in " ".join(args):  # a bad value the FMU itself refuses at initialisation
-        assert done.returncode == 1
-        assert "allowed" in done.stderr or message in done.stderr
-        _, meta = read_result(tmp_path / "r.csv")
-        assert meta["complete"] is False and any(message in m for m in meta["log"]), meta["log"]
-        return
-    assert done.returncode == 2, done.stderr
+    assert done.returncode == 2, done.stderr  # a parameter outside its FMU's range too: refused before any run
     assert message in done.stderr
     assert not (tmp_path / "r.csv").exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--step", "1e-12"], "stop_time = 0.02 s, step_size = 1e-12 s: 20000000000 steps, over the limit of 100000000 "
+                          "steps; raise the limit with --max-steps N"),
+    (["--stop-time", "1e9"], "stop_time = 1000000000.0 s, step_size = 0.001 s: 1e+12 steps, over the limit"),
+    (["--stop-time", "1e308", "--step", "1e-12"], "inf steps, over the limit"),
+    (["--max-record-mb", "0.001"], "a record of 21 rows x 44 columns x 8 bytes = 7.22 KiB, over the limit of "
+                                   "0.001 MiB; record fewer signals or a longer output interval, or raise the "
+                                   "limit with --max-record-mb MB"),  # 44: time and the 43 outputs of the plant's FMUs
+    (["--max-steps", "19"], "20 steps, over the limit of 19 steps"),
+    (["--max-steps", "0"], "--max-steps 0.0: allowed a number > 0"),
+])  # fmt: skip
+def test_a_run_over_the_size_limits_is_refused_before_any_work(plant_ssd, tmp_path, args, message):
+    """``--step 1e-12`` once ended in a 7.28 TiB allocation traceback: the record (rows x columns
+    x 8 bytes) and the step count are estimated first, and the limits can be raised."""
+    done = cli("simulate", plant_ssd, "--stop-time", "0.02", "--output", "r.csv", *args, cwd=tmp_path)
+    assert done.returncode == 2, done.stderr
+    assert message in done.stderr and "Traceback" not in done.stderr
+    assert not list(tmp_path.iterdir())
+
+
+def test_raised_limits_let_the_run_through(plant_ssd, tmp_path):
+    done = cli("simulate", plant_ssd, "--stop-time", "0.02", "--output", "r.csv", "--max-steps", "20",
+               "--max-record-mb", "0.02", "--record", "vehicle.yaw_rate", cwd=tmp_path)
+    assert done.returncode == 0 and "21 rows" in done.stdout
+
+
+def scenario_file(folder: Path, plant_ssd: Path, extra: str = "", stop_time: str = "0.02") -> Path:
+    path = folder / "sc.toml"
+    path.write_text(f'name = "limits"\nsystem = "{plant_ssd}"\nstop_time = {stop_time}\n{extra}', encoding="utf-8")
+    return path
+
+
+def test_run_refuses_a_scenario_parameter_outside_its_range_and_writes_nothing(plant_ssd, tmp_path):
+    """``vehicle.mu = 99`` once ran, failed at the FMU's initialisation and left 0-row result files."""
+    scenario = scenario_file(tmp_path, plant_ssd, '[parameters]\n"vehicle.mu" = 99\n')
+    done = cli("run", scenario, "--out", tmp_path / "out")
+    assert done.returncode == 2, done.stderr
+    assert (f"{scenario.resolve()}: {plant_ssd}: parameter vehicle.mu (Real): 99.0 is outside the range the FMU "
+            "declares for it: allowed (0.0, 1.5]") in done.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_run_refuses_a_scenario_too_large_naming_its_file_and_keys(plant_ssd, tmp_path):
+    """``stop_time = 1e300`` once gave numpy's "Maximum allowed dimension exceeded"."""
+    scenario = scenario_file(tmp_path, plant_ssd, stop_time="1e300")
+    done = cli("run", scenario, "--out", tmp_path / "out")
+    assert done.returncode == 2, done.stderr
+    assert (f"{scenario.resolve()}: stop_time = 1e+300 s (key 'stop_time'), step_size = 0.001 s (key 'step_size'): "
+            "1e+303 steps, over the limit of 100000000 steps; raise the limit with --max-steps N") in done.stderr
+    assert not (tmp_path / "out").exists()
+    done = cli("run", scenario_file(tmp_path, plant_ssd, stop_time="0.05"), "--out", tmp_path / "out",
+               "--no-report", "--max-steps", "10")
+    assert done.returncode == 2 and "50 steps, over the limit of 10 steps" in done.stderr
 
 
 def test_bad_system_names_the_file_and_writes_nothing(plant_ssd, tmp_path):

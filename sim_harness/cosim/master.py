@@ -43,6 +43,7 @@ import numpy as np
 
 from .fmus import extracted, file_sha256, make_callbacks, read_fmu_description, variable_unit
 from .instances import POOL, Instance
+from .limits import check_run
 from .results import RunResult
 from .stepping import run_plan
 from .system import ALGORITHMS, Component, Connection, SystemDefinitionError, check_system
@@ -126,6 +127,7 @@ def simulate(
     """
     if algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm = {algorithm!r}: allowed {', '.join(ALGORITHMS)}")
+    check_run(components, record, start_time, stop_time, step_size, output_interval, where)  # size
     n_steps, every = _grid(start_time, stop_time, step_size, output_interval)
     plan = check_system(components, connections, record, where)
     meta: dict[str, Any] = {

@@ -14,6 +14,7 @@ from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real
 
 from .errors import InputError
 from .fmus import read_fmu_description, variable_unit
+from .limits import check_range
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
 #: FMI 2.0 types the master exchanges through connections and records
@@ -177,7 +178,7 @@ def check_system(components: Sequence[Component], connections: Sequence[Connecti
                                 f"variability '{v.variability}': cannot be set")
                 continue
             try:
-                parameters[comp.name][name] = (v, coerce(v, value))
+                parameters[comp.name][name] = (v, check_range(v, coerce(v, value)))
             except ValueError as exc:
                 problems.append(f"{head}parameter {comp.name}.{name} ({v.type}): {exc}")
 

@@ -29,7 +29,10 @@ A scenario file (see ``scenarios/`` for real ones)::
 Every key is checked: an unknown key or a value of the wrong type is a :class:`ScenarioError`
 naming the file, the key, what is allowed and what was found. Whether the components and
 variables exist is checked against the system's FMUs before anything is instantiated
-(:func:`sim_harness.cosim.master.check_system`).
+(:func:`sim_harness.cosim.master.check_system`), and so are the parameters' values against the
+ranges the FMUs declare, and the run's size (the record, rows x columns x 8 bytes, and the step
+count) against the limits of :mod:`sim_harness.cosim.limits`: a run over them is refused with
+the file, the keys, their values and how to raise the limit (``--max-record-mb``, ``--max-steps``).
 """
 
 from __future__ import annotations
@@ -233,25 +236,36 @@ def simulate_scenario(scenario: Scenario, record: list[str] | None, *, metadata:
                       timeout: float | None = None):
     """Co-simulate ``scenario`` on its system (its grid, algorithm, parameters and seeds),
     recording ``record`` (None: every output); returns the RunResult, writes nothing."""
-    from ..cosim.master import simulate_system
+    from ..cosim.limits import RunTooLargeError, grid_text
+    from ..cosim.master import SystemDefinitionError, simulate_system
     from ..cosim.ssp import load_system
 
-    with load_system(scenario.system) as system:
-        return simulate_system(system, scenario.stop_time, scenario.step_size, record=record,
-                               algorithm=scenario.algorithm, output_interval=scenario.output_interval,
-                               parameters=scenario.overrides, metadata=metadata, timeout=timeout)
+    try:
+        with load_system(scenario.system) as system:
+            return simulate_system(system, scenario.stop_time, scenario.step_size, record=record,
+                                   algorithm=scenario.algorithm, output_interval=scenario.output_interval,
+                                   parameters=scenario.overrides, metadata=metadata, timeout=timeout)
+    except RunTooLargeError as exc:  # name the scenario's file and keys, not only the system
+        keys = {k: f"key '{k}'" for k in ("stop_time", "step_size", "output_interval")}
+        grid = grid_text(None, scenario.stop_time, scenario.step_size, scenario.output_interval, keys)
+        raise ScenarioError(f"{scenario.path}: {grid}: {exc.reason}; {exc.remedy}") from None
+    except SystemDefinitionError as exc:  # e.g. a parameter of [parameters] outside its range
+        raise SystemDefinitionError([f"{scenario.path}: {p}" for p in exc.problems]) from None
 
 
 def run_scenario(scenario: Scenario, out_dir: str | Path, *, formats: tuple[str, ...] = (".parquet", ".csv")):
     """Run a scenario; write ``out_dir/result.parquet``, ``result.csv`` (+ ``result.meta.json``)
     and a copy of the scenario file as ``out_dir/scenario.toml``. Returns the RunResult.
 
-    The record list always includes the metrics' truth and estimates.
+    The record list always includes the metrics' truth and estimates. Bad input (a parameter
+    outside the range its FMU declares, a run over the size limits of
+    :mod:`sim_harness.cosim.limits`) raises before anything is written, ``out_dir`` included.
     """
     from ..cosim.results import write_result
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ScenarioError(f"output folder {out}: exists and is not a folder")
     record = list(scenario.record) if scenario.record is not None else None
     if record is not None and scenario.metrics is not None:
         for sig in (scenario.metrics.truth, *scenario.metrics.estimates.values()):
@@ -263,7 +277,8 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, *, formats: tuple[str,
                              "truth": scenario.metrics.truth, "estimates": scenario.metrics.estimates,
                              "settle_time": scenario.metrics.settle_time,
                              "frequency": scenario.metrics.frequency}}}
-    result = simulate_scenario(scenario, record, metadata=meta)
+    result = simulate_scenario(scenario, record, metadata=meta)  # every check before the folder exists
+    out.mkdir(parents=True, exist_ok=True)
     for fmt in formats:
         write_result(result, out / f"result{fmt}")
     shutil.copyfile(scenario.path, out / "scenario.toml")

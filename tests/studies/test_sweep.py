@@ -173,8 +173,9 @@ def test_an_invalid_grid_point_is_reported_and_the_others_complete(embedded) -> 
     assert len(result.runs) == 6
     failed = result.failed
     assert sorted(r["params"]["vehicle.mu"] for r in failed) == [-1.0, -1.0]
-    for rec in failed:
-        assert "parameter 'mu' = -1.0 is invalid: allowed (0.0, 1.5]" in rec["error"]
+    for rec in failed:  # refused before the FMUs are instantiated, with the range they declare
+        assert "parameter vehicle.mu (Real): -1.0 is outside the range the FMU declares for it: allowed (0.0, 1.5]" \
+            in rec["error"]
     t = pq.read_table(result.out / "metrics.parquet").to_pydict()
     assert len(t["run_id"]) == 4 * 4 + 2  # dr, do, fusion_paper, fusion per complete run
     assert sorted(set(t["method"]) - {None}) == ["do", "dr", "fusion", "fusion_paper"]
@@ -182,7 +183,7 @@ def test_an_invalid_grid_point_is_reported_and_the_others_complete(embedded) -> 
     assert all(np.isfinite(t["rmse"][i]) and t["rmse"][i] > 0 for i in ok)
     assert {t["vehicle.mu"][i] for i in ok} == {0.5, 0.8}
     report = (result.out / "report.md").read_text(encoding="utf-8")
-    assert "## Failed runs" in report and report.count("'mu' = -1.0 is invalid") == 2
+    assert "## Failed runs" in report and report.count("-1.0 is outside the range the FMU declares") == 2
     assert (result.out / "rmse_vs_vehicle_mu.png").read_bytes()[:4] == b"\x89PNG"
     # the time series of each complete run, as one Hive-partitioned dataset
     import pyarrow.dataset as ds
