@@ -14,10 +14,12 @@ Commands::
     sbw-fusion calibrate [--out results/calibration] [--install]
     sbw-fusion paper --out DIR [--workers N] [--no-oracle]
     sbw-fusion sweep SWEEP.toml --out DIR [--workers N | --scheduler tcp://HOST:PORT]
+                        [--max-runs N] [--max-record-mb MB] [--max-steps N]
     sbw-fusion host-env [--shell sh|fish]
 
 Exit status: 0 success; 1 a run stopped early (its rows are written, marked incomplete);
-2 bad input (the message names the file, the element and what is allowed). A system loads FMUs
+2 bad input (the message names the file, the element and what is allowed); 130 interrupted
+(Ctrl-C; a sweep keeps its finished runs and resumes). A system loads FMUs
 only from inside its .ssp, or its .ssd's folder and below (and build/fmus): ``--allow-outside-fmus``
 (simulate, run, paper, sweep) lifts that. Outputs (simulate, run, paper, sweep) are checked before
 any work, locked against a second writer and replaced whole; one holding something other than a
@@ -37,7 +39,7 @@ import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 
-from .cosim.errors import EXIT_BAD_INPUT, EXIT_INCOMPLETE, HarnessError
+from .cosim.errors import EXIT_BAD_INPUT, EXIT_INCOMPLETE, EXIT_INTERRUPTED, HarnessError
 
 
 def _value(text: str):
@@ -243,13 +245,17 @@ def _cmd_paper(args) -> int:
 
 @_with_output(_sweep_output)
 def _cmd_sweep(args) -> int:
-    from .studies.sweep import run_sweep
+    from .studies.sweep import DEFAULT_MAX_RUNS, run_sweep
 
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers}: allowed an integer >= 1")
     if args.workers is not None and args.scheduler is not None:
         raise ValueError("--workers and --scheduler: give one (an existing cluster has its own workers)")
-    result = run_sweep(args.sweep, Path(args.out), workers=args.workers, scheduler=args.scheduler)
+    max_runs = DEFAULT_MAX_RUNS if args.max_runs is None else args.max_runs
+    if max_runs < 1:
+        raise ValueError(f"--max-runs {max_runs}: allowed an integer >= 1")
+    result = run_sweep(args.sweep, Path(args.out), workers=args.workers, scheduler=args.scheduler,
+                       max_runs=max_runs)
     for rec in result.failed:
         print(f"FAILED run {rec['run_id']} ({', '.join(f'{k}={v}' for k, v in rec.get('params', {}).items())}): "
               f"{rec.get('error')}", file=sys.stderr)
@@ -330,6 +336,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
     _add_outside_option(p)
     _add_force_option(p, "--out (a sweep empties it first, then runs in place)")
+    p.add_argument("--max-runs", type=int, default=None, metavar="N",
+                   help="refuse a sweep of more runs (default 10000)")
+    _add_limit_options(p)
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("host-env", help="print the environment a host without Python needs for our FMUs")
@@ -351,12 +360,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         with _limits(args):
             return args.func(args)
+    except KeyboardInterrupt:
+        print(f"sbw-fusion {args.command}: interrupted (Ctrl-C)", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except (FmuBuildError, FileNotFoundError, KeyError, ValueError, HarnessError) as exc:
         # the harness's own errors carry their exit status; a missing file, a bad key or value
         # and a failed FMU build found by the libraries are bad input too
         text = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
-        print(f"sbw-fusion {args.command}: error: {text}", file=sys.stderr)
         status = exit_status(exc)
+        label = "" if status == EXIT_INTERRUPTED else "error: "  # Ctrl-C is no error
+        print(f"sbw-fusion {args.command}: {label}{text}", file=sys.stderr)
         return EXIT_BAD_INPUT if status is None else status
     finally:
         if getattr(args, "allow_outside_fmus", False):

@@ -44,8 +44,17 @@ Output, in ``DIR``:
 Running the same sweep again skips runs whose ``runs/<run_id>.json`` says ``ok``; failed runs
 are tried again. Every file is written to a temporary name and renamed, so an interrupted
 sweep leaves no partial file (and temporary names from a killed process are removed on the next
-start). A failing run (FMU error, NaN, timeout, a bad parameter) is recorded with its message
-and the sweep goes on; the exit status says how many failed.
+start). A failing run (FMU error, NaN, timeout, a parameter outside its FMU's range) is recorded
+with its message and the sweep goes on; the exit status says how many failed.
+
+Checked before anything is written: every swept name is a parameter (or input) of the scenario's
+FMUs and every value is of its type (a string in a number grid is refused when the file is read,
+naming the file, the key and the value); the runs are counted from the grid sizes, printed, and
+more than ``max_runs`` (default 10,000; ``--max-runs``) are refused without expanding one; each
+run's size (record and steps) is checked against :mod:`sim_harness.cosim.limits`, which the
+workers then run under. Ctrl-C cancels the unfinished runs, stops the embedded cluster's workers
+(which ignore SIGINT themselves) and raises :class:`SweepInterruptedError` (exit 130): the
+finished runs are kept and the next invocation resumes.
 """
 
 from __future__ import annotations
@@ -56,15 +65,18 @@ import json
 import math
 import os
 import re
+import signal
 import socket
 import sys
+import threading
 import time
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from ..cosim.errors import InputError
+from ..cosim.errors import EXIT_INTERRUPTED, HarnessError, InputError
+from ..cosim.limits import Limits, allowing, current, estimate, grid_text, problem
 from ..cosim.results import atomic_write
 from .scenario import Scenario, ScenarioError, load_scenario
 
@@ -72,10 +84,20 @@ _NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 _SCENARIO_KEYS = ("stop_time", "step_size")
 _TOP = {"name", "description", "scenario", "seed", "timeout", "oracle", "record", "grid", "random", "same"}
 DISTRIBUTIONS = {"integers": "[low, high)", "uniform": "[low, high)", "normal": "[mean, std]"}
+#: More runs than this are refused unless ``max_runs`` (``--max-runs``) allows them.
+DEFAULT_MAX_RUNS = 10_000
+_ALLOWED = {"Real": "a number", "Integer": "an integer", "Enumeration": "an integer", "Boolean": "true or false",
+            "String": "a string"}
 
 
 class SweepError(InputError):
     """A sweep file is invalid (the message names the file, the key and what is allowed)."""
+
+
+class SweepInterruptedError(HarnessError):
+    """Ctrl-C stopped the sweep: the runs finished so far are kept, the next invocation resumes."""
+
+    exit_status = EXIT_INTERRUPTED
 
 
 @dataclass(frozen=True)
@@ -149,6 +171,10 @@ def load_sweep(path: str | Path) -> Sweep:
         _check_name(path, "grid", key)
         if not isinstance(values, list) or not values or not all(_scalar(v) for v in values):
             raise SweepError(f"{path}: [grid] {key} must be a non-empty list of numbers, booleans or strings")
+        for value in values if key in _SCENARIO_KEYS else ():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
+                raise SweepError(f"{path}: [grid] {key} = {value!r} ({type(value).__name__}): allowed a number "
+                                 "of seconds in (0, inf)")
         grid[key] = values
     rand = dict(raw.get("random", {}))
     draws = rand.pop("draws", 1)
@@ -179,9 +205,135 @@ def load_sweep(path: str | Path) -> Sweep:
     twice = sorted((set(grid) & set(random)) | (set(same) & (set(grid) | set(random))))
     if twice:
         raise SweepError(f"{path}: {', '.join(twice)} swept in more than one of [grid], [random], [same]")
+    _check_types(path, scenario, grid, random, same)
     return Sweep(name=name, path=path, scenario=scenario, seed=seed, timeout=float(timeout), oracle=oracle,
                  record=record, grid=grid, draws=draws, random=random, same=same,
                  description=str(raw.get("description", "")))
+
+
+def _a(word: str) -> str:
+    return f"{'an' if word[:1].lower() in 'aeiou' else 'a'} {word}"
+
+
+def _variables(path: Path, scenario: Scenario) -> dict[str, tuple[Any, str]]:
+    """``component.variable`` -> (fmpy variable, model name), for the scenario's system."""
+    from ..cosim.fmus import read_fmu_description
+    from ..cosim.ssp import load_system
+
+    out: dict[str, tuple[Any, str]] = {}
+    with load_system(scenario.system, check_fmus=False) as system:
+        for c in system.components:
+            md, problem_text = read_fmu_description(c.fmu)
+            if md is None:
+                raise SweepError(f"{path}: {problem_text} (build the FMUs: make fmus)")
+            out.update({f"{c.name}.{v.name}": (v, md.modelName) for v in md.modelVariables})
+    return out
+
+
+def _check_types(path: Path, scenario: Scenario, grid: dict[str, list[Any]],
+                 random: dict[str, tuple[str, float, float]], same: dict[str, str]) -> None:
+    """Every swept name is a parameter of the scenario's FMUs and every value (grid, draws,
+    [same] sources) is of its type: refused now, with the file, the key and the value, rather
+    than in every run. (A value of the right type outside the declared range fails its run.)"""
+    from ..cosim.system import coerce
+
+    variables = _variables(path, scenario)
+
+    def variable(section: str, key: str):
+        if key in _SCENARIO_KEYS:
+            return None
+        found = variables.get(key)
+        if found is None:
+            components = sorted({k.split(".", 1)[0] for k in variables})
+            raise SweepError(f"{path}: [{section}] {key}: the scenario's system {scenario.system} has no such "
+                             f"variable (components: {', '.join(components)})")
+        v, model = found
+        if v.causality not in ("parameter", "input") or v.variability == "constant":
+            raise SweepError(f"{path}: [{section}] {key}: {_a(v.causality)} of {model}, not a parameter: "
+                             "allowed a parameter or an input")
+        return found
+
+    def check(section: str, key: str, found, value: Any) -> None:
+        if found is None:
+            return
+        v, model = found
+        try:
+            coerce(v, value)
+        except ValueError as exc:
+            raise SweepError(f"{path}: [{section}] {key} = {value!r}: {exc}: allowed {_ALLOWED.get(v.type, v.type)} "
+                             f"({key} is {_a(v.type)} {v.causality} of {model})") from None
+
+    def check_draws(section: str, key: str, found, dist: str) -> None:
+        if found is None:
+            return
+        v, model = found
+        if not (v.type == "Real" or (dist == "integers" and v.type in ("Integer", "Enumeration"))):
+            allowed = "{ integers = [low, high) }" if v.type in ("Integer", "Enumeration") else "no distribution"
+            raise SweepError(f"{path}: [{section}] {key}: {dist} draws are not values of {_a(v.type)} {v.causality} "
+                             f"of {model}: allowed {allowed}")
+
+    for key, values in grid.items():
+        found = variable("grid", key)
+        for value in values:
+            check("grid", key, found, value)
+    for key, (dist, _, _) in random.items():
+        check_draws("random", key, variable("random", key), dist)
+    for key, source in same.items():
+        found = variable("same", key)
+        if source in grid:
+            for value in grid[source]:
+                check("same", key, found, value)
+        elif source in random:
+            check_draws("same", key, found, random[source][0])
+        elif source in scenario.overrides:
+            check("same", key, found, scenario.overrides[source])
+        else:
+            raise SweepError(f"{path}: [same] {key} = {source!r}: {source} is neither swept nor set by the scenario")
+
+
+def count_runs(sweep: Sweep) -> int:
+    """How many runs the sweep has (from the grid sizes and the draws, expanding nothing)."""
+    return math.prod(len(values) for values in sweep.grid.values()) * sweep.draws
+
+
+def _shape(sweep: Sweep) -> str:
+    sizes = [f"{len(values)} {key}" for key, values in sweep.grid.items()]
+    return " x ".join(sizes + [f"{sweep.draws} draw{'s' if sweep.draws > 1 else ''}"])
+
+
+def _signals(sweep: Sweep) -> list[str]:
+    """What a run records: the metrics' estimates and truth (+ the oracle's inputs, + the
+    scenario's record list with ``record = "scenario"``)."""
+    spec = sweep.scenario.metrics
+    record = list(spec.estimates.values()) + [spec.truth]
+    if sweep.oracle:
+        from .oracle import SIGNALS
+
+        record += [s for s in SIGNALS if s not in record]
+    if sweep.record == "scenario" and sweep.scenario.record is not None:
+        record += [s for s in sweep.scenario.record if s not in record]
+    return record
+
+
+def check_size(sweep: Sweep, max_runs: int = DEFAULT_MAX_RUNS, limits: Limits | None = None) -> int:
+    """The number of runs; :class:`SweepError` if it is over ``max_runs`` or if a run (each grid
+    value of ``stop_time`` and ``step_size``) is over ``limits`` (default: those in force)."""
+    n = count_runs(sweep)
+    if n > max_runs:
+        raise SweepError(f"{sweep.path}: {n} runs ({_shape(sweep)}), over the limit of {max_runs} runs: "
+                         "sweep fewer values or draws, or raise the limit with --max-runs N")
+    sc = sweep.scenario
+    columns = 1 + len(_signals(sweep))
+    keys = {k: f"[grid] {k}" if k in sweep.grid else f"the scenario's {k}" for k in _SCENARIO_KEYS}
+    keys["output_interval"] = "the scenario's output_interval"
+    for stop in sweep.grid.get("stop_time", [sc.stop_time]):
+        for step in sweep.grid.get("step_size", [sc.step_size]):
+            est = estimate(0.0, stop, step, sc.output_interval, columns)
+            found = None if est is None else problem(est, limits)
+            if found is not None:
+                raise SweepError(f"{sweep.path}: {grid_text(None, stop, step, sc.output_interval, keys)}: "
+                                 f"{found[0]}; {found[1]}")
+    return n
 
 
 # ------------------------------------------------------------------ expansion into runs
@@ -225,7 +377,7 @@ def expand(sweep: Sweep, identity: str = "") -> list[Run]:
                     params[key] = params[source]
                 elif source in sweep.scenario.overrides:
                     params[key] = sweep.scenario.overrides[source]
-                else:
+                else:  # (load_sweep refuses it)
                     raise SweepError(f"{sweep.path}: [same] {key} = {source!r}: {source} is neither swept nor set "
                                      "by the scenario")
             text = json.dumps({"identity": identity, "params": params}, sort_keys=True)
@@ -252,9 +404,10 @@ def fingerprint(sweep: Sweep) -> str:
 # ------------------------------------------------------------------ one run, on a worker
 
 
-def run_one(sweep_file: str, run: Run, out_dir: str) -> dict[str, Any]:
-    """Worker task: co-simulate and score one run; write its time series and record. Never
-    raises for a failing run: the record carries ``status = "error"`` and the message."""
+def run_one(sweep_file: str, run: Run, out_dir: str, limits: Limits | None = None) -> dict[str, Any]:
+    """Worker task: co-simulate and score one run (under the client's ``limits``); write its time
+    series and record. Never raises for a failing run: the record carries ``status = "error"``
+    and the message."""
     from ..cosim.instances import POOL
 
     POOL.keep()  # each worker process: extract once, instantiate once, reset per run
@@ -263,7 +416,8 @@ def run_one(sweep_file: str, run: Run, out_dir: str) -> dict[str, Any]:
                               "worker": f"{socket.gethostname()}:{os.getpid()}"}
     out = Path(out_dir)
     try:
-        record.update(_simulate_and_score(load_sweep(sweep_file), run, out))
+        with allowing(limits or current()):
+            record.update(_simulate_and_score(load_sweep(sweep_file), run, out))
     except Exception as exc:  # noqa: BLE001 - the sweep records it and goes on
         record.update(status="error", error=f"{type(exc).__name__}: {exc}")
     record["wall_time_s"] = time.perf_counter() - start
@@ -290,13 +444,7 @@ def _simulate_and_score(sweep: Sweep, run: Run, out: Path) -> dict[str, Any]:
     scenario = replace(scenario, **{k: float(v) for k, v in top.items()},
                        parameters={**scenario.parameters, **params})
     spec = scenario.metrics
-    record = list(spec.estimates.values()) + [spec.truth]
-    if sweep.oracle:
-        from .oracle import SIGNALS
-
-        record += [s for s in SIGNALS if s not in record]
-    if sweep.record == "scenario" and scenario.record is not None:
-        record += [s for s in scenario.record if s not in record]
+    record = _signals(sweep)
     meta = {"sweep": {"name": sweep.name, "file": str(sweep.path), "run_id": run.run_id, "params": run.params}}
     result = simulate_scenario(scenario, record, metadata=meta, timeout=sweep.timeout)
     if not result.complete:
@@ -382,17 +530,28 @@ def _terminal_progress(total: int):
 
 def run_sweep(sweep_file: str | Path, out_dir: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, connect_timeout: float = 20.0, progress=None,
-              log=print) -> SweepResult:
+              log=print, max_runs: int = DEFAULT_MAX_RUNS, limits: Limits | None = None) -> SweepResult:
     """Run a sweep into ``out_dir`` on an embedded LocalCluster (``workers`` processes, default one
     per core) or on the Dask scheduler at ``scheduler`` (``tcp://host:port``, reached within
-    ``connect_timeout`` s or a :class:`SweepError`)."""
-    from dask.distributed import Client, LocalCluster, as_completed
+    ``connect_timeout`` s or a :class:`SweepError`).
 
+    Before anything is written the sweep file is checked (:func:`load_sweep`), its runs counted
+    from the grid sizes (more than ``max_runs``: refused, before any run is expanded) and each run's
+    size checked against ``limits`` (default: those in force, :func:`sim_harness.cosim.limits.current`;
+    the workers run under the same). At most a few runs per worker are submitted at a time.
+
+    Ctrl-C (KeyboardInterrupt) cancels the runs not finished, stops the embedded cluster's workers
+    (a run under way is lost: its files are temporary ones, removed on the next start) and raises
+    :class:`SweepInterruptedError`; the runs finished are kept and the next invocation skips them.
+    """
     start = time.perf_counter()
     sweep = load_sweep(sweep_file)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out {out}: exists and is not a folder")
+    limits = limits or current()
+    n_runs = check_size(sweep, max_runs, limits)
+    log(f"sweep {sweep.name}: {n_runs} runs ({_shape(sweep)})")
     runs = expand(sweep, fingerprint(sweep))
     (out / "runs").mkdir(parents=True, exist_ok=True)
     (out / "timeseries").mkdir(exist_ok=True)
@@ -400,47 +559,20 @@ def run_sweep(sweep_file: str | Path, out_dir: str | Path, *, workers: int | Non
     records = _completed(out, runs)
     todo = [r for r in runs if r.run_id not in records]
     skipped = len(records)
-    log(f"sweep {sweep.name}: {len(runs)} runs, {skipped} already complete, {len(todo)} to run")
+    log(f"sweep {sweep.name}: {skipped} already complete, {len(todo)} to run")
     if progress is None:
         progress = _terminal_progress(len(todo))
     compute = 0.0
     finished: list[float] = []
     if todo:
-        cluster = None
-        if scheduler is None:
-            n = max(1, workers or os.cpu_count() or 1)
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
-            address = cluster
-        else:
-            address = scheduler
         try:
-            try:
-                client = Client(address, timeout=f"{connect_timeout}s")
-            except (OSError, TimeoutError) as exc:
-                raise SweepError(f"cannot reach the Dask scheduler at {scheduler}: {exc} "
-                                 "(allowed: the address of a running scheduler, tcp://HOST:PORT)") from None
-            with client:
-                submitted = time.perf_counter()
-                futures = [client.submit(run_one, str(sweep.path.resolve()), run, str(out.resolve()),
-                                         key=f"{sweep.name}-{run.run_id}", pure=False, retries=0)
-                           for run in todo]
-                failed = 0
-                for i, future in enumerate(as_completed(futures), 1):
-                    try:
-                        rec = future.result()
-                    except Exception as exc:  # noqa: BLE001 - a worker died under the run
-                        run = todo[futures.index(future)]
-                        rec = {"run_id": run.run_id, "index": run.index, "params": run.params,
-                               "status": "error", "error": f"worker lost: {type(exc).__name__}: {exc}"}
-                        _write_record(out, rec)
-                    records[rec["run_id"]] = rec
-                    finished.append(time.perf_counter() - submitted)
-                    failed += rec.get("status") != "ok"
-                    progress(i, len(todo), failed, time.perf_counter() - start)
-                compute = time.perf_counter() - submitted
-        finally:
-            if cluster is not None:
-                cluster.close()
+            compute = _compute(sweep, todo, out, records, finished, workers=workers, scheduler=scheduler,
+                               connect_timeout=connect_timeout, progress=progress, limits=limits, start=start)
+        except KeyboardInterrupt:
+            kept = len(_completed(out, runs))
+            raise SweepInterruptedError(
+                f"{sweep.path}: interrupted (Ctrl-C): {kept} of {len(runs)} runs complete, kept in {out}; the "
+                "workers are stopped. Run the same command again to resume (complete runs are skipped)") from None
     ordered = {r.run_id: records[r.run_id] for r in runs}
     result = SweepResult(out, runs, ordered, skipped, time.perf_counter() - start, compute, finished)
     write_metrics(sweep, result)
@@ -449,6 +581,121 @@ def run_sweep(sweep_file: str | Path, out_dir: str | Path, *, workers: int | Non
     write_sweep_report(sweep, result)
     result.wall_time_s = time.perf_counter() - start
     return result
+
+
+def _in_main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+def _local_cluster(n: int):
+    """A LocalCluster of ``n`` one-thread worker processes that ignore SIGINT: Ctrl-C at a terminal
+    reaches the whole process group, and the client, not each worker, stops the sweep. (They
+    inherit SIG_IGN when spawned; meanwhile, a few seconds, Ctrl-C is ignored.)"""
+    from dask.distributed import LocalCluster
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if _in_main_thread() else None
+    try:
+        return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _compute(sweep: Sweep, todo: list[Run], out: Path, records: dict[str, dict[str, Any]], finished: list[float],
+             *, workers, scheduler, connect_timeout, progress, limits: Limits, start: float) -> float:
+    """Run ``todo`` on the cluster, filling ``records`` and ``finished``; the compute time. On
+    KeyboardInterrupt the cluster is shut down (at once for the embedded one) and it propagates."""
+    from dask.distributed import Client, as_completed
+
+    cluster = client = None
+    in_flight: dict[str, tuple[Any, Run]] = {}
+    interrupted = False
+    try:
+        if scheduler is None:
+            cluster = _local_cluster(max(1, workers or os.cpu_count() or 1))
+        try:
+            client = Client(cluster if cluster is not None else scheduler, timeout=f"{connect_timeout}s")
+        except (OSError, TimeoutError) as exc:
+            raise SweepError(f"cannot reach the Dask scheduler at {scheduler}: {exc} "
+                             "(allowed: the address of a running scheduler, tcp://HOST:PORT)") from None
+        sweep_path, out_path = str(sweep.path.resolve()), str(out.resolve())
+        window = max(32, 4 * sum(client.nthreads().values()))  # runs submitted ahead: memory stays bounded
+        pending = iter(todo)
+        done = as_completed()
+
+        def submit_next() -> None:
+            run = next(pending, None)
+            if run is not None:
+                future = client.submit(run_one, sweep_path, run, out_path, limits, key=f"{sweep.name}-{run.run_id}",
+                                       pure=False, retries=0)
+                in_flight[future.key] = (future, run)
+                done.add(future)
+
+        submitted = time.perf_counter()
+        for _ in range(window):
+            submit_next()
+        failed = 0
+        for i, future in enumerate(done, 1):
+            _, run = in_flight.pop(future.key)
+            try:
+                rec = future.result()
+            except Exception as exc:  # noqa: BLE001 - a worker died under the run
+                rec = {"run_id": run.run_id, "index": run.index, "params": run.params,
+                       "status": "error", "error": f"worker lost: {type(exc).__name__}: {exc}"}
+                _write_record(out, rec)
+            future.release()
+            records[rec["run_id"]] = rec
+            finished.append(time.perf_counter() - submitted)
+            failed += rec.get("status") != "ok"
+            progress(i, len(todo), failed, time.perf_counter() - start)
+            submit_next()
+        return time.perf_counter() - submitted
+    except KeyboardInterrupt:
+        interrupted = True
+        if _in_main_thread():  # a second Ctrl-C must not cut the shut-down short
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        raise
+    finally:
+        try:
+            _shut_down(client, cluster, [f for f, _ in in_flight.values()], interrupted)
+        finally:
+            if interrupted and _in_main_thread():
+                signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def _shut_down(client, cluster, futures: list, interrupted: bool) -> None:
+    """Close the client and the embedded cluster. Interrupted: cancel the unfinished runs first
+    (an external cluster's workers drop them) and kill the embedded cluster's workers, whose
+    running runs no one waits for."""
+    if client is not None:
+        if interrupted and futures:
+            try:
+                client.cancel(futures, force=True)
+            except Exception:  # noqa: BLE001 - shutting down anyway
+                pass
+        try:
+            client.close(timeout=5 if interrupted else None)
+        except Exception:  # noqa: BLE001
+            pass
+    if cluster is None:
+        return
+    procs = []
+    if interrupted:
+        import psutil
+
+        for worker in list(cluster.workers.values()):
+            try:
+                procs.append(psutil.Process(worker.pid))  # (psutil checks it is the same process at kill)
+            except (psutil.Error, TypeError, ValueError):
+                continue
+    try:
+        cluster.close(timeout=10 if interrupted else None)
+    finally:
+        for proc in procs:  # still there after the close: killed
+            try:
+                proc.kill()
+            except Exception:  # noqa: BLE001 - gone already
+                pass
 
 
 def metrics_table(sweep: Sweep, result: SweepResult):
@@ -487,5 +734,5 @@ def write_metrics(sweep: Sweep, result: SweepResult) -> Path:
     return path
 
 
-__all__ = ["Run", "Sweep", "SweepError", "SweepResult", "expand", "load_sweep", "run_one", "run_sweep",
-           "ScenarioError"]
+__all__ = ["DEFAULT_MAX_RUNS", "Run", "Sweep", "SweepError", "SweepInterruptedError", "SweepResult", "check_size",
+           "count_runs", "expand", "load_sweep", "run_one", "run_sweep", "ScenarioError"]

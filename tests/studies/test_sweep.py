@@ -74,6 +74,20 @@ def table(path: Path) -> dict[str, list]:
     ('[random]\n"vehicle.mu" = { uniform = [0.8, 0.2] }\n', "low < high"),
     ('[random]\ndraws = 0\n', "draws must be an integer >= 1"),
     ('[grid]\n"vehicle.mu" = [0.5]\n[random]\n"vehicle.mu" = { uniform = [0.1, 0.2] }\n', "more than one of"),
+    # the values' types, against the FMUs' variables: refused at load, not in every run
+    ('[grid]\n"vehicle.mu" = [0.5, "0.8"]\n', r"\[grid\] vehicle.mu = '0.8': '0.8' is not a number: allowed a number "
+                                            r"\(vehicle.mu is a Real parameter of VehiclePlant\)"),
+    ('[grid]\n"vehicle.road_class" = [0, 2.5]\n', r"\[grid\] vehicle.road_class = 2.5: 2.5 is not an integer"),
+    ('[grid]\n"driver.maneuver" = ["dlc", 3]\n', r"driver.maneuver = 3: 3 is not a string: allowed a string"),
+    ('[grid]\n"stop_time" = [1.0, "2"]\n', r"\[grid\] stop_time = '2' \(str\): allowed a number of seconds"),
+    ('[grid]\n"step_size" = [0]\n', r"\[grid\] step_size = 0 \(int\): allowed a number of seconds in \(0, inf\)"),
+    ('[grid]\n"vehicle.muu" = [0.5]\n', r"\[grid\] vehicle.muu: the scenario's system .* has no such variable"),
+    ('[grid]\n"vehicle.yaw_rate" = [0.5]\n', r"vehicle.yaw_rate: an output of VehiclePlant, not a parameter"),
+    ('[random]\n"vehicle.road_class" = { uniform = [0, 3] }\n',
+     r"\[random\] vehicle.road_class: uniform draws are not values of an Integer parameter of VehiclePlant: "
+     r"allowed \{ integers = \[low, high\) \}"),
+    ('[same]\n"vehicle.mu" = "driver.maneuver"\n', r"\[same\] vehicle.mu = 'sine': 'sine' is not a number"),
+    ('[same]\n"vehicle.mu" = "vehicle.nothing"\n', r"vehicle.nothing is neither swept nor set by the scenario"),
 ])
 def test_a_bad_sweep_file_is_refused_with_what_is_allowed(bench, body: str, message: str) -> None:
     with pytest.raises(SweepError, match=message):
@@ -239,7 +253,9 @@ def test_cli_sweep_exit_status_and_bad_input(bench, embedded, tmp_path, capsys) 
 
     path = sweep_file(bench, "small", SMALL)
     assert main(["sweep", str(path), "--out", str(embedded.out), "--workers", "1"]) == 1  # two runs fail
-    assert "FAILED run" in capsys.readouterr().err
+    done = capsys.readouterr()
+    assert "FAILED run" in done.err
+    assert "sweep small: 6 runs (1 stop_time x 3 vehicle.mu x 2 draws)\n" in done.out  # before any run
     assert main(["sweep", str(path), "--out", str(tmp_path / "x"), "--workers", "0"]) == 2
     assert main(["sweep", str(path), "--out", str(tmp_path / "x"), "--workers", "1",
                  "--scheduler", "tcp://127.0.0.1:1"]) == 2
@@ -254,6 +270,96 @@ def test_an_unreachable_scheduler_is_a_clear_error(bench, tmp_path) -> None:
         run_sweep(sweep_file(bench, "small", SMALL), tmp_path / "out", scheduler="tcp://127.0.0.1:9",
                   connect_timeout=2.0, **QUIET)
     assert not list((tmp_path / "out" / "runs").glob("*"))
+
+
+def test_the_runs_are_counted_from_the_grid_and_a_million_are_refused_before_expanding(
+        bench, tmp_path, monkeypatch, capsys) -> None:
+    """A sweep of 1,000,000 runs was accepted silently (the client grew to 700 MB, the first run
+    started after 26 s): the runs are counted from the grid sizes, none expanded, and more than
+    the limit (10,000 unless --max-runs allows more) are refused with nothing written."""
+    import sim_harness.studies.sweep as sweep_module
+    from sim_harness.cli import main
+
+    values = ", ".join(f"{0.1 + i * 1e-3:.3f}" for i in range(1000))
+    path = sweep_file(bench, "million", f'[grid]\n"vehicle.mu" = [{values}]\n'
+                                        f'"vehicle.sensor_seed" = [{", ".join(map(str, range(1000)))}]\n')
+    monkeypatch.setattr(sweep_module, "expand", lambda *a, **k: pytest.fail("runs expanded before the check"))
+    assert sweep_module.count_runs(load_sweep(path)) == 1_000_000
+    with pytest.raises(SweepError) as info:
+        run_sweep(path, tmp_path / "out", workers=1, **QUIET)
+    assert str(info.value) == (f"{path}: 1000000 runs (1000 vehicle.mu x 1000 vehicle.sensor_seed x 1 draw), over the "
+                               "limit of 10000 runs: sweep fewer values or draws, or raise the limit with --max-runs N")
+    with pytest.raises(SweepError, match="over the limit of 999999 runs"):
+        run_sweep(path, tmp_path / "out", max_runs=999_999, **QUIET)
+    small = sweep_file(bench, "small", SMALL)
+    assert main(["sweep", str(small), "--out", str(tmp_path / "out"), "--max-runs", "5"]) == 2
+    assert "6 runs (1 stop_time x 3 vehicle.mu x 2 draws), over the limit of 5 runs" in capsys.readouterr().err
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out"), "--max-runs", "0"]) == 2
+    assert "--max-runs 0: allowed an integer >= 1" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_run_over_the_size_limits_is_refused_before_the_sweep_starts(bench, tmp_path) -> None:
+    """Every grid value of stop_time and step_size is sized (rows x columns x 8 bytes, steps)
+    against the limits the workers will run under, before anything is written."""
+    from sim_harness.cosim.limits import Limits
+
+    path = sweep_file(bench, "huge", '[grid]\n"stop_time" = [1.0, 1e300]\n')
+    with pytest.raises(SweepError) as info:
+        run_sweep(path, tmp_path / "out", workers=1, **QUIET)
+    assert str(info.value) == (f"{path}: stop_time = 1e+300 s ([grid] stop_time), step_size = 0.001 s (the scenario's "
+                               "step_size): 1e+303 steps, over the limit of 100000000 steps; raise the limit with "
+                               "--max-steps N (Python: sim_harness.cosim.limits.allowing)")
+    path = sweep_file(bench, "one", '[grid]\n"stop_time" = [1.0]\n')
+    with pytest.raises(SweepError, match=r"stop_time = 1.0 s \(\[grid\] stop_time\), .*: a record of 1001 rows x 6 "
+                                         r"columns x 8 bytes = 46.9 KiB, over the limit of 0.01 MiB"):
+        run_sweep(path, tmp_path / "out", limits=Limits(max_record_mb=0.01), **QUIET)
+    assert not (tmp_path / "out").exists()
+
+
+def test_ctrl_c_stops_a_sweep_keeps_its_runs_and_the_next_invocation_resumes(bench, tmp_path) -> None:
+    """SIGINT to the sweep's process group (what Ctrl-C at a terminal sends) once hung for over
+    30 s and ended in a KeyboardInterrupt traceback. Now: exit 130, a message, no traceback, the
+    cluster's processes gone, the finished runs kept, and the next invocation skips them."""
+    import psutil
+
+    path = sweep_file(bench, "ctrl_c", """
+[grid]
+"stop_time" = [1.0]
+"vehicle.mu" = [0.4, 0.6, 0.8, 1.0]
+[random]
+draws = 2
+"vehicle.sensor_seed" = { integers = [0, 100000] }
+""")
+    out = tmp_path / "out"
+    cli = Path(sys.executable).with_name("sbw-fusion")
+    job = subprocess.Popen([str(cli), "sweep", str(path), "--out", str(out), "--workers", "2"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "runs").is_dir() or not list((out / "runs").glob("*.json")):
+            assert job.poll() is None and time.monotonic() < deadline, "no run finished"
+            time.sleep(0.05)
+        family = psutil.Process(job.pid).children(recursive=True)
+        assert family, "the cluster's worker processes"
+        os.killpg(job.pid, signal.SIGINT)  # the whole group, as a terminal does
+        _, stderr = job.communicate(timeout=60)
+    finally:
+        if job.poll() is None:
+            os.killpg(job.pid, signal.SIGKILL)
+            job.communicate(timeout=30)
+    assert job.returncode == 130, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    kept = [json.loads(p.read_text(encoding="utf-8")) for p in (out / "runs").glob("*.json")]
+    assert kept and all(r["status"] == "ok" for r in kept)
+    assert (f"sbw-fusion sweep: {path}: interrupted (Ctrl-C): {len(kept)} of 8 runs complete, kept in {out}; the "
+            "workers are stopped. Run the same command again to resume (complete runs are skipped)") in stderr
+    _, alive = psutil.wait_procs(family, timeout=30)
+    assert not alive, alive
+    assert not (out / "metrics.parquet").exists()
+    result = run_sweep(path, out, workers=1, **QUIET)
+    assert result.skipped == len(kept) and len(result.records) == 8 and not result.failed
+    assert not list(out.rglob("*.part"))
 
 
 def _start(*args: str, **kwargs) -> subprocess.Popen:
