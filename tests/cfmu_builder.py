@@ -5,10 +5,18 @@
 references, causalities and start values go to the compiler as preprocessor definitions, so
 this table is the only place they are written down) and zips both into ``<kind>.fmu``::
 
-    ramp         y = slope t + offset, evaluated at the end of each step (a source)
-    passthrough  y(t + h) = u as set before doStep(t, h)
-    gain         y(t + h) = k u
-    first_order  y' = (k u - y) / tau, u held over the step (exact discretisation)
+    ramp           y = slope t + offset, evaluated at the end of each step (a source)
+    passthrough    y(t + h) = u as set before doStep(t, h)
+    gain           y(t + h) = k u
+    first_order    y' = (k u - y) / tau, u held over the step (exact discretisation)
+    feedthrough    direct feedthrough of every type at every instant: y = k u (Real),
+                   int_y = int_u, bool_y = bool_u, str_y = str_u (String)
+    counter        count(t + h) = count(t) + increment (Integer input), odd (Boolean)
+    bouncing_ball  height h and velocity v of a bouncing ball, impacts located exactly inside
+                   the step (state events), bounces counted (Integer)
+    terminate      Stair-like: counter (Integer) + 1 at every multiple of period; at
+                   counter_max, fmi2DoStep returns fmi2Discard and the FMU asks to end the
+                   simulation (fmi2Terminated, or not if ask_to_terminate is false)
 
 Every block also has the parameter ``fail_at`` (s, default +inf): a doStep that would pass it
 logs ``"<instance>: deliberate failure at t = ..."`` and returns fmi2Error. What the blocks
@@ -31,35 +39,43 @@ CFMU_DIR = Path(__file__).resolve().parent / "cfmu"
 SOURCE = CFMU_DIR / "blocks.c"
 FMI2_HEADER_DIR = Path(__file__).resolve().parents[1] / "fmu_src" / "shim"  # fmi2_types.h
 
-#: unit name -> exponent of the SI base unit s (the only base unit the blocks need)
-UNITS = {"1": 0, "s": 1, "1/s": -1}
+#: unit name -> its exponents of the SI base units (of those the blocks need: m, s)
+UNITS = {"1": {}, "s": {"s": 1}, "1/s": {"s": -1}, "m": {"m": 1}, "m/s": {"m": 1, "s": -1},
+         "m/s2": {"m": 1, "s": -2}}
+#: FMI 2.0 variable type -> the prefix of its C definitions (N_REALS, REAL_KINDS, REAL_STARTS, ...)
+C_TABLES = {"Real": "REAL", "Integer": "INTEGER", "Boolean": "BOOLEAN", "String": "STRING"}
 
 
 @dataclass(frozen=True)
 class Variable:
-    """One Real variable of a block: ``causality`` is independent, output, input or parameter."""
+    """One variable of a block: ``causality`` is independent, output, input or parameter;
+    ``type`` Real, Integer, Boolean or String (only a Real has a unit)."""
 
     name: str
     causality: str
-    unit: str
+    unit: str | None
     description: str
-    start: float | None = None
+    start: float | int | bool | str | None = None
+    type: str = "Real"
 
 
 @dataclass(frozen=True)
 class Block:
-    """A block kind: its variables and the dependencies of its output ``y``.
+    """A block kind: its variables, the dependencies of each output and its DefaultExperiment.
 
-    ``step_dependencies`` are the knowns ``y`` depends on at a communication point (FMI 2.0
-    ModelStructure/Outputs; an input set at ``t`` only acts through the next doStep, so no input
-    is one of them); ``initial_dependencies`` those in Initialization Mode (InitialUnknowns).
+    ``dependencies`` holds ``(output, step dependencies, initial dependencies)`` for every
+    output: the knowns the output depends on at a communication point (FMI 2.0
+    ModelStructure/Outputs; for most blocks an input set at ``t`` only acts through the next
+    doStep, so no input is one of them; the feedthrough block's outputs depend on its inputs)
+    and those in Initialization Mode (InitialUnknowns). ``experiment`` is (startTime,
+    stopTime, stepSize).
     """
 
     c_kind: str
     description: str
     variables: tuple[Variable, ...]
-    step_dependencies: tuple[str, ...]
-    initial_dependencies: tuple[str, ...]
+    dependencies: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...]
+    experiment: tuple[float, float, float] = (0.0, 1.0, 0.01)
 
 
 _TIME = Variable("time", "independent", "s", "simulation time")
@@ -74,18 +90,61 @@ BLOCKS: dict[str, Block] = {
         "BLOCK_RAMP", "ramp source y = slope t + offset",
         (_TIME, _Y, _FAIL_AT, Variable("slope", "parameter", "1/s", "slope", 1.0),
          Variable("offset", "parameter", "1", "value at t = 0", 0.0)),
-        step_dependencies=("time",), initial_dependencies=("time", "slope", "offset")),
+        (("y", ("time",), ("time", "slope", "offset")),)),
     "passthrough": Block(
         "BLOCK_PASSTHROUGH", "sample-and-hold pass-through: y(t + h) = u set before doStep(t, h)",
-        (_TIME, _Y, _U, _FAIL_AT), step_dependencies=(), initial_dependencies=("u",)),
+        (_TIME, _Y, _U, _FAIL_AT), (("y", (), ("u",)),)),
     "gain": Block(
         "BLOCK_GAIN", "gain: y(t + h) = k u set before doStep(t, h)",
-        (_TIME, _Y, _U, _FAIL_AT, _K), step_dependencies=(), initial_dependencies=("u", "k")),
+        (_TIME, _Y, _U, _FAIL_AT, _K), (("y", (), ("u", "k")),)),
     "first_order": Block(
         "BLOCK_FIRST_ORDER", "first-order lag y' = (k u - y) / tau, u held over each step (exact)",
         (_TIME, _Y, _U, _FAIL_AT, _K, Variable("tau", "parameter", "s", "time constant", 1.0),
          Variable("y_start", "parameter", "1", "initial output", 0.0)),
-        step_dependencies=(), initial_dependencies=("y_start",)),
+        (("y", (), ("y_start",)),)),
+    "feedthrough": Block(
+        "BLOCK_FEEDTHROUGH", "direct feedthrough at every instant: y = k u, int_y = int_u, bool_y = bool_u, "
+        "str_y = str_u",
+        (_TIME, Variable("y", "output", "1", "k u, at once"), Variable("u", "input", "1", "Real input", 0.0),
+         _FAIL_AT, _K,
+         Variable("int_u", "input", None, "Integer input", 0, "Integer"),
+         Variable("int_y", "output", None, "int_u, at once", None, "Integer"),
+         Variable("bool_u", "input", None, "Boolean input", False, "Boolean"),
+         Variable("bool_y", "output", None, "bool_u, at once", None, "Boolean"),
+         Variable("str_u", "input", None, "String input", "Set me!", "String"),
+         Variable("str_y", "output", None, "str_u, at once", None, "String")),
+        (("y", ("u",), ("u", "k")), ("int_y", ("int_u",), ("int_u",)), ("bool_y", ("bool_u",), ("bool_u",)),
+         ("str_y", ("str_u",), ("str_u",)))),
+    "counter": Block(
+        "BLOCK_COUNTER", "Integer counter: count(t + h) = count(t) + increment set before doStep(t, h)",
+        (_TIME, _FAIL_AT,
+         Variable("increment", "input", None, "added to count by each step", 1, "Integer"),
+         Variable("count_start", "parameter", None, "count at the start", 0, "Integer"),
+         Variable("count", "output", None, "the sum of the increments so far", None, "Integer"),
+         Variable("odd", "output", None, "count is odd", None, "Boolean")),
+        (("count", (), ("count_start",)), ("odd", (), ("count_start",)))),
+    "bouncing_ball": Block(
+        "BLOCK_BOUNCING_BALL", "bouncing ball: exact motion under gravity, impacts located inside the step",
+        (_TIME, Variable("h", "output", "m", "height above the ground"),
+         Variable("v", "output", "m/s", "velocity, upwards"), _FAIL_AT,
+         Variable("g", "parameter", "m/s2", "gravitational acceleration (downwards)", 9.81),
+         Variable("e", "parameter", "1", "coefficient of restitution: v after = -e v before an impact", 0.7),
+         Variable("h_start", "parameter", "m", "initial height", 1.0),
+         Variable("v_start", "parameter", "m/s", "initial velocity", 0.0),
+         Variable("v_min", "parameter", "m/s", "a ball leaving the ground slower than this rests on it", 0.1),
+         Variable("bounces", "output", None, "impacts so far", None, "Integer")),
+        (("h", (), ("h_start",)), ("v", (), ("v_start",)), ("bounces", (), ())),
+        experiment=(0.0, 3.0, 0.01)),
+    "terminate": Block(
+        "BLOCK_TERMINATE", "Stair-like counter that ends the simulation (fmi2Discard, fmi2Terminated) at "
+        "counter_max",
+        (_TIME, _FAIL_AT, Variable("period", "parameter", "s", "time between two increments", 1.0),
+         Variable("counter_max", "parameter", None, "at this count the FMU stops", 10, "Integer"),
+         Variable("ask_to_terminate", "parameter", None, "at counter_max, ask to end the simulation "
+                  "(fmi2Terminated); false: only discard the step", True, "Boolean"),
+         Variable("counter", "output", None, "1 + the time events so far", None, "Integer")),
+        (("counter", (), ()),),
+        experiment=(0.0, 10.0, 0.2)),
 }
 
 
@@ -101,6 +160,37 @@ def _xml_double(value: float) -> str:
     return "INF" if value == float("inf") else repr(float(value))
 
 
+def _c_start(v: Variable) -> str:
+    if v.type == "Real":
+        return _c_double(v.start or 0.0)
+    if v.type == "Integer":
+        return str(int(v.start or 0))
+    if v.type == "Boolean":
+        return "1" if v.start else "0"
+    text = v.start or ""
+    if not all(" " <= ch <= "~" and ch not in '"\\' for ch in text):
+        raise ValueError(f"start value of {v.name}: only printable ASCII without quotes or backslashes")
+    return f'"{text}"'
+
+
+def _xml_start(v: Variable) -> str:
+    if v.type == "Real":
+        return _xml_double(v.start)
+    if v.type == "Boolean":
+        return "true" if v.start else "false"
+    return str(v.start)
+
+
+def value_references(kind: str) -> dict[str, int]:
+    """Each variable's value reference: its index among the block's variables of its type."""
+    counts: dict[str, int] = {}
+    out = {}
+    for v in BLOCKS[kind].variables:
+        out[v.name] = counts.get(v.type, 0)
+        counts[v.type] = out[v.name] + 1
+    return out
+
+
 def guid(kind: str) -> str:
     """The kind's GUID: a hash of the C source and the variable table, so it changes with either."""
     digest = hashlib.sha256(SOURCE.read_bytes() + repr(BLOCKS[kind]).encode()).hexdigest()
@@ -111,6 +201,9 @@ def model_description(kind: str) -> bytes:
     """``modelDescription.xml`` of block ``kind`` (FMI 2.0, co-simulation only)."""
     block = BLOCKS[kind]
     index = {v.name: i + 1 for i, v in enumerate(block.variables)}  # ScalarVariable index, 1-based
+    vrs = value_references(kind)
+    outputs = [v.name for v in block.variables if v.causality == "output"]
+    assert [name for name, _, _ in block.dependencies] == outputs, f"{kind}: dependencies of every output, in order"
     root = ET.Element("fmiModelDescription", {
         "fmiVersion": "2.0", "modelName": kind, "guid": guid(kind), "description": block.description,
         "generationTool": "sbw-fusion tests/cfmu_builder.py", "variableNamingConvention": "flat",
@@ -120,37 +213,44 @@ def model_description(kind: str) -> bytes:
         "canGetAndSetFMUstate": "false", "canSerializeFMUstate": "false",
         "canNotUseMemoryManagementFunctions": "false"})
     units = ET.SubElement(root, "UnitDefinitions")
-    for name in sorted({v.unit for v in block.variables}):
+    for name in sorted({v.unit for v in block.variables if v.type == "Real"}):
         unit = ET.SubElement(units, "Unit", {"name": name})
-        ET.SubElement(unit, "BaseUnit", {"s": str(UNITS[name])} if UNITS[name] else {})
+        ET.SubElement(unit, "BaseUnit", {base: str(exp) for base, exp in UNITS[name].items()})
     categories = ET.SubElement(root, "LogCategories")
     ET.SubElement(categories, "Category", {"name": "logStatusError", "description": "errors (always logged)"})
-    ET.SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stopTime": "1.0", "stepSize": "0.01"})
+    ET.SubElement(categories, "Category", {"name": "logStatusDiscard", "description": "discarded steps"})
+    ET.SubElement(categories, "Category", {"name": "logEvents", "description": "the request to end the simulation"})
+    start, stop, step = block.experiment
+    ET.SubElement(root, "DefaultExperiment", {"startTime": repr(start), "stopTime": repr(stop),
+                                              "stepSize": repr(step)})
     variables = ET.SubElement(root, "ModelVariables")
-    for vr, v in enumerate(block.variables):
-        attrs = {"name": v.name, "valueReference": str(vr), "description": v.description,
+    for v in block.variables:
+        attrs = {"name": v.name, "valueReference": str(vrs[v.name]), "description": v.description,
                  "causality": v.causality}
+        continuous = "continuous" if v.type == "Real" else "discrete"
         if v.causality == "independent":
             attrs["variability"] = "continuous"
         elif v.causality == "output":
-            attrs.update(variability="continuous", initial="calculated")
+            attrs.update(variability=continuous, initial="calculated")
         elif v.causality == "input":
-            attrs["variability"] = "continuous"
+            attrs["variability"] = continuous
         else:
             attrs.update(variability="fixed", initial="exact")
         sv = ET.SubElement(variables, "ScalarVariable", attrs)
-        real = {"unit": v.unit}
+        typed = {"unit": v.unit} if v.type == "Real" else {}
         if v.start is not None:
-            real["start"] = _xml_double(v.start)
-        ET.SubElement(sv, "Real", real)
+            typed["start"] = _xml_start(v)
+        ET.SubElement(sv, v.type, typed)
     structure = ET.SubElement(root, "ModelStructure")
 
-    def unknown(parent: ET.Element, tag: str, dependencies: tuple[str, ...]) -> None:
-        deps = " ".join(str(i) for i in sorted(index[d] for d in dependencies))
-        ET.SubElement(parent, tag, {"index": str(index["y"]), "dependencies": deps})
+    def unknowns(tag: str, which: int) -> None:
+        parent = ET.SubElement(structure, tag)
+        for entry in block.dependencies:
+            deps = " ".join(str(i) for i in sorted(index[d] for d in entry[which]))
+            ET.SubElement(parent, "Unknown", {"index": str(index[entry[0]]), "dependencies": deps})
 
-    unknown(ET.SubElement(structure, "Outputs"), "Unknown", block.step_dependencies)
-    unknown(ET.SubElement(structure, "InitialUnknowns"), "Unknown", block.initial_dependencies)
+    unknowns("Outputs", 1)
+    unknowns("InitialUnknowns", 2)
     ET.indent(root)
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
 
@@ -161,12 +261,14 @@ def compile_command(kind: str, out: Path) -> list[str]:
     if gcc is None:
         raise CFmuBuildError(f"gcc was not found on PATH: it compiles {SOURCE.name} (apt-get install gcc)")
     block = BLOCKS[kind]
-    kinds = ", ".join("V_" + v.causality.upper() for v in block.variables)
-    starts = ", ".join(_c_double(v.start or 0.0) for v in block.variables)
-    defines = [f"-DBLOCK_KIND={block.c_kind}", f'-DMODEL_GUID="{guid(kind)}"',
-               f"-DN_REALS={len(block.variables)}", f"-DREAL_KINDS={{{kinds}}}",
-               f"-DREAL_STARTS={{{starts}}}"]
-    defines += [f"-DVR_{v.name}={vr}" for vr, v in enumerate(block.variables)]
+    defines = [f"-DBLOCK_KIND={block.c_kind}", f'-DMODEL_GUID="{guid(kind)}"']
+    for typ, prefix in C_TABLES.items():
+        table = [v for v in block.variables if v.type == typ]
+        if table:  # a type without variables is left to blocks.c's defaults
+            defines += [f"-DN_{prefix}S={len(table)}",
+                        f"-D{prefix}_KINDS={{{', '.join('V_' + v.causality.upper() for v in table)}}}",
+                        f"-D{prefix}_STARTS={{{', '.join(_c_start(v) for v in table)}}}"]
+    defines += [f"-DVR_{name}={vr}" for name, vr in value_references(kind).items()]
     return [gcc, "-std=c11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra",
             "-I", str(FMI2_HEADER_DIR), *defines, "-o", str(out), str(SOURCE), "-lm"]
 
@@ -177,7 +279,8 @@ def build_block_fmu(kind: str, dest_dir: Path) -> Path:
     Parameters
     ----------
     kind
-        ``"ramp"``, ``"passthrough"``, ``"gain"`` or ``"first_order"``.
+        A key of :data:`BLOCKS` (``"ramp"``, ``"passthrough"``, ``"gain"``, ``"first_order"``,
+        ``"feedthrough"``, ``"counter"``, ``"bouncing_ball"``, ``"terminate"``).
     dest_dir
         Existing folder for the FMU; an FMU of the same name there is replaced.
 

@@ -3,27 +3,50 @@
  * (sim_harness/cosim/master.py) against analytic answers. Nothing here uses pythonfmu or the
  * project's FMU base class: these FMUs are written directly against the FMI 2.0 C API.
  *
- * One source, four blocks; tests/cfmu_builder.py chooses the block and its variable table
+ * One source, eight blocks; tests/cfmu_builder.py chooses the block and its variable table
  * with preprocessor definitions on the gcc command line:
  *
- *   BLOCK_KIND    BLOCK_RAMP, BLOCK_PASSTHROUGH, BLOCK_GAIN or BLOCK_FIRST_ORDER
- *   MODEL_GUID    the guid of the modelDescription.xml written with it (a string literal)
- *   N_REALS       number of Real variables; their value references are 0 .. N_REALS - 1
- *   REAL_KINDS    {V_INDEPENDENT, V_OUTPUT, ...}: the causality of each value reference
- *   REAL_STARTS   {0.0, INFINITY, ...}: the start value of each value reference
- *   VR_<name>     the value reference of each variable the block's equations use
+ *   BLOCK_KIND      BLOCK_RAMP, BLOCK_PASSTHROUGH, BLOCK_GAIN, BLOCK_FIRST_ORDER,
+ *                   BLOCK_FEEDTHROUGH, BLOCK_COUNTER, BLOCK_BOUNCING_BALL or BLOCK_TERMINATE
+ *   MODEL_GUID      the guid of the modelDescription.xml written with it (a string literal)
+ *   N_REALS         number of Real variables; their value references are 0 .. N_REALS - 1
+ *   REAL_KINDS      {V_INDEPENDENT, V_OUTPUT, ...}: the causality of each value reference
+ *   REAL_STARTS     {0.0, INFINITY, ...}: the start value of each value reference
+ *   N_INTEGERS, INTEGER_KINDS, INTEGER_STARTS, N_BOOLEANS, BOOLEAN_KINDS, BOOLEAN_STARTS,
+ *   N_STRINGS, STRING_KINDS, STRING_STARTS
+ *                   the same for the Integer, Boolean and String variables (value references
+ *                   0 .. N - 1 within each type; a block without variables of a type leaves
+ *                   them undefined)
+ *   VR_<name>       the value reference of each variable the block's equations use
  *
  * so the builder's table is the only place where value references and start values are
- * written down. Every block has time (independent, s), the output y, and the parameter
- * fail_at (s, default +inf).
+ * written down. Every block has time (independent, s) and the parameter fail_at (s, default
+ * +inf).
  *
  * What each block does in fmi2DoStep(t, h), i.e. on the communication step [t, t + h]:
  *
- *   ramp         y(t + h) = slope (t + h) + offset          (a source: no input)
- *   passthrough  y(t + h) = u                                 (u: the input as set before the step)
- *   gain         y(t + h) = k u
- *   first_order  y' = (k u - y) / tau with u held over the step; exact discretisation
- *                y(t + h) = k u + (y(t) - k u) exp(-h / tau)
+ *   ramp          y(t + h) = slope (t + h) + offset          (a source: no input)
+ *   passthrough   y(t + h) = u                                 (u: the input as set before the step)
+ *   gain          y(t + h) = k u
+ *   first_order   y' = (k u - y) / tau with u held over the step; exact discretisation
+ *                 y(t + h) = k u + (y(t) - k u) exp(-h / tau)
+ *   feedthrough   direct feedthrough at every instant: y = k u, int_y = int_u, bool_y = bool_u,
+ *                 str_y = str_u, computed whenever an output is got (also between steps)
+ *   counter       count(t + h) = count(t) + increment (Integer input), count(0) = count_start;
+ *                 odd = count is odd (Boolean)
+ *   bouncing_ball a ball falling under gravity g from h_start (velocity v_start) that bounces
+ *                 on the ground h = 0 with restitution e: v+ = -e v-. The motion between
+ *                 impacts is integrated exactly (h + v s - g s^2 / 2) and every impact inside
+ *                 the communication step is a state event, located exactly (the root of that
+ *                 parabola) and handled where it happens: the step is cut into sub-steps at
+ *                 the events. bounces counts them; a bounce slower than v_min leaves the ball
+ *                 resting on the ground (h = v = 0), which also bounds the events per step.
+ *   terminate     Stair-like: counter (Integer) starts at 1 and is incremented by a time event
+ *                 at every multiple of period (s) after the start time; when it reaches
+ *                 counter_max the FMU stops at the event: fmi2DoStep returns fmi2Discard with
+ *                 fmi2LastSuccessfulTime = the event time, and fmi2GetBooleanStatus(
+ *                 fmi2Terminated) = ask_to_terminate (true: the FMU asks to end the
+ *                 simulation; false: the step is just discarded, the FMU cannot go on).
  *
  * What "a pass-through" means in co-simulation. An FMU only sees its input at the
  * communication points: doStep(t, h) holds u, as the master set it before the call, constant
@@ -35,22 +58,27 @@
  * chain of such blocks looks instantaneous or delayed is decided by the master: Gauss-Seidel
  * in signal-flow order sets u to the upstream output at t + h before this block's doStep(t, h)
  * (no delay); Jacobi sets the upstream output at t (one communication step per connection).
- * The same holds for gain and first_order. In Initialization Mode the outputs are calculated
- * from the current inputs and parameters (ModelStructure/InitialUnknowns), and frozen by
- * fmi2ExitInitializationMode until the first doStep.
+ * The same holds for gain, first_order and counter. The feedthrough block is the other case:
+ * its outputs follow its inputs at once (ModelStructure/Outputs lists each output's input),
+ * so what a master records depends on whether it gets the outputs before or after it sets
+ * new inputs. In Initialization Mode the outputs are calculated from the current inputs and
+ * parameters (ModelStructure/InitialUnknowns), and frozen by fmi2ExitInitializationMode until
+ * the first doStep (except the feedthrough block's).
  *
  * fail_at: a doStep(t, h) whose end t + h would pass fail_at (by more than 1e-9 h, so a step
  * that ends on fail_at up to rounding succeeds) logs "<instance>: deliberate failure at t = ..."
  * with category logStatusError through the host's logger and returns fmi2Error; the instance is
  * then in the FMI 2.0 error state, where only getters, fmi2Reset and fmi2FreeInstance are
- * allowed.
+ * allowed. After fmi2Discard (the terminate block) the instance is in the state "step failed":
+ * getters, the status functions, fmi2Terminate, fmi2Reset and fmi2FreeInstance are allowed.
  *
  * The FMUs check the FMI 2.0 calling sequence (a call out of order gets fmi2Error and a log
  * message naming the call and the state), value references, the communication point and step
  * size of fmi2DoStep, and their parameters (at fmi2ExitInitializationMode, messages name the
- * parameter and the allowed range). canGetAndSetFMUstate is false: the FMU state functions
- * return fmi2Error. Instances are allocated with the host's allocateMemory and independent of
- * each other (no global state).
+ * parameter and the allowed range). A String value is copied into the instance (at most
+ * STRING_CAPACITY - 1 bytes; a longer one is refused). canGetAndSetFMUstate is false: the FMU
+ * state functions return fmi2Error. Instances are allocated with the host's allocateMemory and
+ * independent of each other (no global state).
  *
  * Build (see tests/cfmu_builder.py):
  *   gcc -std=c11 -O2 -fPIC -shared -fvisibility=hidden -I fmu_src/shim <definitions>
@@ -58,6 +86,7 @@
  */
 #include <math.h>
 #include <stdarg.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <string.h>
 
@@ -67,25 +96,54 @@
 #define BLOCK_PASSTHROUGH 2
 #define BLOCK_GAIN 3
 #define BLOCK_FIRST_ORDER 4
+#define BLOCK_FEEDTHROUGH 5
+#define BLOCK_COUNTER 6
+#define BLOCK_BOUNCING_BALL 7
+#define BLOCK_TERMINATE 8
 
 #if !defined(BLOCK_KIND) || !defined(MODEL_GUID) || !defined(N_REALS) || !defined(REAL_KINDS) \
-    || !defined(REAL_STARTS) || !defined(VR_time) || !defined(VR_y) || !defined(VR_fail_at)
-#error "define BLOCK_KIND, MODEL_GUID, N_REALS, REAL_KINDS, REAL_STARTS, VR_time, VR_y, VR_fail_at"
+    || !defined(REAL_STARTS) || !defined(VR_time) || !defined(VR_fail_at)
+#error "define BLOCK_KIND, MODEL_GUID, N_REALS, REAL_KINDS, REAL_STARTS, VR_time, VR_fail_at"
 #endif
+
+/* A type without variables: no value reference is valid (arrays keep one unused element). */
+#ifndef N_INTEGERS
+#define N_INTEGERS 0
+#define INTEGER_KINDS {V_INDEPENDENT}
+#define INTEGER_STARTS {0}
+#endif
+#ifndef N_BOOLEANS
+#define N_BOOLEANS 0
+#define BOOLEAN_KINDS {V_INDEPENDENT}
+#define BOOLEAN_STARTS {0}
+#endif
+#ifndef N_STRINGS
+#define N_STRINGS 0
+#define STRING_KINDS {V_INDEPENDENT}
+#define STRING_STARTS {""}
+#endif
+#define LEN(n) ((n) > 0 ? (n) : 1)
+#define STRING_CAPACITY 256
 
 #define FMI2_EXPORT __attribute__((visibility("default")))
 
-/* Causality of a Real variable, which decides when fmi2SetReal may change it. */
+/* Causality of a variable, which decides when fmi2Set* may change it. */
 typedef enum { V_INDEPENDENT, V_OUTPUT, V_INPUT, V_PARAMETER } VarKind;
 
-static const VarKind real_kinds[N_REALS] = REAL_KINDS;
-static const fmi2Real real_starts[N_REALS] = REAL_STARTS;
+static const VarKind real_kinds[LEN(N_REALS)] = REAL_KINDS;
+static const fmi2Real real_starts[LEN(N_REALS)] = REAL_STARTS;
+static const VarKind integer_kinds[LEN(N_INTEGERS)] = INTEGER_KINDS;
+static const fmi2Integer integer_starts[LEN(N_INTEGERS)] = INTEGER_STARTS;
+static const VarKind boolean_kinds[LEN(N_BOOLEANS)] = BOOLEAN_KINDS;
+static const fmi2Boolean boolean_starts[LEN(N_BOOLEANS)] = BOOLEAN_STARTS;
+static const VarKind string_kinds[LEN(N_STRINGS)] = STRING_KINDS;
+static const char *const string_starts[LEN(N_STRINGS)] = STRING_STARTS;
 
 /* The FMI 2.0 co-simulation states this FMU distinguishes. */
-typedef enum { ST_INSTANTIATED, ST_INIT_MODE, ST_STEP_COMPLETE, ST_TERMINATED, ST_ERROR } State;
+typedef enum { ST_INSTANTIATED, ST_INIT_MODE, ST_STEP_COMPLETE, ST_STEP_FAILED, ST_TERMINATED, ST_ERROR } State;
 
 static const char *const state_names[] = {"instantiated", "initialization mode", "step complete",
-                                          "terminated", "error"};
+                                          "step failed", "terminated", "error"};
 
 typedef struct {
     fmi2CallbackLogger logger;
@@ -93,8 +151,30 @@ typedef struct {
     fmi2ComponentEnvironment environment;
     char *name;       /* the instance name, a copy */
     State state;
-    fmi2Real r[N_REALS]; /* every Real variable, indexed by value reference */
+    fmi2Real r[LEN(N_REALS)];       /* every Real variable, indexed by value reference */
+    fmi2Integer i[LEN(N_INTEGERS)]; /* every Integer variable */
+    fmi2Boolean bo[LEN(N_BOOLEANS)]; /* every Boolean variable */
+    char s[LEN(N_STRINGS)][STRING_CAPACITY]; /* every String variable, a copy */
+    fmi2Real start_time;   /* of fmi2SetupExperiment */
+    fmi2Integer n_events;  /* terminate: time events passed (the next is at start + (n + 1) period) */
+    fmi2Boolean terminated; /* terminate: the FMU asks to end the simulation */
+    int resting;           /* bouncing_ball: the ball lies on the ground */
 } Block;
+
+/* The start values of every variable (fmi2Instantiate, fmi2Reset). */
+static void set_start_values(Block *b) {
+    memcpy(b->r, real_starts, sizeof b->r);
+    memcpy(b->i, integer_starts, sizeof b->i);
+    memcpy(b->bo, boolean_starts, sizeof b->bo);
+    for (size_t k = 0; k < LEN(N_STRINGS); k++) {
+        strncpy(b->s[k], string_starts[k], STRING_CAPACITY - 1);
+        b->s[k][STRING_CAPACITY - 1] = '\0';
+    }
+    b->start_time = 0.0;
+    b->n_events = 0;
+    b->terminated = fmi2False;
+    b->resting = 0;
+}
 
 /* ---- logging ------------------------------------------------------------------------------ */
 
@@ -134,6 +214,16 @@ static fmi2Status wrong_state(const Block *b, const char *call) {
 
 /* ---- the block's equations ---------------------------------------------------------------- */
 
+#if BLOCK_KIND == BLOCK_FEEDTHROUGH
+/* The outputs from the inputs at the same instant (direct feedthrough). */
+static void feed_through(Block *b) {
+    b->r[VR_y] = b->r[VR_k] * b->r[VR_u];
+    b->i[VR_int_y] = b->i[VR_int_u];
+    b->bo[VR_bool_y] = b->bo[VR_bool_u];
+    memcpy(b->s[VR_str_y], b->s[VR_str_u], STRING_CAPACITY);
+}
+#endif
+
 /* Outputs in Initialization Mode, from the current inputs and parameters (InitialUnknowns). */
 static void calculate_initial_outputs(Block *b) {
     fmi2Real *r = b->r;
@@ -145,14 +235,49 @@ static void calculate_initial_outputs(Block *b) {
     r[VR_y] = r[VR_k] * r[VR_u];
 #elif BLOCK_KIND == BLOCK_FIRST_ORDER
     r[VR_y] = r[VR_y_start];
+#elif BLOCK_KIND == BLOCK_FEEDTHROUGH
+    (void)r;
+    feed_through(b);
+#elif BLOCK_KIND == BLOCK_COUNTER
+    (void)r;
+    b->i[VR_count] = b->i[VR_count_start];
+    b->bo[VR_odd] = b->i[VR_count] % 2 != 0;
+#elif BLOCK_KIND == BLOCK_BOUNCING_BALL
+    r[VR_h] = r[VR_h_start];
+    r[VR_v] = r[VR_v_start];
+    b->i[VR_bounces] = 0;
+#elif BLOCK_KIND == BLOCK_TERMINATE
+    (void)r;
+    b->i[VR_counter] = 1;
 #else
 #error "unknown BLOCK_KIND"
 #endif
 }
 
-/* Advance the output over [t, end] with the input held at the value set before the step. */
-static void advance(Block *b, fmi2Real h, fmi2Real end) {
+/* Outputs as a getter sees them after Initialization Mode: only the feedthrough block's follow
+ * their inputs between steps. */
+static void update_outputs(Block *b) {
+#if BLOCK_KIND == BLOCK_FEEDTHROUGH
+    feed_through(b);
+#else
+    (void)b;
+#endif
+}
+
+#if BLOCK_KIND == BLOCK_BOUNCING_BALL
+/* Time s >= 0 until the ball at height h (>= 0 up to rounding) with velocity v hits the ground:
+ * the positive root of h + v s - g s^2 / 2 = 0. */
+static fmi2Real time_to_impact(fmi2Real h, fmi2Real v, fmi2Real g) {
+    const fmi2Real s = (v + sqrt(fmax(v * v + 2.0 * g * h, 0.0))) / g;
+    return fmax(s, 0.0);
+}
+#endif
+
+/* Advance the block over [t, end] with the inputs held at the values set before the step; the
+ * caller sets the time to end when this returns fmi2OK. */
+static fmi2Status advance(Block *b, fmi2Real t, fmi2Real h, fmi2Real end) {
     fmi2Real *r = b->r;
+    (void)t;
 #if BLOCK_KIND == BLOCK_RAMP
     (void)h;
     r[VR_y] = r[VR_slope] * end + r[VR_offset];
@@ -168,7 +293,67 @@ static void advance(Block *b, fmi2Real h, fmi2Real end) {
     (void)end;
     const fmi2Real target = r[VR_k] * r[VR_u];
     r[VR_y] = target + (r[VR_y] - target) * exp(-h / r[VR_tau]);
+#elif BLOCK_KIND == BLOCK_FEEDTHROUGH
+    (void)r;
+    (void)h;
+    (void)end;
+    feed_through(b);
+#elif BLOCK_KIND == BLOCK_COUNTER
+    (void)r;
+    (void)h;
+    (void)end;
+    const int64_t count = (int64_t)b->i[VR_count] + b->i[VR_increment];
+    if (count < INT32_MIN || count > INT32_MAX)
+        FAIL(b, "%s: count %d + increment %d = %lld leaves the 32-bit range of an FMI Integer", b->name,
+             b->i[VR_count], b->i[VR_increment], (long long)count);
+    b->i[VR_count] = (fmi2Integer)count;
+    b->bo[VR_odd] = count % 2 != 0;
+#elif BLOCK_KIND == BLOCK_BOUNCING_BALL
+    (void)h;
+    const fmi2Real g = r[VR_g];
+    fmi2Real now = t;
+    while (!b->resting) { /* one sub-step per state event */
+        const fmi2Real s = time_to_impact(r[VR_h], r[VR_v], g);
+        if (now + s > end) break; /* no impact in the rest of the step */
+        const fmi2Real v_impact = r[VR_v] - g * s;
+        now += s;
+        r[VR_h] = 0.0;
+        r[VR_v] = -r[VR_e] * v_impact;
+        b->i[VR_bounces]++;
+        if (r[VR_v] < r[VR_v_min]) { /* too slow to leave the ground again */
+            r[VR_v] = 0.0;
+            b->resting = 1;
+        }
+    }
+    if (!b->resting) {
+        const fmi2Real s = end - now;
+        r[VR_h] = fmax(r[VR_h] + r[VR_v] * s - 0.5 * g * s * s, 0.0);
+        r[VR_v] = r[VR_v] - g * s;
+    }
+#elif BLOCK_KIND == BLOCK_TERMINATE
+    (void)r;
+    for (;;) { /* time events at start + (n + 1) period */
+        const fmi2Real t_event = b->start_time + (fmi2Real)(b->n_events + 1) * r[VR_period];
+        if (t_event > end + 1e-9 * h) break;
+        b->n_events++;
+        b->i[VR_counter]++;
+        if (b->i[VR_counter] >= b->i[VR_counter_max]) {
+            r[VR_time] = fmin(t_event, end);
+            b->state = ST_STEP_FAILED;
+            b->terminated = b->bo[VR_ask_to_terminate];
+            if (b->terminated)
+                log_message(b, fmi2OK, "logEvents", "%s: counter = %d = counter_max at t = %.15g s: the FMU "
+                            "asks to end the simulation (fmi2Discard, fmi2Terminated = true)", b->name,
+                            b->i[VR_counter], r[VR_time]);
+            else
+                log_message(b, fmi2Discard, "logStatusDiscard", "%s: counter = %d = counter_max at t = %.15g "
+                            "s: the step is discarded (fmi2Discard, fmi2Terminated = false)", b->name,
+                            b->i[VR_counter], r[VR_time]);
+            return fmi2Discard;
+        }
+    }
 #endif
+    return fmi2OK;
 }
 
 /* The parameters' allowed ranges: log the first one out of range and return fmi2Error. */
@@ -180,7 +365,7 @@ static fmi2Status check_parameters(Block *b) {
     if (!isfinite(r[VR_slope])) FAIL(b, "%s: slope = %g 1/s: allowed (-inf, inf) 1/s", b->name, r[VR_slope]);
     if (!isfinite(r[VR_offset])) FAIL(b, "%s: offset = %g: allowed (-inf, inf)", b->name, r[VR_offset]);
 #endif
-#if BLOCK_KIND == BLOCK_GAIN || BLOCK_KIND == BLOCK_FIRST_ORDER
+#if BLOCK_KIND == BLOCK_GAIN || BLOCK_KIND == BLOCK_FIRST_ORDER || BLOCK_KIND == BLOCK_FEEDTHROUGH
     if (!isfinite(r[VR_k])) FAIL(b, "%s: k = %g: allowed (-inf, inf)", b->name, r[VR_k]);
 #endif
 #if BLOCK_KIND == BLOCK_FIRST_ORDER
@@ -188,6 +373,21 @@ static fmi2Status check_parameters(Block *b) {
         FAIL(b, "%s: tau = %g s: allowed (0, inf) s", b->name, r[VR_tau]);
     if (!isfinite(r[VR_y_start]))
         FAIL(b, "%s: y_start = %g: allowed (-inf, inf)", b->name, r[VR_y_start]);
+#endif
+#if BLOCK_KIND == BLOCK_BOUNCING_BALL
+    if (!(r[VR_g] > 0.0) || !isfinite(r[VR_g])) FAIL(b, "%s: g = %g m/s2: allowed (0, inf) m/s2", b->name, r[VR_g]);
+    if (!(r[VR_e] >= 0.0 && r[VR_e] <= 1.0)) FAIL(b, "%s: e = %g: allowed [0, 1]", b->name, r[VR_e]);
+    if (!(r[VR_h_start] >= 0.0) || !isfinite(r[VR_h_start]))
+        FAIL(b, "%s: h_start = %g m: allowed [0, inf) m", b->name, r[VR_h_start]);
+    if (!isfinite(r[VR_v_start])) FAIL(b, "%s: v_start = %g m/s: allowed (-inf, inf) m/s", b->name, r[VR_v_start]);
+    if (!(r[VR_v_min] > 0.0) || !isfinite(r[VR_v_min]))
+        FAIL(b, "%s: v_min = %g m/s: allowed (0, inf) m/s", b->name, r[VR_v_min]);
+#endif
+#if BLOCK_KIND == BLOCK_TERMINATE
+    if (!(r[VR_period] > 0.0) || !isfinite(r[VR_period]))
+        FAIL(b, "%s: period = %g s: allowed (0, inf) s", b->name, r[VR_period]);
+    if (b->i[VR_counter_max] < 2) FAIL(b, "%s: counter_max = %d: allowed 2 .. %d", b->name, b->i[VR_counter_max],
+                                       INT32_MAX);
 #endif
     return fmi2OK;
 }
@@ -239,18 +439,23 @@ const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
+static const char *const log_categories[] = {"logStatusError", "logStatusDiscard", "logEvents"};
+
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
                                const fmi2String categories[]) {
     BLOCK_OR_RETURN(c);
     for (size_t i = 0; i < nCategories; i++) {
-        if (categories == NULL || categories[i] == NULL || strcmp(categories[i], "logStatusError") != 0) {
+        int known = 0;
+        for (size_t j = 0; categories != NULL && categories[i] != NULL && j < 3; j++)
+            known |= strcmp(categories[i], log_categories[j]) == 0;
+        if (!known) {
             log_message(b, fmi2Error, "logStatusError", "%s: fmi2SetDebugLogging: unknown log category "
-                        "'%s': allowed logStatusError", b->name,
+                        "'%s': allowed logStatusError, logStatusDiscard, logEvents", b->name,
                         categories && categories[i] ? categories[i] : "(null)");
             return fmi2Error;
         }
     }
-    (void)loggingOn; /* the only category, logStatusError, is always logged */
+    (void)loggingOn; /* every category is always logged (the blocks log rarely) */
     return fmi2OK;
 }
 
@@ -292,7 +497,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     b->name = name;
     (void)loggingOn;
     b->state = ST_INSTANTIATED;
-    memcpy(b->r, real_starts, sizeof b->r);
+    set_start_values(b);
     return b;
 }
 
@@ -313,7 +518,7 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
     if (!isfinite(startTime)) FAIL(b, "%s: startTime = %g s: allowed (-inf, inf) s", b->name, startTime);
     if (stopTimeDefined && !(stopTime >= startTime))
         FAIL(b, "%s: stopTime = %g s: allowed [startTime, inf) s", b->name, stopTime);
-    b->r[VR_time] = startTime;
+    b->r[VR_time] = b->start_time = startTime;
     return fmi2OK;
 }
 
@@ -335,14 +540,14 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
 
 fmi2Status fmi2Terminate(fmi2Component c) {
     BLOCK_OR_RETURN(c);
-    if (b->state != ST_STEP_COMPLETE) return wrong_state(b, "fmi2Terminate");
+    if (b->state != ST_STEP_COMPLETE && b->state != ST_STEP_FAILED) return wrong_state(b, "fmi2Terminate");
     b->state = ST_TERMINATED;
     return fmi2OK;
 }
 
 fmi2Status fmi2Reset(fmi2Component c) {
     BLOCK_OR_RETURN(c);
-    memcpy(b->r, real_starts, sizeof b->r);
+    set_start_values(b);
     b->state = ST_INSTANTIATED;
     return fmi2OK;
 }
@@ -369,63 +574,102 @@ static fmi2Status check_refs(const Block *b, const char *call, const fmi2ValueRe
     return fmi2OK;
 }
 
-fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
-    BLOCK_OR_RETURN(c);
-    if (b->state == ST_INSTANTIATED) return wrong_state(b, "fmi2GetReal");
-    if (check_refs(b, "fmi2GetReal", vr, nvr, value, N_REALS) != fmi2OK) return fmi2Error;
-    if (b->state == ST_INIT_MODE) calculate_initial_outputs(b);
-    for (size_t i = 0; i < nvr; i++) value[i] = b->r[vr[i]];
+/* A getter may run after fmi2EnterInitializationMode; it sees the outputs of the moment. */
+static fmi2Status begin_get(Block *b, const char *call, const fmi2ValueReference vr[], size_t nvr,
+                            const void *values, size_t n_known) {
+    if (b->state == ST_INSTANTIATED) return wrong_state(b, call);
+    if (check_refs(b, call, vr, nvr, values, n_known) != fmi2OK) return fmi2Error;
+    if (b->state == ST_INIT_MODE)
+        calculate_initial_outputs(b);
+    else if (b->state == ST_STEP_COMPLETE)
+        update_outputs(b);
     return fmi2OK;
 }
 
-fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
-    BLOCK_OR_RETURN(c);
-    if (b->state == ST_TERMINATED || b->state == ST_ERROR) return wrong_state(b, "fmi2SetReal");
-    if (check_refs(b, "fmi2SetReal", vr, nvr, value, N_REALS) != fmi2OK) return fmi2Error;
+/* A setter changes inputs (not in the states after a step failed or the end) and, before
+ * fmi2ExitInitializationMode, parameters; nothing else. */
+static fmi2Status begin_set(const Block *b, const char *call, const fmi2ValueReference vr[], size_t nvr,
+                            const void *values, size_t n_known, const VarKind kinds[]) {
+    if (b->state == ST_TERMINATED || b->state == ST_ERROR || b->state == ST_STEP_FAILED)
+        return wrong_state(b, call);
+    if (check_refs(b, call, vr, nvr, values, n_known) != fmi2OK) return fmi2Error;
     for (size_t i = 0; i < nvr; i++) {
-        const VarKind kind = real_kinds[vr[i]];
+        const VarKind kind = kinds[vr[i]];
         const int allowed = kind == V_INPUT || (kind == V_PARAMETER && b->state != ST_STEP_COMPLETE);
         if (!allowed) {
-            log_message(b, fmi2Error, "logStatusError", "%s: fmi2SetReal: value reference %u is %s and "
-                        "cannot be set in state %s", b->name, vr[i],
+            log_message(b, fmi2Error, "logStatusError", "%s: %s: value reference %u is %s and "
+                        "cannot be set in state %s", b->name, call, vr[i],
                         kind == V_PARAMETER ? "a fixed parameter" : kind == V_OUTPUT ? "an output" : "time",
                         state_names[b->state]);
             return fmi2Error;
         }
     }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
+    BLOCK_OR_RETURN(c);
+    if (begin_get(b, "fmi2GetReal", vr, nvr, value, N_REALS) != fmi2OK) return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) value[i] = b->r[vr[i]];
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
+    BLOCK_OR_RETURN(c);
+    if (begin_get(b, "fmi2GetInteger", vr, nvr, value, N_INTEGERS) != fmi2OK) return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) value[i] = b->i[vr[i]];
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
+    BLOCK_OR_RETURN(c);
+    if (begin_get(b, "fmi2GetBoolean", vr, nvr, value, N_BOOLEANS) != fmi2OK) return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) value[i] = b->bo[vr[i]];
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
+    BLOCK_OR_RETURN(c);
+    if (begin_get(b, "fmi2GetString", vr, nvr, value, N_STRINGS) != fmi2OK) return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) value[i] = b->s[vr[i]]; /* valid until the variable changes */
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
+    BLOCK_OR_RETURN(c);
+    if (begin_set(b, "fmi2SetReal", vr, nvr, value, N_REALS, real_kinds) != fmi2OK) return fmi2Error;
     for (size_t i = 0; i < nvr; i++) b->r[vr[i]] = value[i];
     return fmi2OK;
 }
 
-/* The blocks have no Integer, Boolean or String variables: only empty lists are accepted. */
-#define NO_VARIABLES_OF_THIS_TYPE(call, nvr, vr, value)                                           \
-    BLOCK_OR_RETURN(c);                                                                           \
-    return check_refs(b, call, vr, nvr, value, 0)
-
-fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
-    NO_VARIABLES_OF_THIS_TYPE("fmi2GetInteger", nvr, vr, value);
-}
-
-fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
-    NO_VARIABLES_OF_THIS_TYPE("fmi2GetBoolean", nvr, vr, value);
-}
-
-fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
-    NO_VARIABLES_OF_THIS_TYPE("fmi2GetString", nvr, vr, value);
-}
-
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                           const fmi2Integer value[]) {
-    NO_VARIABLES_OF_THIS_TYPE("fmi2SetInteger", nvr, vr, value);
+    BLOCK_OR_RETURN(c);
+    if (begin_set(b, "fmi2SetInteger", vr, nvr, value, N_INTEGERS, integer_kinds) != fmi2OK) return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) b->i[vr[i]] = value[i];
+    return fmi2OK;
 }
 
 fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                           const fmi2Boolean value[]) {
-    NO_VARIABLES_OF_THIS_TYPE("fmi2SetBoolean", nvr, vr, value);
+    BLOCK_OR_RETURN(c);
+    if (begin_set(b, "fmi2SetBoolean", vr, nvr, value, N_BOOLEANS, boolean_kinds) != fmi2OK) return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) b->bo[vr[i]] = value[i] != fmi2False;
+    return fmi2OK;
 }
 
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
-    NO_VARIABLES_OF_THIS_TYPE("fmi2SetString", nvr, vr, value);
+    BLOCK_OR_RETURN(c);
+    if (begin_set(b, "fmi2SetString", vr, nvr, value, N_STRINGS, string_kinds) != fmi2OK) return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) { /* all or nothing: check every value first */
+        if (value[i] == NULL || strlen(value[i]) >= STRING_CAPACITY) {
+            log_message(b, fmi2Error, "logStatusError", "%s: fmi2SetString: value reference %u: %s", b->name,
+                        vr[i], value[i] == NULL ? "NULL string" : "longer than 255 bytes");
+            return fmi2Error;
+        }
+    }
+    for (size_t i = 0; i < nvr; i++) strcpy(b->s[vr[i]], value[i]);
+    return fmi2OK;
 }
 
 /* Capabilities the modelDescription does not claim: a logged fmi2Error, no state change. */
@@ -516,46 +760,52 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     if (end > b->r[VR_fail_at] + 1e-9 * h)
         FAIL(b, "%s: deliberate failure at t = %.15g s: the step to %.15g s would pass fail_at = %.15g s",
              b->name, t, end, b->r[VR_fail_at]);
-    advance(b, h, end);
-    b->r[VR_time] = end;
-    return fmi2OK;
+    const fmi2Status status = advance(b, t, h, end);
+    if (status == fmi2OK) b->r[VR_time] = end;
+    return status;
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c) {
     NOT_SUPPORTED("fmi2CancelStep", "canRunAsynchronuously is false");
 }
 
+/* The status functions answer after a step (complete or failed) and after fmi2Terminate. */
+#define STATUS_OR_RETURN(c, call)                                                                 \
+    BLOCK_OR_RETURN(c);                                                                           \
+    if (b->state != ST_STEP_COMPLETE && b->state != ST_STEP_FAILED && b->state != ST_TERMINATED)  \
+    return wrong_state(b, call)
+
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
     (void)s;
     (void)value;
-    BLOCK_OR_RETURN(c);
+    STATUS_OR_RETURN(c, "fmi2GetStatus");
     return fmi2Discard; /* doStep never returns fmi2Pending */
 }
 
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
-    BLOCK_OR_RETURN(c);
+    STATUS_OR_RETURN(c, "fmi2GetRealStatus");
     if (s != fmi2LastSuccessfulTime || value == NULL) return fmi2Discard;
-    *value = b->r[VR_time];
+    *value = b->r[VR_time]; /* the end of the last step, or where a discarded step stopped */
     return fmi2OK;
 }
 
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
     (void)s;
     (void)value;
-    BLOCK_OR_RETURN(c);
+    STATUS_OR_RETURN(c, "fmi2GetIntegerStatus");
     return fmi2Discard;
 }
 
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
-    BLOCK_OR_RETURN(c);
+    STATUS_OR_RETURN(c, "fmi2GetBooleanStatus");
     if (s != fmi2Terminated || value == NULL) return fmi2Discard;
-    *value = fmi2False; /* the FMU never asks to end the simulation */
+    *value = b->terminated; /* only the terminate block ever asks to end the simulation */
     return fmi2OK;
 }
 
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
     (void)s;
     (void)value;
-    BLOCK_OR_RETURN(c);
+    STATUS_OR_RETURN(c, "fmi2GetStringStatus");
     return fmi2Discard;
 }
