@@ -176,6 +176,8 @@ def _report_run(result, written: Sequence[Path]) -> int:
         print(f"sbw-fusion: the run stopped early: {result.error}", file=sys.stderr)
         print(f"sbw-fusion: {rows} rows written and marked incomplete in the metadata", file=sys.stderr)
         return EXIT_INCOMPLETE
+    if result.metadata.get("stopped"):  # an FMU ended the simulation: a complete run, shorter
+        print(result.metadata["stopped"]["message"])
     t = result.columns["time"]
     print(f"{rows} rows, {t[-1] - t[0]:.6g} s simulated in {wall:.3g} s wall")
     return 0

@@ -1,17 +1,23 @@
 /*
- * _stepper.c - the master's stepping loop compiled (sim_harness.cosim.master._run).
+ * _stepper.c - the master's stepping loop compiled (sim_harness.cosim.stepping.run_plan).
  *
- * The same sequence of FMI calls as the Python loop of sim_harness/cosim/master.py, for a plan the
+ * The same sequence of FMI calls as the Python loop of sim_harness/cosim/stepping.py, for a plan the
  * Python builds once per run (ctypes structures, same layout as below): per communication step,
  * in Gauss-Seidel each FMU takes its connected inputs (element copies from the outputs it reads),
  * sets them (one fmi2Set* per type), steps and gets its outputs (one fmi2Get* per type); in
- * Jacobi every FMU steps first, then all outputs are got, then all inputs copied and set. Every
- * `every` steps a sample: the recording's own gets (when they are not among the outputs'), then
- * each recorded batch copied whole into its row of a history array, and the time.
+ * Jacobi every FMU steps first, then all outputs are got, then (the sample, if one is due) all
+ * inputs are copied and set. A sample is due every `every` steps and after the last step of
+ * the run (k + 1 == k_last, which need not be a multiple of `every`): the recording's own gets
+ * (when they are not among the outputs'), then each recorded batch copied whole into its row of
+ * a history array, and the time. In Gauss-Seidel it comes at the end of the step, in Jacobi
+ * before the transfers (what the connections carry, as libcosim samples).
  * The time of step k is t0 + k h, as in the Python. The GIL is released while the loop runs (the
  * FMUs take it themselves if they need it, as they do when fmpy calls them through ctypes).
  * A call that returns more than fmi2Warning stops the loop and is reported: its unit, its kind
- * and its index, and the status; the caller raises the error the Python loop would have.
+ * and its index, and the status (so fmi2Discard, 2, is told from fmi2Error, 3); the caller
+ * raises the error the Python loop would have, or, for an fmi2DoStep that returned fmi2Discard
+ * from an FMU asking to end the simulation, finishes the step as the Python loop does.
+ * INTERFACE is the version of run's arguments and results (stepping.py checks it).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -51,6 +57,8 @@ typedef struct {
     size_t row_bytes; /* bytes of one row = of the batch */
     const void *src;  /* the batch's values */
 } Record;
+
+#define INTERFACE 2 /* run(..., k_end, k_last, every, ...): the last step samples too */
 
 /* which call failed; the same numbers as sim_harness/cosim/stepping.py's Failed */
 enum { FAILED_SET = 0, FAILED_DO_STEP = 1, FAILED_GET = 2, FAILED_RECORD_GET = 3 };
@@ -96,17 +104,32 @@ static int step(const Unit *u, Outcome *o, int64_t unit, double t, double h) {
     return 1;
 }
 
+/* The sample at t: the recording's gets, each recorded batch into its row, the time. */
+static int sample(const Call *record_gets, size_t n_record_gets, const Record *records, size_t n_records,
+                  double *times, double t, Outcome *o) {
+    if (!call_all(record_gets, n_record_gets, o, -1, FAILED_RECORD_GET)) return 0;
+    for (size_t i = 0; i < n_records; i++)
+        memcpy(records[i].history + (size_t)o->row * records[i].row_bytes, records[i].src, records[i].row_bytes);
+    times[o->row] = t;
+    o->row++;
+    return 1;
+}
+
 static void run_loop(const Unit *units, size_t n_units, int jacobi, double t0, double h,
-                     int64_t k_end, int64_t every, const Call *record_gets, size_t n_record_gets,
-                     const Record *records, size_t n_records, double *times, Outcome *o) {
+                     int64_t k_end, int64_t k_last, int64_t every, const Call *record_gets,
+                     size_t n_record_gets, const Record *records, size_t n_records, double *times,
+                     Outcome *o) {
     for (; o->k < k_end; o->k++) {
         int64_t k = o->k;
         double t = t0 + (double)k * h;
+        int due = (k + 1) % every == 0 || k + 1 == k_last;
         if (jacobi) {
             for (size_t j = 0; j < n_units; j++)
                 if (!step(&units[j], o, (int64_t)j, t, h)) return;
             for (size_t j = 0; j < n_units; j++)
                 if (!give_outputs(&units[j], o, (int64_t)j)) return;
+            if (due && !sample(record_gets, n_record_gets, records, n_records, times, t0 + (double)(k + 1) * h, o))
+                return;
             for (size_t j = 0; j < n_units; j++)
                 if (!take_inputs(&units[j], o, (int64_t)j)) return;
         } else {
@@ -116,38 +139,33 @@ static void run_loop(const Unit *units, size_t n_units, int jacobi, double t0, d
                     !give_outputs(u, o, (int64_t)j))
                     return;
             }
-        }
-        if ((k + 1) % every == 0) {
-            if (!call_all(record_gets, n_record_gets, o, -1, FAILED_RECORD_GET)) return;
-            for (size_t i = 0; i < n_records; i++)
-                memcpy(records[i].history + (size_t)o->row * records[i].row_bytes, records[i].src,
-                       records[i].row_bytes);
-            times[o->row] = t0 + (double)(k + 1) * h;
-            o->row++;
+            if (due && !sample(record_gets, n_record_gets, records, n_records, times, t0 + (double)(k + 1) * h, o))
+                return;
         }
     }
 }
 
-/* run(units, n_units, jacobi, t0, h, k_start, k_end, every, record_gets, n_record_gets,
+/* run(units, n_units, jacobi, t0, h, k_start, k_end, k_last, every, record_gets, n_record_gets,
  *     records, n_records, times, row) -> (k, row, unit, what, index, status); pointers as ints */
 static PyObject *run(PyObject *Py_UNUSED(module), PyObject *args) {
     Py_ssize_t units, record_gets, records, times;
     Py_ssize_t n_units, n_record_gets, n_records;
     int jacobi;
     double t0, h;
-    long long k_start, k_end, every, row;
-    if (!PyArg_ParseTuple(args, "nnpddLLLnnnnnL", &units, &n_units, &jacobi, &t0, &h, &k_start,
-                          &k_end, &every, &record_gets, &n_record_gets, &records, &n_records,
+    long long k_start, k_end, k_last, every, row;
+    if (!PyArg_ParseTuple(args, "nnpddLLLLnnnnnL", &units, &n_units, &jacobi, &t0, &h, &k_start,
+                          &k_end, &k_last, &every, &record_gets, &n_record_gets, &records, &n_records,
                           &times, &row))
         return NULL;
     if (every < 1 || n_units < 0 || n_record_gets < 0 || n_records < 0 || k_start < 0 ||
-        k_end < k_start || (n_units > 0 && units == 0) || times == 0) {
-        PyErr_SetString(PyExc_ValueError, "run: invalid plan (every >= 1, counts >= 0, k_start <= k_end)");
+        k_end < k_start || k_last < k_end || (n_units > 0 && units == 0) || times == 0) {
+        PyErr_SetString(PyExc_ValueError,
+                        "run: invalid plan (every >= 1, counts >= 0, k_start <= k_end <= k_last)");
         return NULL;
     }
     Outcome o = {k_start, row, -1, 0, 0, 0};
     Py_BEGIN_ALLOW_THREADS
-    run_loop((const Unit *)units, (size_t)n_units, jacobi, t0, h, k_end, every,
+    run_loop((const Unit *)units, (size_t)n_units, jacobi, t0, h, k_end, k_last, every,
              (const Call *)record_gets, (size_t)n_record_gets, (const Record *)records,
              (size_t)n_records, (double *)times, &o);
     Py_END_ALLOW_THREADS
@@ -157,14 +175,21 @@ static PyObject *run(PyObject *Py_UNUSED(module), PyObject *args) {
 
 static PyMethodDef methods[] = {
     {"run", run, METH_VARARGS,
-     "run(units, n_units, jacobi, t0, h, k_start, k_end, every, record_gets, n_record_gets, "
+     "run(units, n_units, jacobi, t0, h, k_start, k_end, k_last, every, record_gets, n_record_gets, "
      "records, n_records, times, row) -> (k, row, unit, what, index, status)"},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_stepper",
-    "The co-simulation master's stepping loop, compiled (see sim_harness/cosim/master.py).", -1, methods,
+    "The co-simulation master's stepping loop, compiled (see sim_harness/cosim/stepping.py).", -1, methods,
 };
 
-PyMODINIT_FUNC PyInit__stepper(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__stepper(void) {
+    PyObject *m = PyModule_Create(&module);
+    if (m != NULL && PyModule_AddIntConstant(m, "INTERFACE", INTERFACE) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

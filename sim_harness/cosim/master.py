@@ -19,15 +19,41 @@ Then each FMU is extracted and instantiated once. Every communication point is
 
 After ``fmi2ExitInitializationMode`` every connection is transferred once, so the first step
 starts from consistent initial values. Values are exchanged with one batched ``fmi2Get*`` /
-``fmi2Set*`` call per FMU and type, into buffers allocated once. Signals are recorded every
-``output_interval``. The stepping loop runs compiled (``sim_harness/cosim/_stepper.c``, built at
-install: the same calls in the same order, no Python between them) when it is built and every
-FMI function is a C function; otherwise, or with ``SBW_MASTER_LOOP=python``, in Python; both
-record the same values (``tests/test_master_stepper.py``).
+``fmi2Set*`` call per FMU and type, into buffers allocated once. The stepping loop runs compiled
+(``sim_harness/cosim/_stepper.c``, built at install: the same calls in the same order, no Python
+between them) when it is built and every FMI function is a C function; otherwise, or with
+``SBW_MASTER_LOOP=python``, in Python; both record the same values
+(``tests/cosim/test_master_stepper.py``, ``tests/cosim/test_master_edge.py``).
 
-A run in which an FMU call returns fmi2Error, fmi2Fatal or fmi2Discard stops; the result keeps
-the rows up to that point, ``complete = False``, and the FMU's log messages are in
-:attr:`RunResult.log` and the metadata.
+Samples. The record holds the start ``t0`` (after the transfers above), every
+``output_interval`` after it (``t0 + k output_interval``) and always the stop time itself as
+its last sample: an interval that does not divide the run (0.3 s over 1 s) gives 0, 0.3, 0.6,
+0.9 and 1 s, the last one a shorter interval after the one before. A sample at ``t_{n+1}``
+holds every FMU's values after its step to ``t_{n+1}``, before any input is set for the next
+step: in Gauss-Seidel at the end of the step (an FMU's inputs are only set right before its own
+``doStep``); in Jacobi after every FMU has stepped and given its outputs and *before* the
+connections transfer, so the record shows the values the connections carry. For an FMU with
+direct feedthrough (an output that follows an input at once, ModelStructure/Outputs) that
+matters: in Jacobi its sample at ``t_{n+1}`` is computed from the inputs it stepped on (the
+sources at ``t_n``: one step of delay per connection, as for every other FMU), which is what
+libcosim's observers record (agreement within 1e-9, ``tests/cosim/test_master_edge.py``); in
+Gauss-Seidel in signal-flow order it follows its source without delay. A recorded input shows
+the value the FMU stepped on in both.
+
+How a run ends. A run in which an FMU call returns fmi2Error, fmi2Fatal or fmi2Discard stops;
+the result keeps the rows up to that point, ``complete = False``, and the FMU's log messages are
+in :attr:`RunResult.log` and the metadata. Except an FMU that ends the simulation (as
+Reference-FMUs' Stair does): its ``fmi2DoStep`` returns fmi2Discard and
+``fmi2GetBooleanStatus(fmi2Terminated)`` says true. Then the run ends cleanly after that step
+(``complete = True``, no error): the other FMUs complete the step as usual (in Gauss-Seidel the
+ones listed after it take their inputs, its outputs as it left them included, and step), no
+input is set on it any more, every output is got, and the last sample is taken at its
+``fmi2LastSuccessfulTime`` ``t_s`` (the end of the step if it gives none within the step). For
+one FMU that is the record fmpy and fmusim make; when ``t_s`` falls inside the step, the other
+FMUs' values in that last row are theirs at the end of the step. The metadata's ``stopped`` says
+so: ``{"component", "time": t_s, "components", "message": "stopped by the FMU at t = ..."}``
+(None for a run that reached its stop time); the command line prints the message. A Discard
+without fmi2Terminated stays a failure.
 """
 
 from __future__ import annotations
@@ -97,7 +123,8 @@ def simulate(
     record
         Signals to record, as ``"component.variable"``; None: every output of every FMU.
     output_interval
-        Recording interval, s (a multiple of ``step_size``; default: every step).
+        Recording interval, s (a multiple of ``step_size``; default: every step). The stop time
+        is always the last sample, also when the interval does not divide the run.
     algorithm
         ``"gauss-seidel"`` (default) or ``"jacobi"``.
     where
@@ -116,7 +143,8 @@ def simulate(
         ``output_interval``, ``components`` (FMU file, SHA-256, GUID, parameters set),
         ``connections``, ``units`` (of every column, "1" when the FMU declares none),
         ``seeds`` (every parameter whose name ends in ``seed``), ``versions`` (Python and packages),
-        ``complete``, ``error``, ``log``, ``rows``, ``wall_time_s``.
+        ``complete``, ``error``, ``stopped`` (how an FMU ended the run, or None), ``log``, ``rows``,
+        ``wall_time_s``.
 
     Raises
     ------
@@ -176,8 +204,8 @@ def simulate(
     finally:
         for name, inst in instances.items():
             POOL.give_back(inst, meta["components"][name]["sha256"])
-    meta.update(complete=result.complete, error=result.error, log=list(log),
-                rows=len(result.columns["time"]), wall_time_s=time.perf_counter() - wall)
+    meta.update(complete=result.complete, error=result.error, stopped=result.metadata.get("stopped"),
+                log=list(log), rows=len(result.columns["time"]), wall_time_s=time.perf_counter() - wall)
     result.metadata = meta
     return result
 

@@ -9,6 +9,7 @@ must stop both at the same step with the same message; the wall-time limit must 
 from __future__ import annotations
 
 import importlib.util
+import math
 
 import pytest
 from first_order_host import H
@@ -35,7 +36,8 @@ def both_loops(monkeypatch, run):
 
 
 @pytest.mark.parametrize(("algorithm", "output_interval"), [("gauss-seidel", None), ("jacobi", None),
-                                                             ("gauss-seidel", 3e-3), ("jacobi", 5e-3)])
+                                                             ("gauss-seidel", 3e-3), ("jacobi", 5e-3),
+                                                             ("gauss-seidel", 7e-3), ("jacobi", 7e-3)])
 def test_the_compiled_loop_records_exactly_what_the_python_loop_does(plant_ssd, monkeypatch, algorithm,
                                                                      output_interval):
     def run():
@@ -45,7 +47,9 @@ def test_the_compiled_loop_records_exactly_what_the_python_loop_does(plant_ssd, 
 
     python, compiled = both_loops(monkeypatch, run)
     assert python.complete and compiled.complete, (python.error, compiled.error)
-    assert len(compiled.columns["time"]) == 1 + round(0.6 / (output_interval or 1e-3))
+    # t0, every interval, and the stop time (7 ms does not divide 0.6 s: 85 intervals and 5 ms)
+    assert len(compiled.columns["time"]) == 1 + math.ceil(round(0.6 / 1e-3) / round((output_interval or 1e-3) / 1e-3))
+    assert compiled.columns["time"][-1] == 600 * 1e-3
     for name in ["time", *RECORD]:
         assert compiled.columns[name].tolist() == python.columns[name].tolist(), name
     assert max(abs(compiled.columns["rack.steer_angle"])) > 0.01  # the loop really moved
