@@ -4,7 +4,7 @@ Commands::
 
     sbw-fusion build [--dest build/fmus]
     sbw-fusion validate [FMU_OR_FOLDER ...]                 (default: build/fmus)
-    sbw-fusion simulate SYSTEM.ssd|.ssp --output FILE.csv|.parquet
+    sbw-fusion simulate SYSTEM.ssd|.ssp|.fmu --output FILE.csv|.parquet
                         [--stop-time T] [--step H] [--output-interval DT]
                         [--algorithm gauss-seidel|jacobi] [--record comp.var ...]
                         [--set comp.var=VALUE ...] [--allow-outside-fmus]
@@ -185,14 +185,15 @@ def _report_run(result, written: Sequence[Path]) -> int:
 
 @_with_output(_simulate_output)
 def _cmd_simulate(args) -> int:
-    from .cosim.master import simulate_system
+    from .cosim.master import fmu_system, simulate_system
     from .cosim.results import FORMATS, meta_path, write_result
     from .cosim.ssp import load_system
 
     out = Path(args.output)
     if out.suffix.lower() not in FORMATS:
         raise ValueError(f"--output {out}: extension '{out.suffix}' is not supported; allowed {', '.join(FORMATS)}")
-    with load_system(args.system) as system:
+    load = fmu_system if Path(args.system).suffix.lower() == ".fmu" else load_system  # a bare FMU: one component
+    with load(args.system) as system:
         result = simulate_system(system, args.stop_time, args.step, record=args.record or None,
                                  algorithm=args.algorithm, output_interval=args.output_interval,
                                  parameters=_parse_sets(args.set))
@@ -287,7 +288,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("paths", nargs="*", help="FMU files or folders (default build/fmus)")
     p.set_defaults(func=_cmd_validate)
 
-    p = sub.add_parser("simulate", help="co-simulate an SSP system (.ssd or .ssp)")
+    p = sub.add_parser("simulate", help="co-simulate an SSP system (.ssd or .ssp) or a bare .fmu")
     p.add_argument("system", help="the .ssd file (FMUs beside it, as its sources say) or .ssp archive")
     p.add_argument("--output", "-o", required=True, help="result file, .csv or .parquet")
     p.add_argument("--stop-time", type=float, default=None, help="s (default: the system's DefaultExperiment)")

@@ -40,6 +40,11 @@ libcosim's observers record (agreement within 1e-9, ``tests/cosim/test_master_ed
 Gauss-Seidel in signal-flow order it follows its source without delay. A recorded input shows
 the value the FMU stepped on in both.
 
+What is recorded by default (``record=None``): every output of every FMU of type Real,
+Integer, Enumeration or Boolean (as float64 columns). String outputs cannot be recorded: they
+are skipped, named in the log (``[NOTE] master: ...``) and in the metadata's ``not_recorded``;
+naming one in ``record`` is an error.
+
 How a run ends. A run in which an FMU call returns fmi2Error, fmi2Fatal or fmi2Discard stops;
 the result keeps the rows up to that point, ``complete = False``, and the FMU's log messages are
 in :attr:`RunResult.log` and the metadata. Except an FMU that ends the simulation (as
@@ -121,7 +126,8 @@ def simulate(
     stop_time, step_size, start_time
         Time grid, s: ``t_n = start_time + n step_size`` up to ``stop_time``.
     record
-        Signals to record, as ``"component.variable"``; None: every output of every FMU.
+        Signals to record, as ``"component.variable"``; None: every output of every FMU that can
+        be recorded (Real, Integer, Enumeration, Boolean; String outputs are skipped with a note).
     output_interval
         Recording interval, s (a multiple of ``step_size``; default: every step). The stop time
         is always the last sample, also when the interval does not divide the run.
@@ -143,7 +149,8 @@ def simulate(
         ``output_interval``, ``components`` (FMU file, SHA-256, GUID, parameters set),
         ``connections``, ``units`` (of every column, "1" when the FMU declares none),
         ``seeds`` (every parameter whose name ends in ``seed``), ``versions`` (Python and packages),
-        ``complete``, ``error``, ``stopped`` (how an FMU ended the run, or None), ``log``, ``rows``,
+        ``not_recorded`` (outputs the default recording skipped: column -> type), ``complete``,
+        ``error``, ``stopped`` (how an FMU ended the run, or None), ``log``, ``rows``,
         ``wall_time_s``.
 
     Raises
@@ -181,9 +188,11 @@ def simulate(
         "seeds": {f"{c}.{k}": val for c, ps in plan.parameters.items() for k, (_, val) in ps.items()
                   if k.endswith("seed")},
         "versions": package_versions(),
+        "not_recorded": dict(plan.not_recorded),
     }
     meta.update(metadata or {})
-    log: list[str] = []
+    log: list[str] = [f"[NOTE] master: {r} ({typ}) is not recorded: the default recording takes Real, Integer, "
+                      f"Enumeration and Boolean outputs" for r, typ in plan.not_recorded.items()]
     instances: dict[str, Instance] = {}
     wall = time.perf_counter()
     try:
@@ -263,6 +272,35 @@ def simulate_system(
                     metadata=metadata, timeout=timeout)
 
 
+def fmu_system(path: str | Path):
+    """A bare FMU as a one-component system, for :func:`simulate_system` (``sbw-fusion simulate
+    X.fmu``): the component is named after the file (its stem, dots as underscores), with no
+    connections and no parameter bindings; its start and stop time are those of the FMU's
+    DefaultExperiment (its step too, as :func:`simulate_system` takes the FMUs' default step).
+
+    Raises
+    ------
+    SystemDefinitionError
+        The file is missing, unsafe to extract, unreadable, or not an FMI 2.0 co-simulation FMU.
+    """
+    from .ssp import ComponentSpec, System
+
+    fmu = Path(path)
+    md, problem = read_fmu_description(fmu)
+    if problem:
+        raise SystemDefinitionError([problem])
+    name = fmu.stem.replace(".", "_") or "fmu"
+    experiment = md.defaultExperiment
+
+    def seconds(value) -> float | None:
+        return None if value in (None, "") else float(value)
+
+    start = seconds(experiment.startTime) if experiment is not None else None
+    stop = seconds(experiment.stopTime) if experiment is not None else None
+    return System(name=name, path=fmu, components=[ComponentSpec(name=name, fmu=fmu, connectors={}, parameters={})],
+                  connections=[], start_time=start, stop_time=stop)
+
+
 def package_versions() -> dict[str, str]:
     """Versions of Python and of the packages a run depends on (absent ones are skipped)."""
     return dict(_package_versions())
@@ -284,6 +322,6 @@ def _package_versions() -> dict[str, str]:  # read once per process (importlib.m
 
 __all__ = [
     "ALGORITHMS", "Component", "Connection", "RunResult", "SystemDefinitionError", "check_system",
-    "file_sha256", "make_callbacks", "package_versions", "read_fmu_description", "simulate", "simulate_system",
-    "variable_unit",
+    "file_sha256", "fmu_system", "make_callbacks", "package_versions", "read_fmu_description", "simulate",
+    "simulate_system", "variable_unit",
 ]

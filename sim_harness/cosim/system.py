@@ -62,6 +62,8 @@ class Plan:
     links: list[tuple[str, Any, str, Any]]  # (source name, source var, target name, target var)
     records: list[tuple[str, str, Any]]  # (column, component name, var)
     parameters: dict[str, dict[str, tuple[Any, Any]]]  # comp -> name -> (var, value)
+    #: outputs the default recording leaves out (their type cannot be recorded): column -> type
+    not_recorded: dict[str, str] = field(default_factory=dict)
 
 
 def coerce(v, value: Any) -> Any:
@@ -116,8 +118,11 @@ def check_system(components: Sequence[Component], connections: Sequence[Connecti
                  record: Sequence[str] | None, where: str = "") -> Plan:
     """Check components, connections, parameters and records without instantiating anything.
 
-    ``record=None`` means every output of every component. ``where`` prefixes messages (a file
-    name). Raises :class:`SystemDefinitionError` listing every problem.
+    ``record=None`` means every output of every component whose type can be recorded (Real,
+    Integer, Enumeration, Boolean); the others (String) are skipped and listed in
+    :attr:`Plan.not_recorded`. A String named in ``record`` is a problem, as is any other
+    signal that cannot be recorded. ``where`` prefixes messages (a file name). Raises
+    :class:`SystemDefinitionError` listing every problem.
     """
     head = f"{where}: " if where else ""
     problems: list[str] = []
@@ -183,9 +188,12 @@ def check_system(components: Sequence[Component], connections: Sequence[Connecti
                 problems.append(f"{head}parameter {comp.name}.{name} ({v.type}): {exc}")
 
     records = []
+    not_recorded: dict[str, str] = {}
     if record is None:
-        record = [f"{comp.name}.{v.name}" for comp in components if comp.name in mds
-                  for v in mds[comp.name].modelVariables if v.causality == "output"]
+        outputs = [(f"{comp.name}.{v.name}", v) for comp in components if comp.name in mds
+                   for v in mds[comp.name].modelVariables if v.causality == "output"]
+        record = [r for r, v in outputs if v.type in CTYPES]
+        not_recorded = {r: v.type for r, v in outputs if v.type not in CTYPES}
     seen = set()
     for r in record:
         comp_name, dot, var = r.partition(".")
@@ -202,4 +210,4 @@ def check_system(components: Sequence[Component], connections: Sequence[Connecti
         records.append((r, comp_name, v))
     if problems:
         raise SystemDefinitionError(problems)
-    return Plan(mds, links, records, parameters)
+    return Plan(mds, links, records, parameters, not_recorded)
