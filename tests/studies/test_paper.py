@@ -405,6 +405,7 @@ def test_the_runner_rebuilds_missing_or_stale_fmus_of_the_build_folder(tmp_path,
     scenario = load_scenario(tmp_path / "scenarios" / "evaluation" / "sine_2hz.toml")
     builds = []
     monkeypatch.setattr(paper, "REPO", tmp_path)
+    monkeypatch.setenv("SBW_FMU_DIRS", str(fmus))  # this stand-in checkout's build/fmus is its own
     monkeypatch.setattr(paper, "build_fmus", lambda dest, log: builds.append(dest))
     sources_time = (tmp_path / "fmu_src" / "model.py").stat().st_mtime
     for name in names:
