@@ -28,6 +28,7 @@ from __future__ import annotations
 import hashlib
 import shutil
 import subprocess
+import sys
 import tempfile
 import uuid
 import xml.etree.ElementTree as ET
@@ -35,7 +36,14 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
+import pytest
+
 CFMU_DIR = Path(__file__).resolve().parent / "cfmu"
+#: pytest marks of a test module that builds the blocks (``pytestmark = BUILDABLE``)
+BUILDABLE = [
+    pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is needed to compile tests/cfmu/blocks.c"),
+    pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the C blocks are built for linux64 only"),
+]
 SOURCE = CFMU_DIR / "blocks.c"
 FMI2_HEADER_DIR = Path(__file__).resolve().parents[1] / "fmu_src" / "shim"  # fmi2_types.h
 

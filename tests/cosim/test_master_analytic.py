@@ -1,6 +1,6 @@
 """The co-simulation master (sim_harness/cosim/master.py) against analytic answers, on FMUs that
 this project did not write with its pythonfmu base class: plain C FMI 2.0 blocks
-(tests/cfmu/blocks.c, built by tests/cfmu_builder.py with gcc once per module).
+(tests/cfmu/blocks.c, built by tests/cfmu_builder.py with gcc once per session: tests/cosim/conftest.py).
 
 The blocks and what the master should make of them (see the comment at the top of blocks.c):
 ``doStep(t, h)`` holds each input at the value set before the call and reports the output at
@@ -18,15 +18,13 @@ dlsim), never from the master's own code.
 from __future__ import annotations
 
 import math
-import shutil
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import fmpy
 import numpy as np
 import pytest
-from cfmu_builder import BLOCKS, build_block_fmu
+from cfmu_builder import BLOCKS, BUILDABLE
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
@@ -34,22 +32,12 @@ from scipy import signal
 
 from sim_harness.cosim.master import Component, Connection, make_callbacks, simulate
 
-pytestmark = [
-    pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is needed to compile tests/cfmu/blocks.c"),
-    pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the C blocks are built for linux64 only"),
-]
+pytestmark = BUILDABLE
 
 TOL = 1e-12  # absolute, on signals of order 1 to 10
 
 SLOPE, OFFSET = 2.0, 0.5  # ramp: r(t) = SLOPE t + OFFSET
 K_GAIN = -3.0
-
-
-@pytest.fixture(scope="module")
-def fmus(tmp_path_factory) -> dict[str, Path]:
-    """Every block kind's FMU, built once: kind -> path."""
-    folder = tmp_path_factory.mktemp("cfmu")
-    return {kind: build_block_fmu(kind, folder) for kind in BLOCKS}
 
 
 def ramp(t: np.ndarray, slope: float = SLOPE, offset: float = OFFSET) -> np.ndarray:

@@ -5,35 +5,14 @@ see tests/cosim/test_edge_blocks.py).
 
 from __future__ import annotations
 
-import shutil
-import sys
-from pathlib import Path
-
 import pytest
-from cfmu_builder import BLOCKS, build_block_fmu
+from cfmu_builder import BUILDABLE
 
 from sim_harness import cli
-from sim_harness.cosim import stepping
 from sim_harness.cosim.master import Component, Connection, SystemDefinitionError, simulate
 from sim_harness.cosim.results import read_result
 
-pytestmark = [
-    pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is needed to compile tests/cfmu/blocks.c"),
-    pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the C blocks are built for linux64 only"),
-]
-
-
-@pytest.fixture(scope="module")
-def fmus(tmp_path_factory) -> dict[str, Path]:
-    folder = tmp_path_factory.mktemp("cfmu_edge")
-    return {kind: build_block_fmu(kind, folder) for kind in BLOCKS}
-
-
-@pytest.fixture(params=["compiled", "python"])
-def loop(request, monkeypatch) -> str:
-    """Run the test with the compiled loop (when it is built) and with the Python loop."""
-    monkeypatch.setenv(stepping.LOOP_ENV, request.param)
-    return request.param
+pytestmark = BUILDABLE
 
 
 # --- 2. String outputs and the default recording --------------------------------------------
