@@ -1,0 +1,653 @@
+/*
+ * The estimator's arithmetic: see sbw_core.h. Each function names the Python method it ports;
+ * the order of the floating-point operations is that of the Python code, so that the results
+ * are the same doubles (compile without -ffast-math and with -ffp-contract=off).
+ */
+#include "sbw_core.h"
+
+#include <locale.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define SBW_PI 3.141592653589793 /* math.pi */
+#define SBW_GRAVITY 9.81         /* force_fusion.GRAVITY */
+#define GRIP_INFORMATIVE 0.7
+#define GRIP_ADAPT_TIME 0.3
+#define GRIP_RELAX_TIME 5.0
+
+/* Python's max(a, b) and min(a, b) for floats: the first unless the second is larger (smaller). */
+static double py_max(double a, double b) { return b > a ? b : a; }
+static double py_min(double a, double b) { return b < a ? b : a; }
+
+/* --- tables (params.interpolate, parse_keq_table, parse_grip_table) -------------------- */
+
+static double interpolate(const sbw_table *t, double x) {
+    int i = 0;
+    double w;
+    if (x <= t->x[0]) return t->y[0];
+    if (x >= t->x[t->n - 1]) return t->y[t->n - 1];
+    while (i + 1 < t->n && t->x[i + 1] <= x) i++; /* bisect_right(xs, x) - 1 */
+    w = (x - t->x[i]) / (t->x[i + 1] - t->x[i]);
+    return t->y[i] + w * (t->y[i + 1] - t->y[i]);
+}
+
+static int is_space(char c) { return c == ' ' || c == '\t' || c == '\n' || c == '\r' || c == '\v' || c == '\f'; }
+static int is_digit(char c) { return c >= '0' && c <= '9'; }
+
+/* A decimal number as Python's float() reads it (surrounding whitespace, a sign, digits with
+ * single underscores between them, a fraction, an exponent); 0 and *out set, or -1. Names such
+ * as "inf" and "nan" are refused here, as the tables refuse them after float(). strtod is
+ * given the number with the C locale's decimal point replaced by the host's, so a host that
+ * set a locale with a decimal comma reads the same value. */
+static int parse_number(const char *begin, const char *end, double *out) {
+    char buf[128], *stop;
+    const char *point = localeconv()->decimal_point;
+    size_t n = 0, plen = strlen(point);
+    int digits = 0;
+    while (begin < end && is_space(*begin)) begin++;
+    while (end > begin && is_space(end[-1])) end--;
+    for (const char *c = begin; c < end; c++) {
+        if (*c == '_') {
+            if (c == begin || c + 1 == end || !is_digit(c[-1]) || !is_digit(c[1])) return -1;
+            continue;
+        }
+        if (!(is_digit(*c) || *c == '.' || *c == 'e' || *c == 'E' || *c == '+' || *c == '-')) return -1;
+        if (is_digit(*c)) digits = 1;
+        if (*c == '.') {
+            if (n + plen >= sizeof buf) return -1;
+            memcpy(buf + n, point, plen);
+            n += plen;
+            continue;
+        }
+        if (n + 1 >= sizeof buf) return -1;
+        buf[n++] = *c;
+    }
+    if (!digits) return -1;
+    buf[n] = '\0';
+    {   /* the grammar: [+-] (d+ [. d*] | . d+) ([eE] [+-] d+)? */
+        const char *c = begin;
+        int mant = 0;
+        if (*c == '+' || *c == '-') c++;
+        while (c < end && (is_digit(*c) || *c == '_')) { c++; mant = 1; }
+        if (c < end && *c == '.') {
+            c++;
+            while (c < end && (is_digit(*c) || *c == '_')) { c++; mant = 1; }
+        }
+        if (!mant) return -1;
+        if (c < end && (*c == 'e' || *c == 'E')) {
+            int exp = 0;
+            c++;
+            if (c < end && (*c == '+' || *c == '-')) c++;
+            while (c < end && (is_digit(*c) || *c == '_')) { c++; exp = 1; }
+            if (!exp) return -1;
+        }
+        if (c != end) return -1;
+    }
+    *out = strtod(buf, &stop);
+    return (*stop == '\0' && isfinite(*out)) ? 0 : -1;
+}
+
+/* "x:y, x:y, ..." -> table (as _parse_pairs); 0, or -1 for anything else. */
+static int parse_pairs(const char *text, sbw_table *t) {
+    const char *item = text;
+    t->n = 0;
+    for (;;) {
+        const char *comma = strchr(item, ','), *end = comma ? comma : item + strlen(item);
+        const char *colon = memchr(item, ':', (size_t)(end - item));
+        if (colon == NULL || memchr(colon + 1, ':', (size_t)(end - colon - 1)) != NULL) return -1;
+        if (t->n >= SBW_MAX_TABLE) return -1;
+        if (parse_number(item, colon, &t->x[t->n]) || parse_number(colon + 1, end, &t->y[t->n])) return -1;
+        t->n++;
+        if (comma == NULL) return 0;
+        item = comma + 1;
+    }
+}
+
+static int increasing(const double *v, int n) {
+    for (int i = 1; i < n; i++)
+        if (!(v[i] > v[i - 1])) return 0;
+    return 1;
+}
+
+static const char KEQ_ALLOWED[] =
+    "'ay:k, ay:k, ...' with ay >= 0 m/s2 strictly increasing and k > 0 N/rad (at least one pair)";
+static const char GRIP_ALLOWED[] =
+    "'util:ratio, util:ratio, ...' with utilisation in [0, 1] strictly increasing and the trail "
+    "ratio in [0, 2] strictly decreasing (at least two pairs)";
+
+static int parse_keq(const char *text, sbw_table *t) {
+    if (parse_pairs(text, t) || t->n < 1 || !increasing(t->x, t->n)) return -1;
+    for (int i = 0; i < t->n; i++)
+        if (!(t->x[i] >= 0.0 && t->y[i] > 0.0)) return -1;
+    return 0;
+}
+
+/* the grip table as GripTable holds it: trail ratio increasing -> utilisation */
+static int parse_grip(const char *text, sbw_table *t) {
+    sbw_table raw;
+    if (parse_pairs(text, &raw) || raw.n < 2 || !increasing(raw.x, raw.n)) return -1;
+    for (int i = 0; i < raw.n; i++) {
+        if (!(raw.x[i] >= 0.0 && raw.x[i] <= 1.0 && raw.y[i] >= 0.0 && raw.y[i] <= 2.0)) return -1;
+        if (i > 0 && !(raw.y[i] < raw.y[i - 1])) return -1;
+    }
+    t->n = raw.n;
+    for (int i = 0; i < raw.n; i++) {
+        t->x[i] = raw.y[raw.n - 1 - i];
+        t->y[i] = raw.x[raw.n - 1 - i];
+    }
+    return 0;
+}
+
+static void refuse_text(char *why, unsigned long n, const char *name, const char *value, const char *allowed) {
+    snprintf(why, n, "parameter '%s' = '%.200s%s' is invalid: allowed %s", name, value,
+             strlen(value) > 200 ? "..." : "", allowed);
+}
+
+int sbw_check_tables(const sbw_params *p, char *why, unsigned long n) {
+    sbw_table t;
+    double w2h;
+    if (parse_keq(p->keq_table, &t)) {
+        refuse_text(why, n, "keq_table", p->keq_table, KEQ_ALLOWED);
+        return -1;
+    }
+    if (parse_grip(p->grip_table, &t)) {
+        refuse_text(why, n, "grip_table", p->grip_table, GRIP_ALLOWED);
+        return -1;
+    }
+    w2h = pow(2.0 * SBW_PI * p->roll_frequency, 2.0) * p->imu_height_above_roll_axis;
+    if (w2h * p->roll_gradient >= 0.9) {
+        snprintf(why, n,
+                 "parameter 'roll_gradient' = %.17g is invalid: allowed < 0.9 / ((2 pi roll_frequency)^2 "
+                 "imu_height_above_roll_axis) = %.17g rad.s2/m (else the accelerometer's roll acceleration "
+                 "term cannot be inverted)", p->roll_gradient, 0.9 / w2h);
+        return -1;
+    }
+    return 0;
+}
+
+/* --- disturbance observer (do.py) ------------------------------------------------------ */
+
+static void do_reset(sbw_do *d) {
+    d->dt = d->beta = d->alpha = 0.0;
+    d->has_z = 0;
+    d->z = 0.0;
+    d->last_force = 0.0;
+    d->velocity = 0.0;
+    d->has_last_position = 0;
+    d->last_position = 0.0;
+    d->disturbance = 0.0;
+    d->load_force = 0.0;
+}
+
+static void do_init(sbw_do *d, const sbw_params *p) {
+    d->L = p->observer_bandwidth;
+    d->force_per_amp = p->motor_to_rack_ratio * p->motor_torque_constant;
+    d->torque_per_newton = p->steering_arm / p->steering_ratio;
+    do_reset(d);
+}
+
+static double do_friction(const sbw_params *p, double velocity) {
+    return p->coulomb_friction * tanh(velocity / p->friction_velocity) + p->viscous_friction * velocity;
+}
+
+static double do_update(sbw_do *d, const sbw_params *p, double motor_current, double rack_position, double dt) {
+    double u, lmv;
+    if (dt != d->dt) {
+        d->dt = dt;
+        d->beta = exp(-dt / p->velocity_time_constant);
+        d->alpha = exp(-d->L * dt);
+    }
+    if (d->has_last_position && dt > 0.0) {
+        double beta = d->beta;
+        d->velocity = beta * d->velocity + (1.0 - beta) * (rack_position - d->last_position) / dt;
+    }
+    d->last_position = rack_position;
+    d->has_last_position = 1;
+    u = d->force_per_amp * motor_current;
+    lmv = d->L * p->rack_equivalent_mass * d->velocity;
+    if (!d->has_z) {
+        d->z = -u - lmv;
+        d->has_z = 1;
+    } else {
+        double alpha = d->alpha;
+        d->z = alpha * d->z - (1.0 - alpha) * (0.5 * (u + d->last_force) + lmv);
+    }
+    d->last_force = u;
+    d->disturbance = -(d->z + lmv);
+    d->load_force = d->disturbance - do_friction(p, d->velocity);
+    return d->load_force * d->torque_per_newton;
+}
+
+/* --- dynamics reconstruction (dr.py) --------------------------------------------------- */
+
+static void rate_init(sbw_rate_filter *f, double tau) {
+    f->tau = tau;
+    f->has_previous = 0;
+    f->previous = f->smoothed = f->rate = 0.0;
+    f->dt = f->beta = 0.0;
+}
+
+static double rate_update(sbw_rate_filter *f, double value, double dt) {
+    double beta, first, second;
+    if (!f->has_previous || !(dt > 0.0)) {
+        f->previous = f->smoothed = value;
+        f->has_previous = 1;
+        return f->rate;
+    }
+    if (dt != f->dt) {
+        f->dt = dt;
+        f->beta = exp(-dt / f->tau);
+    }
+    beta = f->beta;
+    f->previous = first = beta * f->previous + (1.0 - beta) * value;
+    second = beta * f->smoothed + (1.0 - beta) * first;
+    f->rate = (second - f->smoothed) / dt;
+    f->smoothed = second;
+    return f->rate;
+}
+
+static void logic_init(sbw_logic *s, const sbw_params *p, double k0) {
+    s->enabled = p->saturation_logic;
+    rate_init(&s->steer_rate, p->derivative_time_constant);
+    rate_init(&s->jerk, p->derivative_time_constant);
+    s->rate_band = p->steer_rate_dead_band;
+    s->jerk_band = p->lateral_jerk_dead_band;
+    s->fraction = p->follow_fraction;
+    s->dwell_time = p->saturation_dwell_time;
+    s->wheelbase = p->cg_to_front_axle + p->cg_to_rear_axle;
+    s->understeer = py_max(p->mass * (p->cg_to_rear_axle - p->cg_to_front_axle) / (s->wheelbase * k0), 0.0);
+    s->saturated = 0;
+    s->delta_emax = 0.0;
+    s->dwell = 0.0;
+    s->candidate = 0.0;
+}
+
+static double logic_update(sbw_logic *s, double steer_angle, double lateral_accel, double dt, double speed) {
+    double rate = rate_update(&s->steer_rate, steer_angle, dt);
+    double jerk = rate_update(&s->jerk, lateral_accel, dt);
+    double expected;
+    if (!s->enabled) return steer_angle;
+    expected = 1.0 / (s->wheelbase / (speed * speed) + s->understeer) * fabs(rate);
+    if (fabs(rate) > s->rate_band && expected > s->jerk_band) {
+        if (copysign(1.0, rate) * jerk > py_max(s->fraction * expected, s->jerk_band)) {
+            s->saturated = 0;
+            s->delta_emax = 0.0;
+            s->dwell = 0.0;
+        } else if (!s->saturated) {
+            if (s->dwell == 0.0) s->candidate = steer_angle;
+            s->dwell += dt;
+            if (s->dwell >= s->dwell_time - 1e-9 * py_max(s->dwell_time, dt)) {
+                s->saturated = 1;
+                s->delta_emax = s->candidate;
+            }
+        }
+    }
+    return s->saturated ? s->delta_emax : steer_angle;
+}
+
+static void logic_restart(sbw_logic *s) {
+    s->steer_rate.has_previous = 0;
+    s->jerk.has_previous = 0;
+}
+
+static void logic_reset(sbw_logic *s) {
+    logic_restart(s);
+    s->steer_rate.rate = s->jerk.rate = 0.0;
+    s->saturated = 0;
+    s->delta_emax = 0.0;
+    s->dwell = 0.0;
+}
+
+static void dr_reset(sbw_dr *r) {
+    r->has_lookup = 0;
+    r->lookup_accel = 0.0;
+    r->dt = r->beta = 0.0;
+}
+
+static void dr_init(sbw_dr *r, const sbw_params *p) {
+    double wheelbase, top;
+    parse_keq(p->keq_table, &r->table); /* checked by sbw_check_tables */
+    logic_init(&r->logic, p, r->table.y[0]);
+    r->torque_gain = p->total_trail / p->steering_ratio;
+    wheelbase = p->cg_to_front_axle + p->cg_to_rear_axle;
+    top = r->table.x[r->table.n - 1];
+    r->force_limit = top > 0.0 ? p->mass * p->cg_to_rear_axle / wheelbase * top : HUGE_VAL;
+    r->lookup_tau = p->keq_lookup_time_constant;
+    dr_reset(r);
+}
+
+static double dr_lookup(sbw_dr *r, double lateral_accel, double dt) {
+    if (!r->has_lookup) {
+        r->lookup_accel = lateral_accel;
+        r->has_lookup = 1;
+        return lateral_accel;
+    }
+    if (dt != r->dt) {
+        r->dt = dt;
+        r->beta = exp(-dt / r->lookup_tau);
+    }
+    r->lookup_accel = r->beta * r->lookup_accel + (1.0 - r->beta) * lateral_accel;
+    return r->lookup_accel;
+}
+
+typedef struct {
+    double keq, delta_e, torque;
+} sbw_reconstruction;
+
+/* 0 below min_speed (the logic reset), 1 with *rec set */
+static int dr_reconstruct(sbw_dr *r, const sbw_params *p, const sbw_inputs *in, double dt, sbw_reconstruction *rec) {
+    double delta_e, k, a, b, r_over_u, v_over_u, alpha_f, force;
+    if (in->vehicle_speed < p->min_speed) {
+        logic_reset(&r->logic);
+        dr_reset(r);
+        return 0;
+    }
+    delta_e = logic_update(&r->logic, in->steer_angle, in->lateral_accel, dt, in->vehicle_speed);
+    k = interpolate(&r->table, fabs(dr_lookup(r, in->lateral_accel, dt)));
+    a = p->cg_to_front_axle;
+    b = p->cg_to_rear_axle;
+    r_over_u = in->yaw_rate / in->vehicle_speed;
+    v_over_u = 0.5 * (delta_e - (a - b) * r_over_u - p->mass * in->lateral_accel / k);
+    alpha_f = delta_e - v_over_u - a * r_over_u;
+    force = py_min(py_max(k * alpha_f, -r->force_limit), r->force_limit);
+    rec->keq = k;
+    rec->delta_e = delta_e;
+    rec->torque = r->torque_gain * force;
+    return 1;
+}
+
+/* --- the paper's Kalman fusion (fusion.py) --------------------------------------------- */
+
+static void kalman_reset(sbw_kalman *f) {
+    f->x1 = f->x2 = 0.0;
+    f->p11 = f->p12 = f->p22 = 0.0;
+    f->k1 = f->k2 = 0.0;
+}
+
+static void kalman_init(sbw_kalman *f, const sbw_params *p) {
+    double a = p->cg_to_front_axle, b = p->cg_to_rear_axle, m = p->mass, iz = p->yaw_inertia;
+    f->R = p->measurement_noise;
+    f->q_v = p->process_noise_v;
+    f->q_r = p->process_noise_r;
+    f->a[0] = -2.0 / m;
+    f->a[1] = -(a - b) / m;
+    f->a[2] = -(a - b) / iz;
+    f->a[3] = -(a * a + b * b) / iz;
+    f->b[0] = 1.0 / m;
+    f->b[1] = a / iz;
+    f->c = p->total_trail / p->steering_ratio;
+    f->front = a;
+    kalman_reset(f);
+}
+
+static double kalman_step(sbw_kalman *f, double steer_prev, double speed, double keq, double delta_e,
+                          double torque_do, double dt) {
+    double a11 = f->a[0], a12 = f->a[1], a21 = f->a[2], a22 = f->a[3];
+    double ku = keq / speed;
+    double e11 = a11 * ku * dt, e12 = (a12 * ku - speed) * dt, e21 = a21 * ku * dt, e22 = a22 * ku * dt;
+    double s11 = 0.5 * (e11 * e11 + e12 * e21), s12 = 0.5 * (e11 * e12 + e12 * e22);
+    double s21 = 0.5 * (e21 * e11 + e22 * e21), s22 = 0.5 * (e21 * e12 + e22 * e22);
+    double f11 = 1.0 + e11 + s11, f12 = e12 + s12, f21 = e21 + s21, f22 = 1.0 + e22 + s22;
+    double b1 = f->b[0] * keq, b2 = f->b[1] * keq;
+    double g1 = dt * (b1 + 0.5 * (e11 * b1 + e12 * b2)), g2 = dt * (b2 + 0.5 * (e21 * b1 + e22 * b2));
+    double c = f->c * keq;
+    double h1 = -c / speed, h2 = -c * f->front / speed;
+    double x1, x2, p11, p12, p22, fp11, fp12, fp21, fp22, y, ph1, ph2, s, k1, k2;
+    double m11, m12, m21, m22, mp11, mp12, mp21, mp22, r;
+    x1 = f11 * f->x1 + f12 * f->x2 + g1 * steer_prev;
+    x2 = f21 * f->x1 + f22 * f->x2 + g2 * steer_prev;
+    p11 = f->p11;
+    p12 = f->p12;
+    p22 = f->p22;
+    fp11 = f11 * p11 + f12 * p12;
+    fp12 = f11 * p12 + f12 * p22;
+    fp21 = f21 * p11 + f22 * p12;
+    fp22 = f21 * p12 + f22 * p22;
+    p11 = fp11 * f11 + fp12 * f12 + f->q_v * dt;
+    p12 = fp11 * f21 + fp12 * f22;
+    p22 = fp21 * f21 + fp22 * f22 + f->q_r * dt;
+    c = f->c * keq;
+    y = torque_do - c * delta_e - (h1 * x1 + h2 * x2);
+    ph1 = p11 * h1 + p12 * h2;
+    ph2 = p12 * h1 + p22 * h2;
+    s = h1 * ph1 + h2 * ph2 + f->R;
+    k1 = ph1 / s;
+    k2 = ph2 / s;
+    x1 += k1 * y;
+    x2 += k2 * y;
+    m11 = 1.0 - k1 * h1;
+    m12 = -k1 * h2;
+    m21 = -k2 * h1;
+    m22 = 1.0 - k2 * h2;
+    mp11 = m11 * p11 + m12 * p12;
+    mp12 = m11 * p12 + m12 * p22;
+    mp21 = m21 * p11 + m22 * p12;
+    mp22 = m21 * p12 + m22 * p22;
+    r = f->R;
+    f->p11 = mp11 * m11 + mp12 * m12 + r * k1 * k1;
+    f->p12 = mp11 * m21 + mp12 * m22 + r * k1 * k2;
+    f->p22 = mp21 * m21 + mp22 * m22 + r * k2 * k2;
+    f->x1 = x1;
+    f->x2 = x2;
+    f->k1 = k1;
+    f->k2 = k2;
+    return h1 * x1 + h2 * x2 + c * delta_e;
+}
+
+/* --- the force-based fusion (force_fusion.py) ------------------------------------------ */
+
+static void force_reset(sbw_force *f) {
+    f->started = f->restart = 0;
+    f->a1 = f->a2 = f->r1 = f->r2 = 0.0;
+    f->roll = f->roll_rate = 0.0;
+    f->force_max = f->force_limit;
+    f->phi = f->sxx = f->sxy = f->gxx = f->gxy = 0.0;
+    f->q = 0.0;
+    f->trail = f->grip_trail = f->trail0;
+    f->force_torque = 0.0;
+    f->model_torque = 0.0;
+}
+
+static void force_init(sbw_force *f, const sbw_params *p) {
+    double wheelbase = p->cg_to_front_axle + p->cg_to_rear_axle;
+    double w = 2.0 * SBW_PI * p->roll_frequency, h = p->imu_height_above_roll_axis;
+    f->ay_gain = p->mass * p->cg_to_rear_axle / wheelbase / p->steering_ratio;
+    f->r_gain = p->yaw_inertia / wheelbase / p->steering_ratio;
+    f->roll_on = p->roll_gradient > 0.0;
+    f->w2g = w * w * p->roll_gradient;
+    f->w2 = w * w;
+    f->c1 = 2.0 * p->roll_damping_ratio * w;
+    f->imu_x = p->imu_position_x;
+    f->phi_gain = SBW_GRAVITY + h * w * w;
+    f->rate_gain = h * f->c1;
+    f->inverse = f->roll_on ? 1.0 / (1.0 - h * f->w2g) : 1.0;
+    f->trail0 = p->model_trail;
+    f->L = p->observer_bandwidth;
+    f->wc = p->fusion_crossover;
+    f->share = f->wc / f->L;
+    parse_grip(p->grip_table, &f->grip); /* checked by sbw_check_tables */
+    f->force_limit = p->front_force_limit;
+    f->ratio = p->steering_ratio;
+    f->dt = -1.0;
+    f->bm = f->ba = f->bl = f->bc = f->lam = f->prior = f->adapt = f->relax = f->glam = f->gprior = 0.0;
+    f->specific_force = 0.0;
+    force_reset(f);
+}
+
+static void force_coefficients(sbw_force *f, const sbw_params *p, double dt) {
+    double prior = p->trail_prior_force / p->steering_ratio, lam, glam;
+    f->dt = dt;
+    f->bm = exp(-dt / p->model_time_constant);
+    f->ba = exp(-dt / p->accel_time_constant);
+    f->bl = exp(-f->L * dt);
+    f->bc = exp(-f->wc * dt);
+    f->lam = lam = exp(-dt / p->trail_memory);
+    f->prior = prior * prior / (1.0 - lam);
+    f->adapt = 1.0 - exp(-dt / GRIP_ADAPT_TIME);
+    f->relax = 1.0 - exp(-dt / GRIP_RELAX_TIME);
+    f->glam = glam = exp(-dt / p->grip_memory);
+    f->gprior = prior * prior / (1.0 - glam);
+}
+
+static double force_start(sbw_force *f, double yaw_rate, double lateral_accel, double torque_do) {
+    double specific = lateral_accel, force;
+    f->restart = 0;
+    f->a1 = f->a2 = lateral_accel;
+    f->r1 = f->r2 = yaw_rate;
+    if (f->roll_on) {
+        double gain = f->w2g / f->w2;
+        specific = lateral_accel / (1.0 + SBW_GRAVITY * gain);
+        f->roll = gain * specific;
+        f->roll_rate = 0.0;
+    }
+    f->specific_force = specific;
+    f->force_torque = f->phi = force = f->ay_gain * specific;
+    f->model_torque = f->trail * force;
+    f->q = (1.0 - f->share) * torque_do - f->model_torque;
+    f->started = 1;
+    return torque_do;
+}
+
+static double clamp_trail(double v, double t0) { return v < 0.0 ? 0.0 : (v > 2.0 * t0 ? 2.0 * t0 : v); }
+
+static double force_step(sbw_force *f, const sbw_params *p, double yaw_rate, double lateral_accel,
+                         double torque_do, double dt) {
+    double a2, rate, specific, force, bl, phi, pp, py, t0, trail, grip, model, bc, share;
+    if (dt != f->dt) force_coefficients(f, p, dt);
+    if (!f->started) return force_start(f, yaw_rate, lateral_accel, torque_do);
+    if (f->restart) {
+        f->restart = 0;
+        f->a1 = f->a2 = a2 = lateral_accel;
+        f->r1 = f->r2 = yaw_rate;
+        rate = 0.0;
+    } else {
+        double ba = f->ba, bm = f->bm, a1, r1, r2;
+        f->a1 = a1 = ba * f->a1 + (1.0 - ba) * lateral_accel;
+        f->a2 = a2 = ba * f->a2 + (1.0 - ba) * a1;
+        f->r1 = r1 = bm * f->r1 + (1.0 - bm) * yaw_rate;
+        r2 = bm * f->r2 + (1.0 - bm) * r1;
+        rate = (r2 - f->r2) / dt;
+        f->r2 = r2;
+    }
+    specific = a2 - f->imu_x * rate;
+    if (f->roll_on) {
+        double roll = f->roll, roll_rate = f->roll_rate;
+        specific = (specific - f->phi_gain * roll - f->rate_gain * roll_rate) * f->inverse;
+        roll_rate += (f->w2g * specific - f->w2 * roll - f->c1 * roll_rate) * dt;
+        f->roll = roll + roll_rate * dt;
+        f->roll_rate = roll_rate;
+    }
+    f->specific_force = specific;
+    f->force_torque = force = f->ay_gain * specific + f->r_gain * rate;
+    bl = f->bl;
+    f->phi = phi = bl * f->phi + (1.0 - bl) * force;
+    pp = phi * phi;
+    py = phi * torque_do;
+    t0 = f->trail0;
+    f->sxx = f->lam * f->sxx + pp;
+    f->sxy = f->lam * f->sxy + py;
+    f->gxx = f->glam * f->gxx + pp;
+    f->gxy = f->glam * f->gxy + py;
+    trail = (f->sxy + f->prior * t0) / (f->sxx + f->prior);
+    f->trail = trail = clamp_trail(trail, t0);
+    grip = (f->gxy + f->gprior * t0) / (f->gxx + f->gprior);
+    f->grip_trail = clamp_trail(grip, t0);
+    f->model_torque = model = trail * force;
+    bc = f->bc;
+    share = f->share;
+    f->q = bc * f->q + (1.0 - bc) * ((1.0 - share) * torque_do - model);
+    return model + share * torque_do + f->q;
+}
+
+static double force_utilization(sbw_force *f) {
+    double from_table = interpolate(&f->grip, f->grip_trail / f->trail0), limit = f->force_limit, share;
+    if (from_table >= GRIP_INFORMATIVE) {
+        double target = py_min(fabs(f->phi) * f->ratio / from_table, limit);
+        f->force_max += (target - f->force_max) * f->adapt;
+    } else {
+        f->force_max += (limit - f->force_max) * f->relax;
+    }
+    share = fabs(f->force_torque) * f->ratio / f->force_max;
+    return share < 1.0 ? share : 1.0;
+}
+
+/* --- the estimator (estimator.py) ------------------------------------------------------ */
+
+void sbw_estimator_init(sbw_estimator *e, const sbw_params *p) {
+    const double high[6] = {p->max_steer_angle, p->max_speed, p->max_yaw_rate, p->max_lateral_accel,
+                            p->max_motor_current, p->max_rack_position};
+    memset(e, 0, sizeof *e);
+    for (int i = 0; i < 6; i++) {
+        e->low[i] = -high[i];
+        e->high[i] = high[i];
+    }
+    e->low[1] = -1.0; /* vehicle_speed: (-1, max_speed) */
+    do_init(&e->dob, p);
+    dr_init(&e->dr, p);
+    kalman_init(&e->kalman, p);
+    force_init(&e->force, p);
+    e->out.trail_ratio = 1.0; /* the other outputs start at 0 / false */
+    e->has_last_steer = 0;
+    e->gap = 0;
+}
+
+void sbw_estimator_forget_caches(sbw_estimator *e) {
+    e->dob.dt = 0.0;          /* dt is never 0 in a step: the factors are recomputed */
+    e->dr.dt = 0.0;
+    e->dr.logic.steer_rate.dt = 0.0;
+    e->dr.logic.jerk.dt = 0.0;
+    e->force.dt = -1.0;
+}
+
+void sbw_estimator_step(sbw_estimator *e, const sbw_params *p, double dt, const sbw_inputs *in) {
+    const double v[6] = {in->steer_angle, in->vehicle_speed, in->yaw_rate, in->lateral_accel,
+                         in->motor_current, in->rack_position};
+    sbw_outputs *out = &e->out;
+    sbw_reconstruction rec;
+    int valid = 0.0 < dt && dt <= 1.0; /* NaN fails every comparison */
+    for (int i = 0; i < 6 && valid; i++) valid = e->low[i] <= v[i] && v[i] <= e->high[i];
+    if (!valid) {
+        out->input_fault = 1;
+        e->gap = 1;
+        return;
+    }
+    if (e->gap) {
+        e->dob.has_last_position = 0;
+        logic_restart(&e->dr.logic);
+        e->force.restart = 1;
+        e->gap = 0;
+    }
+    out->input_fault = 0;
+    out->torque_do = do_update(&e->dob, p, in->motor_current, in->rack_position, dt);
+    if (!dr_reconstruct(&e->dr, p, in, dt, &rec)) {
+        kalman_reset(&e->kalman);
+        force_reset(&e->force);
+        out->torque_dr = 0.0;
+        out->torque_fusion = out->torque_do;
+        out->torque_fusion_paper = out->torque_do;
+        out->torque_model = 0.0;
+        out->trail_ratio = 1.0;
+        out->front_grip_utilization = 0.0;
+        out->saturation_active = 0;
+        out->model_active = 0;
+        out->keq = 0.0;
+        out->delta_e = in->steer_angle;
+    } else {
+        double prev = (!e->has_last_steer || !out->model_active) ? in->steer_angle : e->last_steer;
+        out->torque_dr = rec.torque;
+        out->torque_fusion_paper = kalman_step(&e->kalman, prev, in->vehicle_speed, rec.keq, in->steer_angle,
+                                               out->torque_do, dt);
+        out->torque_fusion = force_step(&e->force, p, in->yaw_rate, in->lateral_accel, out->torque_do, dt);
+        out->torque_model = e->force.model_torque;
+        out->trail_ratio = e->force.grip_trail / e->force.trail0;
+        out->front_grip_utilization = force_utilization(&e->force);
+        out->saturation_active = e->dr.logic.saturated;
+        out->model_active = 1;
+        out->keq = rec.keq;
+        out->delta_e = rec.delta_e;
+    }
+    e->last_steer = in->steer_angle;
+    e->has_last_steer = 1;
+}

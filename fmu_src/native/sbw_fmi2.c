@@ -1,0 +1,557 @@
+/*
+ * SbwTorqueEstimatorNative: the FMI 2.0 co-simulation interface of the C estimator.
+ *
+ * The behaviour is that of the Python FMU SbwTorqueEstimator.fmu (fmu_src/slave_base.py):
+ * - the FMI 2.0 state chart: a call outside it fails with fmi2Error and a message naming the
+ *   function and the state; any fmi2Error puts the instance in the state error, from which
+ *   only getters, FMU states, reset and free are allowed;
+ * - sets are all or nothing; outputs cannot be set, parameters only before the end of
+ *   initialization; an unknown value reference or one of another type is an error;
+ * - bad parameters fail fmi2ExitInitializationMode with a message naming the parameter and its
+ *   allowed range; bad inputs (NaN, inf, out of range) set input_fault and hold the outputs;
+ * - a communication step must be > 0 and at most SBW_MAX_STEP_SIZE s and start at the end of
+ *   the last one.
+ * An instance is one calloc'd block (no global mutable state); doStep allocates nothing. FMU
+ * states: sbw_state.c.
+ */
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2_types.h"
+#include "sbw_model.h"
+#include "sbw_state.h"
+#include "sbw_variables.h"
+
+#if defined(_WIN32)
+#define SBW_EXPORT __declspec(dllexport)
+#else
+#define SBW_EXPORT __attribute__((visibility("default")))
+#endif
+
+#define INSTANCE_MAGIC 0x53424e49u /* "SBNI": tells a live instance from garbage */
+
+typedef struct {
+    unsigned magic;
+    char *name;
+    fmi2CallbackLogger logger;
+    fmi2ComponentEnvironment env;
+    int logging_on;
+    sbw_model m;
+    sbw_model fresh; /* the model just after fmi2Instantiate, for fmi2Reset */
+    char message[1024];
+} sbw_instance;
+
+static const char *const STATE_NAMES[SBW_N_STATES] = {
+    "instantiated", "initializationMode", "stepComplete", "stepFailed", "terminated", "error"};
+
+/* The states in which the standard's state chart allows each call (bit i: state i). */
+#define ALL_STATES 0x3Fu
+#define READABLE ((1u << SBW_INITIALIZATION) | (1u << SBW_STEP_COMPLETE) | (1u << SBW_STEP_FAILED) | \
+                  (1u << SBW_TERMINATED) | (1u << SBW_ERROR))
+#define WRITABLE ((1u << SBW_INSTANTIATED) | (1u << SBW_INITIALIZATION) | (1u << SBW_STEP_COMPLETE))
+
+static sbw_instance *live(fmi2Component c) {
+    sbw_instance *s = (sbw_instance *)c;
+    return s != NULL && s->magic == INSTANCE_MAGIC ? s : NULL;
+}
+
+static void log_message(sbw_instance *s, fmi2Status status, const char *category, const char *text) {
+    if (s->logger != NULL && (s->logging_on || status >= fmi2Warning))
+        s->logger(s->env, s->name, status, category, "%s", text); /* never a format of ours */
+}
+
+/* Fail the call: log "<instance>: <function>: <why>", enter the state error. */
+static fmi2Status fail(sbw_instance *s, const char *function, const char *format, ...) {
+    char why[768];
+    va_list args;
+    va_start(args, format);
+    vsnprintf(why, sizeof why, format, args);
+    va_end(args);
+    snprintf(s->message, sizeof s->message, "%s: %s: %s", s->name, function, why);
+    if (s->m.state != SBW_ERROR) {
+        s->m.state = SBW_ERROR;
+        size_t n = strlen(s->message);
+        if (n >= sizeof s->m.error) n = sizeof s->m.error - 1; /* a long message is cut */
+        memcpy(s->m.error, s->message, n);
+        s->m.error[n] = '\0';
+    }
+    log_message(s, fmi2Error, "logStatusError", s->message);
+    return fmi2Error;
+}
+
+/* The state chart: fmi2OK if `function` is allowed in the instance's state, else a failure. */
+static fmi2Status allowed(sbw_instance *s, const char *function, unsigned states) {
+    char list[160] = "";
+    if (states & (1u << s->m.state)) return fmi2OK;
+    for (int i = 0; i < SBW_N_STATES; i++) {
+        if (!(states & (1u << i))) continue;
+        if (list[0]) strcat(list, ", ");
+        strcat(list, STATE_NAMES[i]);
+    }
+    if (s->m.state == SBW_ERROR && s->m.error[0])
+        return fail(s, function, "not allowed in the state error (allowed in: %s); the instance failed "
+                                 "earlier (%s): reset it or restore a state", list, s->m.error);
+    return fail(s, function, "not allowed in the state %s (allowed in: %s)", STATE_NAMES[s->m.state], list);
+}
+
+#define ENTER(function, states)                               \
+    sbw_instance *s = live(c);                                \
+    if (s == NULL) return fmi2Error;                          \
+    if (allowed(s, function, states) != fmi2OK) return fmi2Error
+
+static double *real_at(sbw_model *m, const sbw_variable *v) { return (double *)((char *)m + v->offset); }
+static int *bool_at(sbw_model *m, const sbw_variable *v) { return (int *)((char *)m + v->offset); }
+static char *string_at(sbw_model *m, const sbw_variable *v) { return (char *)m + v->offset; }
+
+static const char *const TYPE_NAMES[] = {"float", "bool", "str"};
+
+/* the variable of a value reference of `type`, or NULL after a failure */
+static const sbw_variable *variable(sbw_instance *s, const char *function, fmi2ValueReference vr, int type) {
+    const sbw_variable *v;
+    if (vr >= SBW_N_VARIABLES) {
+        fail(s, function, "unknown value reference %u (valid: 0..%d)", vr, SBW_N_VARIABLES - 1);
+        return NULL;
+    }
+    v = &SBW_VARIABLES[vr];
+    if (v->type != type) {
+        fail(s, function, "value reference %u ('%s') is a %s, not a %s", vr, v->name, TYPE_NAMES[v->type],
+             TYPE_NAMES[type]);
+        return NULL;
+    }
+    return v;
+}
+
+/* the variable of a value reference a set call may write, or NULL after a failure */
+static const sbw_variable *settable(sbw_instance *s, const char *function, fmi2ValueReference vr, int type) {
+    const sbw_variable *v = variable(s, function, vr, type);
+    if (v == NULL) return NULL;
+    if (v->causality == SBW_OUTPUT) {
+        fail(s, function, "'%s' is an output and cannot be set", v->name);
+        return NULL;
+    }
+    if (v->causality == SBW_PARAMETER && s->m.state != SBW_INSTANTIATED && s->m.state != SBW_INITIALIZATION) {
+        fail(s, function, "parameter '%s' is fixed after initialization (this instance is in the state %s)",
+             v->name, STATE_NAMES[s->m.state]);
+        return NULL;
+    }
+    return v;
+}
+
+/* --- the model ---------------------------------------------------------------------------- */
+
+static void model_defaults(sbw_model *m) {
+    memset(m, 0, sizeof *m);
+    m->state = SBW_INSTANTIATED;
+    for (int i = 0; i < SBW_N_VARIABLES; i++) {
+        const sbw_variable *v = &SBW_VARIABLES[i];
+        if (v->type == SBW_REAL) *real_at(m, v) = v->start;
+        else if (v->type == SBW_BOOLEAN) *bool_at(m, v) = v->start != 0.0;
+        else snprintf(string_at(m, v), SBW_MAX_STRING, "%s", v->start_string);
+    }
+}
+
+int sbw_check_parameters(const sbw_params *p, char *why, unsigned long n) {
+    sbw_model probe; /* the parameters at their offsets in a model */
+    probe.p = *p;
+    for (int i = 0; i < SBW_N_VARIABLES; i++) {
+        const sbw_variable *v = &SBW_VARIABLES[i];
+        double x;
+        if (v->causality != SBW_PARAMETER || v->type != SBW_REAL) continue;
+        x = *real_at(&probe, v);
+        if (!isfinite(x)) {
+            snprintf(why, n, "parameter '%s' = %.17g is invalid: allowed a finite number in %s", v->name, x,
+                     v->allowed);
+            return -1;
+        }
+        if ((v->has_low && (x < v->low || (v->low_open && x == v->low))) ||
+            (v->has_high && (x > v->high || (v->high_open && x == v->high)))) {
+            snprintf(why, n, "parameter '%s' = %.17g is invalid: allowed %s", v->name, x, v->allowed);
+            return -1;
+        }
+    }
+    return sbw_check_tables(p, why, n);
+}
+
+static int outputs_finite(const sbw_outputs *o, const char **name) {
+    const double v[9] = {o->torque_dr, o->torque_do, o->torque_fusion, o->torque_fusion_paper,
+                         o->front_grip_utilization, o->trail_ratio, o->torque_model, o->keq, o->delta_e};
+    static const char *const names[9] = {"torque_dr", "torque_do", "torque_fusion", "torque_fusion_paper",
+                                         "front_grip_utilization", "trail_ratio", "torque_model", "keq",
+                                         "delta_e"};
+    for (int i = 0; i < 9; i++)
+        if (!isfinite(v[i])) {
+            *name = names[i];
+            return 0;
+        }
+    return 1;
+}
+
+/* --- common functions ---------------------------------------------------------------------- */
+
+SBW_EXPORT const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+SBW_EXPORT const char *fmi2GetVersion(void) { return fmi2Version; }
+
+SBW_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                                         fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
+                                         fmi2Boolean visible, fmi2Boolean loggingOn) {
+    sbw_instance *s;
+    const char *name = instanceName != NULL ? instanceName : "";
+    fmi2CallbackLogger logger = functions != NULL ? functions->logger : NULL;
+    fmi2ComponentEnvironment env = functions != NULL ? functions->componentEnvironment : NULL;
+    (void)fmuResourceLocation;
+    (void)visible;
+    if (fmuType != fmi2CoSimulation || fmuGUID == NULL || strcmp(fmuGUID, SBW_GUID) != 0) {
+        if (logger != NULL)
+            logger(env, name, fmi2Error, "logStatusError", "%s: fmi2Instantiate: %s", name,
+                   fmuType != fmi2CoSimulation ? "this FMU supports co-simulation only"
+                                               : "the GUID is not this FMU's (" SBW_GUID ")");
+        return NULL;
+    }
+    s = (sbw_instance *)calloc(1, sizeof *s);
+    if (s == NULL) return NULL;
+    s->name = (char *)malloc(strlen(name) + 1);
+    if (s->name == NULL) {
+        free(s);
+        return NULL;
+    }
+    strcpy(s->name, name);
+    s->magic = INSTANCE_MAGIC;
+    s->logger = logger;
+    s->env = env;
+    s->logging_on = loggingOn != fmi2False;
+    model_defaults(&s->m);
+    s->fresh = s->m;
+    return s;
+}
+
+SBW_EXPORT void fmi2FreeInstance(fmi2Component c) {
+    sbw_instance *s = live(c);
+    if (s == NULL) return;
+    s->magic = 0;
+    free(s->name);
+    free(s);
+}
+
+SBW_EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+                                          const fmi2String categories[]) {
+    sbw_instance *s = live(c);
+    (void)nCategories;
+    (void)categories;
+    if (s == NULL) return fmi2Error;
+    s->logging_on = loggingOn != fmi2False;
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
+                                          fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
+    ENTER("fmi2SetupExperiment", 1u << SBW_INSTANTIATED);
+    (void)toleranceDefined;
+    (void)tolerance;
+    (void)stopTimeDefined;
+    (void)stopTime;
+    if (!isfinite(startTime)) return fail(s, "fmi2SetupExperiment", "start time %.17g is not finite", startTime);
+    s->m.time = startTime;
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    ENTER("fmi2EnterInitializationMode", 1u << SBW_INSTANTIATED);
+    s->m.state = SBW_INITIALIZATION;
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    char why[600];
+    ENTER("fmi2ExitInitializationMode", 1u << SBW_INITIALIZATION);
+    if (sbw_check_parameters(&s->m.p, why, sizeof why))
+        return fail(s, "fmi2ExitInitializationMode", "initialization failed: %s", why);
+    sbw_estimator_init(&s->m.est, &s->m.p);
+    s->m.initialized = 1;
+    s->m.state = SBW_STEP_COMPLETE;
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2Terminate(fmi2Component c) {
+    ENTER("fmi2Terminate", (1u << SBW_STEP_COMPLETE) | (1u << SBW_STEP_FAILED));
+    s->m.state = SBW_TERMINATED;
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2Reset(fmi2Component c) {
+    ENTER("fmi2Reset", ALL_STATES);
+    s->m = s->fresh;
+    return fmi2OK;
+}
+
+/* --- getters and setters ------------------------------------------------------------------- */
+
+#define CHECK_ARRAYS(function)                                                   \
+    if (nvr > 0 && (vr == NULL || value == NULL))                                \
+        return fail(s, function, "NULL value reference or value array for %lu values", (unsigned long)nvr)
+
+SBW_EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
+    ENTER("fmi2GetReal", READABLE);
+    CHECK_ARRAYS("fmi2GetReal");
+    for (size_t i = 0; i < nvr; i++) {
+        const sbw_variable *v = variable(s, "fmi2GetReal", vr[i], SBW_REAL);
+        if (v == NULL) return fmi2Error;
+        value[i] = *real_at(&s->m, v);
+    }
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                     fmi2Integer value[]) {
+    ENTER("fmi2GetInteger", READABLE);
+    CHECK_ARRAYS("fmi2GetInteger");
+    if (nvr > 0) /* this FMU has no Integer variables */
+        return vr[0] < SBW_N_VARIABLES
+                   ? fail(s, "fmi2GetInteger", "value reference %u ('%s') is a %s, not a int", vr[0],
+                          SBW_VARIABLES[vr[0]].name, TYPE_NAMES[SBW_VARIABLES[vr[0]].type])
+                   : fail(s, "fmi2GetInteger", "unknown value reference %u (valid: 0..%d)", vr[0],
+                          SBW_N_VARIABLES - 1);
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                     fmi2Boolean value[]) {
+    ENTER("fmi2GetBoolean", READABLE);
+    CHECK_ARRAYS("fmi2GetBoolean");
+    for (size_t i = 0; i < nvr; i++) {
+        const sbw_variable *v = variable(s, "fmi2GetBoolean", vr[i], SBW_BOOLEAN);
+        if (v == NULL) return fmi2Error;
+        value[i] = *bool_at(&s->m, v) ? fmi2True : fmi2False;
+    }
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                    fmi2String value[]) {
+    ENTER("fmi2GetString", READABLE);
+    CHECK_ARRAYS("fmi2GetString");
+    for (size_t i = 0; i < nvr; i++) {
+        const sbw_variable *v = variable(s, "fmi2GetString", vr[i], SBW_STRING);
+        if (v == NULL) return fmi2Error;
+        value[i] = string_at(&s->m, v); /* valid until the next call on this instance */
+    }
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                  const fmi2Real value[]) {
+    ENTER("fmi2SetReal", WRITABLE);
+    CHECK_ARRAYS("fmi2SetReal");
+    for (size_t i = 0; i < nvr; i++) /* all or nothing: every reference checked first */
+        if (settable(s, "fmi2SetReal", vr[i], SBW_REAL) == NULL) return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) *real_at(&s->m, &SBW_VARIABLES[vr[i]]) = value[i];
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                     const fmi2Integer value[]) {
+    ENTER("fmi2SetInteger", WRITABLE);
+    CHECK_ARRAYS("fmi2SetInteger");
+    if (nvr > 0)
+        return vr[0] < SBW_N_VARIABLES
+                   ? fail(s, "fmi2SetInteger", "value reference %u ('%s') is a %s, not a int", vr[0],
+                          SBW_VARIABLES[vr[0]].name, TYPE_NAMES[SBW_VARIABLES[vr[0]].type])
+                   : fail(s, "fmi2SetInteger", "unknown value reference %u (valid: 0..%d)", vr[0],
+                          SBW_N_VARIABLES - 1);
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                     const fmi2Boolean value[]) {
+    ENTER("fmi2SetBoolean", WRITABLE);
+    CHECK_ARRAYS("fmi2SetBoolean");
+    for (size_t i = 0; i < nvr; i++)
+        if (settable(s, "fmi2SetBoolean", vr[i], SBW_BOOLEAN) == NULL) return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) *bool_at(&s->m, &SBW_VARIABLES[vr[i]]) = value[i] != fmi2False;
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                    const fmi2String value[]) {
+    ENTER("fmi2SetString", WRITABLE);
+    CHECK_ARRAYS("fmi2SetString");
+    for (size_t i = 0; i < nvr; i++) {
+        const sbw_variable *v = settable(s, "fmi2SetString", vr[i], SBW_STRING);
+        if (v == NULL) return fmi2Error;
+        if (value[i] == NULL) return fail(s, "fmi2SetString", "a NULL string for '%s'", v->name);
+        if (strlen(value[i]) >= SBW_MAX_STRING)
+            return fail(s, "fmi2SetString", "the string for '%s' has %lu bytes: allowed at most %d", v->name,
+                        (unsigned long)strlen(value[i]), SBW_MAX_STRING - 1);
+    }
+    for (size_t i = 0; i < nvr; i++) {
+        char *target = string_at(&s->m, &SBW_VARIABLES[vr[i]]);
+        if (target != value[i]) memmove(target, value[i], strlen(value[i]) + 1); /* may be our own */
+    }
+    return fmi2OK;
+}
+
+/* --- co-simulation ------------------------------------------------------------------------- */
+
+SBW_EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
+                                 fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
+    const char *bad;
+    double expected, tolerance;
+    ENTER("fmi2DoStep", 1u << SBW_STEP_COMPLETE);
+    (void)noSetFMUStatePriorToCurrentPoint;
+    if (!(isfinite(communicationStepSize) && 0.0 < communicationStepSize &&
+          communicationStepSize <= SBW_MAX_STEP_SIZE))
+        return fail(s, "fmi2DoStep", "communication step size %.17g s must be > 0 and at most %.17g s "
+                    "(max_step_size, the bound on one step)", communicationStepSize, SBW_MAX_STEP_SIZE);
+    expected = s->m.time;
+    tolerance = 1e-9 * (fabs(expected) > 1.0 ? fabs(expected) : 1.0);
+    if (!isfinite(currentCommunicationPoint) || fabs(currentCommunicationPoint - expected) > tolerance)
+        return fail(s, "fmi2DoStep", "communication point %.17g does not match the end of the last step %.17g "
+                    "(restore an FMU state to go back in time)", currentCommunicationPoint, expected);
+    sbw_estimator_step(&s->m.est, &s->m.p, communicationStepSize, &s->m.in);
+    if (!outputs_finite(&s->m.est.out, &bad))
+        return fail(s, "fmi2DoStep", "output '%s' is not finite after the step at t=%.17g", bad,
+                    currentCommunicationPoint);
+    s->m.time = currentCommunicationPoint + communicationStepSize;
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2CancelStep(fmi2Component c) {
+    ENTER("fmi2CancelStep", ALL_STATES);
+    return fail(s, "fmi2CancelStep", "this FMU never returns fmi2Pending: there is no step to cancel");
+}
+
+SBW_EXPORT fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                                  const fmi2Integer order[], const fmi2Real value[]) {
+    ENTER("fmi2SetRealInputDerivatives", ALL_STATES);
+    (void)vr, (void)nvr, (void)order, (void)value;
+    return fail(s, "fmi2SetRealInputDerivatives", "canInterpolateInputs is false: inputs are held over a step");
+}
+
+SBW_EXPORT fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                                   const fmi2Integer order[], fmi2Real value[]) {
+    ENTER("fmi2GetRealOutputDerivatives", ALL_STATES);
+    (void)vr, (void)nvr, (void)order, (void)value;
+    return fail(s, "fmi2GetRealOutputDerivatives", "maxOutputDerivativeOrder is 0");
+}
+
+SBW_EXPORT fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],
+                                                   size_t nUnknown, const fmi2ValueReference vKnown_ref[],
+                                                   size_t nKnown, const fmi2Real dvKnown[], fmi2Real dvUnknown[]) {
+    ENTER("fmi2GetDirectionalDerivative", ALL_STATES);
+    (void)vUnknown_ref, (void)nUnknown, (void)vKnown_ref, (void)nKnown, (void)dvKnown, (void)dvUnknown;
+    return fail(s, "fmi2GetDirectionalDerivative", "providesDirectionalDerivative is false");
+}
+
+SBW_EXPORT fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Status *value) {
+    sbw_instance *s = live(c);
+    (void)kind;
+    (void)value;
+    return s == NULL ? fmi2Error : fmi2Discard; /* no asynchronous step: nothing to report */
+}
+
+SBW_EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Real *value) {
+    sbw_instance *s = live(c);
+    if (s == NULL) return fmi2Error;
+    if (kind == fmi2LastSuccessfulTime && value != NULL) {
+        *value = s->m.time;
+        return fmi2OK;
+    }
+    return fmi2Discard;
+}
+
+SBW_EXPORT fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Integer *value) {
+    (void)kind;
+    (void)value;
+    return live(c) == NULL ? fmi2Error : fmi2Discard;
+}
+
+SBW_EXPORT fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind kind, fmi2Boolean *value) {
+    sbw_instance *s = live(c);
+    if (s == NULL) return fmi2Error;
+    if (kind == fmi2Terminated && value != NULL) {
+        *value = fmi2False; /* the FMU never asks to end the simulation */
+        return fmi2OK;
+    }
+    return fmi2Discard;
+}
+
+SBW_EXPORT fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind kind, fmi2String *value) {
+    (void)kind;
+    (void)value;
+    return live(c) == NULL ? fmi2Error : fmi2Discard;
+}
+
+/* --- FMU states ---------------------------------------------------------------------------- */
+
+SBW_EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    sbw_model *copy;
+    ENTER("fmi2GetFMUstate", ALL_STATES);
+    if (FMUstate == NULL) return fail(s, "fmi2GetFMUstate", "NULL pointer for the state");
+    copy = (sbw_model *)(*FMUstate != NULL ? sbw_state_check(*FMUstate) : NULL);
+    if (copy == NULL) copy = sbw_state_new();
+    if (copy == NULL) return fail(s, "fmi2GetFMUstate", "out of memory");
+    *copy = s->m; /* an existing state of ours is overwritten, as the standard allows */
+    *FMUstate = sbw_state_handle(copy);
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
+    const sbw_model *m;
+    ENTER("fmi2SetFMUstate", ALL_STATES);
+    m = sbw_state_check(FMUstate);
+    if (m == NULL) return fail(s, "fmi2SetFMUstate", "not an FMU state of %s", SBW_MODEL_IDENTIFIER);
+    s->m = *m;
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    ENTER("fmi2FreeFMUstate", ALL_STATES);
+    if (FMUstate == NULL || *FMUstate == NULL) return fmi2OK;
+    if (sbw_state_check(*FMUstate) == NULL)
+        return fail(s, "fmi2FreeFMUstate", "not an FMU state of %s", SBW_MODEL_IDENTIFIER);
+    sbw_state_free(*FMUstate);
+    *FMUstate = NULL;
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
+    const sbw_model *m;
+    ENTER("fmi2SerializedFMUstateSize", ALL_STATES);
+    m = sbw_state_check(FMUstate);
+    if (m == NULL || size == NULL)
+        return fail(s, "fmi2SerializedFMUstateSize", "not an FMU state of %s", SBW_MODEL_IDENTIFIER);
+    *size = sbw_state_size(m);
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[],
+                                            size_t size) {
+    const sbw_model *m;
+    ENTER("fmi2SerializeFMUstate", ALL_STATES);
+    m = sbw_state_check(FMUstate);
+    if (m == NULL) return fail(s, "fmi2SerializeFMUstate", "not an FMU state of %s", SBW_MODEL_IDENTIFIER);
+    if (serializedState == NULL || size < sbw_state_size(m))
+        return fail(s, "fmi2SerializeFMUstate", "the buffer of %lu bytes is smaller than the state's %lu",
+                    (unsigned long)size, (unsigned long)sbw_state_size(m));
+    sbw_state_write(m, (unsigned char *)serializedState);
+    return fmi2OK;
+}
+
+SBW_EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+                                              fmi2FMUstate *FMUstate) {
+    char why[600];
+    sbw_model *m;
+    ENTER("fmi2DeSerializeFMUstate", ALL_STATES);
+    if (FMUstate == NULL || (serializedState == NULL && size > 0))
+        return fail(s, "fmi2DeSerializeFMUstate", "NULL pointer for the bytes or the state");
+    m = sbw_state_new();
+    if (m == NULL) return fail(s, "fmi2DeSerializeFMUstate", "out of memory");
+    if (sbw_state_read(m, (const unsigned char *)serializedState, size, why, sizeof why)) {
+        sbw_state_free(sbw_state_handle(m));
+        return fail(s, "fmi2DeSerializeFMUstate", "refused the serialized state: %s", why);
+    }
+    *FMUstate = sbw_state_handle(m);
+    return fmi2OK;
+}
