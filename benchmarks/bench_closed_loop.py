@@ -1,10 +1,16 @@
-"""The closed loop of systems/sbw_hil.ssd (four FMUs, 1 ms, Gauss-Seidel): real-time factor and
-where each step's time goes, through the harness.
+"""The closed loop of the bench (four FMUs, 1 ms, Gauss-Seidel), with the pythonfmu estimator
+(systems/sbw_hil.ssd) and with the native one (systems/sbw_hil_native.ssd) side by side:
+real-time factor and where each step's time goes, through the harness.
 
-    .venv/bin/python benchmarks/bench_closed_loop.py [--seconds 5] [--repeats 5] [--json FILE]
+    .venv/bin/python benchmarks/bench_closed_loop.py [--seconds 5] [--repeats 5] [--ssd FILE ...] [--json FILE]
 
-Runs the double lane change of ``scenarios/evaluation/dlc_mu08.toml`` (its record list) for
-``--seconds`` simulated, ``--repeats`` times, in one process on the built FMUs (``make fmus``):
+Runs the double lane change of ``scenarios/evaluation/dlc_mu08.toml`` (its record list and
+parameters) for ``--seconds`` simulated, ``--repeats`` times, in one process on the built FMUs
+(``make fmus``), on each system of ``--ssd`` (default: ``systems/sbw_hil.ssd`` and
+``systems/sbw_hil_native.ssd``, the same bench with ``SbwTorqueEstimatorNative.fmu`` as the
+estimator). The systems' runs are interleaved (same seconds, same repeats, medians); a system
+that is missing, or whose FMUs are not built, or that fails to run, is skipped with its reason.
+For each system:
 
 - real-time factor = simulated / wall time of the whole run (instantiating, initialising,
   stepping, recording, freeing the FMUs), median over the repeats (goal of issue 7: >= 20), and
@@ -13,20 +19,23 @@ Runs the double lane change of ``scenarios/evaluation/dlc_mu08.toml`` (its recor
 - per FMU, the median cost per step of ``fmi2DoStep`` and of the harness's batched
   ``fmi2Get*``/``fmi2Set*`` calls on it (timed by wrapping the FMI functions the master binds:
   the wrapping itself adds about 0.3 us per call, and the wrapped functions make the master use
-  its Python loop), and the rest (the Python loop, recording);
-- the floor: a trivial pythonfmu FMU (the estimator's interface, outputs copied from inputs:
-  ``bench_estimator_fmu.PASS_THROUGH``) stepped alone by the same harness.
+  its Python loop), and the rest (the Python loop, recording).
+
+The floors: the trivial FMU (the plain pythonfmu FMU, one input, one output:
+``benchmarks/fmus/plain_passthrough.py``) and the SbwSlave pass-through (the estimator's
+interface, outputs copied from inputs: ``bench_estimator_fmu.PASS_THROUGH``), each stepped
+alone by the same harness.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
 import sys
 import tempfile
-import textwrap
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -35,11 +44,17 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+SYSTEMS = (ROOT / "systems" / "sbw_hil.ssd", ROOT / "systems" / "sbw_hil_native.ssd")
+
+
+def shown(path: Path) -> str:
+    """``path`` relative to the repository if it is inside it."""
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
 
 def main(argv: list[str] | None = None) -> int:
-    from bench_estimator_fmu import PASS_THROUGH
+    from bench_estimator_fmu import build_pass_through_fmu, build_plain_fmu
 
-    from fmu_src.build import build_fmu
     from sim_harness.cosim import instances
     from sim_harness.cosim.master import Component, simulate, simulate_system
     from sim_harness.cosim.ssp import load_system
@@ -49,14 +64,21 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--ssd", type=Path, action="append", default=None,
+                        help="a system to run (repeat the option; default: systems/sbw_hil.ssd and "
+                             "systems/sbw_hil_native.ssd)")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
     args = parser.parse_args(argv)
+    if args.seconds <= 0 or args.repeats < 1:
+        parser.error("--seconds must be > 0 and --repeats >= 1")
+    ssds = [p.resolve() for p in (args.ssd or SYSTEMS)]
 
     # built before any FMU is loaded in this process (pythonfmu's build does not like loaded FMUs)
     floor_dir = tempfile.TemporaryDirectory()
-    script = Path(floor_dir.name) / "pass_through.py"
-    script.write_text(textwrap.dedent(PASS_THROUGH), encoding="utf-8")
-    trivial = build_fmu(script, Path(floor_dir.name) / "fmus")
+    floors = {"plain": (build_plain_fmu(Path(floor_dir.name) / "plain"), "y",
+                        "trivial FMU (plain pythonfmu, 1 in, 1 out)"),
+              "sbwslave": (build_pass_through_fmu(Path(floor_dir.name) / "pass_through"), "torque_fusion",
+                           "SbwSlave pass-through (6 in, 8 out)")}
 
     costs: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
     instance_init, buffer_init = instances.Instance.__init__, instances.Buffer.__init__
@@ -85,76 +107,121 @@ def main(argv: list[str] | None = None) -> int:
     scenario = load_scenario(ROOT / "scenarios" / "evaluation" / "dlc_mu08.toml")
     n_steps = round(args.seconds / scenario.step_size)
     short = args.seconds / 10.0
-    walls: dict[tuple[str, float], list[float]] = defaultdict(list)
-    breakdown = []
-    with load_system(scenario.system) as system:
-        def run(seconds: float = args.seconds) -> float:
-            t0 = time.perf_counter()
-            result = simulate_system(system, seconds, scenario.step_size, record=list(scenario.record),
-                                     parameters=scenario.overrides)
-            assert result.complete, result.error
-            return time.perf_counter() - t0
+    labels: list[str] = []
+    for ssd in ssds:
+        label = ssd.name if ssd.name not in labels else f"{ssd.name} #{len(labels) + 1}"
+        labels.append(label)
+    skipped: dict[str, str] = {}
+    walls: dict[str, dict[tuple[str, float], list[float]]] = {label: defaultdict(list) for label in labels}
+    breakdown: dict[str, list[dict]] = {label: [] for label in labels}
+    names: dict[str, list[str]] = {}
+    fmus: dict[str, dict[str, str]] = {}
 
-        run()  # warm: extraction, imports
+    def run(system, seconds: float = args.seconds) -> float:
+        t0 = time.perf_counter()
+        result = simulate_system(system, seconds, scenario.step_size, record=list(scenario.record),
+                                 parameters=scenario.overrides)
+        if not result.complete:
+            raise RuntimeError(f"the run did not complete: {result.error}")
+        return time.perf_counter() - t0
+
+    with contextlib.ExitStack() as stack:
+        systems = {}
+        for label, ssd in zip(labels, ssds, strict=True):
+            try:
+                system = stack.enter_context(load_system(ssd))
+                run(system)  # warm: extraction, imports; and a check that it runs at all
+            except Exception as exc:  # noqa: BLE001 - a system that cannot run is skipped, with why
+                skipped[label] = f"{type(exc).__name__}: {exc}"
+                print(f"{label}: skipped: {skipped[label]}", flush=True)
+                continue
+            systems[label] = system
+            names[label] = [c.name for c in system.components]
+            fmus[label] = {c.name: Path(c.fmu).name for c in system.components}
         for _ in range(args.repeats):
-            for loop in ("compiled", "python"):
-                os.environ[LOOP_ENV] = loop
-                for seconds in (args.seconds, short):
-                    walls[loop, seconds].append(run(seconds))
+            for label, system in systems.items():
+                for loop in ("compiled", "python"):
+                    os.environ[LOOP_ENV] = loop
+                    for seconds in (args.seconds, short):
+                        walls[label][loop, seconds].append(run(system, seconds))
         os.environ.pop(LOOP_ENV, None)
         # the master binds the FMI functions when it builds its instances and buffers: wrap them there
         instances.Instance.__init__, instances.Buffer.__init__ = timed_instance_init, timed_buffer_init
         try:
             for _ in range(args.repeats):
-                costs.clear()
-                total = run()
-                per = {n: {k: v / n_steps for k, v in c.items()} for n, c in costs.items()}
-                per["(master loop, recording)"] = {"rest": total / n_steps - sum(sum(c.values()) for c in per.values())}
-                breakdown.append(per)
+                for label, system in systems.items():
+                    costs.clear()
+                    total = run(system)
+                    per = {n: {k: v / n_steps for k, v in c.items()} for n, c in costs.items()}
+                    per["(master loop, recording)"] = {
+                        "rest": total / n_steps - sum(sum(c.values()) for c in per.values())}
+                    breakdown[label].append(per)
         finally:
             instances.Instance.__init__, instances.Buffer.__init__ = instance_init, buffer_init
-        names = [c.name for c in system.components]
 
-    record = ["trivial.torque_fusion"]
-    simulate([Component("trivial", trivial)], [], 0.2, 1e-3, record)
-    trivial_walls = []
-    for _ in range(args.repeats):
-        t0 = time.perf_counter()
-        simulate([Component("trivial", trivial)], [], args.seconds, 1e-3, record)
-        trivial_walls.append(time.perf_counter() - t0)
+    floor_us: dict[str, float] = {}
+    for key, (fmu, output, _) in floors.items():
+        comps, record = [Component(key, fmu)], [f"{key}.{output}"]
+        simulate(comps, [], 0.2, 1e-3, record)
+        floor_walls = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            simulate(comps, [], args.seconds, 1e-3, record)
+            floor_walls.append(time.perf_counter() - t0)
+        floor_us[key] = statistics.median(floor_walls) / n_steps * 1e6
 
-    med_wall = {key: statistics.median(v) for key, v in walls.items()}
-    wall = med_wall["compiled", args.seconds]
-    rtf = args.seconds / wall
-    stepping = {loop: (args.seconds - short) / (med_wall[loop, args.seconds] - med_wall[loop, short])
-                for loop in ("compiled", "python")}
-    rtf_python = args.seconds / med_wall["python", args.seconds]
-    med = {n: {k: statistics.median(b[n].get(k, 0.0) for b in breakdown) for k in ("doStep", "get", "set")}
-           for n in names}
-    rest = statistics.median(b["(master loop, recording)"]["rest"] for b in breakdown)
-    trivial_step = statistics.median(trivial_walls) / n_steps
-    print(f"closed loop, systems/sbw_hil.ssd, {args.seconds:g} s of dlc_mu08 at 1 ms, medians of {args.repeats}")
-    print(f"  wall {wall:.3f} s: real-time factor {rtf:.2f} (goal >= 20: {'met' if rtf >= 20 else 'NOT met'}), "
-          f"{wall / n_steps * 1e6:.1f} us per step of the four FMUs, the whole run")
-    print(f"  stepping alone: real-time factor {stepping['compiled']:.2f} "
-          f"({1e3 / stepping['compiled']:.1f} us per step)")
-    print(f"  the master's Python loop: real-time factor {rtf_python:.2f} whole run, {stepping['python']:.2f} stepping")
-    print(f"  {'FMU':26s} {'doStep':>9s} {'get':>8s} {'set':>8s}   (us per step, timed)")
-    for n in names:
-        c = med[n]
-        print(f"  {n:26s} {c['doStep'] * 1e6:9.1f} {c['get'] * 1e6:8.1f} {c['set'] * 1e6:8.1f}")
-    print(f"  {'master loop, recording':26s} {rest * 1e6:9.1f}")
-    print(f"  floor: a trivial pythonfmu FMU alone in the harness, {trivial_step * 1e6:.1f} us per step (all in)")
+    figures: dict = {"simulated_s": args.seconds, "repeats": args.repeats, "scenario": scenario.name,
+                     "systems": {}, "skipped": skipped,
+                     "floor_us_per_step": floor_us, "floor_labels": {k: v[2] for k, v in floors.items()}}
+    print(f"closed loop, {args.seconds:g} s of {scenario.name} at 1 ms, medians of {args.repeats} "
+          f"(the systems interleaved)")
+    for label in labels:
+        if label in skipped:
+            print(f"\n{label}: skipped: {skipped[label]}")
+            continue
+        med_wall = {key: statistics.median(v) for key, v in walls[label].items()}
+        wall = med_wall["compiled", args.seconds]
+        rtf = args.seconds / wall
+        stepping = {loop: (args.seconds - short) / (med_wall[loop, args.seconds] - med_wall[loop, short])
+                    for loop in ("compiled", "python")}
+        rtf_python = args.seconds / med_wall["python", args.seconds]
+        med = {n: {k: statistics.median(b[n].get(k, 0.0) for b in breakdown[label]) for k in ("doStep", "get", "set")}
+               for n in names[label]}
+        rest = statistics.median(b["(master loop, recording)"]["rest"] for b in breakdown[label])
+        print(f"\n{label} ({', '.join(f'{n}: {f}' for n, f in fmus[label].items())})")
+        print(f"  wall {wall:.3f} s: real-time factor {rtf:.2f} (goal >= 20: {'met' if rtf >= 20 else 'NOT met'}), "
+              f"{wall / n_steps * 1e6:.1f} us per step of the four FMUs, the whole run")
+        print(f"  stepping alone: real-time factor {stepping['compiled']:.2f} "
+              f"({1e3 / stepping['compiled']:.1f} us per step)")
+        print(f"  the master's Python loop: real-time factor {rtf_python:.2f} whole run, "
+              f"{stepping['python']:.2f} stepping")
+        print(f"  {'FMU':26s} {'doStep':>9s} {'get':>8s} {'set':>8s}   (us per step, timed)")
+        for n in names[label]:
+            c = med[n]
+            print(f"  {n:26s} {c['doStep'] * 1e6:9.1f} {c['get'] * 1e6:8.1f} {c['set'] * 1e6:8.1f}")
+        print(f"  {'master loop, recording':26s} {rest * 1e6:9.1f}")
+        figures["systems"][label] = {
+            "ssd": shown(ssds[labels.index(label)]),
+            "fmus": fmus[label], "real_time_factor": rtf, "wall_s": wall,
+            "real_time_factor_stepping": stepping["compiled"], "python_loop_real_time_factor": rtf_python,
+            "python_loop_real_time_factor_stepping": stepping["python"], "us_per_step": wall / n_steps * 1e6,
+            "per_fmu_us": {n: {k: v * 1e6 for k, v in med[n].items()} for n in names[label]},
+            "master_rest_us": rest * 1e6}
+    ran = [label for label in labels if label not in skipped]
+    if len(ran) >= 2:
+        first = figures["systems"][ran[0]]
+        print()
+        for label in ran[1:]:
+            other = figures["systems"][label]
+            print(f"{label} against {ran[0]}: real-time factor {other['real_time_factor']:.2f} vs "
+                  f"{first['real_time_factor']:.2f} = {other['real_time_factor'] / first['real_time_factor']:.2f}x "
+                  f"(stepping {other['real_time_factor_stepping'] / first['real_time_factor_stepping']:.2f}x)")
+    print()
+    for key, us in floor_us.items():
+        print(f"floor: the {floors[key][2]} alone in the harness, {us:.1f} us per step (all in)")
     if args.json:
-        args.json.write_text(json.dumps({"real_time_factor": rtf, "wall_s": wall, "simulated_s": args.seconds,
-                                         "real_time_factor_stepping": stepping["compiled"],
-                                         "python_loop_real_time_factor": rtf_python,
-                                         "python_loop_real_time_factor_stepping": stepping["python"],
-                                         "us_per_step": wall / n_steps * 1e6,
-                                         "per_fmu_us": {n: {k: v * 1e6 for k, v in med[n].items()} for n in names},
-                                         "master_rest_us": rest * 1e6, "trivial_fmu_us_per_step": trivial_step * 1e6},
-                                        indent=1), encoding="utf-8")
-    return 0
+        args.json.write_text(json.dumps(figures, indent=1), encoding="utf-8")
+    return 0 if ran else 1
 
 
 if __name__ == "__main__":

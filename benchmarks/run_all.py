@@ -6,11 +6,15 @@
 Each benchmark runs in its own process (a process that hosted pythonfmu FMUs leaves through
 ``os._exit``), one after the other on the same machine, and writes its figures as JSON:
 
-- ``bench_estimator_fmu.py``: each doStep of SbwTorqueEstimator.fmu against a trivial pythonfmu
-  FMU with the same interface (goal: at most 4x);
-- ``bench_closed_loop.py``: the four-FMU closed loop of ``systems/sbw_hil.ssd`` at 1 ms:
-  real-time factor (goal: at least 20) and doStep, get and set cost per FMU through the harness,
-  with the trivial FMU alone as the floor;
+- ``bench_estimator_fmu.py``: the doStep of the native estimator (``SbwTorqueEstimatorNative.fmu``,
+  C), of the trivial FMU (a plain pythonfmu FMU, one input, one output), of the SbwSlave
+  pass-through and of ``SbwTorqueEstimator.fmu`` (pythonfmu), all through one harness, in a C
+  timing loop and through ctypes (goals: the native at most 1 us and 0.25x the trivial FMU's;
+  the pythonfmu estimator at most 4x the SbwSlave pass-through's);
+- ``bench_closed_loop.py``: the four-FMU closed loop at 1 ms with the pythonfmu estimator
+  (``systems/sbw_hil.ssd``) and with the native one (``systems/sbw_hil_native.ssd``), side by
+  side: real-time factor (goal: at least 20) and doStep, get and set cost per FMU through the
+  harness, with the trivial FMU and the SbwSlave pass-through alone as the floors;
 - ``bench_master.py`` on ``systems/sbw_hil.ssd``: the harness against ``fmpy.simulate_fmu`` (one
   FMU) and against libcosim on the same ``.ssd`` (goal: at least 5x faster);
 - ``bench_sweep.py``: sweep throughput on 1 and 2 Dask workers (goal of issue 6: >= 1.8x);
@@ -77,6 +81,74 @@ def paper(tmp: Path) -> dict:
     return {"wall_s": wall, "exit": done.returncode, "recalibrated": "recalibrating" in done.stdout}
 
 
+def ns(value: float) -> str:
+    """A per-call time given in ns: ns below a microsecond, else us."""
+    return f"{value:.0f} ns" if value < 1000 else f"{value / 1000:.2f} us"
+
+
+def estimator_rows(est: dict) -> list[str]:
+    """The doStep rows of bench_estimator_fmu's figures."""
+    figures, modes, names = est["ns_per_call"], est["modes"], est["contenders"]
+    order = [k for k in ("native", "plain", "sbwslave", "estimator") if k in names]
+    short = {"native": "native (C)", "plain": "trivial (plain pythonfmu)", "sbwslave": "SbwSlave pass-through",
+             "estimator": "SbwTorqueEstimator (pythonfmu)"}
+    lines = []
+    native = est.get("native", {})
+    if "do_step_ns" in native:
+        goal_mode = native["goal_mode"]
+        met = "met" if native["goal_ns_met"] and native["goal_ratio_met"] else "NOT met"
+        lines.append(f"| SbwTorqueEstimatorNative.fmu doStep ({modes[goal_mode]}) vs the trivial FMU (plain pythonfmu, "
+                     f"1 in, 1 out) | {ns(native['do_step_ns'])} vs {ns(figures[goal_mode]['plain'])} = "
+                     f"{native['ratio']:.3f}x ({met}) | <= 1 us and <= 0.25x |")
+    else:
+        lines.append(f"| SbwTorqueEstimatorNative.fmu doStep | not measured: {native.get('skipped', 'no figures')} "
+                     "| <= 1 us and <= 0.25x |")
+    lines.append(f"| &nbsp; per call: {' / '.join(short[k] for k in order)} | | |")
+    for mode, label in modes.items():
+        lines.append(f"| &nbsp; &nbsp; {label} | {' / '.join(ns(figures[mode][k]) for k in order)} | |")
+    each = figures.get("py_do_step_each", {})
+    if "estimator" in each and "sbwslave" in each:
+        lines.append(f"| SbwTorqueEstimator.fmu doStep vs the SbwSlave pass-through ({modes['py_do_step_each']}) | "
+                     f"{ns(each['estimator'])} vs {ns(each['sbwslave'])} = {est['estimator_over_pass_through']:.2f}x "
+                     "| <= 4x |")
+        lines.append(f"| &nbsp; the same vs the trivial FMU (plain pythonfmu) | {ns(each['estimator'])} vs "
+                     f"{ns(each['plain'])} = {est['estimator_over_plain']:.2f}x | |")
+    return lines
+
+
+def closed_loop_rows(loop: dict) -> list[str]:
+    """The rows of bench_closed_loop's figures, one block per system."""
+    lines = []
+    systems = loop["systems"]
+    for label, fig in systems.items():
+        estimator = fig["fmus"].get("estimator", "?")
+        lines.append(f"| closed loop, 4 FMUs, 1 ms ({label}, estimator {estimator}), "
+                     f"whole {loop['simulated_s']:g}-s run | real-time factor {fig['real_time_factor']:.2f} "
+                     f"({fig['us_per_step']:.0f} us per step) | >= 20 |")
+        lines.append(f"| &nbsp; stepping alone (without instantiation and initialisation) | real-time factor "
+                     f"{fig['real_time_factor_stepping']:.2f} | |")
+        lines.append(f"| &nbsp; the same with the master's Python loop: whole run / stepping | "
+                     f"{fig['python_loop_real_time_factor']:.2f} / {fig['python_loop_real_time_factor_stepping']:.2f} "
+                     "| |")
+        for name, c in fig["per_fmu_us"].items():
+            lines.append(f"| &nbsp; {name}: doStep / get / set | "
+                         f"{c['doStep']:.1f} / {c['get']:.1f} / {c['set']:.1f} us | |")
+        lines.append(f"| &nbsp; master's Python loop and recording (timed run) | {fig['master_rest_us']:.1f} us | |")
+    for label, why in loop.get("skipped", {}).items():
+        lines.append(f"| closed loop ({label}) | skipped: {why.splitlines()[0]} | |")
+    ran = list(systems)
+    if len(ran) >= 2:
+        a = systems[ran[0]]
+        for label in ran[1:]:
+            b = systems[label]
+            lines.append(f"| closed loop, {label} against {ran[0]}: real-time factor, whole run / stepping | "
+                         f"{b['real_time_factor'] / a['real_time_factor']:.2f}x / "
+                         f"{b['real_time_factor_stepping'] / a['real_time_factor_stepping']:.2f}x | |")
+    for key, us in loop.get("floor_us_per_step", {}).items():
+        lines.append(f"| floor: {loop['floor_labels'][key]} alone in the harness, all in | {us:.1f} us per step | |")
+    return lines
+
+
 def markdown(results: dict) -> str:
     m = results["machine"]
     lines = ["# Benchmarks (`make bench`)", "",
@@ -84,28 +156,11 @@ def markdown(results: dict) -> str:
              "Medians; every benchmark in its own process, one after the other.", "",
              "| what | figure | goal |", "|---|---|---|"]
     est = results.get("estimator_fmu", {})
-    if "us_per_do_step" in est:
-        f = est["us_per_do_step"]
-        lines.append(f"| SbwTorqueEstimator.fmu doStep vs a trivial pythonfmu FMU | "
-                     f"{f['SbwTorqueEstimator.fmu']:.1f} vs {f['PassThrough.fmu (trivial)']:.1f} us = "
-                     f"{est['estimator_over_trivial']:.2f}x | <= 4x |")
+    if "ns_per_call" in est:
+        lines += estimator_rows(est)
     loop = results.get("closed_loop", {})
-    if "real_time_factor" in loop:
-        lines.append(f"| closed loop, 4 FMUs, 1 ms (sbw_hil.ssd), whole {loop['simulated_s']:g}-s run | "
-                     f"real-time factor {loop['real_time_factor']:.2f} ({loop['us_per_step']:.0f} us per step) "
-                     "| >= 20 |")
-        if "real_time_factor_stepping" in loop:
-            lines.append(f"| &nbsp; stepping alone (without instantiation and initialisation) | real-time factor "
-                         f"{loop['real_time_factor_stepping']:.2f} | |")
-            lines.append(f"| &nbsp; the same with the master's Python loop: whole run / stepping | "
-                         f"{loop['python_loop_real_time_factor']:.2f} / "
-                         f"{loop['python_loop_real_time_factor_stepping']:.2f} | |")
-        for name, c in loop["per_fmu_us"].items():
-            lines.append(f"| &nbsp; {name}: doStep / get / set | "
-                         f"{c['doStep']:.1f} / {c['get']:.1f} / {c['set']:.1f} us | |")
-        lines.append(f"| &nbsp; master's Python loop and recording (timed run) | {loop['master_rest_us']:.1f} us | |")
-        lines.append(f"| &nbsp; floor: trivial pythonfmu FMU alone, all in | {loop['trivial_fmu_us_per_step']:.1f} us "
-                     "per step | |")
+    if "systems" in loop:
+        lines += closed_loop_rows(loop)
     mas = results.get("master", {})
     if "us_per_fmu_step" in mas:
         f = mas["us_per_fmu_step"]
@@ -156,7 +211,8 @@ def main() -> int:
     results: dict = {"machine": machine()}
     with tempfile.TemporaryDirectory(prefix="sbw_bench_") as tmp:
         tmp = Path(tmp)
-        results["estimator_fmu"] = run("bench_estimator_fmu", ["--repeats", "5" if q else "15"], tmp)
+        results["estimator_fmu"] = run("bench_estimator_fmu", ["--steps", "2000" if q else "20000",
+                                                               "--repeats", "3" if q else "15"], tmp)
         results["closed_loop"] = run("bench_closed_loop", ["--seconds", "1" if q else "5",
                                                            "--repeats", "3" if q else "9"], tmp)
         results["master"] = run("bench_master", ["--ssd", str(ROOT / "systems" / "sbw_hil.ssd"),
