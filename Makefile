@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 INSTALLED := $(VENV)/.installed
 FMU_DIR := build/fmus
 FMU_STAMP := $(FMU_DIR)/.built
-FMU_INPUTS := $(wildcard fmu_src/*.py fmu_src/shim/* vehicle_models/*.py vehicle_models/*.c vehicle_models/data/* sbw_estimator/*.py sbw_estimator/data/* sbw_common/*.py)
+FMU_INPUTS := $(wildcard fmu_src/*.py fmu_src/shim/* fmu_src/native/* vehicle_models/*.py vehicle_models/*.c vehicle_models/data/* sbw_estimator/*.py sbw_estimator/data/* sbw_common/*.py)
 
 .PHONY: all venv fmus test demo bench lint clean
 
@@ -24,6 +24,7 @@ $(INSTALLED): pyproject.toml setup.py vehicle_models/_kernels.c sim_harness/cosi
 fmus: $(FMU_STAMP)
 
 $(FMU_STAMP): $(INSTALLED) $(FMU_INPUTS)
+	bash tools/ensure_win64_toolchain.sh
 	$(BIN)/python -m fmu_src.build --dest $(FMU_DIR)
 	touch $@
 

@@ -1,7 +1,9 @@
 """Build the bench's FMUs with pythonfmu, bundling the project packages they import.
 
-``python -m fmu_src.build [--dest DIR]`` builds ``VehiclePlant.fmu``, ``SbwRackActuator.fmu`` and
-``Driver.fmu`` into ``build/fmus/`` (scripts that do not exist yet are skipped with a message).
+``python -m fmu_src.build [--dest DIR]`` builds ``VehiclePlant.fmu``, ``SbwRackActuator.fmu``,
+``Driver.fmu`` and ``SbwTorqueEstimator.fmu`` into ``build/fmus/`` (scripts that do not exist yet
+are skipped with a message), then ``SbwTorqueEstimatorNative.fmu``, the estimator in C, with
+the Python estimator's interface (:mod:`fmu_src.native_fmu`).
 
 Inside an FMU, pythonfmu's wrapper puts ``resources/`` first on ``sys.path`` and imports the
 module named in ``resources/slavemodule.txt``, so the project packages are laid out there as in
@@ -54,6 +56,9 @@ FMU_SCRIPTS = {
     "Driver": "driver.py",
     "SbwTorqueEstimator": "sbw_torque_estimator.py",
 }
+
+#: the pythonfmu FMU whose interface SbwTorqueEstimatorNative.fmu (fmu_src/native_fmu.py) has
+NATIVE_FROM = "SbwTorqueEstimator"
 
 _IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", "*.pyo")
 
@@ -326,7 +331,8 @@ def _validate(fmu: Path) -> None:
 
 
 def build_all(dest_dir: Path = Path("build/fmus")) -> list[Path]:
-    """Build every FMU of :data:`FMU_SCRIPTS` whose script exists; return the FMU paths."""
+    """Build every FMU of :data:`FMU_SCRIPTS` whose script exists, then the native estimator
+    (:mod:`fmu_src.native_fmu`); return the FMU paths."""
     built = []
     for identifier, script_name in FMU_SCRIPTS.items():
         script = FMU_SRC / script_name
@@ -338,6 +344,15 @@ def build_all(dest_dir: Path = Path("build/fmus")) -> list[Path]:
             raise FmuBuildError(
                 f"{script_name} built {fmu.name}; its SbwSlave subclass must be named {identifier}"
             )
+        print(f"built {fmu}")
+        built.append(fmu)
+    if (dest_dir / f"{NATIVE_FROM}.fmu").is_file():  # the native estimator takes its interface from it
+        from fmu_src.native_fmu import NativeBuildError, build_native_fmu
+
+        try:
+            fmu = build_native_fmu(dest_dir)
+        except NativeBuildError as exc:
+            raise FmuBuildError(str(exc)) from None
         print(f"built {fmu}")
         built.append(fmu)
     return built

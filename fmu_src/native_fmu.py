@@ -129,8 +129,8 @@ def variable_table(model_description: bytes, guid: str) -> tuple[str, str]:
                     has_low, low, low_open = 1, float(meta["low"]), int(bool(meta["low_open"]))
                 if meta["high"] is not None:
                     has_high, high, high_open = 1, float(meta["high"]), int(bool(meta["high_open"]))
-        rows.append(f"    {{{_c_string(name)}, {kind}, "
-                    f"{'SBW_INPUT' if causality == 'input' else 'SBW_OUTPUT' if causality == 'output' else 'SBW_PARAMETER'}, "
+        role = {"input": "SBW_INPUT", "output": "SBW_OUTPUT", "parameter": "SBW_PARAMETER"}[causality]
+        rows.append(f"    {{{_c_string(name)}, {kind}, {role}, "
                     f"offsetof(sbw_model, {where}), {_c_double(start)}, {_c_string(start_string)}, "
                     f"{has_low}, {low_open}, {has_high}, {high_open}, {_c_double(low)}, {_c_double(high)}, "
                     f"{_c_string(allowed)}}},")

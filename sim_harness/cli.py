@@ -12,7 +12,7 @@ Commands::
     sbw-fusion run SCENARIO.toml --out DIR [--no-report] [--max-record-mb MB] [--max-steps N]
     sbw-fusion report DIR
     sbw-fusion calibrate [--out results/calibration] [--install]
-    sbw-fusion paper --out DIR [--workers N] [--no-oracle]
+    sbw-fusion paper --out DIR [--workers N] [--no-oracle] [--system SSD]
     sbw-fusion sweep SWEEP.toml --out DIR [--workers N | --scheduler tcp://HOST:PORT]
                         [--max-runs N] [--max-record-mb MB] [--max-steps N]
     sbw-fusion host-env [--shell sh|fish]
@@ -238,7 +238,8 @@ def _cmd_paper(args) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers}: allowed an integer >= 1")
-    result = run_paper(Path(args.out), workers=args.workers, oracle=not args.no_oracle, force=args.force)
+    result = run_paper(Path(args.out), workers=args.workers, oracle=not args.no_oracle, force=args.force,
+                       system=args.system)
     print(f"wrote {Path(args.out) / 'report.md'} and {Path(args.out) / 'metrics.csv'}")
     for name in result.failed:
         print(f"FAILED {name}: {result.runs[name]['error']}", file=sys.stderr)
@@ -327,6 +328,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (make demo: results/paper)")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     p.add_argument("--no-oracle", action="store_true", help="skip the oracle (the slowest part)")
+    p.add_argument("--system", default=None, metavar="SSD",
+                   help="run every scenario on this system instead of its own (e.g. systems/sbw_hil_native.ssd)")
     _add_outside_option(p)
     _add_force_option(p, "--out")
     p.set_defaults(func=_cmd_paper)

@@ -31,6 +31,9 @@ from fmpy.fmi1 import FMICallException
 from fmu_host import Host
 
 NAMES = ("VehiclePlant", "SbwRackActuator", "Driver", "SbwTorqueEstimator")
+#: the pythonfmu FMUs and the native estimator (fmu_src/native/), for the findings that are not
+#: about Python (pickle, the loader's leaks)
+WITH_NATIVE = (*NAMES, "SbwTorqueEstimatorNative")
 FMI2_OK, FMI2_ERROR = 0, 3
 H = 1e-3
 EXCITATION = {
@@ -41,6 +44,7 @@ EXCITATION = {
     "SbwTorqueEstimator": {"steer_angle": 0.06, "vehicle_speed": 20.0, "yaw_rate": 0.1,
                            "lateral_accel": 2.0, "motor_current": 7.0, "rack_position": 0.004},
 }
+EXCITATION["SbwTorqueEstimatorNative"] = EXCITATION["SbwTorqueEstimator"]
 
 
 @pytest.fixture(scope="module")
@@ -146,7 +150,7 @@ def _tampered(good: bytes, other_model: bytes) -> dict[str, tuple[bytes, str]]:
     }
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", WITH_NATIVE)
 def test_a_foreign_truncated_or_corrupted_state_is_refused_and_the_instance_untouched(
     plant_fmus, unzipped, name
 ) -> None:
@@ -206,7 +210,7 @@ def test_a_state_with_a_forged_checksum_that_does_not_fit_is_refused(plant_fmus,
         twin.free()
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", WITH_NATIVE)
 def test_a_deserialized_state_reproduces_the_run_bit_for_bit_in_a_fresh_instance(
     plant_fmus, unzipped, name
 ) -> None:
@@ -272,7 +276,7 @@ def _call(host: Host, call: str, vr_in: int):
     }[call]
 
 
-@pytest.mark.parametrize("name", ["Driver", "SbwTorqueEstimator"])
+@pytest.mark.parametrize("name", ["Driver", "SbwTorqueEstimator", "SbwTorqueEstimatorNative"])
 def test_every_call_is_allowed_exactly_where_the_standard_allows_it(plant_fmus, unzipped, name) -> None:
     host = Host(plant_fmus[name], unzipped[name])
     vr_in = next(v.valueReference for v in host.md.modelVariables
@@ -293,7 +297,7 @@ def test_every_call_is_allowed_exactly_where_the_standard_allows_it(plant_fmus, 
         host.fmu.freeInstance()
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", WITH_NATIVE)
 def test_set_and_step_after_terminate_are_refused(plant_fmus, unzipped, name) -> None:
     host = Host(plant_fmus[name], unzipped[name])
     vr_in = next(v.valueReference for v in host.md.modelVariables if v.causality == "input")
@@ -333,7 +337,7 @@ def _instantiate_raw(fmu: Path, unzipdir: str, guid: str) -> tuple[bool, list[st
     return True, messages
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", WITH_NATIVE)
 def test_a_foreign_guid_is_refused_at_instantiate(plant_fmus, unzipped, name) -> None:
     ok, messages = _instantiate_raw(plant_fmus[name], unzipped[name], "00000000-bad")
     assert not ok
@@ -344,7 +348,7 @@ def test_a_foreign_guid_is_refused_at_instantiate(plant_fmus, unzipped, name) ->
 
 # --- 3. all or nothing ----------------------------------------------------------------------------
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", WITH_NATIVE)
 def test_a_failed_set_changes_nothing(plant_fmus, unzipped, name) -> None:
     host = Host(plant_fmus[name], unzipped[name])
     real_inputs = [v for v in host.md.modelVariables if v.causality == "input" and v.type == "Real"]
@@ -360,7 +364,7 @@ def test_a_failed_set_changes_nothing(plant_fmus, unzipped, name) -> None:
 
 # --- 5. a bounded step ----------------------------------------------------------------------------
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", WITH_NATIVE)
 def test_a_huge_step_is_refused_naming_the_bound(plant_fmus, name) -> None:
     """In a subprocess with a timeout: the plant used to integrate 1e6 s for minutes."""
     script = textwrap.dedent(f"""
@@ -388,7 +392,7 @@ def test_a_huge_step_is_refused_naming_the_bound(plant_fmus, name) -> None:
 
 # --- 7. unsigned value references ---------------------------------------------------------------
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", WITH_NATIVE)
 def test_value_references_are_printed_unsigned(plant_fmus, unzipped, name) -> None:
     host = Host(plant_fmus[name], unzipped[name])
     try:

@@ -58,19 +58,59 @@ static sbw_instance *live(fmi2Component c) {
     return s != NULL && s->magic == INSTANCE_MAGIC ? s : NULL;
 }
 
+/* The message is passed as the format with every '%' doubled: a host that formats it prints the
+ * text, and one that cannot format varargs (ctypes, fmpy) gets the text itself. */
+static void log_text(fmi2CallbackLogger logger, fmi2ComponentEnvironment env, const char *name,
+                     fmi2Status status, const char *category, const char *text) {
+    char format[2 * 1024 + 1];
+    size_t n = 0;
+    for (const char *c = text; *c && n + 2 < sizeof format; c++) {
+        if (*c == '%') format[n++] = '%';
+        format[n++] = *c;
+    }
+    format[n] = '\0';
+    logger(env, name, status, category, format);
+}
+
 static void log_message(sbw_instance *s, fmi2Status status, const char *category, const char *text) {
     if (s->logger != NULL && (s->logging_on || status >= fmi2Warning))
-        s->logger(s->env, s->name, status, category, "%s", text); /* never a format of ours */
+        log_text(s->logger, s->env, s->name, status, category, text);
+}
+
+/* A double as Python's repr writes it (the shortest text that reads back to it, ".0" on an
+ * integral value), so that messages read as the Python FMU's. `out` holds at least 32 bytes. */
+static const char *repr(double x, char *out) {
+    for (int precision = 1; precision <= 17; precision++) {
+        snprintf(out, 32, "%.*g", precision, x);
+        if (strtod(out, NULL) == x) break;
+    }
+    if (isfinite(x) && strpbrk(out, ".e,") == NULL) strcat(out, ".0");
+    return out;
+}
+
+static void vfail_text(sbw_instance *s, const char *function, const char *format, va_list args) {
+    char why[768];
+    vsnprintf(why, sizeof why, format, args);
+    snprintf(s->message, sizeof s->message, "%s: %s: %s", s->name, function, why);
+}
+
+/* Refuse a call that has not touched the instance (bytes that are not a state): log it, the
+ * state stays, as the Python FMU's shim does. */
+static fmi2Status refuse_call(sbw_instance *s, const char *function, const char *format, ...) {
+    va_list args;
+    va_start(args, format);
+    vfail_text(s, function, format, args);
+    va_end(args);
+    log_message(s, fmi2Error, "logStatusError", s->message);
+    return fmi2Error;
 }
 
 /* Fail the call: log "<instance>: <function>: <why>", enter the state error. */
 static fmi2Status fail(sbw_instance *s, const char *function, const char *format, ...) {
-    char why[768];
     va_list args;
     va_start(args, format);
-    vsnprintf(why, sizeof why, format, args);
+    vfail_text(s, function, format, args);
     va_end(args);
-    snprintf(s->message, sizeof s->message, "%s: %s: %s", s->name, function, why);
     if (s->m.state != SBW_ERROR) {
         s->m.state = SBW_ERROR;
         size_t n = strlen(s->message);
@@ -162,13 +202,14 @@ int sbw_check_parameters(const sbw_params *p, char *why, unsigned long n) {
         if (v->causality != SBW_PARAMETER || v->type != SBW_REAL) continue;
         x = *real_at(&probe, v);
         if (!isfinite(x)) {
-            snprintf(why, n, "parameter '%s' = %.17g is invalid: allowed a finite number in %s", v->name, x,
-                     v->allowed);
+            snprintf(why, n, "parameter '%s' = %s is invalid: allowed a finite number in %s", v->name,
+                     isnan(x) ? "nan" : x > 0 ? "inf" : "-inf", v->allowed);
             return -1;
         }
         if ((v->has_low && (x < v->low || (v->low_open && x == v->low))) ||
             (v->has_high && (x > v->high || (v->high_open && x == v->high)))) {
-            snprintf(why, n, "parameter '%s' = %.17g is invalid: allowed %s", v->name, x, v->allowed);
+            char text[32];
+            snprintf(why, n, "parameter '%s' = %s is invalid: allowed %s", v->name, repr(x, text), v->allowed);
             return -1;
         }
     }
@@ -204,10 +245,14 @@ SBW_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuTy
     (void)fmuResourceLocation;
     (void)visible;
     if (fmuType != fmi2CoSimulation || fmuGUID == NULL || strcmp(fmuGUID, SBW_GUID) != 0) {
-        if (logger != NULL)
-            logger(env, name, fmi2Error, "logStatusError", "%s: fmi2Instantiate: %s", name,
-                   fmuType != fmi2CoSimulation ? "this FMU supports co-simulation only"
-                                               : "the GUID is not this FMU's (" SBW_GUID ")");
+        char text[400];
+        if (fmuType != fmi2CoSimulation)
+            snprintf(text, sizeof text, "%.100s: fmi2Instantiate: this FMU supports co-simulation only (fmuType %d, "
+                     "not fmi2CoSimulation)", name, (int)fmuType);
+        else
+            snprintf(text, sizeof text, "%.100s: fmi2Instantiate: the GUID %.100s is not this FMU's (" SBW_GUID ")",
+                     name, fmuGUID != NULL ? fmuGUID : "(NULL)");
+        if (logger != NULL) log_text(logger, env, name, fmi2Error, "logStatusError", text);
         return NULL;
     }
     s = (sbw_instance *)calloc(1, sizeof *s);
@@ -252,7 +297,9 @@ SBW_EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolerance
     (void)tolerance;
     (void)stopTimeDefined;
     (void)stopTime;
-    if (!isfinite(startTime)) return fail(s, "fmi2SetupExperiment", "start time %.17g is not finite", startTime);
+    char text[32];
+    if (!isfinite(startTime))
+        return fail(s, "fmi2SetupExperiment", "start time %s is not finite", repr(startTime, text));
     s->m.time = startTime;
     return fmi2OK;
 }
@@ -398,21 +445,24 @@ SBW_EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationP
                                  fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
     const char *bad;
     double expected, tolerance;
+    char a[32], b[32];
     ENTER("fmi2DoStep", 1u << SBW_STEP_COMPLETE);
     (void)noSetFMUStatePriorToCurrentPoint;
     if (!(isfinite(communicationStepSize) && 0.0 < communicationStepSize &&
           communicationStepSize <= SBW_MAX_STEP_SIZE))
-        return fail(s, "fmi2DoStep", "communication step size %.17g s must be > 0 and at most %.17g s "
-                    "(max_step_size, the bound on one step)", communicationStepSize, SBW_MAX_STEP_SIZE);
+        return fail(s, "fmi2DoStep", "communication step size %s s must be > 0 and at most %s s "
+                    "(max_step_size, the bound on one step)", repr(communicationStepSize, a),
+                    repr(SBW_MAX_STEP_SIZE, b));
     expected = s->m.time;
     tolerance = 1e-9 * (fabs(expected) > 1.0 ? fabs(expected) : 1.0);
     if (!isfinite(currentCommunicationPoint) || fabs(currentCommunicationPoint - expected) > tolerance)
-        return fail(s, "fmi2DoStep", "communication point %.17g does not match the end of the last step %.17g "
-                    "(restore an FMU state to go back in time)", currentCommunicationPoint, expected);
+        return fail(s, "fmi2DoStep", "communication point %s does not match the end of the last step %s "
+                    "(restore an FMU state to go back in time)", repr(currentCommunicationPoint, a),
+                    repr(expected, b));
     sbw_estimator_step(&s->m.est, &s->m.p, communicationStepSize, &s->m.in);
     if (!outputs_finite(&s->m.est.out, &bad))
-        return fail(s, "fmi2DoStep", "output '%s' is not finite after the step at t=%.17g", bad,
-                    currentCommunicationPoint);
+        return fail(s, "fmi2DoStep", "output '%s' is not finite after the step at t=%s", bad,
+                    repr(currentCommunicationPoint, a));
     s->m.time = currentCommunicationPoint + communicationStepSize;
     return fmi2OK;
 }
@@ -550,7 +600,7 @@ SBW_EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte se
     if (m == NULL) return fail(s, "fmi2DeSerializeFMUstate", "out of memory");
     if (sbw_state_read(m, (const unsigned char *)serializedState, size, why, sizeof why)) {
         sbw_state_free(sbw_state_handle(m));
-        return fail(s, "fmi2DeSerializeFMUstate", "refused the serialized state: %s", why);
+        return refuse_call(s, "fmi2DeSerializeFMUstate", "refused the serialized state: %s", why);
     }
     *FMUstate = sbw_state_handle(m);
     return fmi2OK;

@@ -278,7 +278,8 @@ static int read_envelope(reader *r) {
     }
     if (payload != r->left) {
         snprintf(text, sizeof text, "%s: the header announces %llu bytes of payload, %lu follow",
-                 payload > r->left ? "truncated" : "trailing bytes", (unsigned long long)payload,
+                 payload > r->left ? "truncated" : "trailing bytes after the end of the state",
+                 (unsigned long long)payload,
                  (unsigned long)r->left);
         return refuse(r, text);
     }

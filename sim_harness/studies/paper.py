@@ -32,6 +32,7 @@ An evaluation scenario must not set an estimator parameter (one tuned set serves
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import multiprocessing
@@ -104,14 +105,13 @@ def plant_overrides(scenario: Scenario) -> tuple[float, dict[str, Any]]:
     return mu, plant
 
 
-def run_evaluation(path: str, out_dir: str, oracle: bool = True) -> dict[str, Any]:
-    """Worker: one evaluation scenario, co-simulated and scored. Never raises: a failure is
-    returned as ``{"scenario", "error"}``, with the rows of what completed."""
+def run_evaluation(path: str, out_dir: str, oracle: bool = True, system: str | None = None) -> dict[str, Any]:
+    """Worker: one evaluation scenario, co-simulated and scored (on ``system`` instead of the
+    scenario's own if given). Never raises: a failure is returned as ``{"scenario", "error"}``,
+    with the rows of what completed."""
     start = time.perf_counter()
     name = Path(path).stem
     try:
-        import dataclasses
-
         import numpy as np
         import pyarrow as pa
         import pyarrow.parquet as pq
@@ -124,6 +124,8 @@ def run_evaluation(path: str, out_dir: str, oracle: bool = True) -> dict[str, An
         from .scenario import run_scenario
 
         scenario = load_scenario(path)
+        if system is not None:
+            scenario = dataclasses.replace(scenario, system=Path(system))
         name = scenario.name
         run_dir = Path(out_dir) / "runs" / name
         result = run_scenario(scenario, run_dir, formats=(".parquet",))
@@ -259,8 +261,13 @@ def write_grip_csv(runs: dict[str, dict[str, Any]], path: Path) -> None:
 
 def run_paper(out_dir: str | Path, *, workers: int | None = None, oracle: bool = True,
               scenario_dir: Path = EVALUATION_DIR, calibration_dir: str | Path | None = None,
-              calibrate: bool = True, force: bool = False, log=print) -> PaperResult:
+              calibrate: bool = True, force: bool = False, system: str | Path | None = None,
+              log=print) -> PaperResult:
     """Run the paper's evaluation into ``out_dir`` (see the module docstring).
+
+    ``system``: an ``.ssd``/``.ssp`` every scenario runs on instead of its own (the same bench
+    with another build of the estimator, such as ``systems/sbw_hil_native.ssd``); its components
+    and connections are checked as the scenarios' own are.
 
     ``out_dir`` is checked (writable, no file in the way) and locked before anything runs, and
     refused if it holds something other than a previous paper evaluation unless ``force``
@@ -273,6 +280,11 @@ def run_paper(out_dir: str | Path, *, workers: int | None = None, oracle: bool =
     start = time.perf_counter()
     out = Path(out_dir)
     scenarios = evaluation_scenarios(scenario_dir)
+    if system is not None:
+        system = Path(system).resolve()
+        if system.suffix.lower() not in (".ssd", ".ssp") or not system.is_file():
+            raise ScenarioError(f"--system {system}: allowed an existing .ssd or .ssp file")
+        scenarios = [dataclasses.replace(s, system=system) for s in scenarios]
     # Everything is written into a fresh sibling folder and swapped in at the end: DIR holds either
     # the previous complete run or this one, never a mix, and an interrupted run leaves DIR as it was.
     with paper_folder(out, force=force) as folder:
@@ -283,14 +295,15 @@ def run_paper(out_dir: str | Path, *, workers: int | None = None, oracle: bool =
             with load_system(SYSTEM, check_fmus=False) as system:
                 estimator = next(c.fmu for c in system.components if c.name == ESTIMATOR)
             build_fmus(estimator.parent, log)  # the estimator FMU ships the new calibration
-        result = _run_into(folder.work, out, scenarios, workers, oracle, start, log)
+        result = _run_into(folder.work, out, scenarios, workers, oracle, start, log,
+                           None if system is None else str(system))
     result.out = out
     result.wall_time_s = time.perf_counter() - start  # the report's figures included
     return result
 
 
 def _run_into(out: Path, final: Path, scenarios: list[Scenario], workers: int | None, oracle: bool,
-              start: float, log) -> PaperResult:
+              start: float, log, system: str | None = None) -> PaperResult:
     """Run into ``out``; the result (and the report) names ``final``, where it will be."""
     # the longest first, so two workers finish together
     order = sorted(scenarios, key=lambda s: -s.stop_time)
@@ -299,7 +312,7 @@ def _run_into(out: Path, final: Path, scenarios: list[Scenario], workers: int | 
     result = PaperResult(final)
     context = multiprocessing.get_context("spawn")  # a clean interpreter per worker: no FMU state forked
     with ProcessPoolExecutor(max_workers=n, mp_context=context) as pool:
-        futures = {pool.submit(run_evaluation, str(s.path), str(out), oracle): s.name for s in order}
+        futures = {pool.submit(run_evaluation, str(s.path), str(out), oracle, system): s.name for s in order}
         for future in as_completed(futures):
             name = futures[future]
             try:
@@ -317,6 +330,7 @@ def _run_into(out: Path, final: Path, scenarios: list[Scenario], workers: int | 
     write_metrics_csv(rows, out / "metrics.csv")
     write_grip_csv(result.runs, out / "grip.csv")
     summary = {"wall_time_s": result.wall_time_s, "workers": n, "oracle": oracle,
+               "system": None if system is None else Path(system).name,
                "runs": {k: {f: v for f, v in r.items() if f != "rows"} for k, r in result.runs.items()}}
     atomic_write(out / "runs.json", lambda tmp: tmp.write_text(json.dumps(summary, indent=1), encoding="utf-8"))
     write_paper_report(out, scenarios, result)
