@@ -140,6 +140,28 @@ static int parse_grip(const char *text, sbw_table *t) {
     return 0;
 }
 
+const char *sbw_repr(double x, char *out) {
+    char sci[40];
+    int precision = 1, exponent;
+    if (!isfinite(x)) {
+        strcpy(out, isnan(x) ? "nan" : x > 0 ? "inf" : "-inf");
+        return out;
+    }
+    for (; precision < 17; precision++) { /* the shortest digits that read back */
+        snprintf(sci, sizeof sci, "%.*e", precision - 1, x);
+        if (strtod(sci, NULL) == x) break;
+    }
+    snprintf(sci, sizeof sci, "%.*e", precision - 1, x);
+    exponent = atoi(strpbrk(sci, "eE") + 1);
+    if (exponent < -4 || exponent >= 16) {
+        strcpy(out, sci);
+        return out;
+    }
+    snprintf(out, 32, "%.*f", precision - 1 - exponent > 0 ? precision - 1 - exponent : 0, x);
+    if (strpbrk(out, ".,") == NULL) strcat(out, ".0");
+    return out;
+}
+
 static void refuse_text(char *why, unsigned long n, const char *name, const char *value, const char *allowed) {
     snprintf(why, n, "parameter '%s' = '%.200s%s' is invalid: allowed %s", name, value,
              strlen(value) > 200 ? "..." : "", allowed);
@@ -158,10 +180,11 @@ int sbw_check_tables(const sbw_params *p, char *why, unsigned long n) {
     }
     w2h = pow(2.0 * SBW_PI * p->roll_frequency, 2.0) * p->imu_height_above_roll_axis;
     if (w2h * p->roll_gradient >= 0.9) {
+        char value[32], bound[32];
         snprintf(why, n,
-                 "parameter 'roll_gradient' = %.17g is invalid: allowed < 0.9 / ((2 pi roll_frequency)^2 "
-                 "imu_height_above_roll_axis) = %.17g rad.s2/m (else the accelerometer's roll acceleration "
-                 "term cannot be inverted)", p->roll_gradient, 0.9 / w2h);
+                 "parameter 'roll_gradient' = %s is invalid: allowed < 0.9 / ((2 pi roll_frequency)^2 "
+                 "imu_height_above_roll_axis) = %s rad.s2/m (else the accelerometer's roll acceleration "
+                 "term cannot be inverted)", sbw_repr(p->roll_gradient, value), sbw_repr(0.9 / w2h, bound));
         return -1;
     }
     return 0;

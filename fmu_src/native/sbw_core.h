@@ -138,4 +138,9 @@ void sbw_estimator_step(sbw_estimator *e, const sbw_params *p, double dt, const 
  * of dt and the parameters, so recomputing them gives the same doubles). */
 void sbw_estimator_forget_caches(sbw_estimator *e);
 
+/* A double as Python's repr writes it (the shortest digits that read back to it; fixed notation
+ * for exponents -4 to 15, ".0" on an integral value), so that messages read as the Python FMU's.
+ * `out` holds at least 32 bytes; returns it. */
+const char *sbw_repr(double x, char *out);
+
 #endif /* SBW_CORE_H */

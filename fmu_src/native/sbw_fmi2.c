@@ -77,16 +77,7 @@ static void log_message(sbw_instance *s, fmi2Status status, const char *category
         log_text(s->logger, s->env, s->name, status, category, text);
 }
 
-/* A double as Python's repr writes it (the shortest text that reads back to it, ".0" on an
- * integral value), so that messages read as the Python FMU's. `out` holds at least 32 bytes. */
-static const char *repr(double x, char *out) {
-    for (int precision = 1; precision <= 17; precision++) {
-        snprintf(out, 32, "%.*g", precision, x);
-        if (strtod(out, NULL) == x) break;
-    }
-    if (isfinite(x) && strpbrk(out, ".e,") == NULL) strcat(out, ".0");
-    return out;
-}
+#define repr sbw_repr
 
 static void vfail_text(sbw_instance *s, const char *function, const char *format, va_list args) {
     char why[768];
@@ -314,7 +305,8 @@ SBW_EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     char why[600];
     ENTER("fmi2ExitInitializationMode", 1u << SBW_INITIALIZATION);
     if (sbw_check_parameters(&s->m.p, why, sizeof why))
-        return fail(s, "fmi2ExitInitializationMode", "initialization failed: %s", why);
+        /* worded as the Python FMU's (its error kind, ParameterError, included) */
+        return fail(s, "fmi2ExitInitializationMode", "initialization failed: ParameterError: %s", why);
     sbw_estimator_init(&s->m.est, &s->m.p);
     s->m.initialized = 1;
     s->m.state = SBW_STEP_COMPLETE;
