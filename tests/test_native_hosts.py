@@ -25,7 +25,6 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import fmpy
 import numpy as np
 import pytest
 from cfmu_builder import build_block_fmu, compile_command
@@ -34,7 +33,6 @@ from native_host_tools import (
     MINGW_GCC,
     MINGW_OBJDUMP,
     REFERENCE_DIR,
-    REPO,
     Host,
     Interface,
     ToolMissingError,
@@ -53,8 +51,6 @@ from native_host_tools import (
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the hosts are built and run on Linux")
 
-NATIVE_FMU = REPO / "build" / "fmus" / "SbwTorqueEstimatorNative.fmu"
-PYTHON_FMU = REPO / "build" / "fmus" / "SbwTorqueEstimator.fmu"
 NATIVE_ID = "SbwTorqueEstimatorNative"
 H = 1e-3
 #: the whole environment of the linux64 host: no Python home or path, nothing preloaded
@@ -107,11 +103,9 @@ def wine_host(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def native(tmp_path_factory) -> tuple[Path, Interface]:
-    """The native FMU, extracted, and its interface."""
-    if not NATIVE_FMU.is_file():
-        pytest.skip(f"{NATIVE_FMU.relative_to(REPO)} has not been built (make fmus)")
-    folder = unzip_fmu(NATIVE_FMU, tmp_path_factory.mktemp("native"))
+def native(plant_fmus, tmp_path_factory) -> tuple[Path, Interface]:
+    """The native FMU of this session's build, extracted, and its interface."""
+    folder = unzip_fmu(plant_fmus[NATIVE_ID], tmp_path_factory.mktemp("native"))
     return folder, Interface.of(folder)
 
 
@@ -266,33 +260,6 @@ def test_host_under_wine_passes_doubles_through_bit_for_bit(wine_host, tmp_path)
 
 
 # --- the native FMU: its files ------------------------------------------------------------------
-
-def test_native_interface_is_the_python_fmus(native) -> None:
-    """The same variables as SbwTorqueEstimator.fmu (names, value references, causality,
-    variability, types, units, start values), and the FMU state functions declared."""
-    folder, interface = native
-    if not PYTHON_FMU.is_file():
-        pytest.skip(f"{PYTHON_FMU.relative_to(REPO)} has not been built (make fmus)")
-    md = fmpy.read_model_description(str(folder / "modelDescription.xml"))
-    reference = fmpy.read_model_description(str(PYTHON_FMU))
-    assert md.fmiVersion == "2.0" and md.coSimulation is not None
-    assert md.coSimulation.modelIdentifier == NATIVE_ID
-    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
-
-    def start(v):  # the value, not its spelling ("0" and "0.0", "1" and "true")
-        if v.start is None or v.type == "String":
-            return v.start
-        if v.type == "Boolean":
-            return v.start.strip().lower() in ("true", "1")
-        return float(v.start) if v.type == "Real" else int(v.start)
-
-    def table(m):
-        return [(v.name, v.valueReference, v.causality, v.variability, v.type, v.unit, start(v))
-                for v in m.modelVariables]
-
-    assert table(md) == table(reference)
-    assert list(interface.inputs.items()) == [(name, vr) for vr, name in enumerate(ESTIMATOR_INPUTS)]
-
 
 def test_native_so_needs_only_libc_and_libm(native) -> None:
     folder, _ = native

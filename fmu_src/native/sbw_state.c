@@ -248,6 +248,15 @@ static int read_str(reader *r, char *out, size_t capacity, const char *what) {
     return 0;
 }
 
+/* at most n bytes of `src` with every byte that is not printable ASCII as '?' (a forged state's
+ * names must not put bytes into a message that a host cannot decode) */
+static const char *printable(char *dst, const unsigned char *src, size_t n) {
+    size_t i = 0;
+    for (; i < n && i < 100; i++) dst[i] = (src[i] >= 32 && src[i] < 127) ? (char)src[i] : '?';
+    dst[i] = '\0';
+    return dst;
+}
+
 static int read_envelope(reader *r) {
     const unsigned char *h, *name;
     uint64_t model, guid, payload;
@@ -266,14 +275,16 @@ static int read_envelope(reader *r) {
     if (model > 256 || guid > 256) return refuse(r, "a model identifier or GUID longer than 256 bytes");
     if (take(r, (size_t)model, &name, "the model identifier")) return -1;
     if (model != strlen(SBW_MODEL_IDENTIFIER) || memcmp(name, SBW_MODEL_IDENTIFIER, (size_t)model) != 0) {
-        snprintf(text, sizeof text, "a state of model '%.*s', not of '%s'", (int)model, (const char *)name,
+        char shown[101];
+        snprintf(text, sizeof text, "a state of model '%s', not of '%s'", printable(shown, name, (size_t)model),
                  SBW_MODEL_IDENTIFIER);
         return refuse(r, text);
     }
     if (take(r, (size_t)guid, &name, "the GUID")) return -1;
     if (guid != strlen(SBW_GUID) || memcmp(name, SBW_GUID, (size_t)guid) != 0) {
-        snprintf(text, sizeof text, "a state with GUID %.*s, but this FMU's GUID is %s (another build of the model)",
-                 (int)guid, (const char *)name, SBW_GUID);
+        char shown[101];
+        snprintf(text, sizeof text, "a state with GUID %s, but this FMU's GUID is %s (another build of the model)",
+                 printable(shown, name, (size_t)guid), SBW_GUID);
         return refuse(r, text);
     }
     if (payload != r->left) {

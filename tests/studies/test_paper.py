@@ -123,6 +123,35 @@ def paper_run(plant_fmus, tmp_path_factory) -> Path:
     return out
 
 
+def _metrics_rows(out: Path) -> dict[tuple[str, str], dict[str, str]]:
+    with open(out / "metrics.csv", newline="", encoding="utf-8") as fh:
+        return {(r["scenario"], r["method"]): r for r in csv.DictReader(fh)}
+
+
+def test_the_paper_on_the_native_estimator_gives_the_same_metrics(paper_run, plant_fmus, tmp_path) -> None:
+    """``sbw-fusion paper --system systems/sbw_hil_native.ssd``: every scenario on the bench with
+    SbwTorqueEstimatorNative.fmu. Every metric of every estimate equals the Python FMU's run to
+    1e-9 (relative, with a floor of 1e-9 in the metric's unit); the oracle is skipped here (it
+    reads the plant's signals only, not the estimator's)."""
+    native = system_on("sbw_hil_native.ssd", plant_fmus, tmp_path / "systems")
+    shutil.copytree(EVALUATION, tmp_path / "scenarios" / "evaluation")
+    result = run_paper(tmp_path / "out", workers=2, oracle=False, scenario_dir=tmp_path / "scenarios" / "evaluation",
+                       calibrate=False, system=native, log=lambda *_: None)
+    assert not result.failed, {n: result.runs[n]["error"] for n in result.failed}
+    ours, python = _metrics_rows(tmp_path / "out"), _metrics_rows(paper_run)
+    assert set(ours) == {k for k in python if k[1] != "oracle"}
+    for key, row in ours.items():
+        for column in COLUMNS[2:]:
+            a, b = row[column], python[key][column]
+            assert (a == "") == (b == ""), (key, column)
+            if a:
+                assert abs(float(a) - float(b)) <= max(1e-9 * abs(float(b)), 1e-9), (key, column, a, b)
+    runs = json.loads((tmp_path / "out" / "runs.json").read_text(encoding="utf-8"))
+    assert runs["system"] == "sbw_hil_native.ssd"
+    # and in each run the FMU's outputs were the package's replay of its recorded inputs
+    assert max(r["replay_difference"] for r in runs["runs"].values()) <= 1e-9
+
+
 @pytest.fixture(scope="session")
 def metrics(paper_run) -> dict[tuple[str, str], dict[str, float]]:
     with open(paper_run / "metrics.csv", newline="", encoding="utf-8") as fh:
