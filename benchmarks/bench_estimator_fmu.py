@@ -18,26 +18,38 @@ stepped with 1 ms steps:
   the product is, shim included), so that it and the product differ by the model and nothing else.
 
 The inputs are plausible, varying measurements (20 m/s, a 1 Hz steer sine, so the DR, the DO and
-the Kalman fusion all run); the plain FMU's one input gets the steer angle. Five ways of timing,
-each a block of ``--steps`` steps of one FMU:
+the Kalman fusion all run), one row per step; the plain FMU's one input gets the steer angle.
+Each timing is a block of ``--steps`` steps of one FMU:
 
 - ``C loop``: ``benchmarks/do_step_loop.c``, compiled here and loaded with ctypes, gets the FMU's
-  ``fmi2DoStep`` (and ``fmi2SetReal``) pointer and the component, and calls it ``--steps`` times
-  between two ``clock_gettime(CLOCK_MONOTONIC)`` reads: no ctypes call per step, so a
-  sub-microsecond doStep is not hidden under ctypes' 0.5-1 us. ctypes releases the GIL for the
-  loop, as fmpy and the harness's compiled loop do, and the pythonfmu FMUs run in this
-  interpreter, as fmpy hosts them. Three figures: doStep alone (block time / steps); the inputs
-  set before every step (``fmi2SetReal`` of all inputs, then ``fmi2DoStep``: a master's step
-  without the get); and every doStep timed alone (median per call, less the median cost of the
-  two clock reads, measured apart);
-- ``ctypes``: the same calls from a Python loop through ctypes prototypes of plain pointers (as
-  the harness binds them): set + doStep (block time / steps), and doStep alone with each call
-  timed by ``time.perf_counter`` (median per call: the figure the 4x goal was set on).
+  ``fmi2DoStep`` and ``fmi2SetReal`` pointers and the component and makes the calls itself
+  between two ``clock_gettime(CLOCK_MONOTONIC)`` reads: no ctypes call per step, so that a
+  sub-microsecond doStep is not hidden under ctypes' overhead (0.5-1 us per call, more on a slow
+  machine). ctypes releases the GIL for the loop, as fmpy and the harness's compiled loop do, and
+  the pythonfmu FMUs run in this interpreter, as fmpy hosts them. The figures:
+
+  - set inputs + doStep: ``fmi2SetReal`` of all the FMU's inputs, then ``fmi2DoStep``, per step
+    (a master's step without the get), block time / steps;
+  - doStep alone, by difference: that, less a block of the same ``fmi2SetReal`` calls alone
+    (measured right after it);
+  - doStep alone, each call timed: the inputs set before every step outside the timing, each
+    doStep timed between two clock reads; the median per call, less the median cost of the two
+    clock reads (measured apart); it leaves out the rare long calls (a preemption, an interrupt)
+    that the block figures include;
+  - doStep alone, inputs held: ``--steps`` doSteps on the inputs of the block's first step, block
+    time / steps (no master does this; shown because a model's cost may change when its
+    inputs stop moving);
+
+- ``ctypes``: the calls made from a Python loop through ctypes prototypes of plain pointers (as
+  the harness binds them): set + doStep (block time / steps), and doStep alone, each call timed
+  by ``time.perf_counter`` with the inputs set before it (median per call: the figure the 4x
+  goal was set on).
 
 The blocks of the contenders alternate (the order rotates with the repeat), ``--repeats``
 times; each figure is the median over the blocks. The goals: the native doStep at most 1 us and
-at most 0.25x the plain pythonfmu FMU's (judged on the C loop's doStep alone); the product's
-doStep at most 4x the SbwSlave pass-through's (judged as it was set: ctypes, each call timed).
+at most 0.25x the plain pythonfmu FMU's (judged on the C loop's doStep alone, each call timed,
+and shown for every C-loop figure); the product's doStep at most 4x the SbwSlave pass-through's
+(judged as it was set: ctypes, each call timed).
 
 Then the package alone: ``sbw_estimator.estimator.FusionEstimator.step`` on the same samples
 (median per step), and a cProfile summary of it (top 10 by cumulative time) for the package's
@@ -94,15 +106,20 @@ CONTENDERS = {
     "plain": "PlainPassThrough.fmu (trivial: plain pythonfmu, 1 in, 1 out)",
     "sbwslave": "PassThrough.fmu (SbwSlave pass-through, 6 in, 8 out)",
 }
-#: timing key -> label (the order of the tables)
+#: figure key -> label (the order of the tables)
 MODES = {
-    "c_do_step": "C loop: doStep alone, block time / steps",
     "c_set_do_step": "C loop: set inputs + doStep, block time / steps",
+    "c_do_step_diff": "C loop: doStep alone, (set + doStep) - set alone, blocks",
     "c_do_step_each": "C loop: doStep alone, each call timed, median",
+    "c_do_step_held": "C loop: doStep alone, inputs held, block time / steps",
     "py_set_do_step": "ctypes: set inputs + doStep, block time / steps",
     "py_do_step_each": "ctypes: doStep alone, each call timed, median",
 }
-C_MODES = ("c_do_step", "c_set_do_step", "c_do_step_each")
+#: the timings run, in this order (c_set_do_step also gives c_set and c_do_step_diff)
+TIMINGS = ("c_set_do_step", "c_do_step_each", "c_do_step_held", "py_set_do_step", "py_do_step_each")
+C_MODES = ("c_set_do_step", "c_do_step_diff", "c_do_step_each", "c_do_step_held")
+#: the figure the native goals are judged on
+GOAL_MODE = "c_do_step_each"
 PYTHON_STEP = "FusionEstimator.step (in-process, each call timed, median)"
 
 PASS_THROUGH = '''
@@ -198,11 +215,14 @@ def compile_loop(dest_dir: Path) -> tuple[ctypes.CDLL | None, str]:
     loop.sbw_loop_set_do_step.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
                                           ctypes.c_size_t, ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
                                           ctypes.c_long, i64p, longp]
-    loop.sbw_loop_do_step_each.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
-                                           ctypes.c_long, ctypes.c_void_p, longp]
+    loop.sbw_loop_set.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
+                                  ctypes.c_void_p, ctypes.c_long, i64p, longp]
+    loop.sbw_loop_set_do_step_each.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                                               ctypes.c_size_t, ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
+                                               ctypes.c_long, ctypes.c_void_p, longp]
     loop.sbw_clock_pair_ns.argtypes = [ctypes.c_long, ctypes.c_void_p]
     loop.sbw_clock_pair_ns.restype = None
-    for name in ("sbw_loop_do_step", "sbw_loop_set_do_step", "sbw_loop_do_step_each"):
+    for name in ("sbw_loop_do_step", "sbw_loop_set_do_step", "sbw_loop_set", "sbw_loop_set_do_step_each"):
         getattr(loop, name).restype = ctypes.c_int
     return loop, ""
 
@@ -255,61 +275,68 @@ class SteppedFmu:
         if not math.isfinite(self.out[0]):
             raise RuntimeError(f"{self.name}: {self.output} = {self.out[0]}")
 
-    def block(self, mode: str, inputs: np.ndarray, loop: ctypes.CDLL | None, clock_ns: float) -> float:
-        """``len(inputs)`` steps timed as ``mode`` (a key of MODES); returns seconds per call.
+    def block(self, timing: str, inputs: np.ndarray, loop: ctypes.CDLL | None, clock_ns: float) -> dict[str, float]:
+        """``len(inputs)`` steps timed as ``timing`` (one of TIMINGS); returns seconds per call
+        by figure (a key of MODES).
 
         ``inputs``: C-contiguous float64, one row per step, one column per input of this FMU."""
         steps = len(inputs)
         t0 = self.n * H
         elapsed, done = ctypes.c_int64(0), ctypes.c_long(0)
+        vr, n_in, rows = ctypes.addressof(self.vr), self.n_in, inputs.ctypes.data
         self.values[:] = inputs[0].tolist()
-        self.set_real(self.component, ctypes.addressof(self.vr), self.n_in, ctypes.addressof(self.values))
-        if mode == "c_do_step":
-            status = loop.sbw_loop_do_step(self.do_step_ptr, self.component, t0, H, steps, elapsed, done)
-            self._check(status, done.value, steps, "fmi2DoStep (C loop)")
-            per = elapsed.value * 1e-9 / steps
-        elif mode == "c_set_do_step":
-            status = loop.sbw_loop_set_do_step(self.do_step_ptr, self.set_real_ptr, self.component,
-                                               ctypes.addressof(self.vr), self.n_in, inputs.ctypes.data,
+        self.set_real(self.component, vr, n_in, ctypes.addressof(self.values))
+        if timing == "c_set_do_step":
+            status = loop.sbw_loop_set_do_step(self.do_step_ptr, self.set_real_ptr, self.component, vr, n_in, rows,
                                                t0, H, steps, elapsed, done)
             self._check(status, done.value, steps, "fmi2SetReal + fmi2DoStep (C loop)")
-            per = elapsed.value * 1e-9 / steps
-        elif mode == "c_do_step_each":
+            both = elapsed.value * 1e-9 / steps
+            status = loop.sbw_loop_set(self.set_real_ptr, self.component, vr, n_in, rows, steps, elapsed, done)
+            self._check(status, done.value, steps, "fmi2SetReal alone (C loop)")
+            alone = elapsed.value * 1e-9 / steps
+            per = {"c_set_do_step": both, "c_set": alone, "c_do_step_diff": both - alone}
+        elif timing == "c_do_step_each":
             each = np.zeros(steps, dtype=np.int64)
-            status = loop.sbw_loop_do_step_each(self.do_step_ptr, self.component, t0, H, steps, each.ctypes.data,
-                                                done)
+            status = loop.sbw_loop_set_do_step_each(self.do_step_ptr, self.set_real_ptr, self.component, vr, n_in,
+                                                    rows, t0, H, steps, each.ctypes.data, done)
             self._check(status, done.value, steps, "fmi2DoStep (C loop, each timed)")
-            per = max(float(np.median(each)) - clock_ns, 0.0) * 1e-9
-        elif mode == "py_set_do_step":
+            per = {timing: max(float(np.median(each)) - clock_ns, 0.0) * 1e-9}
+        elif timing == "c_do_step_held":
+            status = loop.sbw_loop_do_step(self.do_step_ptr, self.component, t0, H, steps, elapsed, done)
+            self._check(status, done.value, steps, "fmi2DoStep (C loop, inputs held)")
+            per = {timing: elapsed.value * 1e-9 / steps}
+        elif timing == "py_set_do_step":
             do_step, set_real, component = self.do_step, self.set_real, self.component
-            vr, n_in = ctypes.addressof(self.vr), self.n_in
-            base, stride = inputs.ctypes.data, inputs.strides[0]
-            rows = [base + k * stride for k in range(steps)]
+            addresses = [rows + k * inputs.strides[0] for k in range(steps)]
             worst = 0
             start = time.perf_counter()
             for k in range(steps):
-                status = set_real(component, vr, n_in, rows[k])
+                status = set_real(component, vr, n_in, addresses[k])
                 if status > worst:
                     worst = status
                 status = do_step(component, t0 + k * H, H, 1)
                 if status > worst:
                     worst = status
-            per = (time.perf_counter() - start) / steps
+            per = {timing: (time.perf_counter() - start) / steps}
             self._check(worst, steps, steps, "fmi2SetReal + fmi2DoStep (ctypes)")
-        elif mode == "py_do_step_each":
-            do_step, component, clock = self.do_step, self.component, time.perf_counter
+        elif timing == "py_do_step_each":
+            do_step, set_real, component, clock = self.do_step, self.set_real, self.component, time.perf_counter
+            addresses = [rows + k * inputs.strides[0] for k in range(steps)]
             times = []
             worst = 0
             for k in range(steps):
+                status = set_real(component, vr, n_in, addresses[k])
+                if status > worst:
+                    worst = status
                 start = clock()
                 status = do_step(component, t0 + k * H, H, 1)
                 times.append(clock() - start)
                 if status > worst:
                     worst = status
-            per = statistics.median(times)
+            per = {timing: statistics.median(times)}
             self._check(worst, steps, steps, "fmi2DoStep (ctypes)")
         else:
-            raise ValueError(mode)
+            raise ValueError(timing)
         self.n += steps
         self._check_output()
         return per
@@ -395,12 +422,13 @@ def main(argv: list[str] | None = None) -> int:
             paths = {"native": args.native, **paths}
         loop, why = compile_loop(tmp)
         modes = [m for m in MODES if loop is not None or m not in C_MODES]
+        timings = [t for t in TIMINGS if loop is not None or t not in C_MODES]
         clock_ns = clock_pair_ns(loop) if loop is not None else 0.0
         fmus = {key: SteppedFmu(paths[key], key, ("u",) if key == "plain" else INPUTS,
                                 "y" if key == "plain" else "torque_fusion")
                 for key in CONTENDERS if key in paths}
         pure = FusionEstimator()
-        medians: dict[str, dict[str, list[float]]] = {m: {k: [] for k in fmus} for m in modes}
+        medians: dict[str, dict[str, list[float]]] = {m: {k: [] for k in fmus} for m in (*modes, "c_set")}
         pure_medians: list[float] = []
         wall = time.perf_counter()
         keys = list(fmus)
@@ -411,17 +439,19 @@ def main(argv: list[str] | None = None) -> int:
             column = np.ascontiguousarray(table[:, :1])
             shift = repeat % len(keys)
             order = keys[shift:] + keys[:shift]
-            for mode in modes:
+            for timing in timings:
                 for key in order:
                     gc.collect()
-                    medians[mode][key].append(fmus[key].block(mode, column if key == "plain" else table,
-                                                              loop, clock_ns))
+                    per = fmus[key].block(timing, column if key == "plain" else table, loop, clock_ns)
+                    for mode, value in per.items():
+                        medians[mode][key].append(value)
             gc.collect()
             pure_medians.append(pure_block(pure, raw))
         wall = time.perf_counter() - wall
         for fmu in fmus.values():
             fmu.free()
 
+    medians = {m: by for m, by in medians.items() if all(by.values())}
     ns = {m: {k: statistics.median(v) * 1e9 for k, v in by.items()} for m, by in medians.items()}
     spread = {m: {k: (min(v) * 1e9, max(v) * 1e9) for k, v in by.items()} for m, by in medians.items()}
     pure_ns = statistics.median(pure_medians) * 1e9
@@ -433,6 +463,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  C loop: skipped: {why}")
     else:
         print(f"  (C loop, each call timed: less {clock_ns:.0f} ns, the median of two clock reads)")
+        print("  (C loop, set alone: " + ", ".join(f"{CONTENDERS[k].split(' ')[0]} {v:.0f} ns"
+                                                  for k, v in ns["c_set"].items()) + ")")
     for key, reason in skipped.items():
         print(f"  {CONTENDERS[key]}: skipped: {reason}")
     for mode in modes:
@@ -468,9 +500,18 @@ def main(argv: list[str] | None = None) -> int:
         for mode in modes:
             n, p, e = ns[mode]["native"], ns[mode]["plain"], ns[mode]["estimator"]
             native["ns"][mode], native["over_plain"][mode] = n, n / p
-            print(f"    {MODES[mode]:48s} {n:7.0f} ns = {n / p:.3f}x plain ({p:.0f} ns), "
-                  f"{e / n:.1f}x faster than the product")
-        goal_mode = "c_do_step" if "c_do_step" in modes else "py_do_step_each"
+            if mode in C_MODES:
+                met = "both goals met" if n <= NATIVE_GOAL_NS and n / p <= NATIVE_GOAL_RATIO else "goals NOT met"
+            else:
+                met = "with ctypes' overhead: the goals are for the C loop"
+            print(f"    {MODES[mode]:56s} {n:7.0f} ns = {n / p:.3f}x plain ({p:.0f} ns), "
+                  f"{e / n:.1f}x faster than the product; {met}")
+        if "c_do_step_held" in modes and "c_do_step_each" in modes:
+            held = ns["c_do_step_held"]["native"] / ns["c_do_step_each"]["native"]
+            native["held_over_each"] = held
+            print(f"  the native doStep with its inputs held costs {held:.2f}x its doStep on moving inputs "
+                  "(each call timed)")
+        goal_mode = GOAL_MODE if GOAL_MODE in modes else "py_do_step_each"
         n, r = native["ns"][goal_mode], native["over_plain"][goal_mode]
         native.update(goal_mode=goal_mode, do_step_ns=n, ratio=r, goal_ns_met=n <= NATIVE_GOAL_NS,
                       goal_ratio_met=r <= NATIVE_GOAL_RATIO)

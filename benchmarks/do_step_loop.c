@@ -25,7 +25,7 @@ static int64_t now_ns(void) {
     return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
 }
 
-/* n doSteps; *elapsed_ns: their total wall time. */
+/* n doSteps, the inputs held as they are; *elapsed_ns: their total wall time. */
 int sbw_loop_do_step(void *do_step, void *component, double t0, double h, long n, int64_t *elapsed_ns,
                      long *done) {
     do_step_fn step = (do_step_fn)do_step;
@@ -63,16 +63,37 @@ int sbw_loop_set_do_step(void *do_step, void *set_real, void *component, const u
     return worst;
 }
 
-/* n doSteps, each timed alone: per_call_ns[k]; the cost of the two clock reads is not removed
- * (sbw_clock_pair_ns measures it). */
-int sbw_loop_do_step_each(void *do_step, void *component, double t0, double h, long n, int64_t *per_call_ns,
-                          long *done) {
+/* n calls of fmi2SetReal alone (row k of values), no step: what sbw_loop_set_do_step spends setting. */
+int sbw_loop_set(void *set_real, void *component, const unsigned int *vr, size_t nvr, const double *values, long n,
+                 int64_t *elapsed_ns, long *done) {
+    set_real_fn set = (set_real_fn)set_real;
+    int worst = 0;
+    long k = 0;
+    int64_t start = now_ns();
+    for (; k < n; k++) {
+        int status = set(component, vr, nvr, values + (size_t)k * nvr);
+        if (status > worst) worst = status;
+        if (status > 1) break;
+    }
+    *elapsed_ns = now_ns() - start;
+    *done = k;
+    return worst;
+}
+
+/* n steps of fmi2SetReal (untimed) then fmi2DoStep, each doStep timed alone: per_call_ns[k]; the
+ * cost of the two clock reads is not removed (sbw_clock_pair_ns measures it). */
+int sbw_loop_set_do_step_each(void *do_step, void *set_real, void *component, const unsigned int *vr, size_t nvr,
+                              const double *values, double t0, double h, long n, int64_t *per_call_ns, long *done) {
     do_step_fn step = (do_step_fn)do_step;
+    set_real_fn set = (set_real_fn)set_real;
     int worst = 0;
     long k = 0;
     for (; k < n; k++) {
+        int status = set(component, vr, nvr, values + (size_t)k * nvr);
+        if (status > worst) worst = status;
+        if (status > 1) break;
         int64_t start = now_ns();
-        int status = step(component, t0 + (double)k * h, h, 1);
+        status = step(component, t0 + (double)k * h, h, 1);
         per_call_ns[k] = now_ns() - start;
         if (status > worst) worst = status;
         if (status > 1) break;
@@ -81,7 +102,7 @@ int sbw_loop_do_step_each(void *do_step, void *component, double t0, double h, l
     return worst;
 }
 
-/* n back-to-back pairs of clock reads: per_pair_ns[k], what sbw_loop_do_step_each adds per call. */
+/* n back-to-back pairs of clock reads: per_pair_ns[k], what sbw_loop_set_do_step_each adds per call. */
 void sbw_clock_pair_ns(long n, int64_t *per_pair_ns) {
     for (long k = 0; k < n; k++) {
         int64_t start = now_ns();

@@ -55,11 +55,20 @@ def machine() -> dict[str, str]:
         pass
     return {"cpu": cpu, "cores": str(os.cpu_count()), "python": platform.python_version(),
             "system": f"{platform.system()} {platform.release()}",
-            "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")}
+            "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"), "load_at_start": load()}
+
+
+def load() -> str:
+    """The load averages (1, 5, 15 min): others' work on the machine, which the figures share it with."""
+    try:
+        return ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    except OSError:
+        return "?"
 
 
 def run(name: str, args: list[str], tmp: Path) -> dict:
     out = tmp / f"{name}.json"
+    at_start = load()
     t0 = time.perf_counter()
     done = subprocess.run([PY, str(HERE / f"{name}.py"), *args, "--json", str(out)], cwd=ROOT,
                           capture_output=True, text=True)
@@ -69,6 +78,7 @@ def run(name: str, args: list[str], tmp: Path) -> dict:
         return {"error": (done.stdout + done.stderr)[-2000:], "wall_s": wall}
     figures = json.loads(out.read_text())
     figures["wall_s"] = wall
+    figures["load_at_start"] = at_start
     return figures
 
 
@@ -153,7 +163,8 @@ def markdown(results: dict) -> str:
     m = results["machine"]
     lines = ["# Benchmarks (`make bench`)", "",
              f"{m['date']}; {m['cpu']}, {m['cores']} cores, {m['system']}, Python {m['python']}. "
-             "Medians; every benchmark in its own process, one after the other.", "",
+             "Medians; every benchmark in its own process, one after the other. "
+             f"Load averages (1, 5, 15 min) at the start: {m.get('load_at_start', '?')}.", "",
              "| what | figure | goal |", "|---|---|---|"]
     est = results.get("estimator_fmu", {})
     if "ns_per_call" in est:
