@@ -8,9 +8,9 @@ Runs the double lane change of ``scenarios/evaluation/dlc_mu08.toml`` (its recor
 parameters) for ``--seconds`` simulated, ``--repeats`` times, in one process on the built FMUs
 (``make fmus``), on each system of ``--ssd`` (default: ``systems/sbw_hil.ssd`` and
 ``systems/sbw_hil_native.ssd``, the same bench with ``SbwTorqueEstimatorNative.fmu`` as the
-estimator). The systems' runs are interleaved (same seconds, same repeats, medians); a system
-that is missing, or whose FMUs are not built, or that fails to run, is skipped with its reason.
-For each system:
+estimator). The systems' runs are interleaved, each first on every other repeat (same seconds,
+same repeats, medians); a system that is missing, or whose FMUs are not built, or that fails
+to run, is skipped with its reason. For each system:
 
 - real-time factor = simulated / wall time of the whole run (instantiating, initialising,
   stepping, recording, freeing the FMUs), median over the repeats (goal of issue 7: >= 20), and
@@ -138,8 +138,13 @@ def main(argv: list[str] | None = None) -> int:
             systems[label] = system
             names[label] = [c.name for c in system.components]
             fmus[label] = {c.name: Path(c.fmu).name for c in system.components}
-        for _ in range(args.repeats):
-            for label, system in systems.items():
+        def alternating(repeat: int):
+            """The systems, in reversed order on every other repeat."""
+            items = list(systems.items())
+            return items if repeat % 2 == 0 else items[::-1]
+
+        for repeat in range(args.repeats):
+            for label, system in alternating(repeat):
                 for loop in ("compiled", "python"):
                     os.environ[LOOP_ENV] = loop
                     for seconds in (args.seconds, short):
@@ -148,8 +153,8 @@ def main(argv: list[str] | None = None) -> int:
         # the master binds the FMI functions when it builds its instances and buffers: wrap them there
         instances.Instance.__init__, instances.Buffer.__init__ = timed_instance_init, timed_buffer_init
         try:
-            for _ in range(args.repeats):
-                for label, system in systems.items():
+            for repeat in range(args.repeats):
+                for label, system in alternating(repeat):
                     costs.clear()
                     total = run(system)
                     per = {n: {k: v / n_steps for k, v in c.items()} for n, c in costs.items()}
