@@ -1,0 +1,57 @@
+"""docs/architecture.md lists the imports between the project's packages as the code has them."""
+
+from __future__ import annotations
+
+import ast
+import re
+from collections import defaultdict
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGES = ("fmu_src", "sbw_common", "sbw_estimator", "sim_harness", "vehicle_models")
+SUBPACKAGES = ("cosim", "studies")
+
+
+def _unit(dotted: str) -> str | None:
+    """The architecture's unit of a module: a top-level package, or sim_harness's cosim, studies or cli."""
+    parts = dotted.split(".")
+    if parts[0] not in PACKAGES:
+        return None
+    if parts[0] == "sim_harness":
+        return f"sim_harness.{parts[1]}" if len(parts) > 1 and parts[1] in SUBPACKAGES else "sim_harness.cli"
+    return parts[0]
+
+
+def import_graph() -> dict[str, set[str]]:
+    edges: dict[str, set[str]] = defaultdict(set)
+    for package in PACKAGES:
+        for path in (REPO / package).rglob("*.py"):
+            module = ".".join(path.relative_to(REPO).with_suffix("").parts)
+            source = _unit(module)
+            edges[source]  # every unit is listed, with or without imports
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.Import):
+                    names = [a.name for a in node.names]
+                elif isinstance(node, ast.ImportFrom):
+                    base = module.split(".")[:-node.level] if node.level else []
+                    names = [".".join(base + ([node.module] if node.module else []))]
+                else:
+                    continue
+                for name in names:
+                    target = _unit(name)
+                    if target is not None and target != source:
+                        edges[source].add(target)
+    return edges
+
+
+def test_the_architecture_page_lists_the_imports_the_code_has() -> None:
+    text = (REPO / "docs" / "architecture.md").read_text(encoding="utf-8")
+    block = text.split("<!-- arrows:start -->", 1)[1].split("<!-- arrows:end -->", 1)[0]
+    listed = {}
+    for source, targets in re.findall(r"^- (\S+) -> (.+)$", block, re.M):
+        listed[source] = set() if targets.strip() == "(none)" else {t.strip() for t in targets.split(",")}
+    assert listed == dict(import_graph())
+
+
+def test_the_engine_imports_nothing_of_the_project() -> None:
+    assert import_graph()["sim_harness.cosim"] == set()
