@@ -23,7 +23,10 @@ Each benchmark runs in its own process (a process that hosted pythonfmu FMUs lea
 - the paper reproduction: ``sbw-fusion paper`` into a temporary folder, its wall time (goal:
   under 60 s).
 
-``--quick`` shortens every benchmark (for a look, not for figures to quote).
+``--quick`` shortens every benchmark (for a look, not for figures to quote). A full run also
+writes the table, with its date, machine and load line, into ``docs/performance.md`` between
+the markers ``<!-- bench:start -->`` and ``<!-- bench:end -->`` (:func:`write_docs`);
+``--docs-only`` runs nothing and writes that block from ``benchmarks/results/latest.json``.
 """
 
 from __future__ import annotations
@@ -214,10 +217,39 @@ def markdown(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+DOCS = ROOT / "docs" / "performance.md"
+DOCS_START, DOCS_END = "<!-- bench:start -->", "<!-- bench:end -->"
+
+
+def docs_block(results: dict) -> str:
+    """The table of :func:`markdown` with its date, machine and load line, without its title."""
+    text = markdown(results)
+    title = "# Benchmarks (`make bench`)\n\n"
+    return text[len(title):] if text.startswith(title) else text
+
+
+def write_docs(results: dict, path: Path = DOCS) -> None:
+    """Replace the block between the bench markers of ``path`` by :func:`docs_block`."""
+    text = path.read_text(encoding="utf-8")
+    if DOCS_START not in text or DOCS_END not in text:
+        raise ValueError(f"{path}: no {DOCS_START} ... {DOCS_END} block")
+    head, rest = text.split(DOCS_START, 1)
+    _, tail = rest.split(DOCS_END, 1)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(f"{head}{DOCS_START}\n{docs_block(results)}{DOCS_END}{tail}", encoding="utf-8")
+    tmp.replace(path)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short runs: a look, not figures to quote")
+    parser.add_argument("--docs-only", action="store_true",
+                        help=f"run nothing: write {DOCS.relative_to(ROOT)}'s block from results/latest.json")
     args = parser.parse_args()
+    if args.docs_only:
+        write_docs(json.loads((HERE / "results" / "latest.json").read_text(encoding="utf-8")))
+        print(f"wrote {DOCS}")
+        return 0
     q = args.quick
     results: dict = {"machine": machine()}
     with tempfile.TemporaryDirectory(prefix="sbw_bench_") as tmp:
@@ -238,6 +270,9 @@ def main() -> int:
     (out / "latest.md").write_text(text, encoding="utf-8")
     print("\n" + text)
     print(f"wrote {out / 'latest.json'} and {out / 'latest.md'}")
+    if not q:  # a quick run's figures are not to be quoted
+        write_docs(results)
+        print(f"wrote {DOCS}")
     return 0
 
 

@@ -1,8 +1,9 @@
 """Markdown tables of every FMU variable, from the built FMUs' modelDescription.
 
-``python -m fmu_src.document [--fmus build/fmus] [--check README.md | --write README.md]``
-prints the tables, checks that the README holds them unchanged, or rewrites the README's
-block between the markers ``<!-- fmu-tables:begin -->`` and ``<!-- fmu-tables:end -->``.
+``python -m fmu_src.document [--fmus build/fmus] [--check FILE | --write FILE]``
+prints the tables, checks that a Markdown file holds them unchanged, or rewrites its block
+between the markers ``<!-- fmu-tables:begin -->`` and ``<!-- fmu-tables:end -->``. The file is
+``docs/fmu-reference.md``: ``python -m fmu_src.document --write docs/fmu-reference.md``.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ def _split(text: str) -> tuple[str, str, str]:
         head, rest = text.split(BEGIN, 1)
         body, tail = rest.split(END, 1)
     except ValueError:
-        raise ValueError(f"README has no {BEGIN} ... {END} block") from None
+        raise ValueError(f"no {BEGIN} ... {END} block") from None
     return head, body, tail
 
 
@@ -55,8 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--fmus", default="build/fmus")
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("--check", metavar="README")
-    group.add_argument("--write", metavar="README")
+    group.add_argument("--check", metavar="FILE")
+    group.add_argument("--write", metavar="FILE")
     args = parser.parse_args(argv)
     tables = variable_tables(args.fmus)
     if args.check or args.write:

@@ -22,7 +22,7 @@ from ..cosim.results import atomic_write, read_result
 from .paper import PAPER_SCENARIOS
 from .report import _save, _table
 
-#: the paper's figures (../shared/design/method.md, "The paper's results")
+#: the paper's figures (docs/method.md, "The paper's results")
 PAPER = {
     "flat_rmse_vs_dr": 36.58, "flat_max_vs_dr": 52.20, "flat_rmse_vs_do": 32.94, "flat_max_vs_do": 40.77,
     "uneven_rmse_vs_dr": 78.24, "uneven_rmse_vs_do": 39.11, "uneven_lag_ms_less": 40.0,
@@ -570,44 +570,130 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
 
 
 README_START, README_END = "<!-- paper-results:start -->", "<!-- paper-results:end -->"
+SUMMARY_START, SUMMARY_END = "<!-- paper-summary:start -->", "<!-- paper-summary:end -->"
+#: where the full block lives: the summary links to it (a path relative to the README)
+RESULTS_DOC = "docs/results.md"
+#: the methods the summary averages, as the Table 2 analogue names them
+SUMMARY_METHODS = ("DR", "DO", "fusion_paper", "fusion", "oracle")
 
 
 def readme_summary(report: str, wall_time_s: float) -> str:
     """The report's claims and tables (not its scenario list and figures), headings one level
-    down, for the README."""
+    down: the block of docs/results.md."""
     body = report[report.index("## The paper's claim"):report.index("## Figures")]
     body = re.sub(r"^(#+) ", lambda mo: "#" + mo.group(1) + " ", body, flags=re.MULTILINE)
     return (f"Latest run: `sbw-fusion paper --out results/paper` ({wall_time_s:.0f} s wall time on this "
             "2-core machine, FMUs built, calibration current), copied here by "
-            "`python -m sim_harness.studies.paper_report --readme README.md results/paper`.\n\n" + body.rstrip() + "\n")
+            f"`python -m sim_harness.studies.paper_report --readme {RESULTS_DOC} results/paper`.\n\n"
+            + body.rstrip() + "\n")
+
+
+def _block(text: str, start: str, end: str, where: object) -> tuple[str, str, str]:
+    if start not in text or end not in text:
+        raise ValueError(f"{where}: no {start} ... {end} block")
+    head, rest = text.split(start, 1)
+    body, tail = rest.split(end, 1)
+    return head, body, tail
+
+
+def _markdown_table(text: str, first_header: str) -> list[dict[str, str]]:
+    """The rows of the first Markdown table whose header starts with ``| first_header``."""
+    lines = text.splitlines()
+    for i, line in enumerate(lines):
+        if line.startswith(f"| {first_header} |"):
+            header = [c.strip() for c in line.strip("|").split("|")]
+            rows = []
+            for row in lines[i + 2:]:
+                if not row.startswith("|"):
+                    break
+                rows.append(dict(zip(header, (c.strip() for c in row.strip("|").split("|")), strict=True)))
+            return rows
+    raise ValueError(f"no table with the header '| {first_header} |'")
+
+
+def headline(block: str, link: str = RESULTS_DOC) -> str:
+    """The README's summary of the paper-results block (the text between its markers): per method
+    the mean RMSE and mean maximum error over the Table 2 analogue's scenarios, the claims that
+    hold, and the wall time, each read from the block itself."""
+    wall = re.search(r"\((\d+) s wall time", block)
+    table2 = block[block.index("Table 2 analogue"):]
+    rows = _markdown_table(table2, "scenario")
+    claims = _markdown_table(block, "scenario")
+    if not rows or not claims:
+        raise ValueError("the paper-results block has no Table 2 analogue or no claims")
+
+    def mean(method: str, what: str) -> str:
+        values = [float(r[f"{method} {what} (N.m)"]) for r in rows if r[f"{method} {what} (N.m)"] != "-"]
+        return f"{sum(values) / len(values):.3f}" if values else "-"
+
+    def holds(variant: str) -> int:
+        return sum(r[f"{variant} verdict"] == "holds" for r in claims)
+
+    time = f"{wall.group(1)} s wall time" if wall else "wall time not recorded"
+    return "\n".join([
+        f"The paper's evaluation on the bench, latest run ({time}; every table in [{link}]({link})):",
+        "",
+        f"| mean over the paper's {len(rows)} scenarios | " + " | ".join(SUMMARY_METHODS) + " |",
+        "|---|" + "---|" * len(SUMMARY_METHODS),
+        "| RMSE (N.m) | " + " | ".join(mean(k, "RMSE") for k in SUMMARY_METHODS) + " |",
+        "| maximum error (N.m) | " + " | ".join(mean(k, "max") for k in SUMMARY_METHODS) + " |",
+        "",
+        f"The paper's {len(claims)} claims hold for fusion_paper (the paper's filter) in {holds('fusion_paper')}, "
+        f"for fusion (the product's) in {holds('fusion')}.",
+    ]) + "\n"
+
+
+def _results_block(source: Path) -> str:
+    """The paper-results block: ``source/summary.md`` of a run, or the block of a Markdown file."""
+    if source.is_dir():
+        return (source / "summary.md").read_text(encoding="utf-8")
+    return _block(source.read_text(encoding="utf-8"), README_START, README_END, source)[1]
 
 
 def write_readme(readme: Path, run_dir: Path) -> None:
-    """Replace the block between the README's paper-results markers by ``run_dir/summary.md``."""
+    """Replace the block between the paper-results markers of ``readme`` (docs/results.md) by
+    ``run_dir/summary.md``, naming ``readme`` in its command."""
     text = readme.read_text(encoding="utf-8")
-    if README_START not in text or README_END not in text:
-        raise ValueError(f"{readme}: no {README_START} ... {README_END} block")
+    head, _, tail = _block(text, README_START, README_END, readme)
     summary = (run_dir / "summary.md").read_text(encoding="utf-8")
-    head, rest = text.split(README_START, 1)
-    _, tail = rest.split(README_END, 1)
+    summary = re.sub(r"(paper_report --readme )\S+", lambda mo: mo.group(1) + readme.as_posix(), summary, count=1)
     new = f"{head}{README_START}\n{summary}{README_END}{tail}"
+    atomic_write(readme, lambda tmp: tmp.write_text(new, encoding="utf-8"))
+
+
+def write_summary(readme: Path, source: Path) -> None:
+    """Replace the block between the paper-summary markers of ``readme`` by :func:`headline` of
+    ``source`` (a run folder, or a file with the paper-results block: docs/results.md)."""
+    text = readme.read_text(encoding="utf-8")
+    head, _, tail = _block(text, SUMMARY_START, SUMMARY_END, readme)
+    new = f"{head}{SUMMARY_START}\n{headline(_results_block(source))}{SUMMARY_END}{tail}"
     atomic_write(readme, lambda tmp: tmp.write_text(new, encoding="utf-8"))
 
 
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    parser = argparse.ArgumentParser(prog="python -m sim_harness.studies.paper_report",
-                                     description="copy a paper run's summary into the README")
-    parser.add_argument("--readme", required=True, type=Path, help="README.md with the paper-results markers")
-    parser.add_argument("run_dir", type=Path, help="a folder written by sbw-fusion paper")
+    parser = argparse.ArgumentParser(
+        prog="python -m sim_harness.studies.paper_report",
+        description="copy a paper run's tables into docs/results.md (--readme) and its headline figures "
+                    "into the README (--summary)")
+    parser.add_argument("--readme", type=Path, help="the file with the paper-results markers: docs/results.md")
+    parser.add_argument("--summary", type=Path, help="the file with the paper-summary markers: README.md")
+    parser.add_argument("run_dir", type=Path, help="a folder written by sbw-fusion paper (for --summary alone, "
+                        "also a file with the paper-results block, such as docs/results.md)")
     args = parser.parse_args(argv)
+    if not (args.readme or args.summary):
+        parser.error("give --readme FILE, --summary FILE or both")
     try:
-        write_readme(args.readme, args.run_dir)
+        if args.readme:
+            write_readme(args.readme, args.run_dir)
+            print(f"wrote {args.readme}")
+        if args.summary:
+            write_summary(args.summary, args.run_dir)
+            print(f"wrote {args.summary}")
     except (OSError, ValueError) as exc:
         print(f"error: {exc} (run `sbw-fusion paper --out {args.run_dir}` first)", file=sys.stderr)
         return 2
-    print(f"wrote {args.readme}")
     return 0
 
 
