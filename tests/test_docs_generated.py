@@ -1,0 +1,171 @@
+"""README.md and docs/: the generated blocks are current, the commands and links they name exist.
+
+The generated blocks and the commands that write them:
+
+- docs/fmu-reference.md, the FMU variable tables: ``python -m fmu_src.document --write docs/fmu-reference.md``;
+- docs/results.md, the paper's reproduction:
+  ``python -m sim_harness.studies.paper_report --readme docs/results.md results/paper``;
+- README.md, its summary of that block:
+  ``python -m sim_harness.studies.paper_report --summary README.md results/paper``;
+- docs/performance.md, the ``make bench`` table: ``benchmarks/run_all.py`` (``--docs-only``: from
+  ``benchmarks/results/latest.json``).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from fmu_src.document import BEGIN, END, variable_tables
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+DOCS = ROOT / "docs"
+PAGES = [README, *sorted(DOCS.glob("*.md"))]
+
+
+def block(path: Path, start: str, end: str) -> str:
+    text = path.read_text(encoding="utf-8")
+    assert start in text and end in text, f"{path.name} has no {start} ... {end} block"
+    return text.split(start, 1)[1].split(end, 1)[0]
+
+
+def test_fmu_reference_lists_every_fmu_variable_with_its_unit(plant_fmus) -> None:
+    tables = block(DOCS / "fmu-reference.md", BEGIN, END)
+    fmu_dir = next(iter(plant_fmus.values())).parent
+    assert tables.strip() == variable_tables(fmu_dir).strip(), (
+        "stale: run python -m fmu_src.document --write docs/fmu-reference.md"
+    )
+
+
+def test_results_page_shows_the_latest_paper_results() -> None:
+    from sim_harness.studies.paper_report import README_END, README_START
+
+    results = block(DOCS / "results.md", README_START, README_END)
+    assert "| scenario | claim | paper | fusion_paper verdict |" in results and "| fusion verdict |" in results
+    assert "Table 2 analogue" in results and "Table 1 analogue" in results and "| 36.58 |" in results
+    assert "--readme docs/results.md" in results
+
+
+def test_readme_summary_is_rendered_from_the_results_page() -> None:
+    from sim_harness.studies.paper_report import README_END, README_START, SUMMARY_END, SUMMARY_START, headline
+
+    summary = block(README, SUMMARY_START, SUMMARY_END)
+    expected = headline(block(DOCS / "results.md", README_START, README_END))
+    assert summary.strip() == expected.strip(), (
+        "stale: run python -m sim_harness.studies.paper_report --summary README.md docs/results.md"
+    )
+
+
+def test_headline_reads_the_tables_of_the_block() -> None:
+    from sim_harness.studies.paper_report import headline
+
+    fake = ("Latest run: x (12 s wall time on this 2-core machine).\n\n"
+            "| scenario | claim | paper | fusion_paper verdict | m | fusion verdict | m |\n"
+            "|---|---|---|---|---|---|---|\n"
+            "| a | c | p | holds | - | holds | - |\n| a | c | p | **fails** | - | holds | - |\n\n"
+            "### Table 2 analogue: RMSE\n\n| scenario | "
+            + " | ".join(f"{k} {w} (N.m)" for w in ("RMSE", "max") for k in ("DR", "DO", "fusion_paper", "fusion",
+                                                                             "oracle"))
+            + " |\n|" + "---|" * 11 + "\n| s1 | 1 | 2 | 3 | 4 | - | 10 | 20 | 30 | 40 | - |\n"
+            "| s2 | 3 | 4 | 5 | 6 | - | 30 | 40 | 50 | 60 | - |\n\nafter\n")
+    text = headline(fake)
+    assert "12 s wall time" in text and "paper's 2 scenarios" in text
+    assert "| RMSE (N.m) | 2.000 | 3.000 | 4.000 | 5.000 | - |" in text
+    assert "| maximum error (N.m) | 20.000 | 30.000 | 40.000 | 50.000 | - |" in text
+    assert "hold for fusion_paper (the paper's filter) in 1, for fusion (the product's) in 2" in text
+
+
+def test_summary_command_writes_the_readme_block(tmp_path) -> None:
+    from sim_harness.studies.paper_report import README_END, README_START, SUMMARY_END, SUMMARY_START, headline, main
+
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\n{SUMMARY_START}\nold\n{SUMMARY_END}\n\nrest\n", encoding="utf-8")
+    assert main(["--summary", str(readme), str(DOCS / "results.md")]) == 0
+    expected = headline(block(DOCS / "results.md", README_START, README_END))
+    assert block(readme, SUMMARY_START, SUMMARY_END).strip() == expected.strip()
+    assert readme.read_text(encoding="utf-8").endswith("\n\nrest\n")
+
+
+def test_performance_page_has_the_bench_table_with_its_machine_and_date() -> None:
+    bench = block(DOCS / "performance.md", "<!-- bench:start -->", "<!-- bench:end -->")
+    assert re.search(r"^\d{4}-\d\d-\d\d \d\d:\d\d UTC; .+, \d+ cores, .+, Python \d+\.\d+", bench, re.MULTILINE), (
+        "the bench block has no date and machine line: run .venv/bin/python benchmarks/run_all.py --docs-only"
+    )
+    assert "Load averages" in bench and "| what | figure | goal |" in bench and "SbwTorqueEstimatorNative.fmu" in bench
+
+
+def test_bench_block_is_what_run_all_writes(tmp_path) -> None:
+    import json
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import run_all
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    results = {"machine": {"date": "2026-01-02 03:04 UTC", "cpu": "CPU", "cores": "2", "system": "Linux 6",
+                           "python": "3.11.7", "load_at_start": "0.10, 0.20, 0.30"},
+               "paper": {"wall_s": 12.5, "exit": 0, "recalibrated": False}}
+    page = tmp_path / "performance.md"
+    page.write_text(f"# P\n\n{run_all.DOCS_START}\nold\n{run_all.DOCS_END}\n\nafter\n", encoding="utf-8")
+    run_all.write_docs(json.loads(json.dumps(results)), page)
+    written = block(page, run_all.DOCS_START, run_all.DOCS_END)
+    assert written.startswith("\n2026-01-02 03:04 UTC; CPU, 2 cores, Linux 6, Python 3.11.7.")
+    assert "| paper reproduction (`sbw-fusion paper`) | 12.5 s | < 60 s |" in written
+    assert "# Benchmarks" not in written and page.read_text(encoding="utf-8").endswith("\n\nafter\n")
+
+
+def test_readme_names_the_two_commands() -> None:
+    text = README.read_text(encoding="utf-8")
+    assert "make demo" in text and "make test" in text
+
+
+def test_readme_and_docs_name_only_real_cli_commands() -> None:
+    from sim_harness.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    for page in PAGES:
+        used = set(re.findall(r"sbw-fusion ([a-z][a-z-]*)", page.read_text(encoding="utf-8")))
+        assert used <= set(sub.choices), f"{page.name}: {sorted(used - set(sub.choices))}"
+
+
+def _anchors(path: Path) -> set[str]:
+    """GitHub's anchors of a Markdown file's headings (lower case, punctuation dropped, spaces to -)."""
+    found: set[str] = set()
+    text = re.sub(r"^```.*?^```", "", path.read_text(encoding="utf-8"), flags=re.MULTILINE | re.DOTALL)
+    for title in re.findall(r"^#+ (.+)$", text, flags=re.MULTILINE):
+        slug = re.sub(r"[^\w\- ]", "", title.strip().lower()).replace(" ", "-")
+        n = 1
+        base = slug
+        while slug in found:
+            slug = f"{base}-{n}"
+            n += 1
+        found.add(slug)
+    return found
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_every_relative_link_resolves(page: Path) -> None:
+    text = re.sub(r"^```.*?^```", "", page.read_text(encoding="utf-8"), flags=re.MULTILINE | re.DOTALL)
+    bad = []
+    for target in re.findall(r"\]\(([^)\s]+)\)", text):
+        if re.match(r"[a-z]+:", target):
+            continue  # https:, mailto: ...
+        file, _, anchor = target.partition("#")
+        dest = (page.parent / file).resolve() if file else page
+        if not dest.exists() or ROOT not in (dest, *dest.parents):
+            bad.append(target)
+        elif anchor and dest.suffix == ".md" and anchor not in _anchors(dest):
+            bad.append(target)
+    assert not bad, f"{page.name}: links that do not resolve: {bad}"
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_no_reference_outside_the_repository(page: Path) -> None:
+    text = page.read_text(encoding="utf-8")
+    assert "../shared" not in text
+    assert not re.search(r"\bissues? #?\d+\b", text, flags=re.IGNORECASE), page.name
