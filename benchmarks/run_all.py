@@ -17,7 +17,7 @@ Each benchmark runs in its own process (a process that hosted pythonfmu FMUs lea
   harness, with the trivial FMU and the SbwSlave pass-through alone as the floors;
 - ``bench_master.py`` on ``systems/sbw_hil.ssd``: the harness against ``fmpy.simulate_fmu`` (one
   FMU) and against libcosim on the same ``.ssd`` (goal: at least 5x faster);
-- ``bench_sweep.py``: sweep throughput on 1 and 2 Dask workers (goal of issue 6: >= 1.8x);
+- ``bench_sweep.py``: sweep throughput on 1 and 2 Dask workers (goal: at least 1.8x);
 - ``bench_solver_steps.py``: the accuracy the plant's internal solver steps keep (the shipped
   steps against four times finer ones, and coarser rack steps);
 - the paper reproduction: ``sbw-fusion paper`` into a temporary folder, its wall time (goal:

@@ -1,4 +1,4 @@
-"""README.md and docs/: the generated blocks are current, the commands and links they name exist.
+"""README.md and docs/: the generated blocks are current, and the CLI commands they name exist.
 
 The generated blocks and the commands that write them:
 
@@ -9,14 +9,15 @@ The generated blocks and the commands that write them:
   ``python -m sim_harness.studies.paper_report --summary README.md results/paper``;
 - docs/performance.md, the ``make bench`` table: ``benchmarks/run_all.py`` (``--docs-only``: from
   ``benchmarks/results/latest.json``).
+
+The links of README.md and docs/ and references outside the repository are checked by
+``tests/test_docs.py``.
 """
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
-
-import pytest
 
 from fmu_src.document import BEGIN, END, variable_tables
 
@@ -131,41 +132,3 @@ def test_readme_and_docs_name_only_real_cli_commands() -> None:
     for page in PAGES:
         used = set(re.findall(r"sbw-fusion ([a-z][a-z-]*)", page.read_text(encoding="utf-8")))
         assert used <= set(sub.choices), f"{page.name}: {sorted(used - set(sub.choices))}"
-
-
-def _anchors(path: Path) -> set[str]:
-    """GitHub's anchors of a Markdown file's headings (lower case, punctuation dropped, spaces to -)."""
-    found: set[str] = set()
-    text = re.sub(r"^```.*?^```", "", path.read_text(encoding="utf-8"), flags=re.MULTILINE | re.DOTALL)
-    for title in re.findall(r"^#+ (.+)$", text, flags=re.MULTILINE):
-        slug = re.sub(r"[^\w\- ]", "", title.strip().lower()).replace(" ", "-")
-        n = 1
-        base = slug
-        while slug in found:
-            slug = f"{base}-{n}"
-            n += 1
-        found.add(slug)
-    return found
-
-
-@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.relative_to(ROOT).as_posix())
-def test_every_relative_link_resolves(page: Path) -> None:
-    text = re.sub(r"^```.*?^```", "", page.read_text(encoding="utf-8"), flags=re.MULTILINE | re.DOTALL)
-    bad = []
-    for target in re.findall(r"\]\(([^)\s]+)\)", text):
-        if re.match(r"[a-z]+:", target):
-            continue  # https:, mailto: ...
-        file, _, anchor = target.partition("#")
-        dest = (page.parent / file).resolve() if file else page
-        if not dest.exists() or ROOT not in (dest, *dest.parents):
-            bad.append(target)
-        elif anchor and dest.suffix == ".md" and anchor not in _anchors(dest):
-            bad.append(target)
-    assert not bad, f"{page.name}: links that do not resolve: {bad}"
-
-
-@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.relative_to(ROOT).as_posix())
-def test_no_reference_outside_the_repository(page: Path) -> None:
-    text = page.read_text(encoding="utf-8")
-    assert "../shared" not in text
-    assert not re.search(r"\bissues? #?\d+\b", text, flags=re.IGNORECASE), page.name
