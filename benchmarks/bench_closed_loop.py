@@ -13,12 +13,12 @@ same repeats, medians); a system that is missing, or whose FMUs are not built, o
 to run, is skipped with its reason. For each system:
 
 - real-time factor = simulated / wall time of the whole run (instantiating, initialising,
-  stepping, recording, freeing the FMUs), median over the repeats (goal of issue 7: >= 20), and
+  stepping, recording, freeing the FMUs), median over the repeats (goal: >= 20), and
   of the stepping alone: (simulated - a tenth of it) / (the difference of the two runs' medians);
   the same for the master's Python loop (``SBW_MASTER_LOOP=python``), interleaved, for comparison;
 - per FMU, the median cost per step of ``fmi2DoStep`` and of the harness's batched
   ``fmi2Get*``/``fmi2Set*`` calls on it (timed by wrapping the FMI functions the master binds:
-  the wrapping itself adds about 0.3 us per call, and the wrapped functions make the master use
+  the wrapping itself adds a little to every call, and the wrapped functions make the master use
   its Python loop), and the rest (the Python loop, recording).
 
 The floors: the trivial FMU (the plain pythonfmu FMU, one input, one output:

@@ -24,8 +24,8 @@ Each timing is a block of ``--steps`` steps of one FMU:
 - ``C loop``: ``benchmarks/do_step_loop.c``, compiled here and loaded with ctypes, gets the FMU's
   ``fmi2DoStep`` and ``fmi2SetReal`` pointers and the component and makes the calls itself
   between two ``clock_gettime(CLOCK_MONOTONIC)`` reads: no ctypes call per step, so that a
-  sub-microsecond doStep is not hidden under ctypes' overhead (0.5-1 us per call, more on a slow
-  machine). ctypes releases the GIL for the loop, as fmpy and the harness's compiled loop do, and
+  sub-microsecond doStep is not hidden under ctypes' overhead (larger per call than such a
+  doStep). ctypes releases the GIL for the loop, as fmpy and the harness's compiled loop do, and
   the pythonfmu FMUs run in this interpreter, as fmpy hosts them. The figures:
 
   - set inputs + doStep: ``fmi2SetReal`` of all the FMU's inputs, then ``fmi2DoStep``, per step

@@ -8,7 +8,7 @@ folder. Reported: median runs per second over the repeats, from the first submis
 result (``compute``), in the steady state (``steady``: the runs after each worker's first, whose
 time includes the worker's imports, FMU extraction and instantiation, over the time from the
 k-th result to the last, k the number of workers) and end to end including the cluster's start
-(``total``), and the ratio of 2 to 1 worker (the goal of issue 6: at least 1.8). The FMUs must
+(``total``), and the ratio of 2 to 1 worker (the goal: at least 1.8). The FMUs must
 be built (``make fmus``).
 """
 

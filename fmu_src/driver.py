@@ -1,4 +1,4 @@
-"""Driver.fmu: manoeuvres, open loop and closed loop (see fmu-interfaces.md)."""
+"""Driver.fmu: manoeuvres, open loop and closed loop (see docs/fmu-reference.md)."""
 
 from pythonfmu.default_experiment import DefaultExperiment
 

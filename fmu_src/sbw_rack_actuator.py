@@ -1,4 +1,4 @@
-"""SbwRackActuator.fmu: the steer-by-wire steering machine (see fmu-interfaces.md)."""
+"""SbwRackActuator.fmu: the steer-by-wire steering machine (see docs/fmu-reference.md)."""
 
 from pythonfmu.default_experiment import DefaultExperiment
 

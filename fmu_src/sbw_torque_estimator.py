@@ -3,7 +3,7 @@
 Runs :class:`sbw_estimator.estimator.FusionEstimator` (DR, DO, the force-based fusion and the
 paper's Kalman fusion) once per
 communication step on the inputs set before the step; the outputs after ``doStep(t, h)`` are
-the estimates from the samples at ``t`` (fmu-interfaces.md). Parameters are the fields of
+the estimates from the samples at ``t`` (docs/fmu-reference.md). Parameters are the fields of
 :class:`sbw_estimator.params.EstimatorParameters`, with the calibrated defaults shipped in
 the FMU (``resources/sbw_estimator/data/``). It does not import the plant models.
 """

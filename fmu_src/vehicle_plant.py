@@ -1,4 +1,4 @@
-"""VehiclePlant.fmu: the vehicle that stands in for CarSim (see fmu-interfaces.md)."""
+"""VehiclePlant.fmu: the vehicle that stands in for CarSim (see docs/fmu-reference.md)."""
 
 from pythonfmu.default_experiment import DefaultExperiment
 

@@ -1,4 +1,4 @@
-"""Dynamics reconstruction (DR), paper Sect. 2, in the form of method.md.
+"""Dynamics reconstruction (DR), paper Sect. 2, in the form of docs/method.md.
 
 From the measured road-wheel angle δ, speed u, yaw rate r and lateral acceleration a_y:
 

@@ -8,7 +8,7 @@
 commands and the tests run on recorded signals (same code, so the FMU's outputs equal the
 package's on the same inputs).
 
-Each :meth:`FusionEstimator.step` takes the six measured inputs of fmu-interfaces.md:
+Each :meth:`FusionEstimator.step` takes the six measured inputs of docs/fmu-reference.md:
 
 - **faulty inputs**: a NaN, an infinity, a non-number, a value outside the plausible ranges of
   the parameters (``max_steer_angle``, ...) or a step outside (0, 1] s rejects the whole sample: no state advances, the
@@ -38,7 +38,7 @@ from .params import EstimatorParameters
 
 @dataclass
 class Outputs:
-    """The estimator's outputs (fmu-interfaces.md) and diagnostics."""
+    """The estimator's outputs (docs/fmu-reference.md) and diagnostics."""
 
     torque_dr: float = 0.0  # N.m
     torque_do: float = 0.0  # N.m

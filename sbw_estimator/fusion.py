@@ -1,4 +1,4 @@
-"""Kalman fusion of DR and DO, paper Sect. 4, in the consistent form of method.md.
+"""Kalman fusion of DR and DO, paper Sect. 4, in the consistent form of docs/method.md.
 
 State ``x = [v, r]`` (lateral velocity m/s, yaw rate rad/s). Prediction: the bicycle model with
 ``C_f = C_r = k_eq`` driven by the measured δ,
@@ -18,7 +18,7 @@ variance ``R``. Update: gain ``K = P Hᵀ (H P Hᵀ + R)⁻¹`` and the Joseph f
 
 The filter is written out in scalar arithmetic for the 2-state, 1-measurement case: filterpy's
 ``KalmanFilter`` does the same predict and update (the Joseph form is its update), but its
-numpy calls on 2x2 arrays cost ~45 us per sample, ten times a whole trivial FMU step, and the
+numpy calls on 2x2 arrays cost many times a whole trivial FMU step per sample, and the
 estimator FMU's step budget is a few of those. ``tests/test_fusion_filterpy.py`` holds this
 filter against filterpy's ``KalmanFilter`` (state, covariance and gain) to 1e-12 over long
 random sequences, so filterpy stays the reference implementation.

@@ -106,7 +106,7 @@ def format_keq_table(ays, ks) -> str:
 
 @dataclass(frozen=True)
 class EstimatorParameters:
-    """Everything the three estimators need (see method.md for the symbols)."""
+    """Everything the three estimators need (see docs/method.md for the symbols)."""
 
     # vehicle and steering (data sheet)
     mass: float = quantity(_V["mass"], "kg", "vehicle mass m", low=0.0, high=1e5, low_open=True)

@@ -1,6 +1,6 @@
 """The whole estimator (sbw_estimator.estimator.FusionEstimator) and its parameters.
 
-Input signals are made here, exactly consistent with each other: the periodic response of method.md's linear
+Input signals are made here, exactly consistent with each other: the periodic response of docs/method.md's linear
 bicycle model (C_f = C_r = k, the k of the estimator's table) to a sine steer, in closed form
 (x(t) = Im((jω I - A)⁻¹ B δ̂ e^(jωt))), a_y = v̇ + u r, the rack at X = l_arm δ and the motor current from
 the rack's inverse dynamics with the estimator's own M, G K and friction model, loaded by the true

@@ -41,7 +41,7 @@ def params(**changes) -> EstimatorParameters:
 
 
 def bicycle(p: EstimatorParameters, u: float, k: float) -> tuple[np.ndarray, np.ndarray]:
-    """method.md's bicycle model with C_f = C_r = k: x = [v, r], ẋ = A x + B δ."""
+    """docs/method.md's bicycle model with C_f = C_r = k: x = [v, r], ẋ = A x + B δ."""
     m, iz, a, b = p.mass, p.yaw_inertia, p.cg_to_front_axle, p.cg_to_rear_axle
     A = np.array([[-2 * k / (m * u), -(a * k - b * k) / (m * u) - u],
                   [-(a * k - b * k) / (iz * u), -(a * a * k + b * b * k) / (iz * u)]])
@@ -492,7 +492,7 @@ def test_saturation_logic_off_is_always_channel_1() -> None:
 
 
 def test_dr_uses_delta_e_in_both_equations_while_saturated() -> None:
-    """method.md with δ_e from the switching samples of the documented rules (plateau_history, a turn with
+    """docs/method.md with δ_e from the switching samples of the documented rules (plateau_history, a turn with
     r = a_y / u): v/u = (δ_e - (a - b) r/u - m a_y / k) / 2, α_f = δ_e - v/u - a r/u, T = (t / i_s) k α_f.
     While saturated on the plateau α_f is the slip at the onset of the dwell (and > 0)."""
     p = params()

@@ -1,4 +1,4 @@
-"""SbwTorqueEstimator.fmu, the product, against the contract of shared/design/fmu-interfaces.md:
+"""SbwTorqueEstimator.fmu, the product, against the contract of docs/fmu-reference.md:
 its interface table and every "Behaviour every FMU owes its host", and co-simulated with the
 plant FMUs, its outputs equal the package's FusionEstimator on the same recorded inputs.
 
@@ -36,7 +36,7 @@ NAME = "SbwTorqueEstimator"
 REPO_ROOT = Path(__file__).resolve().parents[1]
 H = 1e-3
 
-# name -> (causality, type, unit): the estimator's table in fmu-interfaces.md, a public API
+# name -> (causality, type, unit): the estimator's table in docs/fmu-reference.md, a public API
 INTERFACE = {
     "steer_angle": ("input", "Real", "rad"),
     "vehicle_speed": ("input", "Real", "m/s"),
@@ -362,7 +362,7 @@ def test_runs_on_its_bundled_packages_without_the_plant(plant_fmus, tmp_path) ->
 
 # --- co-simulated with the plant ----------------------------------------------------------
 
-#: estimator input <- (plant component, output), as in fmu-interfaces.md
+#: estimator input <- (plant component, output), as in docs/fmu-reference.md
 ESTIMATOR_SOURCES = {"steer_angle": ("rack", "steer_angle"), "vehicle_speed": ("vehicle", "vehicle_speed"),
                      "yaw_rate": ("vehicle", "yaw_rate"), "lateral_accel": ("vehicle", "lateral_accel"),
                      "motor_current": ("rack", "motor_current"), "rack_position": ("rack", "rack_position")}

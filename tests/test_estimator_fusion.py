@@ -1,6 +1,6 @@
 """Kalman fusion (sbw_estimator.fusion) against answers that do not come from the code under test.
 
-- Φ, Γ, H built here from the bicycle model of method.md (general C_f, C_r, then C_f = C_r = k) and the
+- Φ, Γ, H built here from the bicycle model of docs/method.md (general C_f, C_r, then C_f = C_r = k) and the
   discretisation stated in the fusion module's docstring, compared with ``KalmanFusion.matrices``;
 - the covariance of the filter at constant speed and stiffness against the solution of the discrete
   algebraic Riccati equation (scipy.linalg.solve_discrete_are);
@@ -30,7 +30,7 @@ def params(**changes) -> EstimatorParameters:
 
 
 def bicycle(p: EstimatorParameters, u: float, cf: float, cr: float) -> tuple[np.ndarray, np.ndarray]:
-    """A, B of method.md's bicycle model (states v, r; input δ) with axle stiffnesses C_f, C_r."""
+    """A, B of docs/method.md's bicycle model (states v, r; input δ) with axle stiffnesses C_f, C_r."""
     m, iz, a, b = p.mass, p.yaw_inertia, p.cg_to_front_axle, p.cg_to_rear_axle
     A = np.array([[-(cf + cr) / (m * u), -(a * cf - b * cr) / (m * u) - u],
                   [-(a * cf - b * cr) / (iz * u), -(a * a * cf + b * b * cr) / (iz * u)]])

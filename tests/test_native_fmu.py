@@ -38,7 +38,7 @@ NATIVE, PYTHON = MODEL_IDENTIFIER, "SbwTorqueEstimator"
 INPUTS = ("steer_angle", "vehicle_speed", "yaw_rate", "lateral_accel", "motor_current", "rack_position")
 H = 1e-3
 REFERENCE_RUNS = sorted(p.stem for p in (REPO / "tests" / "reference").glob("*.csv"))
-RTOL, FLOOR = 1e-12, 1e-9  # the equality: relative, with a floor in N.m (and 1, N/rad, rad)
+RTOL, FLOOR = 1e-12, 1e-9  # the required equality: relative, with a floor in N.m (and 1, N/rad, rad)
 gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not installed")
 
 

@@ -1,4 +1,4 @@
-"""The three plant FMUs against the contract of shared/design/fmu-interfaces.md."""
+"""The three plant FMUs against the contract of docs/fmu-reference.md."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 from fmu_host import Host
 
-# name -> (causality, unit) of the published interface (fmu-interfaces.md): a public API
+# name -> (causality, unit) of the published interface (docs/fmu-reference.md): a public API
 INTERFACE = {
     "VehiclePlant": {
         "steer_angle": ("input", "rad"), "accel_cmd": ("input", "m/s2"),

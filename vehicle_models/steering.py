@@ -1,6 +1,6 @@
 """Steering geometry: from tire forces to the kingpin moment, the rack force and T_std.
 
-Conventions of ``shared/design/method.md`` (ISO 8855, z up, steer angle positive to the
+Conventions of ``docs/method.md`` (ISO 8855, z up, steer angle positive to the
 left). A moment "about the kingpin" is positive when it turns the wheels to the left; the
 *resisting* kingpin moment ``M_kp`` is its negative, so that in a steady left turn
 ``M_kp > 0``. The rack load force is ``F_rack = M_kp / l_arm`` (both tie rods together,
@@ -129,5 +129,5 @@ def rack_force_from_moment(g: SteeringLinkage, m_kp: float) -> float:
 
 
 def feedback_torque(g: SteeringLinkage, rack_force: float) -> float:
-    """Steering feedback torque ``T_std = F_rack l_arm / i_s``, N.m (method.md)."""
+    """Steering feedback torque ``T_std = F_rack l_arm / i_s``, N.m (docs/method.md)."""
     return rack_force * g.steering_arm / g.steering_ratio

@@ -27,8 +27,8 @@ class FmuCallError(FMICallException, RunError):
 
 
 # The FMI functions the master calls every step, declared with plain pointers: ctypes converts a
-# c_void_p argument much faster than an array passed for a POINTER(c_double) (0.4 vs 0.8 us per
-# call measured here), and the arguments are built once per batch.
+# c_void_p argument much faster than an array passed for a POINTER(c_double), and the arguments
+# are built once per batch.
 _GET_SET = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)
 _DO_STEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
 

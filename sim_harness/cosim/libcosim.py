@@ -52,7 +52,7 @@ Threads
     The hop costs time, though: each call is handed to a pool thread, which takes the GIL with
     a fresh Python thread state. ``run_libcosim(..., worker_threads=0)`` runs an annotated copy
     of the ``.ssd`` instead (see there), which steps the FMUs in the calling thread; on
-    sbw_plant.ssd that roughly halves libcosim's time per step (benchmarks/bench_master.py).
+    sbw_plant.ssd that cuts libcosim's time per step markedly (benchmarks/bench_master.py).
     And a hazard: ``initialize`` runs setup and ``fmi2ExitInitializationMode`` as pool tasks
     without a ``try`` (only the ``fmi2DoStep`` tasks catch), so an FMU that fails to initialise
     on a pool thread throws out of the thread: ``std::terminate`` aborts the whole process. In

@@ -1,6 +1,6 @@
 """``sbw-fusion calibrate``: run the calibration manoeuvres on the bench and fit the estimator.
 
-The calibration set of ../shared/design/scenarios.md, as scenario files in
+The calibration set of docs/scenarios.md, as scenario files in
 ``scenarios/calibration/`` (kind = "calibration", never evaluated on):
 
 - ``steady_circle.toml``: ISO 4138 constant-speed circular test -> the k_eq(|a_y|) table and the

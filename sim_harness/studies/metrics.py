@@ -1,6 +1,6 @@
 """Error metrics of a torque estimate against the truth, on sampled signals.
 
-The truth is the vehicle plant's ``feedback_torque_true`` (see shared/design/scenarios.md); an
+The truth is the vehicle plant's ``feedback_torque_true`` (see docs/scenarios.md); an
 estimate is any estimator's torque signal sampled at the same times. All functions are pure
 numpy on 1-D arrays: ``t`` in s, ``est`` and ``truth`` in N·m. Only the samples with
 ``t - t[0] >= settle`` count (``settle``: the settling time, s, measured from the first sample).

@@ -80,7 +80,7 @@ Cholesky factorisation or a non-finite state restarts the filter. No output is e
 random draw is made.
 
 Cost: ~42 model evaluations per sample (25 sigma points, those differing only in ``f_res`` and
-``c`` share one), about 1.2-1.4 ms per sample in CPython on the development machine.
+``c`` share one), in CPython: far slower than the estimator it is a bound for.
 
 Known limits: the rack channel refers to the rack force one sample earlier (the co-simulation's
 order), which is ignored; the distance travelled (hence the road under the wheels) is integrated

@@ -59,8 +59,8 @@ METHODS = ("dr", "dr_nologic", "do", "fusion_paper", "fusion", "oracle")
 #: fusion: the product's default fusion)
 FMU_METHODS = {"dr": "estimator.torque_dr", "do": "estimator.torque_do",
                "fusion_paper": "estimator.torque_fusion_paper", "fusion": "estimator.torque_fusion"}
-#: the paper's tests (scenarios.md); every other evaluation scenario is the robustness block, which
-#: is scored without the oracle (its 1-2 ms per sample would double the run; it is a bound, not a method)
+#: the paper's tests (docs/scenarios.md); every other evaluation scenario is the robustness block, which
+#: is scored without the oracle (its cost per sample would dominate the run; it is a bound, not a method)
 PAPER_SCENARIOS = ("dlc_low_mu", "dlc_mu05", "dlc_mu08", "dlc_uneven", "dr_logic_low_mu", "sine_1hz", "sine_1p5hz",
                    "sine_2hz")
 #: the estimator's front-axle friction utilisation (1) and the plant's true one (1)

@@ -6,7 +6,7 @@ run's metadata; :func:`write_report` reads it and writes, into the same folder:
 - ``signals.png``: time histories of the recorded bench signals (truth first), units on the axes;
 - with estimates in the scenario's ``[metrics]``: ``estimates.png`` (truth and every estimate)
   and ``errors.png`` (estimate minus truth), and ``metrics.csv`` (one row per method: RMSE,
-  maximum error, lag, amplitude error, per ``../shared/design/scenarios.md``);
+  maximum error, lag, amplitude error, per ``docs/scenarios.md``);
 - ``report.md``: what ran (scenario, system, grid, algorithm, seeds, FMU hashes, package
   versions), the metrics table and the figures. A run that stopped early is reported as
   INCOMPLETE at the top, with the error and the FMU's last log messages.

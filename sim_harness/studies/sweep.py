@@ -6,7 +6,7 @@ A sweep file (TOML; ``sweeps/`` has examples)::
     scenario = "../scenarios/evaluation/dlc_mu08.toml"   # required, relative to this file
     seed = 1                                        # seed of the Monte Carlo draws (default 0)
     timeout = 300.0                                 # s of wall time per run (default 600)
-    oracle = false                                  # also run the oracle (1.3 ms per sample)
+    oracle = false                                  # also run the oracle (slow: a UKF per sample)
     record = "metrics"                              # time series kept: "metrics" (truth and
                                                     # estimates) or "scenario" (its record list)
 

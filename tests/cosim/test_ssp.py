@@ -56,7 +56,7 @@ def test_bench_system_reads_as_the_interface_document_says():
         ("driver", "accel_cmd", "vehicle", "accel_cmd"),
         ("vehicle", "x", "driver", "x"), ("vehicle", "y", "driver", "y"),
         ("vehicle", "yaw", "driver", "yaw"), ("vehicle", "vehicle_speed", "driver", "vehicle_speed"),
-    }  # fmu-interfaces.md  # fmt: skip
+    }  # docs/fmu-reference.md  # fmt: skip
     assert tuple(system.connections) == PLANT_CONNECTIONS
     assert system.component("vehicle").connectors["feedback_torque_true"].unit == "N.m"
     assert {k: v.value for k, v in system.component("vehicle").parameters.items()} == SEEDS["vehicle"]

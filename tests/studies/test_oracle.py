@@ -111,7 +111,7 @@ def test_oracle_tracks_the_truth_with_noise_free_sensors(recordings) -> None:
 
 
 def test_cost_per_sample(recordings) -> None:
-    """Measured ~1.2 ms per sample on the development machine (2 shared cores)."""
+    """A loose bound on the oracle's cost per sample (printed), for slow and shared machines too."""
     per_sample = [recordings[key][2] for key in recordings]
     print("oracle cost per sample (ms):", [round(1e3 * s, 3) for s in per_sample])
     assert max(per_sample) < 10e-3

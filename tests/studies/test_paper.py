@@ -198,7 +198,7 @@ def test_the_oracle_is_the_bound(metrics) -> None:
 
 
 def test_the_low_mu_lane_change_saturates_the_front_tires(paper_run) -> None:
-    """scenarios.md: the low-mu DLC must saturate the front tires: |a_y| reaches mu g (0.2 g)."""
+    """docs/scenarios.md: the low-mu DLC must saturate the front tires: |a_y| reaches mu g (0.2 g)."""
     runs = json.loads((paper_run / "runs.json").read_text(encoding="utf-8"))["runs"]
     assert runs["dlc_low_mu"]["peak_lateral_accel"] > 0.2 * 9.81 * 0.95
     assert runs["dr_logic_low_mu"]["saturation_fraction"] > 0.05
