@@ -25,9 +25,9 @@ MAX_README_LINES = 200
 
 #: a path beside the repository (the design notes' old home)
 OUTSIDE = ".." + "/" + "shared"
-#: "issue 6", "issues 14", "(issue 14)", "Issue #7", ...
+#: the word issue or issues, then a number, with or without a "#" (any case; test_issue_pattern)
 ISSUE = re.compile(r"\b" + "iss" + r"ues?\s*#?\d+", re.IGNORECASE)
-#: other projects whose issues may be cited, as "<name> issue 123" or "<name>'s issue 123"
+#: other projects whose issues may be cited: that project's name (or "<name>'s") just before
 OTHER_PROJECTS = ("pythonfmu", "fmpy", "libcosim", "filterpy", "dask", "numpy", "cpython")
 _OTHER_BEFORE = re.compile(r"\b(?:" + "|".join(OTHER_PROJECTS) + r")(?:'s)?\s+\(?$", re.IGNORECASE)
 
