@@ -5,7 +5,7 @@ From the measured road-wheel angle δ, speed u, yaw rate r and lateral accelerat
 - ``k_eq`` from the table of equivalent (axle) cornering stiffness against |a_y|, linear
   interpolation, constant beyond the ends (:class:`KeqTable`), looked up on a_y low-passed
   over ``keq_lookup_time_constant`` (first order): the table is steep near the limit (k_eq falls
-  from ~65 to ~13 kN/rad between 6.3 and 7.2 m/s2), so a lookup on the raw measurement turned
+  from ~68 to ~13 kN/rad between 6.3 and 7.8 m/s2), so a lookup on the raw measurement turned
   one sample of a_y noise into a k_eq jump of a factor of five and a torque drop of 11 N.m
   (dlc_uneven at t = 6.44 s). 30 ms leave 0.008 m/s2 of the 0.06 m/s2 white noise (1 kHz),
   under 400 N/rad on the table's steepest segment, for a lag far below the vehicle's;
