@@ -94,7 +94,7 @@ def variable_table(model_description: bytes, guid: str) -> tuple[str, str]:
     fields = {f.name: f for f in dataclasses.fields(EstimatorParameters)}
     output_starts = {name: start for name, start, _, _ in _OUTPUTS}
     root = ElementTree.fromstring(model_description)
-    rows = []
+    rows, real_outputs = [], []
     for index, sv in enumerate(root.iter("ScalarVariable")):
         name, vr, causality = sv.get("name"), int(sv.get("valueReference")), sv.get("causality")
         if vr != index:
@@ -107,6 +107,8 @@ def variable_table(model_description: bytes, guid: str) -> tuple[str, str]:
             where, start = f"in.{name}", float(typed.get("start"))
         elif causality == "output":
             where, start = f"est.out.{name}", float(output_starts[name])
+            if kind == "SBW_REAL":
+                real_outputs.append(vr)
         elif causality == "parameter":
             where = f"p.{name}"
             start = typed.get("start")
@@ -140,13 +142,18 @@ def variable_table(model_description: bytes, guid: str) -> tuple[str, str]:
               f"#define SBW_MODEL_IDENTIFIER {_c_string(MODEL_IDENTIFIER)}\n"
               f"#define SBW_GUID {_c_string(guid)}\n"
               f"#define SBW_N_VARIABLES {len(rows)}\n"
-              f"#define SBW_MAX_STEP_SIZE {_c_double(MAX_STEP_SIZE)} /* s */\n\n"
+              f"#define SBW_MAX_STEP_SIZE {_c_double(MAX_STEP_SIZE)} /* s */\n"
+              f"#define SBW_N_REAL_OUTPUTS {len(real_outputs)}\n\n"
               "/* every variable, indexed by its value reference */\n"
-              "extern const sbw_variable SBW_VARIABLES[SBW_N_VARIABLES];\n\n#endif\n")
+              "extern const sbw_variable SBW_VARIABLES[SBW_N_VARIABLES];\n"
+              "/* the value references of the Real outputs (checked finite after every step) */\n"
+              "extern const unsigned SBW_REAL_OUTPUTS[SBW_N_REAL_OUTPUTS];\n\n#endif\n")
     source = (banner + "#include <math.h>\n#include <stddef.h>\n\n#include \"sbw_variables.h\"\n\n"
               "/* name, type, causality, offset, start, start string, has_low, low_open, has_high, "
               "high_open, low, high, allowed */\n"
-              "const sbw_variable SBW_VARIABLES[SBW_N_VARIABLES] = {\n" + "\n".join(rows) + "\n};\n")
+              "const sbw_variable SBW_VARIABLES[SBW_N_VARIABLES] = {\n" + "\n".join(rows) + "\n};\n\n"
+              "const unsigned SBW_REAL_OUTPUTS[SBW_N_REAL_OUTPUTS] = {"
+              + ", ".join(map(str, real_outputs)) + "};\n")
     return header, source
 
 

@@ -137,7 +137,7 @@ static double *real_at(sbw_model *m, const sbw_variable *v) { return (double *)(
 static int *bool_at(sbw_model *m, const sbw_variable *v) { return (int *)((char *)m + v->offset); }
 static char *string_at(sbw_model *m, const sbw_variable *v) { return (char *)m + v->offset; }
 
-static const char *const TYPE_NAMES[] = {"float", "bool", "str"};
+static const char *const TYPE_NAMES[] = {"float", "bool", "str", "int"}; /* as the Python FMU names them */
 
 /* the variable of a value reference of `type`, or NULL after a failure */
 static const sbw_variable *variable(sbw_instance *s, const char *function, fmi2ValueReference vr, int type) {
@@ -207,18 +207,13 @@ int sbw_check_parameters(const sbw_params *p, char *why, unsigned long n) {
     return sbw_check_tables(p, why, n);
 }
 
-static int outputs_finite(const sbw_outputs *o, const char **name) {
-    const double v[9] = {o->torque_dr, o->torque_do, o->torque_fusion, o->torque_fusion_paper,
-                         o->front_grip_utilization, o->trail_ratio, o->torque_model, o->keq, o->delta_e};
-    static const char *const names[9] = {"torque_dr", "torque_do", "torque_fusion", "torque_fusion_paper",
-                                         "front_grip_utilization", "trail_ratio", "torque_model", "keq",
-                                         "delta_e"};
-    for (int i = 0; i < 9; i++)
-        if (!isfinite(v[i])) {
-            *name = names[i];
-            return 0;
-        }
-    return 1;
+/* the first Real output that is not finite, or NULL */
+static const char *not_finite_output(sbw_model *m) {
+    for (int i = 0; i < SBW_N_REAL_OUTPUTS; i++) {
+        const sbw_variable *v = &SBW_VARIABLES[SBW_REAL_OUTPUTS[i]];
+        if (!isfinite(*real_at(m, v))) return v->name;
+    }
+    return NULL;
 }
 
 /* --- common functions ---------------------------------------------------------------------- */
@@ -346,12 +341,9 @@ SBW_EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference v
                                      fmi2Integer value[]) {
     ENTER("fmi2GetInteger", READABLE);
     CHECK_ARRAYS("fmi2GetInteger");
-    if (nvr > 0) /* this FMU has no Integer variables */
-        return vr[0] < SBW_N_VARIABLES
-                   ? fail(s, "fmi2GetInteger", "value reference %u ('%s') is a %s, not a int", vr[0],
-                          SBW_VARIABLES[vr[0]].name, TYPE_NAMES[SBW_VARIABLES[vr[0]].type])
-                   : fail(s, "fmi2GetInteger", "unknown value reference %u (valid: 0..%d)", vr[0],
-                          SBW_N_VARIABLES - 1);
+    (void)value;
+    for (size_t i = 0; i < nvr; i++) /* this FMU has no Integer variables: every reference fails */
+        if (variable(s, "fmi2GetInteger", vr[i], SBW_INTEGER) == NULL) return fmi2Error;
     return fmi2OK;
 }
 
@@ -393,12 +385,9 @@ SBW_EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference v
                                      const fmi2Integer value[]) {
     ENTER("fmi2SetInteger", WRITABLE);
     CHECK_ARRAYS("fmi2SetInteger");
-    if (nvr > 0)
-        return vr[0] < SBW_N_VARIABLES
-                   ? fail(s, "fmi2SetInteger", "value reference %u ('%s') is a %s, not a int", vr[0],
-                          SBW_VARIABLES[vr[0]].name, TYPE_NAMES[SBW_VARIABLES[vr[0]].type])
-                   : fail(s, "fmi2SetInteger", "unknown value reference %u (valid: 0..%d)", vr[0],
-                          SBW_N_VARIABLES - 1);
+    (void)value;
+    for (size_t i = 0; i < nvr; i++) /* this FMU has no Integer variables: every reference fails */
+        if (settable(s, "fmi2SetInteger", vr[i], SBW_INTEGER) == NULL) return fmi2Error;
     return fmi2OK;
 }
 
@@ -452,7 +441,7 @@ SBW_EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationP
                     "(restore an FMU state to go back in time)", repr(currentCommunicationPoint, a),
                     repr(expected, b));
     sbw_estimator_step(&s->m.est, &s->m.p, communicationStepSize, &s->m.in);
-    if (!outputs_finite(&s->m.est.out, &bad))
+    if ((bad = not_finite_output(&s->m)) != NULL)
         return fail(s, "fmi2DoStep", "output '%s' is not finite after the step at t=%s", bad,
                     repr(currentCommunicationPoint, a));
     s->m.time = currentCommunicationPoint + communicationStepSize;

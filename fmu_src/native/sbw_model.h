@@ -39,7 +39,7 @@ typedef struct {
     sbw_estimator est;
 } sbw_model;
 
-enum { SBW_REAL = 0, SBW_BOOLEAN = 1, SBW_STRING = 2 };
+enum { SBW_REAL = 0, SBW_BOOLEAN = 1, SBW_STRING = 2, SBW_INTEGER = 3 /* no variable has it */ };
 enum { SBW_INPUT = 0, SBW_OUTPUT = 1, SBW_PARAMETER = 2 };
 
 typedef struct {
