@@ -113,3 +113,21 @@ def test_speed_controller_pushes_towards_target_and_saturates() -> None:
 def test_unknown_maneuver_is_refused() -> None:
     with pytest.raises(ParameterError, match="maneuver"):
         DriverParameters(maneuver="slalom")
+
+
+def test_steer_lateral_accel_sets_the_amplitude_of_a_steady_lateral_acceleration() -> None:
+    """The amplitude of steer_lateral_accel is i_s (L + K u^2) a / u^2: at the driver model's own
+    steady state (delta = (L + K u^2) kappa with kappa = a / u^2) it is a's handwheel angle."""
+    u, a = 25.0, 2.0
+    base = dict(target_speed=u, steer_lateral_accel=a, driver_wheelbase=2.6, driver_understeer_gradient=0.003,
+                driver_steering_ratio=16.0)
+    expected = 16.0 * (2.6 + 0.003 * u * u) * a / (u * u)
+    sine = Driver(DriverParameters(maneuver="sine", sine_amplitude=5.0, sine_frequency=0.25, sine_start_time=0.0,
+                                   **base))
+    assert sine.open_loop_angle(1.0) == pytest.approx(expected)  # a quarter period: the crest
+    step = Driver(DriverParameters(maneuver="step", step_amplitude=-9.0, step_time=0.0, step_rate=100.0, **base))
+    assert step.open_loop_angle(5.0) == pytest.approx(-expected)  # the step keeps its sign
+    plain = Driver(DriverParameters(maneuver="sine", sine_amplitude=0.4, sine_frequency=0.25, sine_start_time=0.0))
+    assert plain.open_loop_angle(1.0) == pytest.approx(0.4)  # 0: the amplitude is the handwheel angle
+    with pytest.raises(ParameterError, match="target_speed"):
+        DriverParameters(maneuver="sine", target_speed=0.0, steer_lateral_accel=1.0)

@@ -16,6 +16,12 @@ profiles give the handwheel angle ``theta`` (rad):
   look-ahead of ``max(preview_min_distance, preview_time u)``, understeer compensation
   ``delta = (L + K_us u^2) kappa`` and a first-order neuromuscular lag.
 
+With ``steer_lateral_accel`` a_s > 0, the sine, chirp and step amplitudes are not handwheel angles
+but the handwheel angle of a steady lateral acceleration a_s on the driver's internal model at the
+target speed u, ``i_s (L + K_us u^2) a_s / u^2`` (the step keeps the sign of ``step_amplitude``):
+ISO 7401 and ISO 13674-1 state their inputs so, and a sweep over speed then stays at one level of
+lateral acceleration.
+
 The ISO 3888-1 course (Sect. 1 15 m, Sect. 2 30 m, Sect. 3 25 m, Sect. 4 25 m, Sect. 5
 15 m, Sect. 6 15 m; lateral offset of the centre lines 3.5 m) starts at
 ``x = course_start``; the reference path is the centre line of the lanes, joined in
@@ -30,7 +36,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from .params import default_set, quantity, validate
+from .params import ParameterError, default_set, quantity, validate
 
 _D = default_set("driver")
 _STEER = default_set("steering")
@@ -62,6 +68,7 @@ class DriverParameters:
     ramp_rate: float = quantity(0.05, "rad/s", "handwheel rate of the steady-circle ramp", low=0.0, high=10.0, low_open=True)
     ramp_start_time: float = quantity(2.0, "s", "start of the steady-circle ramp", low=0.0, high=1e5)
     ramp_max: float = quantity(6.0, "rad", "largest handwheel angle of the steady-circle ramp", low=0.0, high=20.0)
+    steer_lateral_accel: float = quantity(0.0, "m/s2", "steady lateral acceleration the sine, chirp and step amplitudes are set for on the driver's internal model (0: sine_amplitude and step_amplitude are handwheel angles)", low=0.0, high=20.0)
     csv_path: str = quantity("", "-", "CSV file with columns time, handwheel_angle (maneuver csv)")
     course_start: float = quantity(40.0, "m", "x where the ISO 3888-1 course begins", low=-1e4, high=1e4)
     preview_time: float = quantity(_D["preview_time"], "s", "look-ahead time of the path follower", low=0.0, high=5.0, low_open=True)
@@ -76,6 +83,9 @@ class DriverParameters:
 
     def __post_init__(self) -> None:
         validate(self)
+        if self.steer_lateral_accel > 0.0 and self.target_speed <= 0.0:
+            raise ParameterError("target_speed", self.target_speed,
+                                 "> 0 m/s when steer_lateral_accel > 0 (the amplitude is set for that speed)")
 
 
 def _quintic(s: float) -> float:
@@ -134,6 +144,17 @@ class Driver:
         self.handwheel = 0.0
         self.speed_integral = 0.0
         self.table = read_steering_csv(params.csv_path) if params.maneuver == "csv" else None
+        #: the sine's (and chirp's) handwheel amplitude and the step's size, rad
+        self.sine_amplitude, self.step_amplitude = params.sine_amplitude, abs(params.step_amplitude)
+        if params.steer_lateral_accel > 0.0 and params.maneuver in ("sine", "chirp", "step"):
+            self.sine_amplitude = self.step_amplitude = self.steady_handwheel_angle(params.steer_lateral_accel)
+
+    def steady_handwheel_angle(self, lateral_accel: float) -> float:
+        """Handwheel angle of a steady lateral acceleration on the driver's internal model at the
+        target speed, ``i_s (L + K_us u^2) a / u^2``, rad (u > 0)."""
+        p = self.p
+        u2 = p.target_speed * p.target_speed
+        return p.driver_steering_ratio * (p.driver_wheelbase + p.driver_understeer_gradient * u2) * lateral_accel / u2
 
     def open_loop_angle(self, t: float) -> float:
         """Handwheel angle of an open-loop manoeuvre at time ``t``, rad."""
@@ -142,16 +163,16 @@ class Driver:
             tau = t - p.sine_start_time
             if tau < 0.0 or (p.sine_cycles > 0.0 and tau * p.sine_frequency > p.sine_cycles):
                 return 0.0
-            return p.sine_amplitude * math.sin(2.0 * math.pi * p.sine_frequency * tau)
+            return self.sine_amplitude * math.sin(2.0 * math.pi * p.sine_frequency * tau)
         if p.maneuver == "chirp":
             tau = t - p.sine_start_time
             if tau < 0.0 or tau > p.chirp_duration:
                 return 0.0
             f0, f1 = p.sine_frequency, p.chirp_end_frequency
-            return p.sine_amplitude * math.sin(2.0 * math.pi * (f0 * tau + 0.5 * (f1 - f0) * tau * tau / p.chirp_duration))
+            return self.sine_amplitude * math.sin(2.0 * math.pi * (f0 * tau + 0.5 * (f1 - f0) * tau * tau / p.chirp_duration))
         if p.maneuver == "step":
             ramp = max(0.0, t - p.step_time) * p.step_rate
-            return math.copysign(min(ramp, abs(p.step_amplitude)), p.step_amplitude)
+            return math.copysign(min(ramp, self.step_amplitude), p.step_amplitude)
         if p.maneuver == "steady_circle":
             return min(p.ramp_max, max(0.0, t - p.ramp_start_time) * p.ramp_rate)
         if p.maneuver == "csv":

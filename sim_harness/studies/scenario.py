@@ -16,6 +16,8 @@ A scenario file (see ``scenarios/`` for real ones)::
     "driver.maneuver" = "dlc"
     vehicle.mu = 0.8                         # (dotted keys and [parameters.vehicle] work too)
 
+    "driver.csv_path" = "traces/steer.csv"   # a *_path or *_file string: relative to this file
+
     [seeds]                                  # component.variable = integer >= 0
     "vehicle.sensor_seed" = 1
 
@@ -25,6 +27,10 @@ A scenario file (see ``scenarios/`` for real ones)::
     frequency = 1.0                          # Hz, sine tests: lag also in % of the period
     [metrics.estimates]                      # method name = component.variable
     fusion = "estimator.torque_fusion"
+
+A string parameter whose variable name ends in ``_path`` or ``_file`` (``driver.csv_path``,
+``vehicle.tire_file``) names a file: a relative one is taken relative to the scenario file's folder,
+so that a scenario runs from any working directory.
 
 Every key is checked: an unknown key or a value of the wrong type is a :class:`ScenarioError`
 naming the file, the key, what is allowed and what was found. Whether the components and
@@ -123,6 +129,13 @@ def _flatten(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def _file_parameter(path: Path, key: str, value: Any) -> Any:
+    """A ``*_path``/``*_file`` string parameter resolved against the scenario's folder (others as they are)."""
+    if isinstance(value, str) and value and key.endswith(("_path", "_file")) and not Path(value).is_absolute():
+        return str((path.parent / value).resolve())
+    return value
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and check a scenario file.
 
@@ -203,6 +216,8 @@ def load_scenario(path: str | Path) -> Scenario:
                 raise fail(f"{key}.{k}", "a finite number, a boolean or a string", v)
             elif not isinstance(v, (int, float, bool, str)):
                 raise fail(f"{key}.{k}", "a finite number, a boolean or a string", v)
+        if key == "parameters":
+            table = {k: _file_parameter(path, k, v) for k, v in table.items()}
         kw[key] = table
     both = set(kw.get("parameters", {})) & set(kw.get("seeds", {}))
     if both:

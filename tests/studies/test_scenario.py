@@ -61,6 +61,19 @@ def test_good_scenario_is_typed(tmp_path):
     assert s.metrics == MetricsSpec("vehicle.feedback_torque_true", {"dr": "estimator.torque_dr"}, 0.5, 1.5)
 
 
+def test_file_parameters_are_relative_to_the_scenario_file(tmp_path):
+    """A *_path / *_file string parameter names a file next to the scenario, whatever the working
+    directory; an absolute one, an empty one and other strings stay as written."""
+    text = GOOD.replace('vehicle.mu = 0.5', 'vehicle.mu = 0.5\n"driver.csv_path" = "traces/a.csv"\n'
+                        '"vehicle.tire_file" = "/abs/t.tir"\n"rack.other_file" = ""')
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    s = load_scenario(write(sub, text))
+    assert s.parameters["driver.csv_path"] == str((sub / "traces" / "a.csv").resolve())
+    assert s.parameters["vehicle.tire_file"] == "/abs/t.tir"
+    assert s.parameters["rack.other_file"] == "" and s.parameters["driver.maneuver"] == "sine"
+
+
 def test_defaults(tmp_path):
     s = load_scenario(write(tmp_path, 'name = "a"\nsystem = "x.ssp"\nstop_time = 1\n'))
     assert (s.step_size, s.output_interval, s.algorithm, s.kind, s.record, s.metrics) == \
