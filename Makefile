@@ -9,7 +9,7 @@ FMU_DIR := build/fmus
 FMU_STAMP := $(FMU_DIR)/.built
 FMU_INPUTS := $(wildcard fmu_src/*.py fmu_src/shim/* fmu_src/native/* vehicle_models/*.py vehicle_models/*.c vehicle_models/data/* sbw_estimator/*.py sbw_estimator/data/* sbw_common/*.py)
 
-.PHONY: all venv fmus test demo bench lint clean
+.PHONY: all venv fmus test demo bench sweeps lint clean
 
 all: test
 
@@ -42,6 +42,14 @@ demo: $(FMU_STAMP)
 # every benchmark, side by side in one run: benchmarks/results/latest.{json,md}
 bench: $(FMU_STAMP)
 	$(BIN)/python benchmarks/run_all.py
+
+# both robustness sweeps in full (216 and 300 runs; the test suite runs a seeded sample of each):
+# results/sweeps/<name>/{report.md,metrics.parquet}; prints where the fusion wins
+sweeps: $(FMU_STAMP)
+	@for s in robustness robustness_linear; do \
+	  $(BIN)/sbw-fusion sweep sweeps/$$s.toml --out results/sweeps/$$s || exit $$?; \
+	  sed -n '/^## Where the fusion wins/,/^### /p' results/sweeps/$$s/report.md | sed '$$d'; \
+	done
 
 lint: $(INSTALLED)
 	$(BIN)/ruff check .

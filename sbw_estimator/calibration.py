@@ -39,13 +39,26 @@ from .estimator import FusionEstimator
 from .force_fusion import GRAVITY, ForceFusion
 from .params import EstimatorParameters, format_keq_table
 
-#: where the Q, R search starts (engineering guesses), so that the result depends on the
-#: calibration's inputs only, not on the calibration file installed before it
+#: where the searches start (engineering guesses, those of the product's fusion from the design work that
+#: docs/fusion.md describes), so that the result depends on the calibration's inputs only, not on the
+#: calibration file installed before it
 TUNING_START = {"process_noise_v": 0.05, "process_noise_r": 0.005, "measurement_noise": 0.25,
-                "fusion_crossover": 10.0, "model_time_constant": 0.01, "accel_time_constant": 0.01,
-                "trail_memory": 1.0}
-#: the force-based fusion's tuned parameters, in the order of the search
-FORCE_TUNED = ("fusion_crossover", "model_time_constant", "accel_time_constant", "trail_memory")
+                "friction_velocity": 0.001, "friction_velocity_time_constant": 0.02,
+                "model_time_constant": 0.01, "accel_time_constant": 0.002, "dr_relaxation_length": 0.4,
+                "dr_consistency_ratio": 1.5, "dr_consistency_time": 0.1, "roughness_threshold": 0.19,
+                "roughness_width": 0.005, "fusion_crossover": 0.001, "doubt_crossover": 0.5,
+                "innovation_time_constant": 0.7, "stiction_factor": 0.2, "stiction_velocity": 0.04,
+                "gain_process_noise": 0.008, "trail_memory": 1e4, "offset_memory": 3.0, "gain_significance": 0.7}
+#: the DO's tuned parameters (with L from a golden-section search first)
+DO_TUNED = ("observer_bandwidth", "friction_velocity", "friction_velocity_time_constant")
+#: the product fusion's model branch, tuned first on its own error (no DO)
+MODEL_TUNED = ("model_time_constant", "accel_time_constant", "dr_relaxation_length", "dr_consistency_ratio",
+               "dr_consistency_time", "roughness_threshold", "roughness_width")
+#: then, with the model branch fixed, how the fusion uses the DO
+FUSION_TUNED = ("fusion_crossover", "doubt_crossover", "innovation_time_constant", "stiction_factor",
+                "stiction_velocity", "gain_process_noise", "trail_memory", "offset_memory", "gain_significance")
+#: every tuned parameter of the product's fusion
+FORCE_TUNED = MODEL_TUNED + FUSION_TUNED
 
 #: recorded column names the calibration reads (the bench's, see systems/sbw_hil.ssd)
 SIGNALS = {
@@ -220,41 +233,158 @@ def _rmse(columns: Mapping[str, np.ndarray], estimate: np.ndarray, settle: float
     return float(np.sqrt(np.mean((estimate[sel] - np.asarray(columns[SIGNALS["torque"]])[sel]) ** 2)))
 
 
-def _do_series(cols: Mapping[str, np.ndarray], p: EstimatorParameters) -> np.ndarray:
-    """The DO's torque over a recording, as the estimator runs it (row 0: no step yet)."""
+def _do_series(cols: Mapping[str, np.ndarray], p: EstimatorParameters) -> tuple[np.ndarray, np.ndarray]:
+    """The DO's torque (N.m) and its friction velocity's magnitude (m/s) over a recording, as the
+    estimator runs it (row 0: no step yet)."""
     t = np.asarray(cols["time"], dtype=float)
     obs = DisturbanceObserver(p)
     _, _, _, _, cur, x = _inputs(cols)
-    est = np.zeros(t.size)
+    est, speed = np.zeros(t.size), np.zeros(t.size)
     dts = np.diff(t, prepend=t[0])
     for i in range(1, t.size):
         est[i] = obs.update(cur[i], x[i], dts[i])
-    return est
+        speed[i] = abs(obs.friction_velocity_estimate)
+    return est, speed
 
 
 def _do_rmse(recordings, p: EstimatorParameters, settle: float) -> float:
-    return sum(_rmse(cols, _do_series(cols, p), settle) for cols in recordings) / len(recordings)
+    return sum(_rmse(cols, _do_series(cols, p)[0], settle) for cols in recordings) / len(recordings)
 
 
-def _force_fusion_rmse(recordings, torques_do, p: EstimatorParameters, settle: float) -> float:
-    """Mean RMSE of the force-based fusion alone (:class:`ForceFusion` on the recorded signals and
-    the DO's torque), as :class:`FusionEstimator` runs it: the same samples, the same stand-down."""
+@dataclasses.dataclass(frozen=True)
+class Branches:
+    """What the product's fusion is fed over one recording, as :class:`FusionEstimator` feeds it
+    (N.m, m/s, rad/s, m/s2; ``active``: the model-based parts run), and the truth and DR's and
+    the DO's torques it is judged against."""
+
+    time: np.ndarray
+    dt: np.ndarray
+    active: np.ndarray
+    speed: np.ndarray
+    yaw_rate: np.ndarray
+    lateral_accel: np.ndarray
+    torque_do: np.ndarray
+    rack_speed: np.ndarray
+    torque_linear: np.ndarray
+    torque_dr: np.ndarray
+    truth: np.ndarray
+
+
+def branches(cols: Mapping[str, np.ndarray], p: EstimatorParameters) -> Branches:
+    """The DO and DR run over a recording with ``p`` (neither depends on the fusion's parameters)."""
+    from .dr import DynamicsReconstruction
+
+    t = np.asarray(cols["time"], dtype=float)
+    tdo, rack_speed = _do_series(cols, p)
+    d, u, r, ay, _, _ = _inputs(cols)
+    dts = np.diff(t, prepend=t[0])
+    dr = DynamicsReconstruction(p)
+    linear, torque, active = np.zeros(t.size), np.zeros(t.size), np.zeros(t.size, dtype=bool)
+    for i in range(1, t.size):
+        rec = dr.reconstruct(d[i], u[i], r[i], ay[i], dts[i])
+        if rec is not None:
+            linear[i], torque[i], active[i] = rec.torque_linear, rec.torque, True
+    return Branches(t, dts, active, u, r, ay, tdo, rack_speed, linear, torque,
+                    np.asarray(cols[SIGNALS["torque"]], dtype=float))
+
+
+def fusion_series(b: Branches, p: EstimatorParameters, *, model_only: bool = False) -> np.ndarray:
+    """The product's fusion (:class:`ForceFusion`) over one recording's :class:`Branches`, as
+    :class:`FusionEstimator` runs it: the same samples, the same stand-down (row 0: no step yet,
+    the DO's torque). ``model_only``: its model torque before the DO's corrections
+    (:attr:`ForceFusion.model`) instead."""
+    fusion = ForceFusion(p)
+    est = np.empty(b.time.size)
+    est[0] = 0.0 if model_only else b.torque_do[0]
+    step = fusion.step
+    for i in range(1, b.time.size):
+        if not b.active[i]:
+            fusion.reset()
+            est[i] = 0.0 if model_only else b.torque_do[i]
+            continue
+        value = step(b.yaw_rate[i], b.lateral_accel[i], b.torque_do[i], b.dt[i], b.speed[i], b.torque_linear[i],
+                     b.rack_speed[i])
+        est[i] = fusion.model if model_only else value
+    return est
+
+
+def _errors(b: Branches, estimate: np.ndarray, settle: float) -> tuple[float, float]:
+    """(RMSE, maximum error) of ``estimate`` against the truth after ``settle`` s, N.m."""
+    sel = b.time - b.time[0] >= settle
+    e = estimate[sel] - b.truth[sel]
+    return float(np.sqrt(np.mean(e * e))), float(np.max(np.abs(e)))
+
+
+#: the weight of a manoeuvre where the fusion does worse than its better input, per unit of the log of
+#: the excess (RMSE; the maximum error with half of it)
+LOSS_WEIGHT = 4.0
+
+
+_WORKER_SERIES: list[Branches] = []
+
+
+def _set_worker_series(series: list[Branches]) -> None:
+    global _WORKER_SERIES
+    _WORKER_SERIES = series
+
+
+def _worker_errors(index: int, p: EstimatorParameters, settle: float, model_only: bool) -> tuple[float, float]:
+    b = _WORKER_SERIES[index]
+    return _errors(b, fusion_series(b, p, model_only=model_only), settle)
+
+
+class FusionErrors:
+    """The fusion's (RMSE, maximum error) on each of ``series``, computed on ``workers`` processes
+    (each holds the series from the start; only the parameters travel)."""
+
+    def __init__(self, series: Sequence[Branches], settle: float, workers: int = 1) -> None:
+        self.series, self.settle = list(series), settle
+        self._pool = None
+        if workers > 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=_set_worker_series, initargs=(self.series,))
+
+    def __call__(self, p: EstimatorParameters, model_only: bool = False) -> list[tuple[float, float]]:
+        n = len(self.series)
+        if self._pool is None:
+            return [_errors(b, fusion_series(b, p, model_only=model_only), self.settle) for b in self.series]
+        # the longest first, so that the workers finish together
+        order = sorted(range(n), key=lambda i: -self.series[i].time.size)
+        futures = {i: self._pool.submit(_worker_errors, i, p, self.settle, model_only) for i in order}
+        return [futures[i].result() for i in range(n)]
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+
+
+def objective_value(series: Sequence[Branches], errors: Sequence[tuple[float, float]], settle: float, *,
+                    model_only: bool = False) -> float:
+    """:func:`fusion_objective` from the fusion's errors on each series."""
     total = 0.0
-    for cols, tdo in zip(recordings, torques_do, strict=True):
-        t = np.asarray(cols["time"], dtype=float)
-        _, u, r, ay, _, _ = _inputs(cols)
-        fusion = ForceFusion(p)
-        est = np.empty(t.size)
-        est[0] = tdo[0]
-        dts = np.diff(t, prepend=t[0])
-        for i in range(1, t.size):
-            if u[i] < p.min_speed:
-                fusion.reset()
-                est[i] = tdo[i]
-            else:
-                est[i] = fusion.step(r[i], ay[i], tdo[i], dts[i])
-        total += _rmse(cols, est, settle)
-    return total / len(recordings)
+    for b, (rmse, worst) in zip(series, errors, strict=True):
+        total += math.log(rmse) + 0.5 * math.log(worst)
+        if not model_only:
+            (dr_rmse, dr_max), (do_rmse, do_max) = _errors(b, b.torque_dr, settle), _errors(b, b.torque_do, settle)
+            total += LOSS_WEIGHT * (max(0.0, math.log(rmse / min(dr_rmse, do_rmse)))
+                                    + 0.5 * max(0.0, math.log(worst / min(dr_max, do_max))))
+    return total / len(series)
+
+
+def fusion_objective(series: Sequence[Branches], p: EstimatorParameters, settle: float, *,
+                     model_only: bool = False) -> float:
+    """What the tuning minimises: the mean over the manoeuvres of ``log RMSE + 0.5 log(max error)``
+    of the fusion (or of its model torque alone), plus, where the fusion's RMSE or maximum error is
+    above that of the better of DR and the DO, :data:`LOSS_WEIGHT` times the log of the excess (half
+    for the maximum error). Logarithms, so that a manoeuvre in the linear range, whose errors are a
+    tenth of one at the limit, weighs as much in relative terms; the maximum error with half the weight,
+    as the evaluation judges both; and the excess over the better input because the fusion exists to
+    beat both (the model torque alone is not held to that)."""
+    errors = [_errors(b, fusion_series(b, p, model_only=model_only), settle) for b in series]
+    return objective_value(series, errors, settle, model_only=model_only)
 
 
 def _nelder_mead(objective, p: EstimatorParameters, names: Sequence[str], max_evaluations: int):
@@ -308,26 +438,37 @@ def _golden(f, lo: float, hi: float, iterations: int = 18) -> float:
 
 def tune(recordings: Sequence[Mapping[str, np.ndarray]], p: EstimatorParameters, *, settle: float = 0.5,
          bandwidth_range: tuple[float, float] = (5.0, 300.0), max_evaluations: int = 60,
-         log=print) -> tuple[EstimatorParameters, dict[str, Any]]:
-    """Tune L, then Q and R, on ``recordings`` (see the module docstring); return the tuned
-    parameters and a record of the search (objective values, evaluations)."""
+         fusion_evaluations: int = 600, workers: int = 1, log=print) -> tuple[EstimatorParameters, dict[str, Any]]:
+    """Tune the DO, then the product's fusion in two stages, then the paper's Q and R, on
+    ``recordings`` (see the module docstring); return the tuned parameters and a record of the
+    search (objective values, evaluations)."""
     p = dataclasses.replace(p, **TUNING_START)
 
     def with_l(log_l: float) -> EstimatorParameters:
         return dataclasses.replace(p, observer_bandwidth=float(math.exp(log_l)))
 
     log_l = _golden(lambda x: _do_rmse(recordings, with_l(x), settle), *map(math.log, bandwidth_range))
-    p_l = with_l(log_l)
-    do_rmse = _do_rmse(recordings, p_l, settle)
-    log(f"observer bandwidth L = {p_l.observer_bandwidth:.4g} rad/s (DO mean RMSE {do_rmse:.4f} N.m)")
+    p_do, do_rmse, n_do = _nelder_mead(lambda q: _do_rmse(recordings, q, settle), with_l(log_l), DO_TUNED,
+                                       max_evaluations)
+    log(f"DO: bandwidth L = {p_do.observer_bandwidth:.4g} rad/s, friction read at a "
+        f"{p_do.friction_velocity_time_constant * 1e3:.3g} ms velocity, tanh velocity "
+        f"{p_do.friction_velocity * 1e3:.3g} mm/s (mean RMSE {do_rmse:.4f} N.m, {n_do} evaluations)")
 
-    torques_do = [_do_series(c, p_l) for c in recordings]
-    p_f, force_rmse, n_force = _nelder_mead(lambda q: _force_fusion_rmse(recordings, torques_do, q, settle),
-                                            p_l, FORCE_TUNED, max_evaluations)
-    log(f"force-based fusion: crossover {p_f.fusion_crossover:.4g} rad/s, smoothing of r "
-        f"{p_f.model_time_constant * 1e3:.3g} ms and of a_y {p_f.accel_time_constant * 1e3:.3g} ms, trail memory "
-        f"{p_f.trail_memory:.3g} s "
-        f"(mean RMSE {force_rmse:.4f} N.m, {n_force} evaluations)")
+    series = [branches(c, p_do) for c in recordings]
+    errors = FusionErrors(series, settle, workers)
+    try:
+        p_model, model_obj, n_model = _nelder_mead(
+            lambda q: objective_value(series, errors(q, model_only=True), settle, model_only=True), p_do, MODEL_TUNED,
+            fusion_evaluations // 3)
+        log("fusion, model branch: " + ", ".join(f"{n} {getattr(p_model, n):.4g}" for n in MODEL_TUNED)
+            + f" (objective {model_obj:.4f}, {n_model} evaluations)")
+        p_f, fusion_obj, n_fusion = _nelder_mead(lambda q: objective_value(series, errors(q), settle), p_model,
+                                                 FUSION_TUNED, fusion_evaluations)
+        force_rmse = float(np.mean([e[0] for e in errors(p_f)]))
+    finally:
+        errors.close()
+    log("fusion, the DO's corrections: " + ", ".join(f"{n} {getattr(p_f, n):.4g}" for n in FUSION_TUNED)
+        + f" (objective {fusion_obj:.4f}, mean RMSE {force_rmse:.4f} N.m, {n_fusion} evaluations)")
 
     def paper_rmse(q: EstimatorParameters) -> float:
         return float(np.mean([_rmse(c, run_estimator(c, q)["torque_fusion_paper"], settle) for c in recordings]))
@@ -336,28 +477,24 @@ def tune(recordings: Sequence[Mapping[str, np.ndarray]], p: EstimatorParameters,
                                         max_evaluations)
     log(f"paper's fusion: Q = diag({best.process_noise_v:.4g}, {best.process_noise_r:.4g}), "
         f"R = {best.measurement_noise:.4g} (mean RMSE {paper:.4f} N.m, {n_paper} evaluations)")
-    return best, {"do_rmse": do_rmse, "fusion_rmse": force_rmse, "fusion_paper_rmse": paper,
-                  "evaluations": n_force + n_paper}
+    return best, {"do_rmse": do_rmse, "fusion_rmse": force_rmse, "fusion_objective": fusion_obj,
+                  "fusion_paper_rmse": paper, "evaluations": n_do + n_model + n_fusion + n_paper}
 
 
 def calibration_toml(p: EstimatorParameters, provenance: Mapping[str, Any]) -> str:
-    """The text of ``calibration.toml`` for parameters ``p``."""
+    """The text of ``calibration.toml`` for parameters ``p``: the circle test's results under
+    ``[dr]`` and ``[circle]``, every tuned parameter under ``[tuning]``, each with its unit."""
+    units = {f.name: f.metadata.get("unit", "-") for f in dataclasses.fields(p)}
     lines = ["# Calibrated and tuned estimator constants, written by `sbw-fusion calibrate`",
              "# (sbw_estimator/calibration.py). Do not edit by hand: rerun the calibration.", "#"]
     lines += [f"# {k}: {v}" for k, v in provenance.items()]
     lines += ["", "[dr]",
               f"total_trail = {p.total_trail!r}        # m, caster plus pneumatic trail (circle test, linear range)",
               f'keq_table = "{p.keq_table}"  # |a_y| m/s2 : k_eq N/rad (circle test)',
-              "", "[tuning]",
-              f"observer_bandwidth = {p.observer_bandwidth!r}  # rad/s",
-              f"process_noise_v = {p.process_noise_v!r}     # (m/s)^2 / s",
-              f"process_noise_r = {p.process_noise_r!r}     # (rad/s)^2 / s",
-              f"measurement_noise = {p.measurement_noise!r}   # (N.m)^2",
-              f"model_trail = {p.model_trail!r}   # m, the force-based model's trail (circle test, linear range)",
-              f"fusion_crossover = {p.fusion_crossover!r}   # rad/s",
-              f"model_time_constant = {p.model_time_constant!r}   # s",
-              f"accel_time_constant = {p.accel_time_constant!r}   # s",
-              f"trail_memory = {p.trail_memory!r}   # s",
+              "", "[tuning]"]
+    tuned = (*DO_TUNED, "process_noise_v", "process_noise_r", "measurement_noise", *FORCE_TUNED)
+    lines += [f"{name} = {getattr(p, name)!r}   # {units[name]}" for name in tuned]
+    lines += [f"model_trail = {p.model_trail!r}   # m, the force-based model's trail (circle test, linear range)",
               f"front_force_limit = {p.front_force_limit!r}   # N, front force at the circle test's limit",
               f'grip_table = "{p.grip_table}"  # front-axle utilisation : trail ratio (circle test)', ""]
     return "\n".join(lines)

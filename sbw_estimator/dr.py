@@ -20,6 +20,10 @@ From the measured road-wheel angle δ, speed u, yaw rate r and lateral accelerat
   ``k_eq α_f`` is bounded by ``m b / L`` times the table's largest |a_y| (the most the axle
   carried in the circular test), so a spin cannot drive T_dr to hundreds of N.m.
 
+Each sample also gives ``torque_linear``, the same torque with the measured δ in both equations
+(the logic's channel 1 always): the product's fusion (:mod:`sbw_estimator.force_fusion`) reads it
+and judges for itself when the linear tire holds.
+
 Below ``min_speed`` the reconstruction stands down (``reconstruct`` returns None): the
 equations divide by u.
 """
@@ -168,6 +172,7 @@ class Reconstruction:
     delta_e: float  # rad
     alpha_f: float  # rad
     torque: float  # N.m
+    torque_linear: float  # N.m, the same with the measured delta in place of delta_e (no saturation logic)
 
 
 class DynamicsReconstruction:
@@ -218,4 +223,9 @@ class DynamicsReconstruction:
         v_over_u = 0.5 * (delta_e - (a - b) * r_over_u - p.mass * lateral_accel / k)
         alpha_f = delta_e - v_over_u - a * r_over_u
         force = min(max(k * alpha_f, -self.force_limit), self.force_limit)
-        return Reconstruction(k, v_over_u, delta_e, alpha_f, self.torque_gain * force)
+        torque = self.torque_gain * force
+        if delta_e == steer_angle:  # channel 1: the logic passed delta on
+            return Reconstruction(k, v_over_u, delta_e, alpha_f, torque, torque)
+        alpha_lin = steer_angle - 0.5 * (steer_angle - (a - b) * r_over_u - p.mass * lateral_accel / k) - a * r_over_u
+        linear = self.torque_gain * min(max(k * alpha_lin, -self.force_limit), self.force_limit)
+        return Reconstruction(k, v_over_u, delta_e, alpha_f, torque, linear)

@@ -138,7 +138,8 @@ class FusionEstimator:
             # the fusion's measurement equation takes the measured δ: the saturation logic is DR's
             out.torque_fusion_paper = self.fusion.step(prev, vehicle_speed, rec.keq, steer_angle, out.torque_do, dt)
             force = self.force
-            out.torque_fusion = force.step(yaw_rate, lateral_accel, out.torque_do, dt)
+            out.torque_fusion = force.step(yaw_rate, lateral_accel, out.torque_do, dt, vehicle_speed, rec.torque_linear,
+                                           abs(self.do.friction_velocity_estimate))
             out.torque_model = force.model_torque
             out.trail_ratio = force.grip_trail / force.trail0
             out.front_grip_utilization = force.utilization()

@@ -258,8 +258,10 @@ def _cmd_sweep(args) -> int:
     max_runs = DEFAULT_MAX_RUNS if args.max_runs is None else args.max_runs
     if max_runs < 1:
         raise ValueError(f"--max-runs {max_runs}: allowed an integer >= 1")
+    if args.sample is not None and args.sample < 1:
+        raise ValueError(f"--sample {args.sample}: allowed an integer >= 1")
     result = run_sweep(args.sweep, Path(args.out), workers=args.workers, scheduler=args.scheduler,
-                       max_runs=max_runs)
+                       max_runs=max_runs, sample=args.sample)
     for rec in result.failed:
         print(f"FAILED run {rec['run_id']} ({', '.join(f'{k}={v}' for k, v in rec.get('params', {}).items())}): "
               f"{rec.get('error')}", file=sys.stderr)
@@ -344,6 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_force_option(p, "--out (a sweep empties it first, then runs in place)")
     p.add_argument("--max-runs", type=int, default=None, metavar="N",
                    help="refuse a sweep of more runs (default 10000)")
+    p.add_argument("--sample", type=int, metavar="N",
+                   help="run a seeded sample of N of the sweep's runs (the same N every time)")
     _add_limit_options(p)
     p.set_defaults(func=_cmd_sweep)
 

@@ -335,6 +335,9 @@ def test_defaults_are_the_default_plants_nominal_values() -> None:
         "motor_torque_constant": d["rack"]["motor_torque_constant"],
         "coulomb_friction": d["rack"]["coulomb_friction"],
         "viscous_friction": d["rack"]["viscous_friction"],
+        "static_friction": d["rack"]["static_friction"],
+        "stribeck_velocity": d["rack"]["stribeck_velocity"],
+        "current_offset": d["current_sensor"]["current_offset"],
     }
     assert {name: getattr(p, name) for name in pairs} == pairs
     rack = d["rack"]

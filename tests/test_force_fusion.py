@@ -1,15 +1,18 @@
-"""The force-based fusion (sbw_estimator/force_fusion.py) against closed forms.
+"""The product's fusion (sbw_estimator/force_fusion.py) against closed forms.
 
-- the model branch: in a steady turn the front-axle force is ``m b a_y / l`` (the yaw moment
+- the force model: in a steady turn the front-axle force is ``m b a_y / l`` (the yaw moment
   balance with r' = 0), and a yaw acceleration adds ``I_z r' / l``;
-- the complementary filter: its steady sinusoidal response to the DO and to the model equals the
-  transfer functions ``F(s) = (w_c / L) (s + L) / (s + w_c)`` and ``(1 - G_c(s)) G_m(s)^2 t / i_s ...``
-  evaluated in complex arithmetic, and a DO that is exactly the first-order lag of a torque the
-  model also sees exactly gives back that torque (the lag undone);
-- the online trail: a DO that sees rho times the model's torque (through its lag) drives the trail
-  estimate to rho t_0, and straight running returns it to t_0;
-- the grip table: parsing, refusal of bad tables, interpolation;
-- start-up, stand-down and gaps inside FusionEstimator.
+- the complementary filter, with every correction held neutral: its steady sinusoidal response to
+  the DO and to the model equals the transfer functions ``F(s) = (w_c / L) (s + L) / (s + w_c)`` and
+  ``(1 - G_c(s)) G_m(s)^2 t / i_s ...`` evaluated in complex arithmetic, and a DO that is exactly the
+  first-order lag of a torque the model also sees exactly gives back that torque (the lag undone);
+- DR's relaxation (a first-order lag of sigma / u), the blend's share from the regression of DR on
+  the force model, the roughness measure, the DO's reliability and the crossover's schedule, each
+  against its formula;
+- the model gain and offset: a DO that sees rho times the model's torque (through its lag) drives the
+  gain to rho, applied beyond its significance band; an offset beyond the current sensor's is learned
+  less that offset, one within it not at all;
+- the grip table and estimate; start-up, stand-down and gaps inside FusionEstimator.
 """
 
 from __future__ import annotations
@@ -24,18 +27,38 @@ from scipy.signal import lfilter
 
 from sbw_common.params import ParameterError
 from sbw_estimator.estimator import FusionEstimator
-from sbw_estimator.force_fusion import ForceFusion, GripTable
+from sbw_estimator.force_fusion import (
+    CONSISTENCY_FORCE,
+    INNOVATION_FLOOR,
+    INNOVATION_SCALE,
+    ROUGHNESS_TIME,
+    ForceFusion,
+    GripTable,
+)
 from sbw_estimator.params import EstimatorParameters, parse_grip_table
 
 DT = 1e-3
+SPEED = 20.0
 P = dataclasses.replace(EstimatorParameters(), roll_gradient=0.0, imu_position_x=0.0)
 """The filter's core: an accelerometer at the CG of a car that does not roll (the roll
 compensation has a test of its own)."""
+MOVING = 1.0
+"""m/s: a rack speed at which the DO is fully believed (far above stiction_velocity)."""
 
 
-def fixed_trail(p: EstimatorParameters = P, **changes) -> EstimatorParameters:
-    """Parameters whose trail estimates cannot move from t_0 (an overwhelming prior)."""
-    return dataclasses.replace(p, trail_prior_force=1e5, trail_memory=0.001, grip_memory=0.001, **changes)
+def neutral(p: EstimatorParameters = P, **changes) -> EstimatorParameters:
+    """Parameters with every correction held still: no DR in the model, the crossover fixed at
+    fusion_crossover whatever the doubt, the gain never applied, no offset, the grip trail at t_0."""
+    fixed = dict(dr_weight=0.0, doubt_crossover=changes.get("fusion_crossover", p.fusion_crossover),
+                 gain_significance=100.0, current_offset=100.0, stiction_factor=0.0,
+                 trail_prior_force=1e5, grip_memory=0.001)
+    fixed.update(changes)
+    return dataclasses.replace(p, **fixed)
+
+
+def force_gain(p: EstimatorParameters) -> float:
+    """The force model's torque per m/s2 of steady a_y: t_0 m b / (l i_s)."""
+    return p.model_trail * p.mass * p.cg_to_rear_axle / (p.cg_to_front_axle + p.cg_to_rear_axle) / p.steering_ratio
 
 
 def steady_amplitude_phase(signal: np.ndarray, omega: float, t: np.ndarray) -> complex:
@@ -45,20 +68,31 @@ def steady_amplitude_phase(signal: np.ndarray, omega: float, t: np.ndarray) -> c
     return complex(c, -s)  # signal = Re(A e^{j w t})
 
 
-def run(fusion: ForceFusion, yaw_rate, lateral_accel, torque_do, dt=DT) -> np.ndarray:
-    return np.array([fusion.step(r, a, d, dt) for r, a, d in zip(yaw_rate, lateral_accel, torque_do, strict=True)])
+def run(fusion: ForceFusion, yaw_rate, lateral_accel, torque_do, torque_dr=None, rack_speed=MOVING, dt=DT,
+        speed=SPEED) -> np.ndarray:
+    n = len(yaw_rate)
+    torque_dr = np.zeros(n) if torque_dr is None else torque_dr
+    rack = np.full(n, rack_speed) if np.isscalar(rack_speed) else rack_speed
+    return np.array([fusion.step(r, a, d, dt, speed, m, v)
+                     for r, a, d, m, v in zip(yaw_rate, lateral_accel, torque_do, torque_dr, rack, strict=True)])
+
+
+def lag(signal: np.ndarray, p: EstimatorParameters) -> np.ndarray:
+    """The DO's first-order lag L / (s + L), discretised as the filter discretises it."""
+    beta = math.exp(-p.observer_bandwidth * DT)
+    return lfilter([1.0 - beta], [1.0, -beta], signal, zi=[beta * signal[0]])[0]
 
 
 # --- the model branch -----------------------------------------------------------------------
 
 def test_front_axle_force_of_a_steady_turn_and_of_a_yaw_acceleration() -> None:
-    f = ForceFusion(fixed_trail())
+    f = ForceFusion(neutral())
     wb = P.cg_to_front_axle + P.cg_to_rear_axle
     n = 2000
     run(f, [0.2] * n, [4.0] * n, [0.0] * n)
     assert f.force_torque == pytest.approx(P.mass * P.cg_to_rear_axle * 4.0 / wb / P.steering_ratio, rel=1e-9)
     # a yaw-rate ramp of 0.5 rad/s2: the smoothed derivative settles to 0.5 exactly
-    f = ForceFusion(fixed_trail())
+    f = ForceFusion(neutral())
     t = np.arange(n) * DT
     run(f, 0.5 * t, [0.0] * n, [0.0] * n)
     assert f.force_torque == pytest.approx(P.yaw_inertia * 0.5 / wb / P.steering_ratio, rel=1e-6)
@@ -68,7 +102,7 @@ def test_front_axle_force_of_a_steady_turn_and_of_a_yaw_acceleration() -> None:
 
 @pytest.mark.parametrize("frequency", [0.3, 1.0, 3.0])
 def test_response_to_the_do_is_the_lag_undone_below_the_crossover(frequency: float) -> None:
-    p = fixed_trail(fusion_crossover=6.0)
+    p = neutral(fusion_crossover=6.0)
     f = ForceFusion(p)
     w = 2 * math.pi * frequency
     t = np.arange(int(20 / frequency / DT)) * DT
@@ -83,7 +117,7 @@ def test_response_to_the_do_is_the_lag_undone_below_the_crossover(frequency: flo
 
 @pytest.mark.parametrize("frequency", [0.5, 2.0, 8.0])
 def test_response_to_the_model_is_its_high_pass(frequency: float) -> None:
-    p = fixed_trail(fusion_crossover=6.0)
+    p = neutral(fusion_crossover=6.0)
     f = ForceFusion(p)
     w = 2 * math.pi * frequency
     t = np.arange(int(max(20 / frequency, 10.0) / DT)) * DT
@@ -104,15 +138,13 @@ def test_response_to_the_model_is_its_high_pass(frequency: float) -> None:
 
 def test_a_do_that_is_the_lag_of_what_the_model_sees_is_undone() -> None:
     """T_do = G_L T exactly (the same discretisation as the filter's) and T_m = T: T_f = T."""
-    p = fixed_trail(fusion_crossover=5.0, model_time_constant=1e-6, accel_time_constant=1e-6)
+    p = neutral(fusion_crossover=5.0, model_time_constant=1e-6, accel_time_constant=1e-6)
     f = ForceFusion(p)
     t = np.arange(6000) * DT
-    wb = p.cg_to_front_axle + p.cg_to_rear_axle
-    gain = p.model_trail * p.mass * p.cg_to_rear_axle / wb / p.steering_ratio
+    gain = force_gain(p)
     torque = 3.0 * np.sin(2 * math.pi * 0.7 * t) + 1.5 * np.sin(2 * math.pi * 2.3 * t + 0.4)
     a_y = torque / gain
-    beta = math.exp(-p.observer_bandwidth * DT)
-    torque_do = lfilter([1.0 - beta], [1.0, -beta], torque, zi=[beta * torque[0]])[0]
+    torque_do = lag(torque, p)
     out = run(f, np.zeros(t.size), a_y, torque_do)
     # discrete vs continuous lags: a few tenths of a percent of the torque
     assert np.max(np.abs(out[1000:] - torque[1000:])) < 0.02 * np.max(np.abs(torque))
@@ -121,40 +153,114 @@ def test_a_do_that_is_the_lag_of_what_the_model_sees_is_undone() -> None:
 
 
 def test_at_dc_the_fusion_is_the_do() -> None:
-    # (short trail memories, so that the model torque settles within the run and q with it)
-    f = ForceFusion(dataclasses.replace(P, trail_memory=0.5, grip_memory=0.5))
-    n = 20000
-    out = run(f, [0.1] * n, [2.0] * n, [4.2] * n)
-    assert out[-1] == pytest.approx(4.2, rel=1e-6)
+    """Whatever the model and its corrections do, a steady DO is the steady output (the complementary
+    filter's DC gain), here with the corrections running and a DR that disagrees with the force model
+    (a crossover of 1 rad/s, so that 30 s settle it)."""
+    f = ForceFusion(dataclasses.replace(P, trail_memory=0.5, fusion_crossover=1.0, doubt_crossover=1.0))
+    n = 30000
+    out = run(f, [0.1] * n, [2.0] * n, [4.2] * n, torque_dr=np.full(n, 3.0))
+    # (the gain's random walk still creeps at the end: the filter's ramp error, w_c times smaller)
+    assert out[-1] == pytest.approx(4.2, rel=1e-4)
+    assert abs(out[-1] - 4.2) < 1e-2 * abs(f.model_torque - 4.2)
 
 
-# --- the online trail -------------------------------------------------------------------------
+# --- the model branch: DR's relaxation, the blend, the roughness ------------------------------------
+
+def test_dr_is_relaxed_by_sigma_over_u() -> None:
+    """A step of DR's torque reaches 1 - exp(-t u / sigma): the tire's relaxation length at speed u."""
+    p = neutral(dr_relaxation_length=0.4)
+    f = ForceFusion(p)
+    n = 200
+    run(f, [0.0], [0.0], [0.0], torque_dr=np.zeros(1))
+    run(f, np.zeros(n), np.zeros(n), np.zeros(n), torque_dr=np.full(n, 2.0))
+    assert f.relaxed == pytest.approx(2.0 * (1.0 - math.exp(-n * DT * SPEED / 0.4)), rel=1e-12)
+
+
+@pytest.mark.parametrize("ratio", [1.0, 1.2, 0.8, 1.8])
+def test_drs_share_falls_with_its_ratio_to_the_force_model(ratio: float) -> None:
+    """With DR at ``ratio`` times the force model (a steady turn, past the regression's window and
+    the relaxation), DR's share is dr_weight (1 - |ln g| / ln dr_consistency_ratio), g the
+    regularised regression, and the model torque the blend."""
+    p = neutral(dr_weight=0.8, dr_consistency_ratio=1.5, dr_consistency_time=0.05)
+    f = ForceFusion(p)
+    a_y, n = 3.0, 3000
+    mf = force_gain(p) * a_y
+    run(f, [0.0] * n, [a_y] * n, [0.0] * n, torque_dr=np.full(n, ratio * mf))
+    floor = (CONSISTENCY_FORCE * p.model_trail / p.steering_ratio) ** 2
+    g = (ratio * mf * mf + floor) / (mf * mf + floor)
+    share = 0.8 * max(0.0, 1.0 - abs(math.log(g)) / math.log(1.5))
+    assert f.dr_share == pytest.approx(share, rel=1e-6, abs=1e-9)
+    assert f.model == pytest.approx(mf + share * (ratio * mf - mf), rel=1e-6)
+    assert (f.dr_share == 0.0) == (ratio == 1.8)
+
+
+def test_a_rough_road_is_the_force_models_high_frequencies_that_dr_has_not() -> None:
+    """a_y with a 60 Hz component DR does not see (the wheels' loads on a rough road): the RMS of the
+    residual above about 20 Hz is that component's, and DR's share falls to 0 past the threshold;
+    without it the road reads smooth."""
+    p = neutral(dr_weight=1.0, roughness_threshold=0.1, roughness_width=0.05, accel_time_constant=1e-6)
+    t = np.arange(int(6 * ROUGHNESS_TIME / DT)) * DT
+    base = 2.0 * np.sin(2 * math.pi * 0.5 * t)
+    gain = force_gain(p)
+    for amplitude, smooth in ((0.0, 1.0), (0.3, 0.0)):
+        f = ForceFusion(p)
+        a_y = base + amplitude / gain * math.sqrt(2.0) * np.sin(2 * math.pi * 60.0 * t)
+        run(f, np.zeros(t.size), a_y, np.zeros(t.size), torque_dr=gain * base)
+        rms = math.sqrt(f.roughness_power)
+        assert rms == pytest.approx(amplitude, rel=0.15, abs=0.02)
+        assert f.smooth == smooth
+
+
+# --- the DO's reliability and the crossover's schedule ---------------------------------------------
+
+@pytest.mark.parametrize("rack_speed", [0.0, 0.004, 0.05])
+def test_the_crossover_is_the_doubt_s_times_the_dos_reliability(rack_speed: float) -> None:
+    p = dataclasses.replace(P, fusion_crossover=0.1, doubt_crossover=2.0, stiction_factor=3.0, stiction_velocity=0.005,
+                            dr_consistency_ratio=1.5)
+    f = ForceFusion(p)
+    n = 3000
+    a_y = 3.0
+    mf = force_gain(p) * a_y
+    run(f, [0.0] * n, [a_y] * n, lag(np.full(n, mf), p), torque_dr=np.full(n, 1.2 * mf), rack_speed=rack_speed)
+    rho = 1.0 / (1.0 + 3.0 * math.exp(-(rack_speed / 0.005) ** 2))
+    assert f.reliability == pytest.approx(rho, rel=1e-12)
+    x = min(1.0, max(0.0, (abs(f.innovation) - INNOVATION_FLOOR) / (INNOVATION_SCALE - INNOVATION_FLOOR)))
+    doubt = max(x * x, min(1.0, f.consistency), 1.0 - f.smooth)
+    assert f.consistency > 0.3 and f.doubt == doubt
+    assert f.crossover == pytest.approx((0.1 + (2.0 - 0.1) * doubt) * rho, rel=1e-12)
+
+
+# --- the model gain and the offset -----------------------------------------------------------------
 
 @pytest.mark.parametrize("rho", [0.6, 1.0, 1.3])
-def test_trail_follows_the_ratio_the_do_sees(rho: float) -> None:
-    p = dataclasses.replace(P, model_time_constant=1e-6, accel_time_constant=1e-6, trail_memory=1.0, grip_memory=1.0)
+def test_the_gain_follows_the_ratio_the_do_sees_beyond_its_significance(rho: float) -> None:
+    p = neutral(gain_significance=2.0, gain_process_noise=1e-3, trail_memory=1e4, model_time_constant=1e-6,
+                accel_time_constant=1e-6)
+    f = ForceFusion(p)
+    t = np.arange(20000) * DT
+    a_y = 4.0 * np.sin(2 * math.pi * 0.5 * t)
+    model = force_gain(p) * a_y
+    run(f, np.zeros(t.size), a_y, lag(rho * model, p))
+    assert f.gain == pytest.approx(rho, abs=0.02 * abs(rho - 1.0) + 1e-6)
+    band = 2.0 * math.sqrt(f.gain_variance)
+    excess = f.gain - 1.0
+    expected = 1.0 + (excess - band if excess > band else (excess + band if excess < -band else 0.0))
+    assert f.applied_gain == expected
+    assert (f.applied_gain == 1.0) == (rho == 1.0)
+
+
+@pytest.mark.parametrize("offset", [0.1, 0.6, -0.8])
+def test_an_offset_beyond_the_current_sensors_is_learned_less_that_offset(offset: float) -> None:
+    p = neutral(current_offset=0.15, offset_memory=0.5, model_time_constant=1e-6, accel_time_constant=1e-6)
+    dead = 0.15 * p.motor_to_rack_ratio * p.motor_torque_constant * p.steering_arm / p.steering_ratio
     f = ForceFusion(p)
     t = np.arange(8000) * DT
-    a_y = 4.0 * np.sin(2 * math.pi * 0.5 * t)
-    wb = p.cg_to_front_axle + p.cg_to_rear_axle
-    force = p.mass * p.cg_to_rear_axle * a_y / wb / p.steering_ratio
-    beta = math.exp(-p.observer_bandwidth * DT)
-    torque_do = lfilter([1.0 - beta], [1.0, -beta], rho * p.model_trail * force)
-    run(f, np.zeros(t.size), a_y, torque_do)
-    # regularised least squares: rho_hat = (rho S + W) / (S + W), S the weighted sum of the lagged
-    # force squared, W the prior's weight (a force of trail_prior_force over the whole memory)
-    lam = math.exp(-DT / p.trail_memory)
-    phi = lfilter([1.0 - beta], [1.0, -beta], force)
-    weights = lam ** np.arange(t.size - 1, -1, -1)
-    big_s = float(np.sum(weights[1:] * phi[1:] ** 2))
-    big_w = (p.trail_prior_force / p.steering_ratio) ** 2 / (1.0 - lam)
-    expected = (rho * big_s + big_w) / (big_s + big_w)
-    assert abs(expected - rho) >= 0.005 * abs(rho - 1.0)  # the prior is felt (where rho != 1)
-    assert f.trail_ratio == pytest.approx(expected, abs=0.003 * abs(rho - 1.0) + 1e-6)
-    assert f.trail / p.model_trail == f.trail_ratio  # the same memory: the same estimate
-    # straight running: the prior brings it back to t_0 within a few memories
-    run(f, np.zeros(10000), np.zeros(10000), np.zeros(10000))
-    assert f.trail_ratio == pytest.approx(1.0, abs=1e-3)
+    a_y = 2.0 * np.sin(2 * math.pi * 0.7 * t)
+    run(f, np.zeros(t.size), a_y, lag(force_gain(p) * a_y, p) + offset)
+    assert f.offset_mean == pytest.approx(offset, abs=0.01)
+    expected = 0.0 if abs(offset) <= dead else offset - math.copysign(dead, offset)
+    assert f.offset == pytest.approx(expected, abs=0.01)
+    assert (f.offset == 0.0) == (abs(offset) < dead)
 
 
 # --- the grip table ---------------------------------------------------------------------------
@@ -185,14 +291,12 @@ def _steady_turn_with_trail(rho: float, a_y: float = 5.0, seconds: float = 4.0) 
     """A steady turn whose DO sees rho times the model's torque; returns the filter and the last
     utilisation."""
     # a table of the circle test's shape: flat to about half the limit, falling to 0.55 at it
-    p = dataclasses.replace(P, grip_memory=0.5, trail_memory=0.5,
-                            grip_table="0.15:1.0, 0.6:0.99, 0.8:0.92, 0.95:0.7, 1:0.55")
+    p = dataclasses.replace(P, grip_memory=0.5, grip_table="0.15:1.0, 0.6:0.99, 0.8:0.92, 0.95:0.7, 1:0.55")
     f = ForceFusion(p)
-    wb = p.cg_to_front_axle + p.cg_to_rear_axle
-    torque = rho * p.model_trail * p.mass * p.cg_to_rear_axle * a_y / wb / p.steering_ratio
+    torque = rho * force_gain(p) * a_y
     util = 0.0
     for _ in range(int(seconds / DT)):
-        f.step(0.0, a_y, torque, DT)
+        f.step(0.0, a_y, torque, DT, SPEED, torque / rho, MOVING)
         util = f.utilization()
     return f, util
 
@@ -237,7 +341,7 @@ def test_roll_compensation_recovers_the_specific_force() -> None:
     f = ForceFusion(dataclasses.replace(p, model_time_constant=1e-6, accel_time_constant=1e-6))
     got = []
     for r, a in zip(yaw_rate, reading, strict=True):
-        f.step(r, a, 0.0, DT)
+        f.step(r, a, 0.0, DT, SPEED, 0.0, MOVING)
         got.append(f.specific_force)
     got = np.array(got)
     # without the compensation the reading is off by the roll terms: tens of percent
@@ -251,17 +355,17 @@ def test_first_active_sample_is_the_do_and_standstill_stands_down() -> None:
     assert out.torque_fusion == pytest.approx(out.torque_do, rel=1e-12, abs=1e-12)
     for _ in range(300):
         out = e.step(DT, 0.02, 20.0, 0.1, 2.0, 5.0, 0.0027)
-    assert out.trail_ratio != 1.0
+    assert out.trail_ratio != 1.0 and out.torque_fusion != out.torque_do
     out = e.step(DT, 0.02, 0.5, 0.1, 2.0, 5.0, 0.0027)
     assert out.torque_fusion == out.torque_do and out.trail_ratio == 1.0 and out.front_grip_utilization == 0.0
     assert not e.force.started
 
 
-def test_a_gap_restarts_the_smoothing_not_the_trail() -> None:
+def test_a_gap_restarts_the_smoothing_not_the_trail_and_gain() -> None:
     e = FusionEstimator()
     for _ in range(500):
         e.step(DT, 0.02, 20.0, 0.1, 2.0, 5.0, 0.0027)
-    trail = e.force.trail
+    trail, gain, relaxed = e.force.grip_trail, e.force.gain, e.force.relaxed
     out = e.step(DT, math.nan, 20.0, 0.1, 2.0, 5.0, 0.0027)
     held = out.torque_fusion
     assert out.input_fault
@@ -272,4 +376,5 @@ def test_a_gap_restarts_the_smoothing_not_the_trail() -> None:
     specific = 2.0 / (1.0 + 9.81 * q.roll_gradient)
     assert not out.input_fault and e.force.force_torque == pytest.approx(
         q.mass * q.cg_to_rear_axle * specific / (q.cg_to_front_axle + q.cg_to_rear_axle) / q.steering_ratio)
-    assert abs(e.force.trail - trail) < 0.01 * trail and cmath.isfinite(held)
+    assert abs(e.force.grip_trail - trail) < 0.01 * trail and cmath.isfinite(held)
+    assert abs(e.force.gain - gain) < 0.01 * gain and abs(e.force.relaxed - relaxed) < 0.1 * abs(relaxed)

@@ -24,7 +24,8 @@ import numpy as np
 STEP = 0.01  # s between rows
 
 
-def steer_trace(seed: int, rms: float, bandwidth: float, duration: float, start: float) -> tuple[np.ndarray, np.ndarray]:
+def steer_trace(seed: int, rms: float, bandwidth: float, duration: float,
+                start: float) -> tuple[np.ndarray, np.ndarray]:
     """(time s, handwheel angle rad) of the trace described in the module docstring."""
     from scipy.signal import butter, sosfiltfilt
 

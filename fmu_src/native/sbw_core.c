@@ -16,6 +16,14 @@
 #define GRIP_INFORMATIVE 0.7
 #define GRIP_ADAPT_TIME 0.3
 #define GRIP_RELAX_TIME 5.0
+#define CONSISTENCY_FORCE 300.0
+#define ROUGHNESS_LAG 0.01
+#define ROUGHNESS_HIGH_PASS 0.005
+#define ROUGHNESS_TIME 0.5
+#define INNOVATION_FLOOR 0.4
+#define INNOVATION_SCALE 1.0
+#define DO_NOISE_VARIANCE 100.0
+#define GAIN_PRIOR_VARIANCE 0.01
 
 /* Python's max(a, b) and min(a, b) for floats: the first unless the second is larger (smaller). */
 static double py_max(double a, double b) { return b > a ? b : a; }
@@ -193,11 +201,12 @@ int sbw_check_tables(const sbw_params *p, char *why, unsigned long n) {
 /* --- disturbance observer (do.py) ------------------------------------------------------ */
 
 static void do_reset(sbw_do *d) {
-    d->dt = d->beta = d->alpha = 0.0;
+    d->dt = d->beta = d->alpha = d->gamma = 0.0;
     d->has_z = 0;
     d->z = 0.0;
     d->last_force = 0.0;
     d->velocity = 0.0;
+    d->friction_velocity_estimate = 0.0;
     d->has_last_position = 0;
     d->last_position = 0.0;
     d->disturbance = 0.0;
@@ -212,7 +221,9 @@ static void do_init(sbw_do *d, const sbw_params *p) {
 }
 
 static double do_friction(const sbw_params *p, double velocity) {
-    return p->coulomb_friction * tanh(velocity / p->friction_velocity) + p->viscous_friction * velocity;
+    double s = velocity / p->stribeck_velocity;
+    double level = p->coulomb_friction + (p->static_friction - p->coulomb_friction) * exp(-s * s);
+    return level * tanh(velocity / p->friction_velocity) + p->viscous_friction * velocity;
 }
 
 static double do_update(sbw_do *d, const sbw_params *p, double motor_current, double rack_position, double dt) {
@@ -221,10 +232,13 @@ static double do_update(sbw_do *d, const sbw_params *p, double motor_current, do
         d->dt = dt;
         d->beta = exp(-dt / p->velocity_time_constant);
         d->alpha = exp(-d->L * dt);
+        d->gamma = exp(-dt / p->friction_velocity_time_constant);
     }
     if (d->has_last_position && dt > 0.0) {
-        double beta = d->beta;
-        d->velocity = beta * d->velocity + (1.0 - beta) * (rack_position - d->last_position) / dt;
+        double beta = d->beta, gamma = d->gamma;
+        double quotient = (rack_position - d->last_position) / dt;
+        d->velocity = beta * d->velocity + (1.0 - beta) * quotient;
+        d->friction_velocity_estimate = gamma * d->friction_velocity_estimate + (1.0 - gamma) * quotient;
     }
     d->last_position = rack_position;
     d->has_last_position = 1;
@@ -239,7 +253,7 @@ static double do_update(sbw_do *d, const sbw_params *p, double motor_current, do
     }
     d->last_force = u;
     d->disturbance = -(d->z + lmv);
-    d->load_force = d->disturbance - do_friction(p, d->velocity);
+    d->load_force = d->disturbance - do_friction(p, d->friction_velocity_estimate);
     return d->load_force * d->torque_per_newton;
 }
 
@@ -356,7 +370,7 @@ static double dr_lookup(sbw_dr *r, double lateral_accel, double dt) {
 }
 
 typedef struct {
-    double keq, delta_e, torque;
+    double keq, delta_e, torque, torque_linear;
 } sbw_reconstruction;
 
 /* 0 below min_speed (the logic reset), 1 with *rec set */
@@ -378,6 +392,13 @@ static int dr_reconstruct(sbw_dr *r, const sbw_params *p, const sbw_inputs *in, 
     rec->keq = k;
     rec->delta_e = delta_e;
     rec->torque = r->torque_gain * force;
+    if (delta_e == in->steer_angle) {
+        rec->torque_linear = rec->torque;
+    } else {
+        double d = in->steer_angle;
+        double alpha_lin = d - 0.5 * (d - (a - b) * r_over_u - p->mass * in->lateral_accel / k) - a * r_over_u;
+        rec->torque_linear = r->torque_gain * py_min(py_max(k * alpha_lin, -r->force_limit), r->force_limit);
+    }
     return 1;
 }
 
@@ -462,20 +483,31 @@ static double kalman_step(sbw_kalman *f, double steer_prev, double speed, double
 /* --- the force-based fusion (force_fusion.py) ------------------------------------------ */
 
 static void force_reset(sbw_force *f) {
-    f->started = f->restart = 0;
+    f->started = f->restart = f->restart_rough = 0;
     f->a1 = f->a2 = f->r1 = f->r2 = 0.0;
     f->roll = f->roll_rate = 0.0;
     f->force_max = f->force_limit;
-    f->phi = f->sxx = f->sxy = f->gxx = f->gxy = 0.0;
+    f->phi = f->gxx = f->gxy = 0.0;
+    f->grip_trail = f->trail0;
+    f->relaxed = f->cxx = f->cxy = 0.0;
+    f->lag1 = f->lag2 = f->hp1 = f->hp2 = f->roughness_power = 0.0;
+    f->dr_share = 0.0;
+    f->phi_model = 0.0;
+    f->gain = 1.0;
+    f->gain_variance = GAIN_PRIOR_VARIANCE;
+    f->applied_gain = 1.0;
+    f->offset_mean = f->offset = 0.0;
+    f->innovation = 0.0;
+    f->crossover = f->wc0;
+    f->doubt = 0.0;
     f->q = 0.0;
-    f->trail = f->grip_trail = f->trail0;
     f->force_torque = 0.0;
-    f->model_torque = 0.0;
+    f->model = f->model_torque = 0.0;
 }
 
 static void force_init(sbw_force *f, const sbw_params *p) {
     double wheelbase = p->cg_to_front_axle + p->cg_to_rear_axle;
-    double w = 2.0 * SBW_PI * p->roll_frequency, h = p->imu_height_above_roll_axis;
+    double w = 2.0 * SBW_PI * p->roll_frequency, h = p->imu_height_above_roll_axis, regularisation;
     f->ay_gain = p->mass * p->cg_to_rear_axle / wheelbase / p->steering_ratio;
     f->r_gain = p->yaw_inertia / wheelbase / p->steering_ratio;
     f->roll_on = p->roll_gradient > 0.0;
@@ -488,35 +520,100 @@ static void force_init(sbw_force *f, const sbw_params *p) {
     f->inverse = f->roll_on ? 1.0 / (1.0 - h * f->w2g) : 1.0;
     f->trail0 = p->model_trail;
     f->L = p->observer_bandwidth;
-    f->wc = p->fusion_crossover;
-    f->share = f->wc / f->L;
     parse_grip(p->grip_table, &f->grip); /* checked by sbw_check_tables */
     f->force_limit = p->front_force_limit;
     f->ratio = p->steering_ratio;
+    f->dr_weight = p->dr_weight;
+    f->log_ratio = log(p->dr_consistency_ratio);
+    regularisation = CONSISTENCY_FORCE * p->model_trail / p->steering_ratio;
+    f->consistency_floor = regularisation * regularisation;
+    f->rough_low = p->roughness_threshold;
+    f->rough_high = p->roughness_threshold + p->roughness_width;
+    f->z = p->gain_significance;
+    f->dead = fabs(p->current_offset) * p->motor_to_rack_ratio * p->motor_torque_constant * p->steering_arm /
+              p->steering_ratio;
+    f->wc0 = p->fusion_crossover;
+    f->wdoubt = p->doubt_crossover;
     f->dt = -1.0;
-    f->bm = f->ba = f->bl = f->bc = f->lam = f->prior = f->adapt = f->relax = f->glam = f->gprior = 0.0;
-    f->specific_force = 0.0;
+    f->bm = f->ba = f->bl = f->bg = f->blag = f->bhp = f->brough = f->ak = f->qk = f->be = f->bo = 0.0;
+    f->adapt = f->relax = f->glam = f->gprior = 0.0;
+    f->specific_force = f->consistency = f->smooth = f->reliability = 0.0;
     force_reset(f);
 }
 
 static void force_coefficients(sbw_force *f, const sbw_params *p, double dt) {
-    double prior = p->trail_prior_force / p->steering_ratio, lam, glam;
+    double prior = p->trail_prior_force / p->steering_ratio, glam;
     f->dt = dt;
     f->bm = exp(-dt / p->model_time_constant);
     f->ba = exp(-dt / p->accel_time_constant);
     f->bl = exp(-f->L * dt);
-    f->bc = exp(-f->wc * dt);
-    f->lam = lam = exp(-dt / p->trail_memory);
-    f->prior = prior * prior / (1.0 - lam);
+    f->bg = exp(-dt / p->dr_consistency_time);
+    f->blag = exp(-dt / ROUGHNESS_LAG);
+    f->bhp = exp(-dt / ROUGHNESS_HIGH_PASS);
+    f->brough = exp(-dt / ROUGHNESS_TIME);
+    f->ak = exp(-dt / p->trail_memory);
+    f->qk = p->gain_process_noise * dt;
+    f->be = 1.0 - exp(-dt / p->innovation_time_constant);
+    f->bo = 1.0 - exp(-dt / p->offset_memory);
     f->adapt = 1.0 - exp(-dt / GRIP_ADAPT_TIME);
     f->relax = 1.0 - exp(-dt / GRIP_RELAX_TIME);
     f->glam = glam = exp(-dt / p->grip_memory);
     f->gprior = prior * prior / (1.0 - glam);
 }
 
-static double force_start(sbw_force *f, double yaw_rate, double lateral_accel, double torque_do) {
-    double specific = lateral_accel, force;
-    f->restart = 0;
+/* ForceFusion._force: F_yf / i_s from the smoothed a_y and the yaw acceleration */
+static double force_force(sbw_force *f, double a2, double rate, double dt) {
+    double specific = a2 - f->imu_x * rate;
+    if (f->roll_on) {
+        double roll = f->roll, roll_rate = f->roll_rate;
+        specific = (specific - f->phi_gain * roll - f->rate_gain * roll_rate) * f->inverse;
+        roll_rate += (f->w2g * specific - f->w2 * roll - f->c1 * roll_rate) * dt;
+        f->roll = roll + roll_rate * dt;
+        f->roll_rate = roll_rate;
+    }
+    f->specific_force = specific;
+    f->force_torque = f->ay_gain * specific + f->r_gain * rate;
+    return f->force_torque;
+}
+
+/* ForceFusion._blend */
+static double force_blend(sbw_force *f, double mf, double md, double cxy, double cxx) {
+    double floor = f->consistency_floor, ratio = (cxy + floor) / (cxx + floor), deviation, rough, low, high, smooth;
+    double share;
+    f->consistency = deviation = ratio > 0.0 ? fabs(log(ratio)) / f->log_ratio : 1.0;
+    rough = sqrt(f->roughness_power);
+    low = f->rough_low;
+    high = f->rough_high;
+    f->smooth = smooth = rough <= low ? 1.0 : (rough >= high ? 0.0 : (high - rough) / (high - low));
+    f->dr_share = share = f->dr_weight * (deviation < 1.0 ? 1.0 - deviation : 0.0) * smooth;
+    return mf + share * (md - mf);
+}
+
+/* ForceFusion._schedule */
+static double force_schedule(sbw_force *f, double innovation, double omega) {
+    double x = (fabs(innovation) - INNOVATION_FLOOR) / (INNOVATION_SCALE - INNOVATION_FLOOR), doubt, deviation, wc;
+    double half;
+    x = x < 0.0 ? 0.0 : (x > 1.0 ? 1.0 : x);
+    doubt = x * x;
+    deviation = f->consistency < 1.0 ? f->consistency : 1.0;
+    if (deviation > doubt) doubt = deviation;
+    if (1.0 - f->smooth > doubt) doubt = 1.0 - f->smooth;
+    f->doubt = doubt;
+    wc = (f->wc0 + (f->wdoubt - f->wc0) * doubt) * omega;
+    half = 0.5 * f->L;
+    f->crossover = wc = wc < half ? wc : half;
+    return wc;
+}
+
+static double reliability(const sbw_params *p, double rack_speed) {
+    double v = rack_speed / p->stiction_velocity;
+    return 1.0 / (1.0 + p->stiction_factor * exp(-v * v));
+}
+
+static double force_start(sbw_force *f, const sbw_params *p, double yaw_rate, double lateral_accel,
+                          double torque_do, double torque_dr, double rack_speed) {
+    double specific = lateral_accel, force, mf, md, model, omega, tm, wc;
+    f->restart = f->restart_rough = 0;
     f->a1 = f->a2 = lateral_accel;
     f->r1 = f->r2 = yaw_rate;
     if (f->roll_on) {
@@ -527,8 +624,20 @@ static double force_start(sbw_force *f, double yaw_rate, double lateral_accel, d
     }
     f->specific_force = specific;
     f->force_torque = f->phi = force = f->ay_gain * specific;
-    f->model_torque = f->trail * force;
-    f->q = (1.0 - f->share) * torque_do - f->model_torque;
+    mf = f->trail0 * force;
+    f->relaxed = md = torque_dr;
+    f->cxy = mf * md;
+    f->cxx = mf * mf;
+    f->lag1 = f->lag2 = md;
+    f->hp1 = f->hp2 = mf - md;
+    f->roughness_power = 0.0;
+    f->model = model = force_blend(f, mf, md, f->cxy, f->cxx);
+    f->reliability = omega = reliability(p, rack_speed);
+    f->phi_model = model;
+    f->innovation = 0.0;
+    f->model_torque = tm = f->applied_gain * model + f->offset;
+    wc = force_schedule(f, 0.0, omega);
+    f->q = (1.0 - wc / f->L) * torque_do - tm;
     f->started = 1;
     return torque_do;
 }
@@ -536,10 +645,11 @@ static double force_start(sbw_force *f, double yaw_rate, double lateral_accel, d
 static double clamp_trail(double v, double t0) { return v < 0.0 ? 0.0 : (v > 2.0 * t0 ? 2.0 * t0 : v); }
 
 static double force_step(sbw_force *f, const sbw_params *p, double yaw_rate, double lateral_accel,
-                         double torque_do, double dt) {
-    double a2, rate, specific, force, bl, phi, pp, py, t0, trail, grip, model, bc, share;
+                         double torque_do, double dt, double speed, double torque_dr, double rack_speed) {
+    double a2, rate, force, bl, phi, glam, gxx, gxy, t0, grip, mf, b, md, bg, cxy, cxx, model, omega;
+    double phi_m, ak, gain, var, s, k, excess, band, applied, residual, mean, dead, offset, e, tm, wc, share, bc;
     if (dt != f->dt) force_coefficients(f, p, dt);
-    if (!f->started) return force_start(f, yaw_rate, lateral_accel, torque_do);
+    if (!f->started) return force_start(f, p, yaw_rate, lateral_accel, torque_do, torque_dr, rack_speed);
     if (f->restart) {
         f->restart = 0;
         f->a1 = f->a2 = a2 = lateral_accel;
@@ -554,34 +664,61 @@ static double force_step(sbw_force *f, const sbw_params *p, double yaw_rate, dou
         rate = (r2 - f->r2) / dt;
         f->r2 = r2;
     }
-    specific = a2 - f->imu_x * rate;
-    if (f->roll_on) {
-        double roll = f->roll, roll_rate = f->roll_rate;
-        specific = (specific - f->phi_gain * roll - f->rate_gain * roll_rate) * f->inverse;
-        roll_rate += (f->w2g * specific - f->w2 * roll - f->c1 * roll_rate) * dt;
-        f->roll = roll + roll_rate * dt;
-        f->roll_rate = roll_rate;
-    }
-    f->specific_force = specific;
-    f->force_torque = force = f->ay_gain * specific + f->r_gain * rate;
+    force = force_force(f, a2, rate, dt);
     bl = f->bl;
     f->phi = phi = bl * f->phi + (1.0 - bl) * force;
-    pp = phi * phi;
-    py = phi * torque_do;
+    glam = f->glam;
+    f->gxx = gxx = glam * f->gxx + phi * phi;
+    f->gxy = gxy = glam * f->gxy + phi * torque_do;
     t0 = f->trail0;
-    f->sxx = f->lam * f->sxx + pp;
-    f->sxy = f->lam * f->sxy + py;
-    f->gxx = f->glam * f->gxx + pp;
-    f->gxy = f->glam * f->gxy + py;
-    trail = (f->sxy + f->prior * t0) / (f->sxx + f->prior);
-    f->trail = trail = clamp_trail(trail, t0);
-    grip = (f->gxy + f->gprior * t0) / (f->gxx + f->gprior);
+    grip = (gxy + f->gprior * t0) / (gxx + f->gprior);
     f->grip_trail = clamp_trail(grip, t0);
-    f->model_torque = model = trail * force;
-    bc = f->bc;
-    share = f->share;
-    f->q = bc * f->q + (1.0 - bc) * ((1.0 - share) * torque_do - model);
-    return model + share * torque_do + f->q;
+    mf = t0 * force;
+    b = exp(-dt * speed / p->dr_relaxation_length);
+    f->relaxed = md = b * f->relaxed + (1.0 - b) * torque_dr;
+    bg = f->bg;
+    f->cxy = cxy = bg * f->cxy + (1.0 - bg) * (mf * md);
+    f->cxx = cxx = bg * f->cxx + (1.0 - bg) * (mf * mf);
+    if (f->restart_rough) {
+        f->restart_rough = 0;
+        f->lag1 = f->lag2 = md;
+        f->hp1 = f->hp2 = mf - md;
+    } else {
+        double blag = f->blag, bhp = f->bhp, lag1, lag2, res, hp1, hp2, high, brough = f->brough;
+        f->lag1 = lag1 = blag * f->lag1 + (1.0 - blag) * md;
+        f->lag2 = lag2 = blag * f->lag2 + (1.0 - blag) * lag1;
+        res = mf - lag2;
+        f->hp1 = hp1 = bhp * f->hp1 + (1.0 - bhp) * res;
+        f->hp2 = hp2 = bhp * f->hp2 + (1.0 - bhp) * hp1;
+        high = res - hp2;
+        f->roughness_power = brough * f->roughness_power + (1.0 - brough) * (high * high);
+    }
+    f->model = model = force_blend(f, mf, md, cxy, cxx);
+    f->reliability = omega = reliability(p, rack_speed);
+    f->phi_model = phi_m = bl * f->phi_model + (1.0 - bl) * model;
+    ak = f->ak;
+    gain = 1.0 + ak * (f->gain - 1.0);
+    var = ak * ak * f->gain_variance + f->qk;
+    s = phi_m * phi_m * var + DO_NOISE_VARIANCE / omega;
+    k = var * phi_m / s;
+    gain += k * (torque_do - gain * phi_m);
+    var -= k * phi_m * var;
+    f->gain = gain;
+    f->gain_variance = var;
+    excess = gain - 1.0;
+    band = f->z * sqrt(var);
+    f->applied_gain = applied = 1.0 + (excess > band ? excess - band : (excess < -band ? excess + band : 0.0));
+    residual = torque_do - applied * phi_m;
+    f->offset_mean = mean = f->offset_mean + f->bo * omega * (residual - f->offset_mean);
+    dead = f->dead;
+    f->offset = offset = mean > dead ? mean - dead : (mean < -dead ? mean + dead : 0.0);
+    f->innovation = e = f->innovation + f->be * omega * ((residual - offset) - f->innovation);
+    f->model_torque = tm = applied * model + offset;
+    wc = force_schedule(f, e, omega);
+    share = wc / f->L;
+    bc = exp(-wc * dt);
+    f->q = bc * f->q + (1.0 - bc) * ((1.0 - share) * torque_do - tm);
+    return tm + share * torque_do + f->q;
 }
 
 static double force_utilization(sbw_force *f) {
@@ -639,7 +776,7 @@ void sbw_estimator_step(sbw_estimator *e, const sbw_params *p, double dt, const 
     if (e->gap) {
         e->dob.has_last_position = 0;
         logic_restart(&e->dr.logic);
-        e->force.restart = 1;
+        e->force.restart = e->force.restart_rough = 1;
         e->gap = 0;
     }
     out->input_fault = 0;
@@ -662,7 +799,8 @@ void sbw_estimator_step(sbw_estimator *e, const sbw_params *p, double dt, const 
         out->torque_dr = rec.torque;
         out->torque_fusion_paper = kalman_step(&e->kalman, prev, in->vehicle_speed, rec.keq, in->steer_angle,
                                                out->torque_do, dt);
-        out->torque_fusion = force_step(&e->force, p, in->yaw_rate, in->lateral_accel, out->torque_do, dt);
+        out->torque_fusion = force_step(&e->force, p, in->yaw_rate, in->lateral_accel, out->torque_do, dt,
+                                        in->vehicle_speed, rec.torque_linear, fabs(e->dob.friction_velocity_estimate));
         out->torque_model = e->force.model_torque;
         out->trail_ratio = e->force.grip_trail / e->force.trail0;
         out->front_grip_utilization = force_utilization(&e->force);

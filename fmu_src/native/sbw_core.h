@@ -27,7 +27,8 @@ typedef struct {
     double imu_position_x, imu_height_above_roll_axis;
     double steering_ratio, steering_arm;
     double rack_equivalent_mass, motor_to_rack_ratio, motor_torque_constant;
-    double coulomb_friction, viscous_friction, friction_velocity;
+    double coulomb_friction, static_friction, stribeck_velocity, viscous_friction, friction_velocity;
+    double friction_velocity_time_constant;
     double total_trail;
     char keq_table[SBW_MAX_STRING];
     double keq_lookup_time_constant;
@@ -36,8 +37,12 @@ typedef struct {
     double follow_fraction, saturation_dwell_time;
     double observer_bandwidth, velocity_time_constant;
     double process_noise_v, process_noise_r, measurement_noise;
-    double model_trail, model_time_constant, accel_time_constant, trail_memory, grip_memory;
-    double trail_prior_force, fusion_crossover, front_force_limit;
+    double model_trail, model_time_constant, accel_time_constant, trail_memory, gain_process_noise;
+    double gain_significance, offset_memory, current_offset, grip_memory;
+    double trail_prior_force, fusion_crossover, doubt_crossover, innovation_time_constant;
+    double stiction_factor, stiction_velocity;
+    double dr_relaxation_length, dr_weight, dr_consistency_ratio, dr_consistency_time;
+    double roughness_threshold, roughness_width, front_force_limit;
     char grip_table[SBW_MAX_STRING];
     double min_speed;
     double max_steer_angle, max_speed, max_yaw_rate, max_lateral_accel, max_motor_current;
@@ -64,9 +69,9 @@ typedef struct {
 
 typedef struct {
     double L, force_per_amp, torque_per_newton; /* from the parameters */
-    double dt, beta, alpha;                     /* the last dt and its exp() factors */
+    double dt, beta, alpha, gamma;              /* the last dt and its exp() factors */
     int has_z, has_last_position;
-    double z, last_force, velocity, last_position, disturbance, load_force;
+    double z, last_force, velocity, friction_velocity_estimate, last_position, disturbance, load_force;
 } sbw_do;
 
 typedef struct {
@@ -101,15 +106,20 @@ typedef struct {
     /* from the parameters */
     double ay_gain, r_gain, w2g, w2, c1, imu_x, phi_gain, rate_gain, inverse;
     int roll_on;
-    double trail0, L, wc, share, force_limit, ratio;
+    double trail0, L, force_limit, ratio;
+    double dr_weight, log_ratio, consistency_floor, rough_low, rough_high, z, dead, wc0, wdoubt;
     sbw_table grip; /* trail ratio (increasing) -> utilisation */
     /* coefficients of the last dt */
-    double dt, bm, ba, bl, bc, lam, prior, adapt, relax, glam, gprior;
+    double dt, bm, ba, bl, bg, blag, bhp, brough, ak, qk, be, bo, adapt, relax, glam, gprior;
     /* state */
-    int started, restart;
+    int started, restart, restart_rough;
     double a1, a2, r1, r2, roll, roll_rate, force_max;
-    double phi, sxx, sxy, gxx, gxy, q, trail, grip_trail;
-    double force_torque, model_torque, specific_force;
+    double phi, gxx, gxy, grip_trail;
+    double relaxed, cxx, cxy, lag1, lag2, hp1, hp2, roughness_power;
+    double phi_model, gain, gain_variance, applied_gain, offset_mean, offset, innovation, q;
+    /* outputs and diagnostics of the last sample */
+    double force_torque, model, model_torque, specific_force, consistency, smooth, dr_share, reliability, crossover;
+    double doubt;
 } sbw_force;
 
 typedef struct {

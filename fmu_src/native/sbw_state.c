@@ -35,7 +35,7 @@
 
 #define STATE_MAGIC "SBWSTATE"
 #define ENVELOPE_VERSION 1u
-#define SBW_LAYOUT_VERSION 1u
+#define SBW_LAYOUT_VERSION 2u
 #define HANDLE_MAGIC 0x53424e53u /* "SBNS" */
 
 typedef struct {
@@ -76,7 +76,7 @@ typedef struct {
 #define D(f) {#f, F64, offsetof(sbw_estimator, f)}
 #define B(f) {#f, U8, offsetof(sbw_estimator, f)}
 static const sbw_field STATE_FIELDS[] = {
-    B(dob.has_z), B(dob.has_last_position), D(dob.z), D(dob.last_force), D(dob.velocity),
+    B(dob.has_z), B(dob.has_last_position), D(dob.z), D(dob.last_force), D(dob.velocity), D(dob.friction_velocity_estimate),
     D(dob.last_position), D(dob.disturbance), D(dob.load_force),
     B(dr.has_lookup), D(dr.lookup_accel),
     B(dr.logic.saturated), D(dr.logic.delta_emax), D(dr.logic.dwell), D(dr.logic.candidate),
@@ -84,10 +84,13 @@ static const sbw_field STATE_FIELDS[] = {
     D(dr.logic.steer_rate.rate),
     B(dr.logic.jerk.has_previous), D(dr.logic.jerk.previous), D(dr.logic.jerk.smoothed), D(dr.logic.jerk.rate),
     D(kalman.x1), D(kalman.x2), D(kalman.p11), D(kalman.p12), D(kalman.p22), D(kalman.k1), D(kalman.k2),
-    B(force.started), B(force.restart), D(force.a1), D(force.a2), D(force.r1), D(force.r2), D(force.roll),
-    D(force.roll_rate), D(force.force_max), D(force.phi), D(force.sxx), D(force.sxy), D(force.gxx),
-    D(force.gxy), D(force.q), D(force.trail), D(force.grip_trail), D(force.force_torque),
-    D(force.model_torque), D(force.specific_force),
+    B(force.started), B(force.restart), B(force.restart_rough), D(force.a1), D(force.a2), D(force.r1),
+    D(force.r2), D(force.roll), D(force.roll_rate), D(force.force_max), D(force.phi), D(force.gxx), D(force.gxy),
+    D(force.grip_trail), D(force.relaxed), D(force.cxx), D(force.cxy), D(force.lag1), D(force.lag2),
+    D(force.hp1), D(force.hp2), D(force.roughness_power), D(force.phi_model), D(force.gain),
+    D(force.gain_variance), D(force.applied_gain), D(force.offset_mean), D(force.offset), D(force.innovation),
+    D(force.q), D(force.force_torque), D(force.model_torque), D(force.specific_force), D(force.consistency),
+    D(force.smooth), D(force.dr_share), D(force.reliability), D(force.crossover), D(force.model), D(force.doubt),
     B(has_last_steer), B(gap), D(last_steer),
 };
 #undef D

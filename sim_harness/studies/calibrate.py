@@ -31,7 +31,9 @@ from ..cosim.results import atomic_write
 REPO = Path(__file__).resolve().parents[2]
 CALIBRATION_DIR = REPO / "scenarios" / "calibration"
 CIRCLE = "steady_circle"
-TUNING = ("slalom_mu08", "slalom_mu05", "step_mu05", "slalom_rough_c", "slalom_mu03", "chirp_mu09")
+TUNING = ("slalom_mu08", "slalom_mu05", "step_mu05", "slalom_rough_c", "slalom_mu03", "chirp_mu09", "chirp_100kmh",
+          "weave_90kmh", "dlc_35kmh", "step_3ms2_110kmh", "step_limit_90kmh", "loaded_sine_90kmh",
+          "sensor_bias_slalom_70kmh", CIRCLE)
 
 
 SYSTEM = REPO / "systems" / "sbw_plant.ssd"
@@ -102,7 +104,7 @@ def calibrate(out_dir: str | Path, *, install: bool = False, log=print) -> Path:
         text = cached.read_text(encoding="utf-8")
     else:
         runs = {}
-        for name in (CIRCLE, *TUNING):
+        for name in dict.fromkeys((CIRCLE, *TUNING)):
             scenario = load_scenario(CALIBRATION_DIR / f"{name}.toml")
             result = run_scenario(scenario, out / "runs" / name, formats=(".parquet",))
             if not result.complete:
@@ -114,10 +116,13 @@ def calibrate(out_dir: str | Path, *, install: bool = False, log=print) -> Path:
         p, points = circle_parameters(runs[CIRCLE], base)
         log(f"circle test: {len(points)} steady points, |a_y| up to {points[-1].lateral_accel:.2f} m/s2, "
             f"total trail {p.total_trail * 1e3:.2f} mm, k_eq {points[0].keq:.0f} -> {points[-1].keq:.0f} N/rad")
-        tuned, info = tune([runs[n] for n in TUNING], p, log=log)
+        import os
+
+        tuned, info = tune([runs[n] for n in TUNING], p, workers=min(2, os.cpu_count() or 1), log=log)
         provenance = {"inputs key (sha256)": key, "circle points": len(points),
                       "DO mean RMSE on the tuning manoeuvres (N.m)": f"{info['do_rmse']:.4f}",
                       "fusion mean RMSE on the tuning manoeuvres (N.m)": f"{info['fusion_rmse']:.4f}",
+                      "fusion tuning objective": f"{info['fusion_objective']:.4f}",
                       "paper's fusion mean RMSE on the tuning manoeuvres (N.m)": f"{info['fusion_paper_rmse']:.4f}",
                       "tuning evaluations": info["evaluations"]}
         text = calibration_toml(tuned, provenance)

@@ -385,6 +385,20 @@ def expand(sweep: Sweep, identity: str = "") -> list[Run]:
     return runs
 
 
+def sample_runs(sweep: Sweep, runs: list[Run], n: int) -> list[Run]:
+    """``n`` of ``runs`` (all of them if there are no more), drawn without replacement by
+    ``numpy.random.default_rng([sweep.seed, 2**32 - 1])``, in their order. Raises :class:`SweepError` for
+    ``n`` < 1."""
+    import numpy as np
+
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise SweepError(f"{sweep.path}: a sample of {n!r} runs: allowed an integer >= 1")
+    if n >= len(runs):
+        return list(runs)
+    picked = np.random.default_rng([sweep.seed, 2**32 - 1]).choice(len(runs), size=n, replace=False)
+    return [runs[i] for i in sorted(int(i) for i in picked)]
+
+
 def fingerprint(sweep: Sweep) -> str:
     """SHA-256 of the scenario file and the GUIDs of its system's FMUs (what a result depends on
     beyond the run's parameters)."""
@@ -530,7 +544,8 @@ def _terminal_progress(total: int):
 
 def run_sweep(sweep_file: str | Path, out_dir: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, connect_timeout: float = 20.0, progress=None,
-              log=print, max_runs: int = DEFAULT_MAX_RUNS, limits: Limits | None = None) -> SweepResult:
+              log=print, max_runs: int = DEFAULT_MAX_RUNS, limits: Limits | None = None,
+              sample: int | None = None) -> SweepResult:
     """Run a sweep into ``out_dir`` on an embedded LocalCluster (``workers`` processes, default one
     per core) or on the Dask scheduler at ``scheduler`` (``tcp://host:port``, reached within
     ``connect_timeout`` s or a :class:`SweepError`).
@@ -539,6 +554,10 @@ def run_sweep(sweep_file: str | Path, out_dir: str | Path, *, workers: int | Non
     from the grid sizes (more than ``max_runs``: refused, before any run is expanded) and each run's
     size checked against ``limits`` (default: those in force, :func:`sim_harness.cosim.limits.current`;
     the workers run under the same). At most a few runs per worker are submitted at a time.
+
+    ``sample``: run only that many of the runs, drawn without replacement by
+    ``numpy.random.default_rng([seed, 2**32 - 1])`` with the sweep's seed (:func:`sample_runs`): the same runs
+    every time, with the run ids (and so the files) of the whole sweep's, which a later full run reuses.
 
     Ctrl-C (KeyboardInterrupt) cancels the runs not finished, stops the embedded cluster's workers
     (a run under way is lost: its files are temporary ones, removed on the next start) and raises
@@ -553,6 +572,9 @@ def run_sweep(sweep_file: str | Path, out_dir: str | Path, *, workers: int | Non
     n_runs = check_size(sweep, max_runs, limits)
     log(f"sweep {sweep.name}: {n_runs} runs ({_shape(sweep)})")
     runs = expand(sweep, fingerprint(sweep))
+    if sample is not None:
+        runs = sample_runs(sweep, runs, sample)
+        log(f"sweep {sweep.name}: a seeded sample of {len(runs)} of the runs")
     (out / "runs").mkdir(parents=True, exist_ok=True)
     (out / "timeseries").mkdir(exist_ok=True)
     _remove_partials(out)

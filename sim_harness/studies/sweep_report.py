@@ -243,7 +243,7 @@ def fusion_wins(result) -> dict[str, Any]:
     Returns ``{"runs": n, "rmse": {"vs_dr", "vs_do", "vs_both"}, "max_error": {...},
     "margins": [(run_id, params, {"rmse": margin, "max_error": margin}), ...]}``."""
     counts = {k: {"vs_dr": 0, "vs_do": 0, "vs_both": 0} for k in ("rmse", "max_error")}
-    margins = []
+    margins, ratios, both = [], {"rmse": [], "max_error": []}, 0
     for run in result.runs:
         rec = result.records[run.run_id]
         if rec.get("status") != "ok":
@@ -258,8 +258,19 @@ def fusion_wins(result) -> dict[str, Any]:
             counts[k]["vs_do"] += f < do
             counts[k]["vs_both"] += f < min(dr, do)
             margin[k] = f - min(dr, do)
+            ratios[k].append(f / min(dr, do) if min(dr, do) > 0.0 else math.inf)
+        both += margin["rmse"] < 0.0 and margin["max_error"] < 0.0
         margins.append((run.run_id, run.params, margin))
-    return {"runs": len(margins), **counts, "margins": margins}
+    return {"runs": len(margins), **counts, "margins": margins, "ratios": ratios, "vs_both_metrics": both}
+
+
+def ratio_quantiles(values: list[float]) -> dict[str, float]:
+    """Median, 90th percentile (linear interpolation between order statistics, numpy's default) and
+    largest of ``values`` (the fusion's error over the better input's: below 1 the fusion wins)."""
+    import numpy as np
+
+    a = np.asarray(values, dtype=float)
+    return {"median": float(np.median(a)), "p90": float(np.quantile(a, 0.9)), "worst": float(np.max(a))}
 
 
 def _wins_section(result, labels: dict[str, str]) -> list[str]:
@@ -273,11 +284,18 @@ def _wins_section(result, labels: dict[str, str]) -> list[str]:
 
     rows = [[label, share(w[k]["vs_dr"]), share(w[k]["vs_do"]), share(w[k]["vs_both"])]
             for k, label in (("rmse", "RMSE"), ("max_error", "maximum error"))]
+    quantiles = {k: ratio_quantiles(w["ratios"][k]) for k in ("rmse", "max_error")}
+    qrows = [[label, f"{q['median']:.3f}", f"{q['p90']:.3f}", f"{q['worst']:.3f}"]
+             for label, q in (("RMSE", quantiles["rmse"]), ("maximum error", quantiles["max_error"]))]
     lines = ["## Where the fusion wins", "",
              f"Complete runs with DR, DO and fusion: {n}. A win is a strictly lower error (N.m) than the other "
              "method's in the same run.", "",
              _table(["metric", "fusion below DR (runs, %)", "fusion below DO (runs, %)",
-                     "fusion below both (runs, %)"], rows), ""]
+                     "fusion below both (runs, %)"], rows), "",
+             f"Below both in RMSE and in maximum error: {share(w['vs_both_metrics'])}.", "",
+             "The fusion's error over the better of DR and DO in the same run (1: a tie; below 1 the fusion is "
+             "better):", "",
+             _table(["metric", "median", "90th percentile", "worst"], qrows), ""]
     keys = sorted({k for _, params, _ in w["margins"] for k in params})
     for k, label in (("rmse", "RMSE"), ("max_error", "maximum error")):
         worst = sorted(w["margins"], key=lambda item, k=k: -item[2][k])[:WORST]
