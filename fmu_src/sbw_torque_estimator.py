@@ -1,6 +1,6 @@
 """SbwTorqueEstimator.fmu: the product, the fusion estimator of steering feedback torque.
 
-Runs :class:`sbw_estimator.estimator.FusionEstimator` (DR, DO, the force-based fusion and the
+Runs :class:`sbw_estimator.estimator.FusionEstimator` (DR, DO, the product's fusion and the
 paper's Kalman fusion) once per
 communication step on the inputs set before the step; the outputs after ``doStep(t, h)`` are
 the estimates from the samples at ``t`` (docs/fmu-reference.md). Parameters are the fields of
@@ -15,7 +15,7 @@ from fmu_src.slave_base import SbwSlave
 
 class SbwTorqueEstimator(SbwSlave):
     """Steering-feedback-torque estimator: dynamics reconstruction, disturbance observer, their
-    fusion (force-based model and DO, the default) and the paper's Kalman fusion."""
+    fusion (a force model and DR corrected by the DO, the default) and the paper's Kalman fusion."""
 
     description = (
         "Steering feedback torque estimator for steer-by-wire: a rack disturbance observer fused with a "
@@ -81,7 +81,7 @@ _OUTPUTS = (
     ("front_grip_utilization", 0.0, "1", "estimated front-axle friction utilisation |F_yf| / F_yf,max (0 linear, "
      "1 at the limit), from the trail ratio"),
     ("trail_ratio", 1.0, "1", "online total trail (memory grip_memory) over the calibrated linear-range trail"),
-    ("torque_model", 0.0, "N.m", "front-axle force model torque t_hat F_yf / i_s"),
+    ("torque_model", 0.0, "N.m", "the fusion's model torque, corrected by the DO's gain and offset: k_a M + c"),
     ("keq", 0.0, "N/rad", "equivalent cornering stiffness used in the last step"),
     ("delta_e", 0.0, "rad", "road-wheel angle passed on by the saturation logic"),
 )

@@ -11,17 +11,19 @@ Two steps, both on signals only, never on the vehicle model's parameters:
    the k_eq(|a_y|) table (non-increasing: a tire's secant stiffness falls with its force; pool
    adjacent violators), :func:`fit_total_trail` the total trail t by least squares of
    ``T = (t / i_s) k α_f`` over the linear range (|a_y| up to ``linear_limit``), and
-   for the force-based fusion :func:`fit_model_trail` its trail t_0 the same way from
+   for the product's fusion :func:`fit_model_trail` its force model's trail t_0 the same way from
    ``T = t_0 F_yf / i_s`` (``F_yf = m b f_y / l`` in a steady turn, f_y the roll-compensated a_y)
    and :func:`fit_grip_table` its grip table: in each bin the trail ratio ``T / (t_0 F_yf / i_s)``
    against the front axle's utilisation, |a_y| over the test's largest steady |a_y| (the circle
    is run to the limit), and the front force at that limit (``front_force_limit``).
-2. **Tuning** on the tuning manoeuvres (:func:`tune`): first the observer bandwidth L, which
-   minimises the DO's own RMSE (the DO ships as an output of its own), by a golden-section search
-   on log L; then, with L fixed, the force-based fusion's crossover, smoothing time constants
-   and trail memory, and the paper's Q (``process_noise_v``, ``process_noise_r``) and R, each by
-   Nelder-Mead on their logarithms, minimising that fusion's mean RMSE over the manoeuvres. One
-   set results, for every scenario.
+2. **Tuning** on the tuning manoeuvres (:func:`tune`): first the DO, which minimises its own RMSE
+   (the DO ships as an output of its own): a golden-section search on log L, then Nelder-Mead on
+   the logarithms of L and the friction compensation's two velocities (:data:`DO_TUNED`); then the
+   product's fusion in two stages, its model branch on the model torque's own error
+   (:data:`MODEL_TUNED`) and then the DO's corrections on the fusion's (:data:`FUSION_TUNED`), each
+   by Nelder-Mead on their logarithms for :func:`fusion_objective`; then the paper's Q
+   (``process_noise_v``, ``process_noise_r``) and R for that filter's mean RMSE over the
+   manoeuvres. One set results, for every scenario.
 """
 
 from __future__ import annotations
@@ -44,11 +46,11 @@ from .params import EstimatorParameters, format_keq_table
 #: calibration file installed before it
 TUNING_START = {"process_noise_v": 0.05, "process_noise_r": 0.005, "measurement_noise": 0.25,
                 "friction_velocity": 0.001, "friction_velocity_time_constant": 0.02,
-                "model_time_constant": 0.01, "accel_time_constant": 0.002, "dr_relaxation_length": 0.4,
+                "model_time_constant": 0.01, "accel_time_constant": 0.0015, "dr_relaxation_length": 0.4,
                 "dr_consistency_ratio": 1.5, "dr_consistency_time": 0.1, "roughness_threshold": 0.19,
                 "roughness_width": 0.005, "fusion_crossover": 0.001, "doubt_crossover": 0.5,
                 "innovation_time_constant": 0.7, "stiction_factor": 0.2, "stiction_velocity": 0.04,
-                "gain_process_noise": 0.008, "trail_memory": 1e4, "offset_memory": 3.0, "gain_significance": 0.7}
+                "gain_process_noise": 0.003, "trail_memory": 2000.0, "offset_memory": 3.0, "gain_significance": 0.8}
 #: the DO's tuned parameters (with L from a golden-section search first)
 DO_TUNED = ("observer_bandwidth", "friction_velocity", "friction_velocity_time_constant")
 #: the product fusion's model branch, tuned first on its own error (no DO)
@@ -150,7 +152,7 @@ def fit_total_trail(points: Sequence[SteadyPoint], p: EstimatorParameters, linea
 def steady_front_force(point: SteadyPoint, p: EstimatorParameters) -> float:
     """The front axle's lateral force in a steady turn, N: ``m b f_y / l`` with the specific force
     ``f_y = a_y / (1 + g G)`` (the accelerometer reads the body's roll ``G f_y`` too), as the
-    force-based model reads it."""
+    force model reads it."""
     specific = float(point.lateral_accel) / (1.0 + GRAVITY * p.roll_gradient)
     return p.mass * p.cg_to_rear_axle / (p.cg_to_front_axle + p.cg_to_rear_axle) * specific
 
@@ -494,7 +496,7 @@ def calibration_toml(p: EstimatorParameters, provenance: Mapping[str, Any]) -> s
               "", "[tuning]"]
     tuned = (*DO_TUNED, "process_noise_v", "process_noise_r", "measurement_noise", *FORCE_TUNED)
     lines += [f"{name} = {getattr(p, name)!r}   # {units[name]}" for name in tuned]
-    lines += [f"model_trail = {p.model_trail!r}   # m, the force-based model's trail (circle test, linear range)",
+    lines += [f"model_trail = {p.model_trail!r}   # m, the force model's trail (circle test, linear range)",
               f"front_force_limit = {p.front_force_limit!r}   # N, front force at the circle test's limit",
               f'grip_table = "{p.grip_table}"  # front-axle utilisation : trail ratio (circle test)', ""]
     return "\n".join(lines)

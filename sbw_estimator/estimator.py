@@ -1,6 +1,6 @@
 """The whole estimator, one sample at a time: DR, DO and their fusions.
 
-``torque_fusion`` (the product's output) is the force-based complementary fusion of
+``torque_fusion`` (the product's output) is the fusion of
 :mod:`sbw_estimator.force_fusion`; ``torque_fusion_paper`` is the paper's Kalman filter
 (:mod:`sbw_estimator.fusion`), kept as a variant for the reproduction.
 
@@ -19,7 +19,7 @@ Each :meth:`FusionEstimator.step` takes the six measured inputs of docs/fmu-refe
 - **low speed**: below ``min_speed`` the model-based parts stand down (no division by u):
   ``torque_dr`` is 0, the Kalman state and covariance are reset to zero, and both fusions
   are the DO torque. Above it the paper's fusion starts again from x = 0, P = 0 and the
-  force-based one from its steady state at the present sample.
+  product's from its steady state at the present sample, at the model's torque.
 
 No output is ever NaN: every output is computed from inputs checked to be finite and in range.
 """
@@ -42,11 +42,11 @@ class Outputs:
 
     torque_dr: float = 0.0  # N.m
     torque_do: float = 0.0  # N.m
-    torque_fusion: float = 0.0  # N.m, the product's (force-based) fusion
+    torque_fusion: float = 0.0  # N.m, the product's fusion
     torque_fusion_paper: float = 0.0  # N.m, the paper's Kalman fusion
     front_grip_utilization: float = 0.0  # 1
     trail_ratio: float = 1.0  # 1, the grip estimate's online trail over the calibrated one
-    torque_model: float = 0.0  # N.m, the force-based model torque
+    torque_model: float = 0.0  # N.m, the product fusion's model torque (gain and offset applied)
     saturation_active: bool = False
     input_fault: bool = False
     model_active: bool = False  # speed >= min_speed: DR and the fusion are running

@@ -29,7 +29,7 @@ lag-matched ``m_d`` above about 20 Hz rises from ``roughness_threshold`` by ``ro
 
 Corrections from the DO
 -----------------------
-``rho = 1 / (1 + stiction_factor exp(-(|v_s| / stiction_velocity)^2))``, the DO's reliability from its
+``rho = 1 / (1 + stiction_factor exp(-(|v_s| / stiction_velocity)^2))``, the DO's reliability from
 friction velocity ``v_s`` (the rack at rest: its friction unknown). Through the DO's lag,
 ``phi_M = L / (s + L) M``:
 
@@ -69,11 +69,11 @@ were chosen, not tuned: 0.7 is where the table's ratio has fallen by 5 %, well o
 estimate's scatter; 0.3 s adapts within a lane change; 5 s forgets a patch of ice within a few of
 them. The plant's truth is ``front_grip_utilization_true``.
 
-Start-up and gaps: the filters start at the present sample, so that ``T_f = T_do`` at the first
-sample. Below ``min_speed`` the branch stands down and ``T_f`` is the DO's; after a gap of rejected
-samples the smoothing of a_y and r and the roughness filters restart at the next sample (no
-derivative across the gap), and the roll, the relaxed DR, q, the gain, the offset and the trail
-estimates go on from where they stopped.
+Start-up and gaps: the filters start at the present sample, so that ``T_f = T_m`` (the model's
+torque, not the DO's) at the first sample. Below ``min_speed`` the branch stands down and ``T_f``
+is the DO's; after a gap of rejected samples the smoothing of a_y and r and the roughness filters
+restart at the next sample (no derivative across the gap), and the roll, the relaxed DR, q, the
+gain, the offset and the trail estimates go on from where they stopped.
 """
 
 from __future__ import annotations
@@ -341,8 +341,10 @@ class ForceFusion:
 
     def _start(self, yaw_rate: float, lateral_accel: float, torque_do: float, speed: float, torque_dr: float,
                rack_speed: float) -> float:
-        """The first active sample: every filter at its steady state for the present reading,
-        so that T_f = T_do (the gain and trail estimates keep what they have)."""
+        """The first active sample: every filter at its steady state for the present reading, and
+        T_f = T_m, the model's torque (the gain, offset and trail estimates keep what they have): the
+        DO's first sample carries its noise and the friction of a rack at rest, and a crossover of a
+        fraction of a rad/s would keep that for minutes."""
         self._restart = self._restart_rough = False
         self.a1 = self.a2 = lateral_accel
         self.r1 = self.r2 = yaw_rate
@@ -366,9 +368,9 @@ class ForceFusion:
         self.innovation = 0.0
         self.model_torque = tm = self.applied_gain * model + self.offset
         wc = self._schedule(0.0, omega)
-        self.q = (1.0 - wc / self.L) * torque_do - tm
+        self.q = -(wc / self.L) * torque_do
         self.started = True
-        return torque_do
+        return tm
 
     @property
     def trail_ratio(self) -> float:

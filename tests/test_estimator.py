@@ -174,8 +174,8 @@ def test_crossing_min_speed_restarts_the_fusion_from_zero(reference) -> None:
     fresh = KalmanFusion(p)
     expected = fresh.step(inputs[0], 10.0, out.keq, out.delta_e, out.torque_do, DT)
     assert out.torque_fusion_paper == expected
-    # the force-based fusion starts at its steady state: the DO's torque at the first active sample
-    assert out.torque_fusion == pytest.approx(out.torque_do, rel=1e-12, abs=1e-12)
+    # the product's fusion starts at its steady state: the model's torque at the first active sample
+    assert out.torque_fusion == pytest.approx(out.torque_model, rel=1e-12, abs=1e-12)
     np.testing.assert_array_equal(e.fusion.x, fresh.x)
     np.testing.assert_array_equal(e.fusion.covariance, fresh.covariance)
     # and exactly at min_speed the model is active

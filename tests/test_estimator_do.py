@@ -29,7 +29,10 @@ DT = 1e-3
 
 
 def params(**changes) -> EstimatorParameters:
+    """The estimator's parameters with a fast velocity filter and no friction unless given; a Coulomb
+    level without a breakaway level has none above it (no Stribeck peak)."""
     base = dict(observer_bandwidth=40.0, velocity_time_constant=0.002, coulomb_friction=0.0, viscous_friction=0.0)
+    changes.setdefault("static_friction", changes.get("coulomb_friction", 0.0))
     return EstimatorParameters(**{**base, **changes})
 
 

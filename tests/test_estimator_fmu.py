@@ -264,9 +264,9 @@ def test_restored_state_reproduces_the_run_bit_for_bit(plant_fmus, unzipdirs) ->
         assert rows(other, 500, saturating_then_sine) == first
         other.fmu.freeFMUstate(state)
 
-        # the comparison sees a lost covariance, a lost logic mode and a lost online trail
-        without_trail = copy.deepcopy(saved)
-        without_trail.force.sxx = without_trail.force.sxy = 0.0
+        # the comparison sees a lost covariance, a lost logic mode and a lost fusion state
+        without_trail = copy.deepcopy(saved)  # the complementary filter's state q, and the model's gain
+        without_trail.force.q, without_trail.force.gain = 0.0, 1.5 * without_trail.force.gain
         without_p = copy.deepcopy(saved)
         without_p.fusion.set_state(without_p.fusion.x, np.zeros((2, 2)))
         without_mode = copy.deepcopy(saved)

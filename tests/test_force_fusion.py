@@ -153,15 +153,14 @@ def test_a_do_that_is_the_lag_of_what_the_model_sees_is_undone() -> None:
 
 
 def test_at_dc_the_fusion_is_the_do() -> None:
-    """Whatever the model and its corrections do, a steady DO is the steady output (the complementary
-    filter's DC gain), here with the corrections running and a DR that disagrees with the force model
-    (a crossover of 1 rad/s, so that 30 s settle it)."""
-    f = ForceFusion(dataclasses.replace(P, trail_memory=0.5, fusion_crossover=1.0, doubt_crossover=1.0))
+    """Whatever the model torque is, a steady DO is the steady output (the complementary filter's
+    DC gain): here a model that blends in a DR that disagrees with the force model."""
+    f = ForceFusion(neutral(fusion_crossover=1.0, dr_weight=1.0, dr_consistency_ratio=3.0))
     n = 30000
     out = run(f, [0.1] * n, [2.0] * n, [4.2] * n, torque_dr=np.full(n, 3.0))
-    # (the gain's random walk still creeps at the end: the filter's ramp error, w_c times smaller)
-    assert out[-1] == pytest.approx(4.2, rel=1e-4)
-    assert abs(out[-1] - 4.2) < 1e-2 * abs(f.model_torque - 4.2)
+    assert 0.0 < f.dr_share < 1.0 and abs(f.model_torque - 4.2) > 0.5
+    assert out[0] == pytest.approx(f.model_torque, rel=0.05)  # it starts at the model's torque
+    assert out[-1] == pytest.approx(4.2, rel=1e-9)
 
 
 # --- the model branch: DR's relaxation, the blend, the roughness ------------------------------------
@@ -349,10 +348,11 @@ def test_roll_compensation_recovers_the_specific_force() -> None:
     assert np.max(np.abs(got[2000:] - specific[2000:])) < 0.01 * np.max(np.abs(specific))
 
 
-def test_first_active_sample_is_the_do_and_standstill_stands_down() -> None:
+def test_first_active_sample_is_the_model_and_standstill_stands_down() -> None:
     e = FusionEstimator()
     out = e.step(DT, 0.02, 20.0, 0.1, 2.0, 5.0, 0.0027)
-    assert out.torque_fusion == pytest.approx(out.torque_do, rel=1e-12, abs=1e-12)
+    assert out.torque_fusion == pytest.approx(out.torque_model, rel=1e-12, abs=1e-12)
+    assert out.torque_fusion != out.torque_do
     for _ in range(300):
         out = e.step(DT, 0.02, 20.0, 0.1, 2.0, 5.0, 0.0027)
     assert out.trail_ratio != 1.0 and out.torque_fusion != out.torque_do

@@ -144,8 +144,9 @@ def test_the_sources_compile_alone_and_hold_no_mutable_global(fmus, tmp_path) ->
     undefined = set(re.findall(r"^\s+U (\S+)$", symbols, re.M)) - defined - {"_GLOBAL_OFFSET_TABLE_"}
     libc_libm = {"calloc", "malloc", "free", "memcpy", "memmove", "memset", "memcmp", "memchr", "strlen",
                  "strcmp", "strcpy", "strcat", "strchr", "strpbrk", "snprintf", "vsnprintf", "strtod",
-                 "localeconv", "atoi", "strtol", "exp", "tanh", "pow", "copysign", "fabs", "__stack_chk_fail",
-                 "__snprintf_chk", "__vsnprintf_chk", "__memcpy_chk", "__strcat_chk", "__memmove_chk"}
+                 "localeconv", "atoi", "strtol", "exp", "log", "sqrt", "tanh", "pow", "copysign", "fabs",
+                 "__stack_chk_fail", "__snprintf_chk", "__vsnprintf_chk", "__memcpy_chk", "__strcat_chk",
+                 "__memmove_chk"}
     assert undefined <= libc_libm, undefined - libc_libm
     so = tmp_path / "native.so"
     subprocess.run(["gcc", "-shared", "-o", str(so), *map(str, objects), "-lm"], check=True)
@@ -360,8 +361,8 @@ def test_value_references_and_the_call_sequence_are_checked(fmus, unzipped) -> N
         for call, words in [
             (lambda: host.fmu.doStep(0.0, H), "fmi2DoStep: not allowed in the state instantiated"),
             (lambda: host.fmu.getReal([0]), "fmi2GetReal: not allowed in the state instantiated"),
-            (lambda: host.fmu.setReal([70], [1.0]),
-             f"unknown value reference 70 (valid: 0..{len(host.md.modelVariables) - 1})"),
+            (lambda: host.fmu.setReal([len(host.md.modelVariables)], [1.0]),
+             f"unknown value reference {len(host.md.modelVariables)} (valid: 0..{len(host.md.modelVariables) - 1})"),
             (lambda: host.fmu.setReal([9], [1.0]), "value reference 9 ('saturation_active') is a bool"),
             (lambda: host.fmu.setBoolean([9], [True]), "'saturation_active' is an output and cannot be set"),
             (lambda: host.fmu.setInteger([0], [1]), "value reference 0 ('steer_angle') is a float, not a int"),
@@ -410,7 +411,7 @@ def _parse(data: bytes, md) -> tuple[dict[str, object], dict[str, int]]:
     assert len(payload) == n_payload and zlib.crc32(payload) == crc
     assert data[32:32 + n_model].decode() == NATIVE and data[32 + n_model:32 + n_model + n_guid].decode() == md.guid
     (layout,), at, values, offsets = struct.unpack_from("<I", payload), 4, {}, {}
-    assert layout == 1
+    assert layout == 2  # (2: the DO's friction velocity and the product fusion's new states)
     for name, kind in _layout(md):
         offsets[name] = at
         if kind == "f64":

@@ -480,7 +480,7 @@ static double kalman_step(sbw_kalman *f, double steer_prev, double speed, double
     return h1 * x1 + h2 * x2 + c * delta_e;
 }
 
-/* --- the force-based fusion (force_fusion.py) ------------------------------------------ */
+/* --- the product's fusion (force_fusion.py) -------------------------------------------- */
 
 static void force_reset(sbw_force *f) {
     f->started = f->restart = f->restart_rough = 0;
@@ -637,9 +637,9 @@ static double force_start(sbw_force *f, const sbw_params *p, double yaw_rate, do
     f->innovation = 0.0;
     f->model_torque = tm = f->applied_gain * model + f->offset;
     wc = force_schedule(f, 0.0, omega);
-    f->q = (1.0 - wc / f->L) * torque_do - tm;
+    f->q = -(wc / f->L) * torque_do;
     f->started = 1;
-    return torque_do;
+    return tm;
 }
 
 static double clamp_trail(double v, double t0) { return v < 0.0 ? 0.0 : (v > 2.0 * t0 ? 2.0 * t0 : v); }

@@ -5,7 +5,7 @@
  *   sbw_estimator/do.py           -> sbw_do_*       disturbance observer on the rack
  *   sbw_estimator/dr.py           -> sbw_dr_*       dynamics reconstruction + saturation logic
  *   sbw_estimator/fusion.py       -> sbw_kalman_*   the paper's Kalman fusion (torque_fusion_paper)
- *   sbw_estimator/force_fusion.py -> sbw_force_*    the force-based fusion (torque_fusion)
+ *   sbw_estimator/force_fusion.py -> sbw_force_*    the product's fusion (torque_fusion)
  *   sbw_estimator/estimator.py    -> sbw_estimator_* the whole estimator, one sample at a time
  *
  * The why of every equation is in those Python modules and in docs/; this file keeps the

@@ -5,10 +5,11 @@ The calibration set of docs/scenarios.md, as scenario files in
 
 - ``steady_circle.toml``: ISO 4138 constant-speed circular test -> the k_eq(|a_y|) table and the
   total trail (:func:`sbw_estimator.calibration.circle_parameters`), from the measured signals;
-- ``slalom_mu08.toml``, ``slalom_mu05.toml``, ``step_mu05.toml``, ``slalom_rough_c.toml`` (an
-  ISO 8608 class C road) and ``slalom_mu03.toml`` (snow): the tuning manoeuvres -> the observer
-  bandwidth, the force-based fusion's crossover, smoothing and trail memory, and the paper's Q
-  and R (:func:`sbw_estimator.calibration.tune`), with the tables and trail of the first step.
+- the tuning manoeuvres (:data:`TUNING`: slaloms on mu 0.8, 0.5 and 0.3 and on rough roads, steps
+  into the limit and in the linear range, swept sines, a weave, a low-speed lane change, a loaded
+  car, sensor clusters off their calibration, and the circle) -> the DO's bandwidth and friction
+  velocities, the product fusion's model branch and its corrections from the DO, and the paper's
+  Q and R (:func:`sbw_estimator.calibration.tune`), with the tables and trail of the first step.
 
 The result is ``DIR/calibration.toml`` (and ``DIR/calibration.md``, what was found); with
 ``--install`` it also replaces ``sbw_estimator/data/calibration.toml``, the estimator's (and so
@@ -33,7 +34,7 @@ CALIBRATION_DIR = REPO / "scenarios" / "calibration"
 CIRCLE = "steady_circle"
 TUNING = ("slalom_mu08", "slalom_mu05", "step_mu05", "slalom_rough_c", "slalom_mu03", "chirp_mu09", "chirp_100kmh",
           "weave_90kmh", "dlc_35kmh", "step_3ms2_110kmh", "step_limit_90kmh", "loaded_sine_90kmh",
-          "sensor_bias_slalom_70kmh", CIRCLE)
+          "sensor_bias_slalom_70kmh", "rough_b_weave_110kmh", "rough_d_slalom_45kmh", "sensor_bias_step_90kmh", CIRCLE)
 
 
 SYSTEM = REPO / "systems" / "sbw_plant.ssd"

@@ -62,15 +62,6 @@ _ROAD = (
 _UNEVEN_MAX = (
     "At the sample of the largest error (the evidence line) the truth has a narrow peak that all three "
     "estimates miss by several N.m; the DO, which carries the road's content furthest, misses it least.")
-_LOW_MU_MAX = (
-    "At the sample of the largest error (the evidence line) DR's model torque, the dry-road stiffness on a "
-    "saturated ice tire, is several times the truth, and the filter, which predicts with that model and "
-    "corrects it with the DO, sits between the two: further from the truth than the DO.")
-_SINE_LAG = (
-    "The phase decides it (the lags of the metrics, in the evidence line): DR reads the steering angle "
-    "directly and leads the truth, the DO lags it by about 30 ms, and the paper's filter, which corrects its "
-    "model with the DO, lags too. At these frequencies its lag costs more than DR's model error: its error "
-    "below 3 Hz, at the steering frequency, is above DR's.")
 _ICE_MODEL = (
     "Nothing in the estimator knows mu. Its k_eq(|a_y|) table comes from the dry-road circle test, so at the "
     "|a_y| of about 2 m/s2 that ice allows it gives the linear stiffness, while on ice the front tires are at "
@@ -79,9 +70,12 @@ _ICE_MODEL = (
 WHY = {
     ("lowest_rmse", UNEVEN): _ROAD,
     ("lowest_max", UNEVEN): _UNEVEN_MAX,
-    ("lowest_max", LOW_MU): _LOW_MU_MAX,
-    ("lowest_rmse", "sine_1p5hz"): _SINE_LAG,
-    ("lowest_rmse", "sine_2hz"): _SINE_LAG,
+    ("lowest_rmse", LOW_MU): _ICE_MODEL + (
+        "The error below 3 Hz decides it (the evidence line). In the samples where DR is off by more than 2 N.m "
+        "(the tire past its limit on ice, about half of the run) the filter's error follows DR's and is above "
+        "the DO's; in the others it is below the DO's. The DO, whose friction is read on a slow velocity since "
+        "the product's fusion was reworked, lost enough error here to fall below the filter, which predicts "
+        "with the ice-blind model (tests/studies/test_paper.py recomputes the split on this run)."),
     ("lowest_rmse", LOGIC): _ICE_MODEL + (
         "Past the limit for a large share of the run, the fusion's prediction uses that model and the DO "
         "measurement only pulls it back by the gain that R, tuned on the mu = 0.8 and 0.5 manoeuvres, allows; "
