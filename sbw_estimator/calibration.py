@@ -363,12 +363,20 @@ class FusionErrors:
             self._pool.shutdown()
 
 
+def error_floor(p: EstimatorParameters) -> float:
+    """The error below which the tuning does not tell estimates apart, N.m: the current sensor's
+    offset of its data sheet (``current_offset``) as torque, ``I_0 G K l_arm / i_s`` (0.17 N.m for
+    the shipped rack). The DO cannot be held to less, and so neither can the truth the bench is
+    compared against on a real rig."""
+    return p.current_offset * p.motor_to_rack_ratio * p.motor_torque_constant * p.steering_arm / p.steering_ratio
+
+
 def objective_value(series: Sequence[Branches], errors: Sequence[tuple[float, float]], settle: float, *,
-                    model_only: bool = False) -> float:
+                    model_only: bool = False, floor: float = 0.0) -> float:
     """:func:`fusion_objective` from the fusion's errors on each series."""
     total = 0.0
     for b, (rmse, worst) in zip(series, errors, strict=True):
-        total += math.log(rmse) + 0.5 * math.log(worst)
+        total += math.log(rmse + floor) + 0.5 * math.log(worst + floor)
         if not model_only:
             (dr_rmse, dr_max), (do_rmse, do_max) = _errors(b, b.torque_dr, settle), _errors(b, b.torque_do, settle)
             total += LOSS_WEIGHT * (max(0.0, math.log(rmse / min(dr_rmse, do_rmse)))
@@ -378,15 +386,17 @@ def objective_value(series: Sequence[Branches], errors: Sequence[tuple[float, fl
 
 def fusion_objective(series: Sequence[Branches], p: EstimatorParameters, settle: float, *,
                      model_only: bool = False) -> float:
-    """What the tuning minimises: the mean over the manoeuvres of ``log RMSE + 0.5 log(max error)``
-    of the fusion (or of its model torque alone), plus, where the fusion's RMSE or maximum error is
-    above that of the better of DR and the DO, :data:`LOSS_WEIGHT` times the log of the excess (half
-    for the maximum error). Logarithms, so that a manoeuvre in the linear range, whose errors are a
-    tenth of one at the limit, weighs as much in relative terms; the maximum error with half the weight,
-    as the evaluation judges both; and the excess over the better input because the fusion exists to
-    beat both (the model torque alone is not held to that)."""
+    """What the tuning minimises: the mean over the manoeuvres of ``log(RMSE + e_0) + 0.5
+    log(max error + e_0)`` of the fusion (or of its model torque alone), ``e_0`` the
+    :func:`error_floor`, plus, where the fusion's RMSE or maximum error is above that of the better
+    of DR and the DO, :data:`LOSS_WEIGHT` times the log of the excess (half for the maximum error).
+    Logarithms, so that a manoeuvre in the linear range, whose errors are a tenth of one at the
+    limit, weighs as much in relative terms; the floor, so that halving an error already below the
+    current sensor's own offset (0.04 -> 0.02 N.m) does not weigh as much as halving one of 1 N.m;
+    the maximum error with half the weight, as the evaluation judges both; and the excess over the
+    better input because the fusion exists to beat both (the model torque alone is not held to that)."""
     errors = [_errors(b, fusion_series(b, p, model_only=model_only), settle) for b in series]
-    return objective_value(series, errors, settle, model_only=model_only)
+    return objective_value(series, errors, settle, model_only=model_only, floor=error_floor(p))
 
 
 def _nelder_mead(objective, p: EstimatorParameters, names: Sequence[str], max_evaluations: int):
@@ -458,14 +468,15 @@ def tune(recordings: Sequence[Mapping[str, np.ndarray]], p: EstimatorParameters,
 
     series = [branches(c, p_do) for c in recordings]
     errors = FusionErrors(series, settle, workers)
+    floor = error_floor(p_do)
     try:
         p_model, model_obj, n_model = _nelder_mead(
-            lambda q: objective_value(series, errors(q, model_only=True), settle, model_only=True), p_do, MODEL_TUNED,
-            fusion_evaluations // 3)
+            lambda q: objective_value(series, errors(q, model_only=True), settle, model_only=True, floor=floor), p_do,
+            MODEL_TUNED, fusion_evaluations // 3)
         log("fusion, model branch: " + ", ".join(f"{n} {getattr(p_model, n):.4g}" for n in MODEL_TUNED)
             + f" (objective {model_obj:.4f}, {n_model} evaluations)")
-        p_f, fusion_obj, n_fusion = _nelder_mead(lambda q: objective_value(series, errors(q), settle), p_model,
-                                                 FUSION_TUNED, fusion_evaluations)
+        p_f, fusion_obj, n_fusion = _nelder_mead(lambda q: objective_value(series, errors(q), settle, floor=floor),
+                                                 p_model, FUSION_TUNED, fusion_evaluations)
         force_rmse = float(np.mean([e[0] for e in errors(p_f)]))
     finally:
         errors.close()

@@ -28,6 +28,22 @@ def test_the_objective_is_the_log_errors_plus_the_excess_over_the_better_input()
     excess = cal.LOSS_WEIGHT * (0.5 * math.log(0.9 / 0.5) + math.log(0.25 / 0.2)) / 2
     assert got == pytest.approx(base + excess, rel=1e-12)
     assert cal.objective_value([a, b], errors, settle=0.5, model_only=True) == pytest.approx(base, rel=1e-12)
+    # with a floor e_0 the errors' logs are of error + e_0; the excess over the inputs stays a plain ratio
+    floored = (math.log(0.5) + 0.5 * math.log(1.0) + math.log(0.35) + 0.5 * math.log(0.2)) / 2
+    assert cal.objective_value([a, b], errors, settle=0.5, floor=0.1) == pytest.approx(floored + excess, rel=1e-12)
+
+
+def test_the_error_floor_is_the_current_sensors_offset_as_torque() -> None:
+    """I_0 G K l_arm / i_s with the data sheet's rack (vehicle.toml), recomputed from its numbers."""
+    import tomllib
+    from importlib.resources import files
+
+    sheet = tomllib.loads(files("sbw_estimator").joinpath("data/vehicle.toml").read_text(encoding="utf-8"))
+    p = EstimatorParameters()
+    expected = (sheet["current_sensor"]["current_offset"] * p.motor_to_rack_ratio * p.motor_torque_constant
+                * p.steering_arm / p.steering_ratio)
+    assert cal.error_floor(p) == pytest.approx(expected, rel=1e-12)
+    assert 0.1 < cal.error_floor(p) < 0.3
 
 
 def test_the_replay_of_the_fusion_is_the_estimators_own() -> None:

@@ -286,7 +286,7 @@ def _wins_section(result, labels: dict[str, str]) -> list[str]:
             for k, label in (("rmse", "RMSE"), ("max_error", "maximum error"))]
     quantiles = {k: ratio_quantiles(w["ratios"][k]) for k in ("rmse", "max_error")}
     qrows = [[label, f"{q['median']:.3f}", f"{q['p90']:.3f}", f"{q['worst']:.3f}"]
-             for label, q in (("RMSE", quantiles["rmse"]), ("maximum error", quantiles["max_error"]))]
+             for label, q in (("RMSE ratio", quantiles["rmse"]), ("maximum error ratio", quantiles["max_error"]))]
     lines = ["## Where the fusion wins", "",
              f"Complete runs with DR, DO and fusion: {n}. A win is a strictly lower error (N.m) than the other "
              "method's in the same run.", "",

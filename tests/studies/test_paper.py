@@ -171,8 +171,12 @@ def test_metrics_csv_has_every_scenario_and_method(metrics) -> None:
     for (scenario, method), row in metrics.items():
         for column in ("rmse", "max_error", "amplitude_error"):
             assert math.isfinite(row[column]), (scenario, method, column)
-        # a lag is undefined only where an estimate does not follow the truth's shape (DR on ice)
-        assert math.isfinite(row["lag_ms"]) if row["lag_ms"] is not None else method in ("dr", "dr_nologic")
+        # a lag is undefined only where an estimate does not follow the truth's shape (DR on ice) or
+        # where the truth has no shape to lag behind (the quasi-static circle ramp)
+        if row["lag_ms"] is None:
+            assert method in ("dr", "dr_nologic") or scenario == "circle_ramp_mu10", (scenario, method)
+        else:
+            assert math.isfinite(row["lag_ms"])
         assert 0.0 < row["rmse"] <= row["max_error"]
         assert (row["lag_percent"] is not None) == (scenario in SINE_TESTS and row["lag_ms"] is not None)
 
@@ -265,10 +269,9 @@ def test_the_uneven_road_explanation_holds_on_this_run(paper_run, metrics) -> No
 
 
 #: (scenario, metric) where the product's fusion is behind the better of DR and the DO: the
-#: acceptance of issue 22 is not met there, and the test below checks the reason on the run
+#: acceptance (lowest RMSE and maximum error everywhere) is not met there; the test below checks why
 KNOWN_PRODUCT_LOSSES = {
-    ("dr_logic_low_mu", "rmse"): "the approach to the limit on ice: the model's trail collapses before the "
-                                 "gain estimate and the grip estimate follow, and the tuned crossover is ~0",
+    ("step_4ms2_120kmh", "max"): "a tie with DR at the step's onset, where the model lags and DR leads",
 }
 
 
@@ -286,26 +289,30 @@ def test_the_product_fusion_has_the_lowest_rmse_and_maximum_error_everywhere(met
     assert losses == set(KNOWN_PRODUCT_LOSSES)
 
 
-def test_the_product_fusions_loss_on_ice_is_the_approach_to_the_limit(paper_run) -> None:
-    """KNOWN_PRODUCT_LOSSES, checked on the signals: from where the front axle's true utilisation
-    passes 0.8 to 2 s later the fusion reads high by over 0.5 N.m on average (the force model with its
-    dry-road trail while the trail collapses), the DO within 0.3 N.m of the truth, and the estimated
-    utilisation lags the true one; over the rest of the run the fusion's RMSE is below the DO's."""
+def test_the_product_fusions_loss_on_the_fast_step_is_its_onset(paper_run, metrics) -> None:
+    """KNOWN_PRODUCT_LOSSES, checked on the signals: the fusion's largest error falls within 0.1 s of
+    the steering's onset, with the sign of a lag (the estimate behind the truth's rise), while DR's
+    error there has the sign of a lead; the two maxima are equal within 1 %; and the fusion's RMSE is
+    below DR's and the DO's."""
     import numpy as np
 
     from sim_harness.cosim.results import read_result
 
-    c, _ = read_result(paper_run / "runs" / "dr_logic_low_mu" / "result.parquet")
+    name = "step_4ms2_120kmh"
+    c, _ = read_result(paper_run / "runs" / name / "result.parquet")
     t = np.asarray(c["time"])
     truth = np.asarray(c["vehicle.feedback_torque_true"])
-    fusion, do = (np.asarray(c[f"estimator.torque_{k}"]) - truth for k in ("fusion", "do"))
-    util = np.asarray(c["vehicle.front_grip_utilization_true"])
-    start = t[np.argmax(util > 0.8)]
-    window = (t >= start) & (t < start + 2.0)
-    assert fusion[window].mean() > 0.5 and abs(do[window].mean()) < 0.3
-    assert np.asarray(c["estimator.front_grip_utilization"])[window][:500].mean() < util[window][:500].mean() - 0.3
-    rest = (t > 0.5) & ~window
-    assert np.sqrt(np.mean(fusion[rest] ** 2)) < np.sqrt(np.mean(do[rest] ** 2))
+    fusion, dr = (np.asarray(c[f"estimator.torque_{k}"]) - truth for k in ("fusion", "dr"))
+    keep = t > 0.5
+    onset = t[np.argmax(np.abs(np.asarray(c["rack.steer_angle"])) > 1e-3)]
+    at = int(np.argmax(np.abs(fusion) * keep))
+    assert 0.0 <= t[at] - onset < 0.1
+    rising = np.sign(truth[at + 20] - truth[at - 20])
+    assert np.sign(fusion[at]) == -rising  # behind the truth
+    near = (t >= onset) & (t < onset + 0.1)
+    assert np.mean(np.sign(dr[near]) == rising) > 0.5  # ahead of it
+    assert metrics[name, "fusion"]["max_error"] == pytest.approx(metrics[name, "dr"]["max_error"], rel=0.01)
+    assert metrics[name, "fusion"]["rmse"] < min(metrics[name, "dr"]["rmse"], metrics[name, "do"]["rmse"])
 
 
 def test_the_explanations_hold_on_this_run(paper_run, metrics) -> None:
@@ -501,7 +508,7 @@ def test_the_robustness_scenarios_load_and_change_only_the_plant() -> None:
     for name in ROBUSTNESS:
         s = load_scenario(EVALUATION / f"{name}.toml")
         text = (EVALUATION / f"{name}.toml").read_text(encoding="utf-8")
-        assert text.startswith("# Robustness (not in the paper): "), name
+        assert re.match(r"# [A-Z][a-z ]+ \(not in the paper\): ", text), name  # its block, and what it tests
         assert s.kind == "evaluation" and s.metrics.estimates == FMU_METHODS, name
         assert {GRIP_ESTIMATE, GRIP_TRUTH, *FMU_METHODS.values()} <= set(s.record), name
         assert set(s.seeds) == {"vehicle.sensor_seed", "vehicle.road_seed", "rack.noise_seed"}, name
