@@ -15,11 +15,13 @@ Commands::
     sbw-fusion paper --out DIR [--workers N] [--no-oracle] [--system SSD]
     sbw-fusion sweep SWEEP.toml --out DIR [--workers N | --scheduler tcp://HOST:PORT]
                         [--max-runs N] [--max-record-mb MB] [--max-steps N]
+    sbw-fusion check SCENARIO.toml|DIR ... --out DIR [--junit FILE] [--workers N]
     sbw-fusion host-env [--shell sh|fish]
 
 Exit status: 0 success; 1 a run stopped early (its rows are written, marked incomplete);
 2 bad input (the message names the file, the element and what is allowed); 130 interrupted
-(Ctrl-C; a sweep keeps its finished runs and resumes). A system loads FMUs
+(Ctrl-C; a sweep keeps its finished runs and resumes). ``check``: 0 every acceptance criterion
+holds, 1 one fails (or its run does), 2 bad input. A system loads FMUs
 only from inside its .ssp, or its .ssd's folder and below (and build/fmus): ``--allow-outside-fmus``
 (simulate, run, paper, sweep) lifts that. Outputs (simulate, run, paper, sweep) are checked before
 any work, locked against a second writer and replaced whole; one holding something other than a
@@ -247,6 +249,28 @@ def _cmd_paper(args) -> int:
     return EXIT_INCOMPLETE if result.failed else 0
 
 
+def _cmd_check(args) -> int:
+    from .studies.check import render, run_check, write_junit
+
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers {args.workers}: allowed an integer >= 1")
+    if args.junit is not None and Path(args.junit).is_dir():
+        raise ValueError(f"--junit {args.junit}: a folder; allowed a file path")
+    result = run_check(args.targets, Path(args.out), workers=args.workers)
+    print(render(result), end="")
+    if args.junit is not None:
+        write_junit(result, args.junit)
+        print(f"wrote {args.junit}")
+    for name, verdicts in result.verdicts.items():
+        for v in verdicts:
+            if not v.passed:
+                print(f"FAILED {name}: {v.criterion.text}: measured {v.measured}, bound {v.bound} "
+                      f"({Path(args.out) / 'runs' / name})", file=sys.stderr)
+    for name, error in result.errors.items():
+        print(f"FAILED {name}: the run failed: {error}", file=sys.stderr)
+    return 0 if result.passed else 1
+
+
 @_with_output(_sweep_output)
 def _cmd_sweep(args) -> int:
     from .studies.sweep import DEFAULT_MAX_RUNS, run_sweep
@@ -350,6 +374,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run a seeded sample of N of the sweep's runs (the same N every time)")
     _add_limit_options(p)
     p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("check", help="run scenarios and judge their [acceptance] criteria (exit 1 if one fails)")
+    p.add_argument("targets", nargs="+", metavar="SCENARIO", help="scenario .toml files or folders of them")
+    p.add_argument("--out", required=True, help="output folder: runs/<scenario>/ and check.md")
+    p.add_argument("--junit", default=None, metavar="FILE", help="also write JUnit XML to FILE")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
+    _add_outside_option(p)
+    p.set_defaults(func=_cmd_check)
 
     p = sub.add_parser("host-env", help="print the environment a host without Python needs for our FMUs")
     p.add_argument("--shell", default="sh", choices=("sh", "fish"))

@@ -28,6 +28,14 @@ A scenario file (see ``scenarios/`` for real ones)::
     [metrics.estimates]                      # method name = component.variable
     fusion = "estimator.torque_fusion"
 
+    [acceptance]                             # optional: what `sbw-fusion check` holds the run to
+    "fusion.rmse" = 0.8                      # N.m, an upper bound (or { min = ..., max = ... })
+    lowest = { estimate = "fusion", among = ["dr", "do"], metrics = ["rmse", "max_error"] }
+
+``[metrics]`` may also name ``grip_estimate`` and ``grip_truth`` (component.variable), the pair a
+``grip.rmse`` or ``grip.max_error`` criterion is judged on; :mod:`sim_harness.studies.acceptance`
+has the criteria's syntax.
+
 A string parameter whose variable name ends in ``_path`` or ``_file`` (``driver.csv_path``,
 ``vehicle.tire_file``) names a file: a relative one is taken relative to the scenario file's folder,
 so that a scenario runs from any working directory.
@@ -70,6 +78,8 @@ class MetricsSpec:
     estimates: dict[str, str] = field(default_factory=dict)
     settle_time: float = 0.0
     frequency: float | None = None
+    grip_estimate: str | None = None
+    grip_truth: str | None = None
 
 
 @dataclass(frozen=True)
@@ -89,6 +99,7 @@ class Scenario:
     parameters: dict[str, Any] = field(default_factory=dict)
     seeds: dict[str, int] = field(default_factory=dict)
     metrics: MetricsSpec | None = None
+    acceptance: tuple = ()  # of sim_harness.studies.acceptance.Criterion
 
     @property
     def overrides(self) -> dict[str, Any]:
@@ -108,13 +119,16 @@ _TOP = {
     "record": "a list of 'component.variable' strings",
     "parameters": "a table of component.variable = number, boolean or string",
     "seeds": "a table of component.variable = integer >= 0",
-    "metrics": "a table with truth, estimates, settle_time, frequency",
+    "metrics": "a table with truth, estimates, settle_time, frequency, grip_estimate, grip_truth",
+    "acceptance": "a table of criteria: 'estimate.metric' = bound, and lowest = { ... }",
 }
 _METRICS = {
     "truth": "a 'component.variable' string",
     "estimates": "a table of method = 'component.variable'",
     "settle_time": "a number of seconds >= 0",
     "frequency": "a number of hertz > 0",
+    "grip_estimate": "a 'component.variable' string (the grip output)",
+    "grip_truth": "a 'component.variable' string (the grip output's truth)",
 }
 
 
@@ -148,7 +162,8 @@ def load_scenario(path: str | Path) -> Scenario:
     if not path.is_file():
         raise ScenarioError(f"scenario file {path} does not exist")
     try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
 
@@ -243,7 +258,21 @@ def load_scenario(path: str | Path) -> Scenario:
                 raise fail("metrics.settle_time", f"below stop_time = {kw['stop_time']} s", m["settle_time"])
         if "frequency" in m:
             mk["frequency"] = number("frequency", 0.0, False, m, _METRICS)
+        for key in ("grip_estimate", "grip_truth"):
+            if key in m:
+                mk[key] = string(key, m, _METRICS)
+                if "." not in mk[key]:
+                    raise fail(f"metrics.{key}", _METRICS[key], m[key])
+        if ("grip_estimate" in mk) != ("grip_truth" in mk):
+            raise ScenarioError(f"{path}: [metrics] grip_estimate and grip_truth go together")
         kw["metrics"] = MetricsSpec(**mk)
+    if "acceptance" in raw:
+        from .acceptance import parse_acceptance
+
+        spec = kw.get("metrics")
+        kw["acceptance"] = parse_acceptance(
+            path, text, raw["acceptance"], list(spec.estimates) if spec else [],
+            grip=bool(spec and spec.grip_estimate), frequency=bool(spec and spec.frequency), error=ScenarioError)
     return Scenario(**kw)
 
 
@@ -283,7 +312,8 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, *, formats: tuple[str,
         raise ScenarioError(f"output folder {out}: exists and is not a folder")
     record = list(scenario.record) if scenario.record is not None else None
     if record is not None and scenario.metrics is not None:
-        for sig in (scenario.metrics.truth, *scenario.metrics.estimates.values()):
+        grip = [g for g in (scenario.metrics.grip_estimate, scenario.metrics.grip_truth) if g]
+        for sig in (scenario.metrics.truth, *scenario.metrics.estimates.values(), *grip):
             if sig not in record:
                 record.append(sig)
     meta = {"scenario": {"name": scenario.name, "file": str(scenario.path), "kind": scenario.kind,

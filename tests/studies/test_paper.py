@@ -289,6 +289,28 @@ def test_the_product_fusion_has_the_lowest_rmse_and_maximum_error_everywhere(met
     assert losses == set(KNOWN_PRODUCT_LOSSES)
 
 
+def test_the_shipped_acceptance_criteria_hold_on_this_run(metrics) -> None:
+    """Every evaluation scenario states its claims in [acceptance] (tools/write_acceptance.py): bounds
+    on the fusion's RMSE and maximum error and, but for KNOWN_PRODUCT_LOSSES, the fusion lowest of DR,
+    DO and fusion in both; judged here (sim_harness.studies.acceptance.judge, as `sbw-fusion check`
+    does) on this session's run. Each bound is above the run's value and within the tool's margins
+    (x 1.2 and x 1.25, rounded up to 3 significant digits): none is so loose that it could not fail."""
+    from sim_harness.studies.acceptance import judge
+    from sim_harness.studies.scenario import load_scenario
+
+    for name in SCENARIOS:
+        criteria = load_scenario(EVALUATION / f"{name}.toml").acceptance
+        rows = {m: metrics[name, m] for m in ("dr", "do", "fusion")}
+        verdicts = judge(criteria, rows)
+        assert all(v.passed for v in verdicts), (name, [v for v in verdicts if not v.passed])
+        bounds = {c.metric: c.high for c in criteria if c.kind == "bound" and c.estimate == "fusion"}
+        for metric, margin in (("rmse", 1.2), ("max_error", 1.25)):
+            assert metrics[name, "fusion"][metric] < bounds[metric] <= 1.01 * margin * metrics[name, "fusion"][metric]
+        ranked = {c.metric for c in criteria if c.kind == "lowest"}
+        assert ranked == {m for m in ("rmse", "max_error")
+                          if (name, "rmse" if m == "rmse" else "max") not in KNOWN_PRODUCT_LOSSES}, name
+
+
 def test_the_product_fusions_loss_on_the_fast_step_is_its_onset(paper_run, metrics) -> None:
     """KNOWN_PRODUCT_LOSSES, checked on the signals: the fusion's largest error falls within 0.1 s of
     the steering's onset, with the sign of a lag (the estimate behind the truth's rise), while DR's
