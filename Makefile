@@ -9,7 +9,7 @@ FMU_DIR := build/fmus
 FMU_STAMP := $(FMU_DIR)/.built
 FMU_INPUTS := $(wildcard fmu_src/*.py fmu_src/shim/* fmu_src/native/* vehicle_models/*.py vehicle_models/*.c vehicle_models/data/* sbw_estimator/*.py sbw_estimator/data/* sbw_common/*.py)
 
-.PHONY: all venv fmus test demo bench sweeps lint clean
+.PHONY: all venv fmus test demo bench sweeps check lint clean
 
 all: test
 
@@ -50,6 +50,11 @@ sweeps: $(FMU_STAMP)
 	  $(BIN)/sbw-fusion sweep sweeps/$$s.toml --out results/sweeps/$$s || exit $$?; \
 	  sed -n '/^## Where the fusion wins/,/^### /p' results/sweeps/$$s/report.md | sed '$$d'; \
 	done
+
+# the CI gate: every evaluation scenario's [acceptance] criteria, JUnit XML for the CI server
+# (docs/ci.md); exit 1 if one fails
+check: $(FMU_STAMP)
+	$(BIN)/sbw-fusion check scenarios/evaluation --out results/check --junit results/check.xml
 
 lint: $(INSTALLED)
 	$(BIN)/ruff check .

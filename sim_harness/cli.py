@@ -16,6 +16,7 @@ Commands::
     sbw-fusion sweep SWEEP.toml --out DIR [--workers N | --scheduler tcp://HOST:PORT]
                         [--max-runs N] [--max-record-mb MB] [--max-steps N]
     sbw-fusion check SCENARIO.toml|DIR ... --out DIR [--junit FILE] [--workers N]
+    sbw-fusion replay LOG.csv|.parquet|.mf4 --map MAP.toml --out DIR [--fmu FMU]
     sbw-fusion host-env [--shell sh|fish]
 
 Exit status: 0 success; 1 a run stopped early (its rows are written, marked incomplete);
@@ -271,6 +272,21 @@ def _cmd_check(args) -> int:
     return 0 if result.passed else 1
 
 
+def _cmd_replay(args) -> int:
+    from .studies.replay import replay, replay_folder, write_replay
+
+    fmu = Path(args.fmu) if args.fmu else Path(__file__).resolve().parents[1] / "build" / "fmus" / \
+        "SbwTorqueEstimator.fmu"
+    with replay_folder(args.log, args.out, force=args.force) as folder:  # checked before the run
+        result = replay(args.log, args.map, fmu)
+        write_replay(result, folder.work, Path(args.log), fmu)
+    print(f"replay: {result.time.size} samples through {fmu.name}; wrote {Path(args.out) / 'estimates.parquet'} "
+          f"and {Path(args.out) / 'report.md'}")
+    for r in result.metrics or []:
+        print(f"  {r['method']}: RMSE {r['rmse']:.4f} N.m, max error {r['max_error']:.4f} N.m")
+    return 0
+
+
 @_with_output(_sweep_output)
 def _cmd_sweep(args) -> int:
     from .studies.sweep import DEFAULT_MAX_RUNS, run_sweep
@@ -382,6 +398,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     _add_outside_option(p)
     p.set_defaults(func=_cmd_check)
+
+    p = sub.add_parser("replay", help="run an estimator FMU open loop over a measured log (CSV, Parquet, MDF4)")
+    p.add_argument("log", help="the log: .csv or .parquet with a 'time' column, or MDF4 (.mf4)")
+    p.add_argument("--map", required=True, help="the map file: the log's channel and unit for each input")
+    p.add_argument("--fmu", default=None, help="the estimator FMU (default build/fmus/SbwTorqueEstimator.fmu)")
+    p.add_argument("--out", required=True, help="output folder: estimates.parquet, report.md, estimates.png")
+    _add_force_option(p, "--out")
+    p.set_defaults(func=_cmd_replay)
 
     p = sub.add_parser("host-env", help="print the environment a host without Python needs for our FMUs")
     p.add_argument("--shell", default="sh", choices=("sh", "fish"))

@@ -73,14 +73,14 @@ class CriterionItem(pytest.Item):
 
         run = self.parent.run(self.config._tmp_path_factory.getbasetemp() / "sbw-check")
         if "error" in run:
-            raise CriterionFailed(f"the run failed: {run['error']}")
+            raise CriterionFailedError(f"the run failed: {run['error']}")
         (verdict,) = judge([self.criterion], run["rows"], run["grip"])
         if not verdict.passed:
-            raise CriterionFailed(f"{self.parent.scenario.name}: {self.criterion.text}: measured {verdict.measured}, "
-                                  f"bound {verdict.bound}")
+            raise CriterionFailedError(f"{self.parent.scenario.name}: {self.criterion.text}: "
+                                       f"measured {verdict.measured}, bound {verdict.bound}")
 
     def repr_failure(self, excinfo):
-        if isinstance(excinfo.value, CriterionFailed):
+        if isinstance(excinfo.value, CriterionFailedError):
             return str(excinfo.value)
         return super().repr_failure(excinfo)
 
@@ -89,5 +89,5 @@ class CriterionItem(pytest.Item):
             f"{self.parent.scenario.name}: {self.criterion.text}"
 
 
-class CriterionFailed(Exception):
+class CriterionFailedError(Exception):
     """A criterion that does not hold (reported without a traceback)."""
