@@ -15,7 +15,7 @@ Commands::
     sbw-fusion paper --out DIR [--workers N] [--no-oracle] [--system SSD]
     sbw-fusion sweep SWEEP.toml --out DIR [--workers N | --scheduler tcp://HOST:PORT]
                         [--max-runs N] [--max-record-mb MB] [--max-steps N]
-    sbw-fusion check SCENARIO.toml|DIR ... --out DIR [--junit FILE] [--workers N]
+    sbw-fusion check SCENARIO.toml|DIR ... --out DIR [--junit FILE] [--workers N] [--update-reference]
     sbw-fusion replay LOG.csv|.parquet|.mf4 --map MAP.toml --out DIR [--fmu FMU]
     sbw-fusion host-env [--shell sh|fish]
 
@@ -257,7 +257,7 @@ def _cmd_check(args) -> int:
         raise ValueError(f"--workers {args.workers}: allowed an integer >= 1")
     if args.junit is not None and Path(args.junit).is_dir():
         raise ValueError(f"--junit {args.junit}: a folder; allowed a file path")
-    result = run_check(args.targets, Path(args.out), workers=args.workers)
+    result = run_check(args.targets, Path(args.out), workers=args.workers, update_reference=args.update_reference)
     print(render(result), end="")
     if args.junit is not None:
         write_junit(result, args.junit)
@@ -396,6 +396,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder: runs/<scenario>/ and check.md")
     p.add_argument("--junit", default=None, metavar="FILE", help="also write JUnit XML to FILE")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
+    p.add_argument("--update-reference", action="store_true",
+                   help="write each scenario's [regression] reference file from its run (atomically)")
     _add_outside_option(p)
     p.set_defaults(func=_cmd_check)
 

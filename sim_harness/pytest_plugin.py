@@ -1,7 +1,8 @@
 """pytest plugin (entry point ``pytest11``): scenario files with ``[acceptance]`` as test items.
 
 ``pytest scenarios/evaluation`` collects every ``*.toml`` scenario file that has an
-``[acceptance]`` table (others are left alone) as one item per criterion, judged as
+``[acceptance]`` or ``[regression]`` table (others are left alone) as one item per criterion (and
+one for the regression against the stored reference), judged as
 ``sbw-fusion check`` judges it (:mod:`sim_harness.studies.check`): the scenario runs once, in a
 fresh worker process, into pytest's temporary folder, when its first item runs. Each item is
 marked with the scenario's kind (``evaluation``, ``calibration``, ``example``), so
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from .cosim.errors import HarnessError
 from .studies.scenario import KINDS, ScenarioError, load_scenario
 
 
@@ -31,7 +33,7 @@ def pytest_collect_file(file_path: Path, parent):
         raw = tomllib.loads(file_path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return None  # not a scenario file
-    if not isinstance(raw, dict) or "acceptance" not in raw or "system" not in raw:
+    if not isinstance(raw, dict) or not ({"acceptance", "regression"} & set(raw)) or "system" not in raw:
         return None
     return ScenarioFile.from_parent(parent, path=file_path)
 
@@ -48,6 +50,10 @@ class ScenarioFile(pytest.File):
         self._run = None
         for criterion in scenario.acceptance:
             item = CriterionItem.from_parent(self, name=criterion.text, criterion=criterion)
+            item.add_marker(getattr(pytest.mark, scenario.kind))
+            yield item
+        if scenario.regression is not None:
+            item = RegressionItem.from_parent(self, name="the run within its reference's tubes")
             item.add_marker(getattr(pytest.mark, scenario.kind))
             yield item
 
@@ -89,5 +95,28 @@ class CriterionItem(pytest.Item):
             f"{self.parent.scenario.name}: {self.criterion.text}"
 
 
-class CriterionFailedError(Exception):
+class RegressionItem(pytest.Item):
+    """Every signal of the scenario's [regression] inside its tube (sim_harness.studies.regression)."""
+
+    def runtest(self) -> None:
+        run = self.parent.run(self.config._tmp_path_factory.getbasetemp() / "sbw-check")
+        if "error" in run:
+            raise CriterionFailedError(f"the run failed: {run['error']}")
+        out = [r for r in run["tubes"] if not r.passed]
+        if out:
+            raise CriterionFailedError("; ".join(
+                f"{r.signal}: {r.missing}" if r.missing else
+                f"{r.signal} first out of its tube at t = {r.first_time:.6g} s by {r.excess:.4g} (worst {r.worst:.4g})"
+                for r in out))
+
+    def repr_failure(self, excinfo):
+        if isinstance(excinfo.value, CriterionFailedError):
+            return str(excinfo.value)
+        return super().repr_failure(excinfo)
+
+    def reportinfo(self):
+        return self.path, None, f"{self.parent.scenario.name}: {self.name}"
+
+
+class CriterionFailedError(HarnessError):
     """A criterion that does not hold (reported without a traceback)."""

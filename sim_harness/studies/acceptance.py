@@ -41,7 +41,7 @@ class Criterion:
     """One criterion: a bound (``low <= estimate.metric <= high``) or a relation (``estimate``
     lowest of ``among`` in ``metric``); ``line`` is its line in the scenario file."""
 
-    kind: str  # "bound" or "lowest"
+    kind: str  # "bound", "lowest" or "tube" (a recorded signal against its stored reference)
     estimate: str
     metric: str
     line: int
@@ -51,6 +51,8 @@ class Criterion:
 
     @property
     def text(self) -> str:
+        if self.kind == "tube":
+            return f"{self.estimate} within the reference's tube"
         if self.kind == "lowest":
             return f"{self.estimate} lowest {self.metric} of {', '.join((self.estimate, *self.among))}"
         unit = (GRIP_METRICS if self.estimate == GRIP else METRICS)[self.metric]

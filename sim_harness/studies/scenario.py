@@ -32,6 +32,11 @@ A scenario file (see ``scenarios/`` for real ones)::
     "fusion.rmse" = 0.8                      # N.m, an upper bound (or { min = ..., max = ... })
     lowest = { estimate = "fusion", among = ["dr", "do"], metrics = ["rmse", "max_error"] }
 
+    [regression]                             # optional: the run against a stored result
+    file = "reference/run.parquet"           # relative to this file (.parquet or .csv)
+    abs_tol = 1e-6                           # and rel_tol, time_tol (s): the tube of
+                                             # sim_harness.studies.regression
+
 ``[metrics]`` may also name ``grip_estimate`` and ``grip_truth`` (component.variable), the pair a
 ``grip.rmse`` or ``grip.max_error`` criterion is judged on; :mod:`sim_harness.studies.acceptance`
 has the criteria's syntax.
@@ -100,6 +105,7 @@ class Scenario:
     seeds: dict[str, int] = field(default_factory=dict)
     metrics: MetricsSpec | None = None
     acceptance: tuple = ()  # of sim_harness.studies.acceptance.Criterion
+    regression: Any = None  # sim_harness.studies.regression.RegressionSpec
 
     @property
     def overrides(self) -> dict[str, Any]:
@@ -121,6 +127,14 @@ _TOP = {
     "seeds": "a table of component.variable = integer >= 0",
     "metrics": "a table with truth, estimates, settle_time, frequency, grip_estimate, grip_truth",
     "acceptance": "a table of criteria: 'estimate.metric' = bound, and lowest = { ... }",
+    "regression": "a table with file, signals, abs_tol, rel_tol, time_tol",
+}
+_REGRESSION = {
+    "file": "a path to a .parquet or .csv result file, relative to the scenario file",
+    "signals": "a list of 'component.variable' strings",
+    "abs_tol": "a number >= 0 (in each signal's unit)",
+    "rel_tol": "a number >= 0",
+    "time_tol": "a number of seconds >= 0",
 }
 _METRICS = {
     "truth": "a 'component.variable' string",
@@ -191,6 +205,18 @@ def load_scenario(path: str | Path) -> Scenario:
             raise fail(key, spec[key], value)
         return float(value)
 
+    def table_of(name: str, spec: dict[str, str], required: str) -> dict[str, Any]:
+        """The sub-table ``name``: a table, only the keys of ``spec``, ``required`` among them."""
+        table = raw[name]
+        if not isinstance(table, dict):
+            raise fail(name, _TOP[name], table)
+        for key in table:
+            if key not in spec:
+                raise ScenarioError(f"{path}: unknown key '{name}.{key}'; allowed keys: {', '.join(spec)}")
+        if required not in table:
+            raise ScenarioError(f"{path}: required key '{name}.{required}' is missing ({spec[required]})")
+        return table
+
     name = string("name")
     if not _NAME.match(name):
         raise fail("name", _TOP["name"], name)
@@ -238,14 +264,7 @@ def load_scenario(path: str | Path) -> Scenario:
     if both:
         raise ScenarioError(f"{path}: {', '.join(sorted(both))} set both in [parameters] and [seeds]")
     if "metrics" in raw:
-        m = raw["metrics"]
-        if not isinstance(m, dict):
-            raise fail("metrics", _TOP["metrics"], m)
-        for key in m:
-            if key not in _METRICS:
-                raise ScenarioError(f"{path}: unknown key 'metrics.{key}'; allowed keys: {', '.join(_METRICS)}")
-        if "truth" not in m:
-            raise ScenarioError(f"{path}: required key 'metrics.truth' is missing ({_METRICS['truth']})")
+        m = table_of("metrics", _METRICS, "truth")
         mk: dict[str, Any] = {"truth": string("truth", m, _METRICS)}
         if "estimates" in m:
             est = m["estimates"]
@@ -266,6 +285,23 @@ def load_scenario(path: str | Path) -> Scenario:
         if ("grip_estimate" in mk) != ("grip_truth" in mk):
             raise ScenarioError(f"{path}: [metrics] grip_estimate and grip_truth go together")
         kw["metrics"] = MetricsSpec(**mk)
+    if "regression" in raw:
+        from .regression import RegressionSpec
+
+        r = table_of("regression", _REGRESSION, "file")
+        file = (path.parent / string("file", r, _REGRESSION)).resolve()
+        if file.suffix.lower() not in (".parquet", ".csv"):
+            raise fail("regression.file", _REGRESSION["file"], r["file"])
+        rk: dict[str, Any] = {"file": file}
+        if "signals" in r:
+            sig = r["signals"]
+            if not isinstance(sig, list) or not sig or not all(isinstance(x, str) and "." in x for x in sig):
+                raise fail("regression.signals", _REGRESSION["signals"], sig)
+            rk["signals"] = tuple(sig)
+        for key in ("abs_tol", "rel_tol", "time_tol"):
+            if key in r:
+                rk[key] = number(key, 0.0, True, r, _REGRESSION)
+        kw["regression"] = RegressionSpec(**rk)
     if "acceptance" in raw:
         from .acceptance import parse_acceptance
 

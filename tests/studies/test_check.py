@@ -9,6 +9,7 @@ scenario, criterion, value and bound named) and bad input (exit 2, nothing writt
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -163,11 +164,19 @@ def test_check_passes_fails_and_writes_junit(plant_fmus, tmp_path, capsys) -> No
     xml = JUnitXml.fromfile(str(junit))
     cases = [c for suite in xml for c in suite]
     assert len(cases) == 4 and all(c.is_passed for c in cases) and {c.classname for c in cases} == {"good"}
-    assert etree.parse(str(junit)).getroot().tag == "testsuites"
+    root = etree.parse(str(junit)).getroot()
+    assert root.tag == "testsuites"
+    for suite in root.iter("testsuite"):  # what the Jenkins JUnit schema requires of a suite, and of a case
+        assert {"name", "tests", "failures", "errors", "time", "timestamp", "hostname"} <= set(suite.attrib)
+        assert re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d", suite.get("timestamp"))
+        assert int(suite.get("tests")) == len(suite.findall("testcase"))
+        assert all({"name", "classname"} <= set(c.attrib) for c in suite.iter("testcase"))
 
     assert main(["check", str(tmp_path / "scenarios"), "--out", str(out), "--junit", str(junit),
                  "--allow-outside-fmus", "--workers", "2"]) == 1
     captured = capsys.readouterr()
+    assert "good: reused (inputs unchanged)" in captured.out and "worse: ran" in captured.out
+    assert "1 runs reused (inputs unchanged)" in captured.out
     assert "FAILED worse: fusion.rmse <= 0.8 N.m: measured" in captured.err
     assert f"bound value <= 0.8 N.m ({out / 'runs' / 'worse'})" in captured.err
     failed = {(c.classname, c.name): c for suite in JUnitXml.fromfile(str(junit)) for c in suite if not c.is_passed}
@@ -185,7 +194,7 @@ def test_check_refuses_bad_input_before_running(plant_fmus, tmp_path, capsys) ->
     none.write_text('name = "plain"\nsystem = "x.ssd"\nstop_time = 1.0\n', encoding="utf-8")
     out = tmp_path / "out"
     for argv, words in ([[str(good), str(bad)], "the bound must be a finite number"],
-                        [[str(none)], "no [acceptance] table: nothing to check"],
+                        [[str(none)], "no [acceptance] or [regression] table: nothing to check"],
                         [[str(good), str(good)], "scenarios named twice: good"],
                         [[str(tmp_path / "systems")], "a folder without scenario files"],
                         [[str(good), "--workers", "0"], "--workers 0: allowed an integer >= 1"]):
@@ -227,3 +236,59 @@ def test_pytest_judges_a_scenario_as_check_does(plant_fmus, tmp_path) -> None:
     assert "2 failed, 6 passed" in text
     assert "FAILED scenarios/worse.toml::fusion.rmse <= 0.8 N.m" in text
     assert "worse: fusion lowest rmse of fusion, dr, do: measured" in text
+
+
+# ------------------------------------------------------------- regression against a stored reference
+
+def test_the_tube_holds_an_edge_within_its_time_tolerance_and_not_beyond() -> None:
+    """A unit step at 1.000 s as the reference; the run's step 4 ms late stays inside a tube of
+    time_tol 5 ms and leaves one of 3 ms first at 1.003 s, by 1 - abs_tol (the step's height)."""
+    from sim_harness.studies.regression import RegressionSpec, compare, tube
+
+    t = np.round(np.arange(0.0, 2.0, 1e-3), 9)
+    ref = {"time": t, "x": (t >= 1.0).astype(float)}
+    run = {"time": t, "x": (t >= 1.004).astype(float)}
+    wide = compare(run, ref, RegressionSpec(Path("r.parquet"), abs_tol=1e-3, rel_tol=0.0, time_tol=0.005))
+    assert wide[0].passed
+    (narrow,) = compare(run, ref, RegressionSpec(Path("r.parquet"), abs_tol=1e-3, rel_tol=0.0, time_tol=0.003))
+    assert not narrow.passed and narrow.first_time == pytest.approx(1.003) and narrow.excess == pytest.approx(1 - 1e-3)
+    low, high = tube(t, ref["x"], 0.1, 0.0, 0.0)  # no time tolerance: the value plus or minus the tolerance
+    assert np.allclose(high - low, 0.2, rtol=0.0, atol=1e-15)
+
+
+def test_the_tube_has_its_absolute_and_relative_tolerance() -> None:
+    from sim_harness.studies.regression import RegressionSpec, compare
+
+    t = np.arange(0.0, 1.0, 1e-3)
+    y = 10.0 * np.sin(2 * math.pi * t)
+    spec = RegressionSpec(Path("r.csv"), abs_tol=1e-3, rel_tol=1e-2)
+    inside = compare({"time": t, "y": y * 1.005 + 5e-4}, {"time": t, "y": y}, spec)[0]
+    assert inside.passed
+    out = compare({"time": t, "y": y * 1.02}, {"time": t, "y": y}, spec)[0]
+    i = int(np.argmax(np.abs(y) * 0.02 > 1e-3 + 1e-2 * np.abs(y)))  # where 2 % first exceeds the tube
+    assert not out.passed and out.first_time == pytest.approx(t[i])
+    assert out.worst == pytest.approx(10.0 * (0.02 - 0.01) - 1e-3, rel=1e-3)
+    missing = compare({"time": t}, {"time": t, "y": y}, spec)[0]
+    assert not missing.passed and missing.missing == "y is not in the run"
+
+
+def test_check_regresses_a_run_against_its_reference_and_updates_it(plant_fmus, tmp_path, capsys) -> None:
+    from sim_harness.cli import main
+
+    regression = ('\n[regression]\nfile = "ref/good.parquet"\nsignals = ["estimator.torque_fusion", '
+                  '"estimator.torque_do"]\nabs_tol = 1e-9\nrel_tol = 1e-9\ntime_tol = 0.0\n')
+    path = bench_scenario(tmp_path, plant_fmus, "good", acceptance='"fusion.rmse" = 0.8\n' + regression)
+    out = tmp_path / "out"
+    assert main(["check", str(path), "--out", str(out), "--allow-outside-fmus"]) == 1  # no reference yet
+    assert "reference " in capsys.readouterr().err
+    assert main(["check", str(path), "--out", str(out), "--allow-outside-fmus", "--update-reference"]) == 0
+    ref = path.parent / "ref" / "good.parquet"
+    assert ref.is_file() and not [p for p in ref.parent.iterdir() if p.name.startswith(".")]
+    capsys.readouterr()
+    assert main(["check", str(path), "--out", str(out), "--allow-outside-fmus"]) == 0  # the same run: inside
+    assert "estimator.torque_fusion within the reference's tube" in capsys.readouterr().out
+    worse = path.read_text(encoding="utf-8").replace("[parameters]\n", '[parameters]\n"estimator.model_trail" = 0.03\n')
+    path.write_text(worse, encoding="utf-8")
+    assert main(["check", str(path), "--out", str(out), "--allow-outside-fmus"]) == 1
+    err = capsys.readouterr().err
+    assert "FAILED good: estimator.torque_fusion within the reference's tube" in err and "first out at t = " in err
