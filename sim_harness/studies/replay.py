@@ -270,7 +270,13 @@ def replay(log_path: str | Path, map_path: str | Path, fmu: str | Path) -> Repla
     nan_counts = {n: int(np.isnan(v).sum()) for n, v in si.items()}
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
-        outputs = pool.submit(run_fmu, str(fmu), grid, si, m.parameters, m.step).result()
+        try:
+            outputs = pool.submit(run_fmu, str(fmu), grid, si, m.parameters, m.step).result()
+        except ReplayError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - not an FMU we can run (or it failed): say which, exit 2
+            raise ReplayError(f"FMU {fmu}: {type(exc).__name__}: {exc} (allowed: an FMI 2.0 co-simulation FMU "
+                              "with the estimator's inputs, e.g. build/fmus/SbwTorqueEstimator.fmu)") from None
     metrics = None
     if reference is not None:
         from .metrics import evaluate

@@ -141,9 +141,11 @@ def test_bad_logs_and_maps_are_refused_naming_what_is_wrong(bench_run, plant_fmu
     cases.append(([str(log), "--map", str(partial)], "[inputs] must name exactly steer_angle"))
     cases.append(([str(tmp_path / "nope.mf4"), "--map", str(good_map)], "does not exist"))
     cases.append(([str(good_map), "--map", str(good_map)], "unknown format '.toml'"))
+    cases.append(([str(log), "--map", str(good_map), "--fmu", str(good_map)], "allowed: an FMI 2.0 co-simulation FMU"))
     out = tmp_path / "out"
     for argv, words in cases:
-        assert main(["replay", *argv, "--out", str(out), "--fmu", str(plant_fmus["SbwTorqueEstimatorNative"])]) == 2
+        fmu = [] if "--fmu" in argv else ["--fmu", str(plant_fmus["SbwTorqueEstimatorNative"])]
+        assert main(["replay", *argv, "--out", str(out), *fmu]) == 2
         err = capsys.readouterr().err
         assert words in err, err
         assert not out.exists()  # nothing half-written
