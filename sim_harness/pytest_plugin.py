@@ -69,7 +69,22 @@ class ScenarioFile(pytest.File):
         return self._run
 
 
-class CriterionItem(pytest.Item):
+class _ScenarioItem(pytest.Item):
+    """An item judged on its file's run (shared by the file's items), its failure told in one line."""
+
+    def scenario_run(self) -> dict:
+        run = self.parent.run(self.config._tmp_path_factory.getbasetemp() / "sbw-check")
+        if "error" in run:
+            raise CriterionFailedError(f"the run failed: {run['error']}")
+        return run
+
+    def repr_failure(self, excinfo):
+        if isinstance(excinfo.value, CriterionFailedError):
+            return str(excinfo.value)
+        return super().repr_failure(excinfo)
+
+
+class CriterionItem(_ScenarioItem):
     def __init__(self, *, criterion, **kwargs) -> None:
         super().__init__(**kwargs)
         self.criterion = criterion
@@ -77,42 +92,27 @@ class CriterionItem(pytest.Item):
     def runtest(self) -> None:
         from .studies.acceptance import judge
 
-        run = self.parent.run(self.config._tmp_path_factory.getbasetemp() / "sbw-check")
-        if "error" in run:
-            raise CriterionFailedError(f"the run failed: {run['error']}")
+        run = self.scenario_run()
         (verdict,) = judge([self.criterion], run["rows"], run["grip"])
         if not verdict.passed:
             raise CriterionFailedError(f"{self.parent.scenario.name}: {self.criterion.text}: "
                                        f"measured {verdict.measured}, bound {verdict.bound}")
-
-    def repr_failure(self, excinfo):
-        if isinstance(excinfo.value, CriterionFailedError):
-            return str(excinfo.value)
-        return super().repr_failure(excinfo)
 
     def reportinfo(self):
         return self.path, self.criterion.line - 1 if self.criterion.line else None, \
             f"{self.parent.scenario.name}: {self.criterion.text}"
 
 
-class RegressionItem(pytest.Item):
+class RegressionItem(_ScenarioItem):
     """Every signal of the scenario's [regression] inside its tube (sim_harness.studies.regression)."""
 
     def runtest(self) -> None:
-        run = self.parent.run(self.config._tmp_path_factory.getbasetemp() / "sbw-check")
-        if "error" in run:
-            raise CriterionFailedError(f"the run failed: {run['error']}")
-        out = [r for r in run["tubes"] if not r.passed]
+        out = [r for r in self.scenario_run()["tubes"] if not r.passed]
         if out:
             raise CriterionFailedError("; ".join(
                 f"{r.signal}: {r.missing}" if r.missing else
                 f"{r.signal} first out of its tube at t = {r.first_time:.6g} s by {r.excess:.4g} (worst {r.worst:.4g})"
                 for r in out))
-
-    def repr_failure(self, excinfo):
-        if isinstance(excinfo.value, CriterionFailedError):
-            return str(excinfo.value)
-        return super().repr_failure(excinfo)
 
     def reportinfo(self):
         return self.path, None, f"{self.parent.scenario.name}: {self.name}"

@@ -75,7 +75,7 @@ def collect(targets: list[str | Path]) -> tuple[list[Scenario], list[str]]:
     if twice:
         raise ScenarioError(f"scenarios named twice: {', '.join(twice)} (each runs into runs/<name>)")
     if not chosen:
-        raise ScenarioError(f"{', '.join(map(str, targets))}: no scenario with an [acceptance] table")
+        raise ScenarioError(f"{', '.join(map(str, targets))}: no scenario with an [acceptance] or [regression] table")
     return chosen, skipped
 
 
@@ -129,17 +129,11 @@ def inputs_key(scenario: Scenario) -> str:
     ``*_file`` parameters name. A finished run with the same key is reused."""
     import hashlib
 
-    from ..cosim.master import read_fmu_description
-    from ..cosim.ssp import load_system
+    from .sweep import hash_fmu_guids
 
     h = hashlib.sha256(scenario.path.read_bytes())
     h.update(scenario.system.read_bytes())
-    with load_system(scenario.system, check_fmus=False) as system:
-        for c in system.components:
-            md, problem = read_fmu_description(c.fmu)
-            if md is None:
-                raise ScenarioError(f"{scenario.path}: {problem} (build the FMUs: make fmus)")
-            h.update(f"{c.name}:{md.guid}".encode())
+    hash_fmu_guids(h, scenario.system, lambda problem: ScenarioError(f"{scenario.path}: {problem}"))
     for key, value in sorted(scenario.parameters.items()):
         if key.endswith(("_path", "_file")) and isinstance(value, str) and Path(value).is_file():
             h.update(key.encode() + Path(value).read_bytes())
@@ -165,14 +159,14 @@ def run_check(targets: list[str | Path], out: str | Path, *, workers: int | None
     result = CheckResult(out, skipped=skipped)
     from dask.distributed import Client, as_completed
 
-    from .sweep import _local_cluster
+    from .sweep import local_cluster
 
     n = max(1, min(workers or os.cpu_count() or 1, len(scenarios)))
     runs = {}
     (out / "runs").mkdir(parents=True, exist_ok=True)
     # the sweep's Dask pool: one-thread worker processes (a fresh interpreter each, no FMU state
     # shared with this process)
-    with _local_cluster(n) as cluster, Client(cluster) as client:
+    with local_cluster(n) as cluster, Client(cluster) as client:
         futures = {client.submit(check_scenario, str(s.path), str(out / "runs" / s.name), update_reference,
                                  key=f"check-{s.name}", pure=False, retries=0): s for s in scenarios}
         for future in as_completed(list(futures)):
@@ -228,9 +222,9 @@ def render(result: CheckResult) -> str:
     for name, error in result.errors.items():
         lines.append(f"| {name} | (the run) | - | completes | **FAIL**: {error.splitlines()[0]} |")
     total = sum(len(v) for v in result.verdicts.values())
-    failed = sum(not x.passed for v in result.verdicts.values() for x in v) + len(result.errors)
-    lines += ["", f"{total - sum(not x.passed for v in result.verdicts.values() for x in v)} of {total} criteria "
-              f"hold on {len(result.verdicts)} scenarios; {failed} failing"
+    not_held = sum(not x.passed for v in result.verdicts.values() for x in v)
+    lines += ["", f"{total - not_held} of {total} criteria "
+              f"hold on {len(result.verdicts)} scenarios; {not_held + len(result.errors)} failing"
               + (f"; {len(result.errors)} runs failed" if result.errors else "")
               + (f"; {result.reused} runs reused (inputs unchanged)" if result.reused else "")
               + (f"; without [acceptance], not run: {', '.join(result.skipped)}" if result.skipped else "")

@@ -120,15 +120,11 @@ def write_reference(run: dict[str, np.ndarray], spec: RegressionSpec) -> Path:
 
 
 def read_reference(spec: RegressionSpec) -> dict[str, np.ndarray]:
-    """The reference file's columns (``time`` first)."""
+    """The reference file's columns (``time`` first): a file :func:`write_reference` wrote, or any
+    result file (:func:`sim_harness.cosim.results.read_result`: ``sbw-fusion run``'s result.parquet)."""
+    from ..cosim.results import read_result
+
     if not spec.file.is_file():
         raise FileNotFoundError(f"reference {spec.file} does not exist (write it: sbw-fusion check --update-reference)")
-    if spec.file.suffix.lower() == ".parquet":
-        import pyarrow.parquet as pq
-
-        table = pq.read_table(spec.file)
-        return {n: np.asarray(table.column(n).to_numpy(zero_copy_only=False), dtype=float) for n in table.column_names}
-    with open(spec.file, encoding="utf-8") as fh:
-        names = fh.readline().strip().split(",")
-    data = np.loadtxt(spec.file, delimiter=",", skiprows=1, ndmin=2)
-    return {n: data[:, j] for j, n in enumerate(names)}
+    columns, _ = read_result(spec.file)
+    return {n: np.asarray(v, dtype=float) for n, v in columns.items()}

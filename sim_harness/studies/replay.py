@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import math
 import multiprocessing
-import tomllib
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -84,13 +83,10 @@ class ReplayMap:
 
 
 def load_map(path: str | Path) -> ReplayMap:
+    from .scenario import read_toml
+
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ReplayError(f"map file {path} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ReplayError(f"{path}: not valid TOML: {exc}") from None
+    _, raw = read_toml(path, ReplayError, f"map file {path} does not exist")
     unknown = set(raw) - {"inputs", "reference", "parameters", "step"}
     if unknown:
         raise ReplayError(f"{path}: unknown key(s) {', '.join(sorted(unknown))}; allowed: inputs, reference, "
@@ -191,12 +187,10 @@ def resample(log: dict[str, tuple[np.ndarray, np.ndarray]], step: float, path: P
     for name, (t, v) in log.items():
         at = np.searchsorted(t, grid)
         exact = (at < t.size) & (t[np.minimum(at, t.size - 1)] == grid)
+        # between two samples np.interp is NaN if either is; at a sample it would be NaN beside a NaN
+        # neighbour too (0 * NaN), so the samples the grid meets are taken as they are
         values = np.interp(grid, t, v)
-        # a NaN in the log stays a NaN where it is used (np.interp would carry it to its neighbours only)
-        lo, hi = np.clip(at - 1, 0, t.size - 1), np.clip(at, 0, t.size - 1)
-        nan = np.isnan(v[hi]) | (~exact & np.isnan(v[lo]))
         values[exact] = v[at[exact]]
-        values[nan] = math.nan
         out[name] = values
     return grid, out
 

@@ -164,6 +164,18 @@ def _file_parameter(path: Path, key: str, value: Any) -> Any:
     return value
 
 
+def read_toml(path: Path, error: type[InputError], missing: str) -> tuple[str, dict[str, Any]]:
+    """The text and the table of the TOML file ``path``; ``error(missing)`` if it does not exist,
+    ``error`` naming the file and the parser's message if it is not valid TOML."""
+    try:
+        text = path.read_text(encoding="utf-8")
+        return text, tomllib.loads(text)
+    except FileNotFoundError:
+        raise error(missing) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: not valid TOML: {exc}") from None
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and check a scenario file.
 
@@ -175,11 +187,7 @@ def load_scenario(path: str | Path) -> Scenario:
     path = Path(path)
     if not path.is_file():
         raise ScenarioError(f"scenario file {path} does not exist")
-    try:
-        text = path.read_text(encoding="utf-8")
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    text, raw = read_toml(path, ScenarioError, f"scenario file {path} does not exist")
 
     def fail(key: str, allowed: str, value: Any = None, what: str = "") -> ScenarioError:
         found = f", got {type(value).__name__} {value!r}" if value is not None else ""

@@ -70,7 +70,6 @@ import socket
 import sys
 import threading
 import time
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -78,7 +77,7 @@ from typing import Any
 from ..cosim.errors import EXIT_INTERRUPTED, HarnessError, InputError
 from ..cosim.limits import Limits, allowing, current, estimate, grid_text, problem
 from ..cosim.results import atomic_write
-from .scenario import Scenario, ScenarioError, load_scenario
+from .scenario import Scenario, ScenarioError, load_scenario, read_toml
 
 _NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 _SCENARIO_KEYS = ("stop_time", "step_size")
@@ -137,12 +136,7 @@ def _scalar(value: Any) -> bool:
 def load_sweep(path: str | Path) -> Sweep:
     """Read and check a sweep file. Raises :class:`SweepError` (or the scenario's ScenarioError)."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SweepError(f"{path}: no such sweep file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"{path}: not valid TOML: {exc}") from None
+    _, raw = read_toml(path, SweepError, f"{path}: no such sweep file")
     unknown = sorted(set(raw) - _TOP)
     if unknown:
         raise SweepError(f"{path}: unknown key(s) {', '.join(unknown)}: allowed {', '.join(sorted(_TOP))}")
@@ -402,17 +396,23 @@ def sample_runs(sweep: Sweep, runs: list[Run], n: int) -> list[Run]:
 def fingerprint(sweep: Sweep) -> str:
     """SHA-256 of the scenario file and the GUIDs of its system's FMUs (what a result depends on
     beyond the run's parameters)."""
+    h = hashlib.sha256(sweep.scenario.path.read_bytes())
+    hash_fmu_guids(h, sweep.scenario.system, lambda problem: SweepError(f"{sweep.path}: {problem}"))
+    return h.hexdigest()
+
+
+def hash_fmu_guids(h, system_path: Path, error) -> None:
+    """Add ``component:GUID`` of each FMU of the system to the hash ``h`` (a GUID is a hash of
+    the FMU's bundled sources and data); an FMU that cannot be read raises ``error(problem)``."""
     from ..cosim.master import read_fmu_description
     from ..cosim.ssp import load_system
 
-    h = hashlib.sha256(sweep.scenario.path.read_bytes())
-    with load_system(sweep.scenario.system, check_fmus=False) as system:
+    with load_system(system_path, check_fmus=False) as system:
         for c in system.components:
             md, problem = read_fmu_description(c.fmu)
             if md is None:
-                raise SweepError(f"{sweep.path}: {problem} (build the FMUs: make fmus)")
+                raise error(f"{problem} (build the FMUs: make fmus)")
             h.update(f"{c.name}:{md.guid}".encode())
-    return h.hexdigest()
 
 
 # ------------------------------------------------------------------ one run, on a worker
@@ -609,7 +609,7 @@ def _in_main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-def _local_cluster(n: int):
+def local_cluster(n: int):
     """A LocalCluster of ``n`` one-thread worker processes that ignore SIGINT: Ctrl-C at a terminal
     reaches the whole process group, and the client, not each worker, stops the sweep. (They
     inherit SIG_IGN when spawned; meanwhile, a few seconds, Ctrl-C is ignored.)"""
@@ -634,7 +634,7 @@ def _compute(sweep: Sweep, todo: list[Run], out: Path, records: dict[str, dict[s
     interrupted = False
     try:
         if scheduler is None:
-            cluster = _local_cluster(max(1, workers or os.cpu_count() or 1))
+            cluster = local_cluster(max(1, workers or os.cpu_count() or 1))
         try:
             client = Client(cluster if cluster is not None else scheduler, timeout=f"{connect_timeout}s")
         except (OSError, TimeoutError) as exc:
