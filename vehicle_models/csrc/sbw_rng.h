@@ -11,6 +11,7 @@
 #ifndef SBW_RNG_H
 #define SBW_RNG_H
 
+#include <stddef.h>
 #include <stdint.h>
 
 typedef struct {
@@ -28,5 +29,17 @@ double sbw_rng_next_double(sbw_rng *r);
 double sbw_rng_standard_normal(sbw_rng *r);
 /* low + (high - low) * next_double (numpy: Generator.uniform(low, high)) */
 double sbw_rng_uniform(sbw_rng *r, double low, double high);
+
+/* n draws into out[0 .. n-1], the same numbers as n single draws (numpy's blocks: random_raw(n),
+ * standard_normal(n), uniform(low, high, n)) */
+void sbw_rng_fill_uint64(sbw_rng *r, uint64_t *out, size_t n);
+void sbw_rng_fill_standard_normal(sbw_rng *r, double *out, size_t n);
+void sbw_rng_fill_uniform(sbw_rng *r, double low, double high, double *out, size_t n);
+
+/* The state as four words (state high, state low, increment high, increment low: numpy's
+ * bit_generator.state, split in 64-bit halves), for an FMU's serialized state; set_words
+ * refuses (-1, state unchanged) an even increment, which no seeding produces. */
+void sbw_rng_get_words(const sbw_rng *r, uint64_t words[4]);
+int sbw_rng_set_words(sbw_rng *r, const uint64_t words[4]);
 
 #endif /* SBW_RNG_H */
