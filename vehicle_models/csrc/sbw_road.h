@@ -30,7 +30,8 @@ int sbw_road_build(sbw_road *road, int road_class, uint64_t road_seed, double ro
                    double track_width, char *why, size_t nwhy);
 void sbw_road_free(sbw_road *road);
 
-/* RoadProfile.elevation_and_slope(x): left and right elevation (m) and slope */
+/* RoadProfile.elevation_and_slope(x): left and right elevation (m) and slope; NaN for a
+ * non-finite x (which Python refuses) */
 void sbw_road_at(const sbw_road *road, double x, double *zl, double *zr, double *sl, double *sr);
 
 #endif /* SBW_ROAD_H */
