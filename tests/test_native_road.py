@@ -199,3 +199,14 @@ def test_bad_parameters_refused_like_python(lib, kw):
 def test_short_message_buffer(lib):
     rc, _, why = build(lib, nwhy=12, road_class=6)
     assert rc == -1 and why == "parameter '"
+
+
+@pytest.mark.parametrize("value", [12.5, -3.0, 10.000000000000002, 1e16, 1.5e16, 123456789012345678.0,
+                                   1234567890123456.0, 9999999999999998.0, 1e22, 1.7976931348623157e308,
+                                   -0.0001, -1e-05, -5e-324, -2.2250738585072014e-308, -0.1, -1 / 3])
+def test_values_printed_as_python_repr(lib, value):
+    """The refused value appears as Python's repr(float) would print it."""
+    with pytest.raises(ParameterError) as refused:
+        python_road(value)
+    rc, _, why = build(lib, value)
+    assert rc == -1 and why == str(refused.value)
