@@ -82,6 +82,7 @@ def _declare(lib: ctypes.CDLL) -> ctypes.CDLL:
     P, R, Out, d = ctypes.POINTER(Params), ctypes.POINTER(Rack), ctypes.POINTER(Outputs), ctypes.c_double
     for name, args, result in (
         ("sbw_rack_init", (R, P), None),
+        ("sbw_rack_rebuild", (R, P), None),
         ("sbw_rack_fmu_init", (R, P, d, Out), None),
         ("sbw_rack_fmu_step", (R, P, d, d, d, Out), None),
         ("sbw_rack_advance_duration", (R, P, d, d, d), None),
@@ -331,3 +332,33 @@ def test_ctypes_mirrors_match_the_c_structs(lib) -> None:
     assert lib.layout_params() == ctypes.sizeof(Params)
     assert lib.layout_rack() == ctypes.sizeof(Rack)
     assert lib.layout_outputs() == ctypes.sizeof(Outputs)
+
+
+def test_a_copied_state_continues_as_the_original(lib) -> None:
+    """An FMU state is a copy of sbw_rack (no pointers): restored, it repeats the run bit for bit,
+    noise included; sbw_rack_rebuild gives the derived constants back from the parameters."""
+    values = CASES["noise_loud"]
+    p, sets = _params(values)
+    _prepare(lib, sets[1].noise_seed)
+    rack, out = Rack(), Outputs()
+    lib.sbw_rack_fmu_init(ctypes.byref(rack), ctypes.byref(p), 0.0, ctypes.byref(out))
+    inputs = _inputs(400)
+    for theta, force in inputs[:200]:
+        lib.sbw_rack_fmu_step(ctypes.byref(rack), ctypes.byref(p), theta, force, 1e-3, ctypes.byref(out))
+    saved = Rack.from_buffer_copy(rack)
+
+    def run() -> list[tuple]:
+        rows = []
+        for theta, force in inputs[200:]:
+            lib.sbw_rack_fmu_step(ctypes.byref(rack), ctypes.byref(p), theta, force, 1e-3, ctypes.byref(out))
+            rows.append(tuple(getattr(out, name) for name in OUTPUTS))
+        return rows
+
+    first = run()
+    ctypes.memmove(ctypes.byref(rack), ctypes.byref(saved), ctypes.sizeof(Rack))
+    derived = (rack.mass, rack.gk, rack.current_gain, tuple(rack.k))
+    rack.mass = rack.gk = rack.current_gain = 0.0
+    rack.k[:] = [0.0] * 17
+    lib.sbw_rack_rebuild(ctypes.byref(rack), ctypes.byref(p))
+    assert (rack.mass, rack.gk, rack.current_gain, tuple(rack.k)) == derived
+    assert run() == first

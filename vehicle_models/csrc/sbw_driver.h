@@ -87,8 +87,9 @@ int sbw_read_steering_csv(const char *path, sbw_driver_table *table, const char 
                           char *why, size_t nwhy);
 void sbw_driver_table_free(sbw_driver_table *table);
 
-/* Driver(params) for parameters that passed the checks: the state, and the table of the csv
- * manoeuvre (read from csv_path; empty for the others). 0, or -1 as sbw_read_steering_csv. */
+/* Driver(params): the state, and the table of the csv manoeuvre (read from csv_path; empty for
+ * the others). The two checks above are repeated first (kind ParameterError); the ranges are the
+ * caller's to check. 0, or -1 as sbw_read_steering_csv. */
 int sbw_driver_init(sbw_driver *d, sbw_driver_table *table, const sbw_driver_params *p,
                     const char **kind, char *why, size_t nwhy);
 
