@@ -1,9 +1,10 @@
 """Build of the compiled parts (vehicle_models' kernels, the master's stepping loop); everything
 else is in pyproject.toml.
 
-``vehicle_models/_kernels.c`` must give the same bits as the Python equations
-(``vehicle_models.vehicle``, ``vehicle_models.rack``): no fused multiply-add contraction, no
-fast-math, and no pow(x, 2) rewritten as x * x (glibc's pow, which Python calls, may differ).
+``vehicle_models/_kernels.c`` and the vehicle's equations it wraps (``vehicle_models/csrc``) must
+give the same bits as the Python equations (``vehicle_models.vehicle``, ``vehicle_models.rack``): no
+fused multiply-add contraction, no fast-math, and no pow(x, 2) rewritten as x * x (glibc's pow,
+which Python calls, may differ).
 """
 
 from setuptools import Extension, setup
@@ -12,7 +13,11 @@ setup(
     ext_modules=[
         Extension(
             "vehicle_models._kernels",
-            sources=["vehicle_models/_kernels.c"],
+            # the vehicle's equations are the C of vehicle_models/csrc, shared with the native plant FMU
+            sources=["vehicle_models/_kernels.c", "vehicle_models/csrc/sbw_vehicle_kernel.c"],
+            include_dirs=["vehicle_models/csrc"],
+            depends=["vehicle_models/csrc/sbw_vehicle_kernel.h", "vehicle_models/csrc/sbw_plant_constants.h",
+                     "vehicle_models/csrc/sbw_road.h"],
             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math", "-fno-builtin-pow", "-std=c11"],
             libraries=["m"],
         ),

@@ -19,6 +19,10 @@ from .steering import KingpinGeometry, SteeringLinkage
 from .tire import MagicFormulaTire
 from .vehicle import VehicleModel, VehicleOutputs, VehicleParameters
 
+STEP_COUNT_SLACK = 1e-9
+"""The number of Runge-Kutta steps of an interval is ``ceil(duration / solver_step - STEP_COUNT_SLACK)``:
+an interval that is a whole number of solver steps up to rounding takes that number, not one more."""
+
 
 @dataclass(frozen=True)
 class PlantSettings:
@@ -65,7 +69,7 @@ class VehiclePlantModel:
     def advance(self, delta: float, accel_cmd: float, duration: float) -> None:
         """Integrate over ``duration`` s with road-wheel angle ``delta`` (rad) and
         acceleration demand ``accel_cmd`` (m/s2) held; then sample the sensors."""
-        n = max(1, math.ceil(duration / self.settings.solver_step - 1e-9))
+        n = max(1, math.ceil(duration / self.settings.solver_step - STEP_COUNT_SLACK))
         h = duration / n
         self.state = self.model.advance(self.state, h, n, delta, accel_cmd, self.out)
         self._measure()

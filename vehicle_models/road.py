@@ -53,7 +53,9 @@ ISO8608_GD_N0 = {1: 16e-6, 2: 64e-6, 3: 256e-6, 4: 1024e-6, 5: 4096e-6}
 
 ROAD_CLASS_NAMES = {0: "flat", 1: "A", 2: "B", 3: "C", 4: "D", 5: "E"}
 
+_MIN_POINTS = 16
 _MAX_POINTS = 2_000_000
+"""Allowed number of grid points of a profile, ``round(road_length / road_spacing)``."""
 
 
 def iso8608_psd(n: Any, road_class: int) -> Any:
@@ -106,9 +108,9 @@ class RoadParameters:
         _check_int("road_class", self.road_class, "one of 0, 1, 2, 3, 4, 5")
         _check_int("road_seed", self.road_seed, "[0, inf)")
         points = round(self.road_length / self.road_spacing)
-        if not 16 <= points <= _MAX_POINTS:
+        if not _MIN_POINTS <= points <= _MAX_POINTS:
             raise ParameterError("road_spacing", self.road_spacing,
-                                 f"road_length / road_spacing in [16, {_MAX_POINTS}]")
+                                 f"road_length / road_spacing in [{_MIN_POINTS}, {_MAX_POINTS}]")
         if self.n_max <= self.n_min:
             raise ParameterError("n_max", self.n_max, f"(n_min = {self.n_min!r}, 100.0] 1/m")
 

@@ -52,6 +52,21 @@ _EPS_STIFF = 1e-6  # N/rad, guard of K_ya in S_Hf = S_Hy + S_Vy / K_ya
 _TWO_OVER_PI = 2.0 / math.pi
 
 
+TIRE_K_NAMES = (
+    "fz0", "inv_fz0", "kya_fac", "inv_pky2fz0", "pky3", "pky4", "cy", "pdy1", "pdy2", "pdy3",
+    "pey1", "pey2", "pey3", "pey4", "ley", "phy1", "phy2", "phy3", "pvy1", "pvy2", "pvy3", "pvy4",
+    "lgay", "lgaz", "lmuy", "lky", "qbz1", "qbz2", "qbz3", "qbz4", "qbz5", "qbz9", "qbz10",
+    "qcz1", "qdz1", "qdz2", "qdz3", "qdz4", "qdz6", "qdz7", "qdz8", "qdz9",
+    "qez1", "qez2", "qez3", "qez4", "qez5", "qhz1", "qhz2", "qhz3", "qhz4", "r0", "dt_fac",
+)  # fmt: skip
+"""The layout of :attr:`MagicFormulaTire._k`, the hot path's constants: the coefficients with
+their scaling factors applied (``cy = pcy1 lcy``, ``phy1 = phy1 lhy``, ``qdz6 = qdz6 lres``, ...)
+and a few products (``kya_fac = pky1 Fz0' lky``, ``dt_fac = R0 / Fz0' ltr``). The compiled
+kernel and the native plant index the vector by these names (``vehicle_models/csrc_gen.py``
+writes them into ``csrc/sbw_plant_constants.h``); :func:`lateral_force_and_aligning_moment`
+unpacks it in this order (``tests/test_native_vehicle.py`` checks that)."""
+
+
 def _c(default: float, unit: str, doc: str, low: float | None, high: float | None,
        **kw: bool) -> float:
     """A float :func:`quantity` (short form for the coefficient table below)."""
@@ -144,21 +159,24 @@ class MagicFormulaTire:
         # Constants of the hot path, computed once (not a dataclass field: not compared,
         # not in repr; rebuilt by dataclasses.replace, carried along by copy and pickle).
         fz0 = self.fnomin * self.lfzo
-        object.__setattr__(self, "_k", (
-            fz0, 1.0 / fz0,
-            self.pky1 * fz0 * self.lky, 1.0 / (self.pky2 * fz0), self.pky3, self.pky4,
-            self.pcy1 * self.lcy, self.pdy1, self.pdy2, self.pdy3,
-            self.pey1, self.pey2, self.pey3, self.pey4, self.ley,
-            self.phy1 * self.lhy, self.phy2 * self.lhy, self.phy3,
-            self.pvy1 * self.lvy, self.pvy2 * self.lvy, self.pvy3, self.pvy4,
-            self.lgay, self.lgaz, self.lmuy, self.lky,
-            self.qbz1, self.qbz2, self.qbz3, self.qbz4, self.qbz5, self.qbz9, self.qbz10,
-            self.qcz1, self.qdz1, self.qdz2, self.qdz3, self.qdz4,
-            self.qdz6 * self.lres, self.qdz7 * self.lres, self.qdz8, self.qdz9,
-            self.qez1, self.qez2, self.qez3, self.qez4, self.qez5,
-            self.qhz1, self.qhz2, self.qhz3, self.qhz4,
-            self.unloaded_radius, self.unloaded_radius / fz0 * self.ltr,
-        ))
+        k = {
+            "fz0": fz0, "inv_fz0": 1.0 / fz0,
+            "kya_fac": self.pky1 * fz0 * self.lky, "inv_pky2fz0": 1.0 / (self.pky2 * fz0),
+            "pky3": self.pky3, "pky4": self.pky4,
+            "cy": self.pcy1 * self.lcy, "pdy1": self.pdy1, "pdy2": self.pdy2, "pdy3": self.pdy3,
+            "pey1": self.pey1, "pey2": self.pey2, "pey3": self.pey3, "pey4": self.pey4, "ley": self.ley,
+            "phy1": self.phy1 * self.lhy, "phy2": self.phy2 * self.lhy, "phy3": self.phy3,
+            "pvy1": self.pvy1 * self.lvy, "pvy2": self.pvy2 * self.lvy, "pvy3": self.pvy3, "pvy4": self.pvy4,
+            "lgay": self.lgay, "lgaz": self.lgaz, "lmuy": self.lmuy, "lky": self.lky,
+            "qbz1": self.qbz1, "qbz2": self.qbz2, "qbz3": self.qbz3, "qbz4": self.qbz4, "qbz5": self.qbz5,
+            "qbz9": self.qbz9, "qbz10": self.qbz10,
+            "qcz1": self.qcz1, "qdz1": self.qdz1, "qdz2": self.qdz2, "qdz3": self.qdz3, "qdz4": self.qdz4,
+            "qdz6": self.qdz6 * self.lres, "qdz7": self.qdz7 * self.lres, "qdz8": self.qdz8, "qdz9": self.qdz9,
+            "qez1": self.qez1, "qez2": self.qez2, "qez3": self.qez3, "qez4": self.qez4, "qez5": self.qez5,
+            "qhz1": self.qhz1, "qhz2": self.qhz2, "qhz3": self.qhz3, "qhz4": self.qhz4,
+            "r0": self.unloaded_radius, "dt_fac": self.unloaded_radius / fz0 * self.ltr,
+        }  # fmt: skip
+        object.__setattr__(self, "_k", tuple(k[name] for name in TIRE_K_NAMES))
 
 
 def lateral_force_and_aligning_moment(
