@@ -14,10 +14,13 @@ setup(
         Extension(
             "vehicle_models._kernels",
             # the vehicle's equations are the C of vehicle_models/csrc, shared with the native plant FMU
-            sources=["vehicle_models/_kernels.c", "vehicle_models/csrc/sbw_vehicle_kernel.c"],
+            # (the road's lookup is sbw_road.c's, which needs the random streams of sbw_rng.c)
+            sources=["vehicle_models/_kernels.c", "vehicle_models/csrc/sbw_vehicle_kernel.c",
+                     "vehicle_models/csrc/sbw_road.c", "vehicle_models/csrc/sbw_rng.c"],
             include_dirs=["vehicle_models/csrc"],
             depends=["vehicle_models/csrc/sbw_vehicle_kernel.h", "vehicle_models/csrc/sbw_plant_constants.h",
-                     "vehicle_models/csrc/sbw_road.h"],
+                     "vehicle_models/csrc/sbw_road.h", "vehicle_models/csrc/sbw_rng.h",
+                     "vehicle_models/csrc/sbw_ziggurat.h"],
             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math", "-fno-builtin-pow", "-std=c11"],
             libraries=["m"],
         ),

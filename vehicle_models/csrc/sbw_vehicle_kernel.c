@@ -128,27 +128,6 @@ void sbw_vehicle_magic_formula(const sbw_vehicle_kernel *K, double alpha, double
     *mz_out = mzr - trail * fy;
 }
 
-/* RoadProfile.elevation_and_slope (the same expression as sbw_road_at of sbw_road.h) */
-void sbw_vehicle_road_at(const sbw_vehicle_kernel *K, double x, double *zl, double *zr,
-                         double *sl, double *sr) {
-    const sbw_road *road = &K->road;
-    if (road->flat) {
-        *zl = *zr = *sl = *sr = 0.0;
-        return;
-    }
-    double s = x * road->inv_dx;
-    double i_f = floor(s);
-    double f = s - i_f;
-    long long i = (long long)i_f % (long long)road->n_points;
-    if (i < 0) i += road->n_points; /* Python's modulo is never negative */
-    long long j = i + 1;
-    double a = road->zl[i], b = road->zr[i], c = road->sl[i], d = road->sr[i];
-    *zl = a + f * (road->zl[j] - a);
-    *zr = b + f * (road->zr[j] - b);
-    *sl = c + f * (road->sl[j] - c);
-    *sr = d + f * (road->sr[j] - d);
-}
-
 /* vehicle_models.vehicle._wheel_loads: fz[4] and the front tires' dynamic forces */
 static void wheel_loads(const double *fs, double dlong, double dlat_f, double dlat_r,
                         double tire_l, double tire_r, double *fz, double *dyn_fl,
@@ -182,7 +161,7 @@ void sbw_vehicle_derivatives(const sbw_vehicle_kernel *K, const double *x, doubl
     double el_r = (1.0 - share) * roll_moment / K->track_rear;
     const double *fs = K->fs;
     double zl, zr, sl, sr;
-    sbw_vehicle_road_at(K, s + a, &zl, &zr, &sl, &sr);
+    sbw_road_at(&K->road, s + a, &zl, &zr, &sl, &sr);
     double kt = K->kt, ct = K->ct;
     double tire_l = kt * (zl - x[16]) + ct * (sl * u - x[17]);
     double tire_r = kt * (zr - x[20]) + ct * (sr * u - x[21]);

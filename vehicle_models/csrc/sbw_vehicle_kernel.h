@@ -12,8 +12,9 @@
  * Build with -ffp-contract=off and without -ffast-math: a fused multiply-add or a reassociation
  * would change the last bits.
  *
- * Only the camber-free Magic Formula is here (the vehicle model never cambers its tires).
- * No allocation, no global state: the caller owns the kernel and the road's tables.
+ * Only the camber-free Magic Formula is here (the vehicle model never cambers its tires); the
+ * road under the wheels is looked up by sbw_road_at (sbw_road.c). No allocation, no global
+ * state: the caller owns the kernel and the road's tables.
  */
 #ifndef SBW_VEHICLE_KERNEL_H
 #define SBW_VEHICLE_KERNEL_H
@@ -74,10 +75,6 @@ double sbw_vehicle_relaxation_length(const sbw_vehicle_kernel *K, double fz);
 /* vehicle_models.tire.lateral_force_and_aligning_moment with camber = 0 */
 void sbw_vehicle_magic_formula(const sbw_vehicle_kernel *K, double alpha, double fz, double mu,
                                double *fy, double *mz);
-
-/* RoadProfile.elevation_and_slope of the kernel's road */
-void sbw_vehicle_road_at(const sbw_vehicle_kernel *K, double x, double *zl, double *zr,
-                         double *sl, double *sr);
 
 /* VehicleModel.derivatives_python: dx (SBW_VEHICLE_N_STATES) at state x with road-wheel angle
  * delta (rad) and acceleration demand accel_cmd (m/s2); out (SBW_VEHICLE_N_OUT, may be NULL)

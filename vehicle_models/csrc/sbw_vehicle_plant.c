@@ -585,7 +585,7 @@ static int check_parameters(const sbw_vehicle_plant_params *p, sbw_tire *tire, c
 /* ------------------------------------------------------------------ derivation */
 
 void sbw_vehicle_plant_release(sbw_vehicle_plant_derived *d) {
-    if (d->built && !d->kernel.road.flat) sbw_road_free(&d->kernel.road);
+    if (d->built) sbw_road_free(&d->kernel.road);
     memset(d, 0, sizeof *d);
 }
 
