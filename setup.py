@@ -16,11 +16,12 @@ setup(
             # the vehicle's equations are the C of vehicle_models/csrc, shared with the native plant FMU
             # (the road's lookup is sbw_road.c's, which needs the random streams of sbw_rng.c)
             sources=["vehicle_models/_kernels.c", "vehicle_models/csrc/sbw_vehicle_kernel.c",
-                     "vehicle_models/csrc/sbw_road.c", "vehicle_models/csrc/sbw_rng.c"],
+                     "vehicle_models/csrc/sbw_road.c", "vehicle_models/csrc/sbw_rng.c",
+                     "vehicle_models/csrc/sbw_rack.c"],
             include_dirs=["vehicle_models/csrc"],
             depends=["vehicle_models/csrc/sbw_vehicle_kernel.h", "vehicle_models/csrc/sbw_plant_constants.h",
                      "vehicle_models/csrc/sbw_road.h", "vehicle_models/csrc/sbw_rng.h",
-                     "vehicle_models/csrc/sbw_ziggurat.h"],
+                     "vehicle_models/csrc/sbw_ziggurat.h", "vehicle_models/csrc/sbw_rack.h"],
             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math", "-fno-builtin-pow", "-std=c11"],
             libraries=["m"],
         ),

@@ -5,8 +5,8 @@
  * Kernel: the Python face of the C vehicle model of csrc/sbw_vehicle_kernel.c (the same
  * right-hand side as VehicleModel.derivatives_python and the same classical Runge-Kutta step as
  * vehicle_models.vehicle.rk4_step; the native plant FMU steps the same C code). rack_advance:
- * the loop of RackActuator.advance_python. Both are written expression for expression in the
- * same order as the Python, so that on IEEE-754 doubles with the same libm (Python's math module
+ * the loop of RackActuator.advance_python (csrc/sbw_rack.c, which the native rack FMU steps).
+ * Both are written expression for expression in the same order as the Python, so that on IEEE-754 doubles with the same libm (Python's math module
  * calls the C library's tan, atan, sin, cos, exp, tanh and pow) the results are bit-identical to
  * the Python; the test suite checks that (tests/test_vehicle_kernel.py). Built with
  * -ffp-contract=off, -fno-builtin-pow and without -ffast-math (setup.py): a fused
@@ -24,6 +24,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "sbw_rack.h"
 #include "sbw_vehicle_kernel.h"
 
 #define N_STATES SBW_VEHICLE_N_STATES
@@ -325,9 +326,10 @@ static PyTypeObject KernelType = {
 
 /* ------------------------------------------------------------------ rack actuator */
 
-#define N_RACK_K 17
+#define N_RACK_K SBW_RACK_N_CONSTANTS
 
-/* RackActuator.advance_python: k = RackActuator.kernel_constants, state = (x, xd, cur, integ) */
+/* RackActuator.advance_python: k = RackActuator.kernel_constants, state = (x, xd, cur, integ);
+ * the loop is sbw_rack.c's, the one the native rack FMU steps */
 static PyObject *rack_advance(PyObject *Py_UNUSED(module), PyObject *const *args,
                               Py_ssize_t nargs) {
     if (nargs != 6) {
@@ -347,31 +349,8 @@ static PyObject *rack_advance(PyObject *Py_UNUSED(module), PyObject *const *args
     Py_ssize_t n = PyNumber_AsSsize_t(args[5], PyExc_OverflowError);
     if (n == -1 && PyErr_Occurred()) return NULL;
 
-    double G = k[0], K = k[1], kp = k[2], ki = k[3], kd = k[4], i_max = k[5], gk = k[6],
-           cg = k[7], t_cog = k[8], n_cog = k[9], inv_m = k[10], fc = k[11], fs = k[12],
-           vs = k[13], v_eps = k[14], c_visc = k[15];
-    (void)k[16]; /* reserved: keeps the tuple's length a check of the Python's layout */
-    double x = st[0], xd = st[1], cur = st[2], integ = st[3];
-    for (Py_ssize_t i = 0; i < n; i++) {
-        double err = x_ref - x;
-        double f_cmd = kp * err + ki * integ - kd * xd;
-        double i_cmd = f_cmd / gk;
-        if (-i_max < i_cmd && i_cmd < i_max) {
-            integ += err * h;
-        } else {
-            i_cmd = i_cmd > 0.0 ? i_max : -i_max;
-        }
-        cur += (i_cmd - cur) * cg;
-        double torque = K * cur + t_cog * sin(n_cog * G * x);
-        /* friction_force(rp, xd) */
-        /* (v / vs) ** 2: CPython's float ** calls pow on the magnitude */
-        double level = fc + (fs - fc) * exp(-(pow(fabs(xd / vs), 2.0)));
-        double friction = level * tanh(xd / v_eps) + c_visc * xd;
-        double acc = (G * torque - friction - rack_force) * inv_m;
-        xd += acc * h;
-        x += xd * h;
-    }
-    return Py_BuildValue("(dddd)", x, xd, cur, integ);
+    sbw_rack_advance(k, st, x_ref, rack_force, h, n);
+    return Py_BuildValue("(dddd)", st[0], st[1], st[2], st[3]);
 }
 
 static PyMethodDef module_methods[] = {
