@@ -6,9 +6,9 @@
  * right-hand side as VehicleModel.derivatives_python and the same classical Runge-Kutta step as
  * vehicle_models.vehicle.rk4_step; the native plant FMU steps the same C code). rack_advance:
  * the loop of RackActuator.advance_python (csrc/sbw_rack.c, which the native rack FMU steps).
- * Both are written expression for expression in the same order as the Python, so that on IEEE-754 doubles with the same libm (Python's math module
- * calls the C library's tan, atan, sin, cos, exp, tanh and pow) the results are bit-identical to
- * the Python; the test suite checks that (tests/test_vehicle_kernel.py). Built with
+ * Both are written expression for expression in the same order as the Python, so that on
+ * IEEE-754 doubles with the same libm (Python's math module calls the C library's tan, atan,
+ * sin, cos, exp, tanh and pow) the results are bit-identical to the Python; the test suite checks that (tests/test_vehicle_kernel.py). Built with
  * -ffp-contract=off, -fno-builtin-pow and without -ffast-math (setup.py): a fused
  * multiply-add, a reassociation or pow(x, 2) turned into x * x would change the last bits.
  *
