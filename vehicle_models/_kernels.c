@@ -8,8 +8,9 @@
  * the loop of RackActuator.advance_python (csrc/sbw_rack.c, which the native rack FMU steps).
  * Both are written expression for expression in the same order as the Python, so that on
  * IEEE-754 doubles with the same libm (Python's math module calls the C library's tan, atan,
- * sin, cos, exp, tanh and pow) the results are bit-identical to the Python; the test suite checks that (tests/test_vehicle_kernel.py). Built with
- * -ffp-contract=off, -fno-builtin-pow and without -ffast-math (setup.py): a fused
+ * sin, cos, exp, tanh and pow) the results are bit-identical to the Python; the test suite
+ * checks that (tests/test_vehicle_kernel.py). Built with -ffp-contract=off, -fno-builtin-pow
+ * and without -ffast-math (setup.py): a fused
  * multiply-add, a reassociation or pow(x, 2) turned into x * x would change the last bits.
  *
  * The Kernel takes every number from Python at construction (the constants of vehicle_models
