@@ -17,6 +17,7 @@ Commands::
                         [--max-runs N] [--max-record-mb MB] [--max-steps N]
     sbw-fusion check SCENARIO.toml|DIR ... --out DIR [--junit FILE] [--workers N] [--update-reference]
     sbw-fusion replay LOG.csv|.parquet|.mf4 --map MAP.toml --out DIR [--fmu FMU]
+    sbw-fusion pack SYSTEM.ssd OUT.ssp [--force] [--allow-outside-fmus]
     sbw-fusion host-env [--shell sh|fish]
 
 Exit status: 0 success; 1 a run stopped early (its rows are written, marked incomplete);
@@ -24,7 +25,7 @@ Exit status: 0 success; 1 a run stopped early (its rows are written, marked inco
 (Ctrl-C; a sweep keeps its finished runs and resumes). ``check``: 0 every acceptance criterion
 holds, 1 one fails (or its run does), 2 bad input. A system loads FMUs
 only from inside its .ssp, or its .ssd's folder and below (and build/fmus): ``--allow-outside-fmus``
-(simulate, run, paper, sweep) lifts that. Outputs (simulate, run, paper, sweep) are checked before
+(simulate, run, paper, sweep, pack) lifts that. Outputs (simulate, run, paper, sweep, pack) are checked before
 any work, locked against a second writer and replaced whole; one holding something other than a
 previous result of the same run is refused unless ``--force``. ``validate``:
 0 all valid, 1 fmpy's validator found problems, 2 an archive refused by the check every
@@ -94,6 +95,14 @@ def _simulate_output(args):
     if Path(args.output).suffix.lower() not in FORMATS:
         return contextlib.nullcontext()  # the command refuses the extension
     return simulation_file(args.output, args.system, force=args.force)
+
+
+def _pack_output(args):
+    from .studies.outputs import archive_file
+
+    if Path(args.system).suffix.lower() != ".ssd" or Path(args.archive).suffix.lower() != ".ssp":
+        return contextlib.nullcontext()  # the command refuses them
+    return archive_file(args.archive, args.system, force=args.force)
 
 
 def _sweep_output(args):
@@ -310,6 +319,20 @@ def _cmd_sweep(args) -> int:
     return EXIT_INCOMPLETE if result.failed else 0
 
 
+@_with_output(_pack_output)
+def _cmd_pack(args) -> int:
+    from .cosim.pack import partial_files
+    from .studies.packing import pack_system
+
+    for leftover in partial_files(args.archive):  # of a killed pack; no other pack writes it now (the lock)
+        leftover.unlink(missing_ok=True)
+    packed = pack_system(args.system, args.archive)
+    print(f"wrote {args.archive}: system '{packed.system}', {len(packed.entries)} entries, {packed.size} bytes")
+    for name, size in packed.entries:
+        print(f"  {name} ({size} bytes)")
+    return 0
+
+
 def _cmd_host_env(args) -> int:
     from .cosim.hostenv import format_environment, host_environment
 
@@ -408,6 +431,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder: estimates.parquet, report.md, estimates.png")
     _add_force_option(p, "--out")
     p.set_defaults(func=_cmd_replay)
+
+    p = sub.add_parser("pack", help="pack an .ssd and its FMUs into a self-contained SSP archive (.ssp)")
+    p.add_argument("system", help="the .ssd file")
+    p.add_argument("archive", help="the archive to write, .ssp (written whole or not at all)")
+    _add_outside_option(p)
+    _add_force_option(p, "the archive")
+    p.set_defaults(func=_cmd_pack)
 
     p = sub.add_parser("host-env", help="print the environment a host without Python needs for our FMUs")
     p.add_argument("--shell", default="sh", choices=("sh", "fish"))

@@ -1,6 +1,6 @@
 """Run an SSP system in libcosim (through libcosimpy), as a reference for our own master.
 
-:func:`run_libcosim` hands the ``.ssd`` file, unchanged, to
+:func:`run_libcosim` hands the ``.ssd`` file (or ``.ssp`` archive), unchanged, to
 ``libcosimpy.CosimExecution.CosimExecution.from_ssp_file`` (libcosimc
 ``cosim_ssp_fixed_step_execution_create``) and records signals with a time-series observer.
 libcosimpy 0.0.6 wraps libcosim/libcosimc 0.11.2 (``cosim_libcosim_version``). What that
@@ -69,7 +69,8 @@ Sources
     The ``.ssd`` path is made absolute; each component ``source`` is a URI reference resolved
     against the ``.ssd``'s file URI by RFC 3986 (``merge`` + ``remove_dot_segments``), so
     ``../build/fmus/Driver.fmu`` works. A source is a URI, so spaces and ``%`` in it must be
-    percent-encoded.
+    percent-encoded. An ``.ssp`` archive (``sbw-fusion pack``) libcosim unpacks itself into a
+    temporary folder and reads its ``SystemStructure.ssd`` there, sources relative to it.
 """
 
 from __future__ import annotations
@@ -126,17 +127,12 @@ def _real_samples(observer, slave: int, vr: int, count: int) -> tuple[np.ndarray
             np.frombuffer(values, dtype=np.float64, count=n).copy())
 
 
-def annotated_copy(ssd_path: Path, step_size: float, worker_threads: int, folder: Path) -> Path:
-    """A copy of ``ssd_path`` in ``folder`` with an ``osp:FixedStepAlgorithm`` annotation
-    (``baseStepSize``, ``numWorkerThreads``) in its DefaultExperiment and every component
-    ``source`` made an absolute URI (resolved against the original, as libcosim would)."""
+def _annotate(tree, step_size: float, worker_threads: int) -> None:
+    """Add an ``osp:FixedStepAlgorithm`` annotation (``baseStepSize``, ``numWorkerThreads``) to
+    the DefaultExperiment of the SSD ``tree``."""
     from lxml import etree
 
-    tree = etree.parse(str(ssd_path))
     root = tree.getroot()
-    base = ssd_path.resolve().as_uri()
-    for comp in root.iter(f"{{{SSD_NS}}}Component"):
-        comp.set("source", urljoin(base, comp.get("source")))
     experiment = root.find(f"{{{SSD_NS}}}DefaultExperiment")
     if experiment is None:
         experiment = etree.SubElement(root, f"{{{SSD_NS}}}DefaultExperiment")
@@ -150,6 +146,33 @@ def annotated_copy(ssd_path: Path, step_size: float, worker_threads: int, folder
     # declare osp: on the root: libcosim's parser takes every child of osp:Algorithm, an
     # xmlns attribute included, for an algorithm
     etree.cleanup_namespaces(tree, top_nsmap={"osp": OSP_NS})
+
+
+def annotated_copy(ssd_path: Path, step_size: float, worker_threads: int, folder: Path) -> Path:
+    """A copy of ``ssd_path`` in ``folder`` with an ``osp:FixedStepAlgorithm`` annotation
+    (:func:`_annotate`) and every component ``source`` made an absolute URI (resolved against
+    the original, as libcosim would). An ``.ssp``: a copy of the archive whose
+    ``SystemStructure.ssd`` is annotated, every other entry as it was (its sources point into it)."""
+    import zipfile
+
+    from lxml import etree
+
+    if ssd_path.suffix.lower() == ".ssp":
+        copy = folder / ssd_path.name
+        with zipfile.ZipFile(ssd_path) as src, zipfile.ZipFile(copy, "w") as dst:
+            for info in src.infolist():
+                data = src.read(info)
+                if info.filename == "SystemStructure.ssd":
+                    tree = etree.ElementTree(etree.fromstring(data))
+                    _annotate(tree, step_size, worker_threads)
+                    data = etree.tostring(tree, xml_declaration=True, encoding="UTF-8")
+                dst.writestr(info, data)
+        return copy
+    tree = etree.parse(str(ssd_path))
+    base = ssd_path.resolve().as_uri()
+    for comp in tree.getroot().iter(f"{{{SSD_NS}}}Component"):
+        comp.set("source", urljoin(base, comp.get("source")))
+    _annotate(tree, step_size, worker_threads)
     copy = folder / ssd_path.name
     tree.write(str(copy), xml_declaration=True, encoding="UTF-8")
     return copy
@@ -170,7 +193,8 @@ def run_libcosim(
     Parameters
     ----------
     ssd_path
-        The ``.ssd`` file; component sources are resolved relative to it.
+        The ``.ssd`` file (component sources are resolved relative to it) or an ``.ssp``
+        archive, which libcosim reads as it is.
     stop_time, step_size
         s; the run starts at the ``.ssd``'s ``DefaultExperiment`` start time (0 if none) and
         takes ``round((stop_time - start) / step_size)`` macro steps. Both must be whole
@@ -202,7 +226,7 @@ def run_libcosim(
 
     ssd_path = Path(ssd_path).resolve()
     if not ssd_path.is_file():
-        raise FileNotFoundError(f"{ssd_path}: no such .ssd file")
+        raise FileNotFoundError(f"{ssd_path}: no such .ssd or .ssp file")
     h_ns = _nanoseconds(step_size, "step_size")
     every = 1 if output_interval is None else int(round(output_interval / step_size))
     if every < 1 or abs(every * step_size - (output_interval or step_size)) > 1e-9:

@@ -17,8 +17,11 @@ conversion is done), an input connected twice, and parameters the FMU does not h
 value does not parse as the FMU's type.
 
 Not supported (refused with a message rather than ignored): nested systems, connections to the
-system's own connectors, signal dictionaries, parameter mappings, and transformations on
-connections.
+system's own connectors, signal dictionaries, parameter mappings, parameter bindings of a type
+other than an SSP parameter set or with a source inside the FMU (``sourceBase="component"``), and
+transformations on connections.
+
+:mod:`sim_harness.cosim.pack` packs an ``.ssd`` and its files into an ``.ssp``.
 """
 
 from __future__ import annotations
@@ -26,7 +29,6 @@ from __future__ import annotations
 import math
 import os
 import tempfile
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any
@@ -52,6 +54,8 @@ NS = {
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
 }
 TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
+#: the MIME type of an SSP parameter set (.ssv), the one kind of parameter binding read
+SSV_TYPE = "application/x-ssp-parameter-set"
 #: SSP connector kind -> the FMI 2.0 causality it must match
 KIND_CAUSALITY = {
     "input": "input",
@@ -379,6 +383,14 @@ def _read_bindings(el, comp: str, base: Path, label: str, problems: list[str]) -
         line = f"{label}:{b.sourceline}"
         if b.find("ssd:ParameterMapping", NS) is not None:
             problems.append(f"{line}: component '{comp}': parameter mappings are not supported")
+        if b.get("type", SSV_TYPE) != SSV_TYPE:
+            problems.append(f"{line}: component '{comp}': parameter binding of type '{b.get('type')}': only "
+                            f"SSP parameter sets ({SSV_TYPE}) are supported")
+            continue
+        if b.get("sourceBase", "SSD") != "SSD":
+            problems.append(f"{line}: component '{comp}': parameter binding with sourceBase='{b.get('sourceBase')}' "
+                            "(a file inside the FMU) is not supported; allowed: a source relative to the .ssd")
+            continue
         sets = list(b.findall("ssd:ParameterValues/ssv:ParameterSet", NS))
         src_label = label
         if b.get("source"):
@@ -465,35 +477,8 @@ def parameter_values(comp: ComponentSpec) -> dict[str, Any]:
     return {name: pv.value for name, pv in comp.parameters.items()}
 
 
-def pack_ssp(ssd: str | Path, dest: str | Path, *, allow_outside_sources: bool | None = None) -> Path:
-    """Pack an ``.ssd`` and the FMUs it references into an ``.ssp`` archive at ``dest``.
-
-    The FMUs go to ``resources/<file name>`` and the archive's ``SystemStructure.ssd`` points
-    there; the archive is written to a temporary name and renamed, so it is whole or absent.
-    ``allow_outside_sources``: as :func:`load_system` reads the ``.ssd``.
-    """
-    from lxml import etree
-
-    ssd, dest = Path(ssd), Path(dest)
-    system = load_system(ssd, allow_outside_sources=allow_outside_sources)
-    tree = etree.parse(str(ssd))
-    for el in tree.getroot().iter(f"{{{NS['ssd']}}}Component"):
-        el.set("source", "resources/" + Path(el.get("source")).name)
-    tmp = dest.with_name(dest.name + ".part")
-    try:
-        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
-            zf.writestr("SystemStructure.ssd", etree.tostring(tree, xml_declaration=True, encoding="UTF-8"))
-            for comp in system.components:
-                zf.write(comp.fmu, "resources/" + comp.fmu.name)
-        os.replace(tmp, dest)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return dest
-
-
 __all__ = [
     "ComponentSpec", "Connector", "System", "SystemDefinitionError", "UnsafeArchiveError",
-    "check_archive", "load_system", "pack_ssp", "parameter_values", "safe_extract", "source_problem",
+    "check_archive", "load_system", "parameter_values", "safe_extract", "source_problem",
     "trusted_fmu_dirs", "variable_unit",
 ]

@@ -103,5 +103,36 @@ def simulation_file(path: str | Path, system: str | Path, *, force: bool = False
     return ResultFile(path, identity=identity, force=force, recognise=recognise, also=also)
 
 
-__all__ = ["PAPER_IDENTITY", "paper_folder", "recognise_paper", "recognise_run", "recognise_sweep", "run_folder",
-           "run_identity", "simulation_file", "simulation_identity", "sweep_folder", "sweep_identity"]
+def archive_identity(system_name: str) -> str:
+    return f"an SSP archive of system '{system_name}'"
+
+
+def _system_name(ssd: Path) -> str:
+    """The name of the system of ``ssd`` (its file name if it cannot be read: then the command refuses it)."""
+    from lxml import etree
+
+    from ..cosim.ssp import NS
+
+    try:
+        system = etree.parse(str(ssd)).getroot().find("ssd:System", NS)
+    except (OSError, etree.XMLSyntaxError):
+        system = None
+    return system.get("name") if system is not None and system.get("name") else ssd.name
+
+
+def archive_file(path: str | Path, ssd: str | Path, *, force: bool = False) -> ResultFile:
+    """The archive ``sbw-fusion pack`` writes: overwritten only if it holds an archive packed of
+    the same system (the system's name in the archive's comment), or with ``force``."""
+    from ..cosim.pack import archive_identity as packed_system
+
+    def recognise(p: Path) -> str | None:
+        name = packed_system(p)
+        return archive_identity(name) if name is not None else None
+
+    return ResultFile(path, identity=archive_identity(_system_name(Path(ssd))), force=force, recognise=recognise,
+                      option="archive")
+
+
+__all__ = ["PAPER_IDENTITY", "archive_file", "archive_identity", "paper_folder", "recognise_paper", "recognise_run",
+           "recognise_sweep", "run_folder", "run_identity", "simulation_file", "simulation_identity", "sweep_folder",
+           "sweep_identity"]

@@ -18,7 +18,8 @@ from session_systems import SYSTEMS, variant_of
 import sim_harness.cosim.instances as instances
 from sim_harness.cosim.archive import UnsafeArchiveError, check_archive, safe_extract
 from sim_harness.cosim.master import Component, Connection, SystemDefinitionError, simulate, simulate_system
-from sim_harness.cosim.ssp import load_system, pack_ssp
+from sim_harness.cosim.pack import pack_ssp
+from sim_harness.cosim.ssp import load_system
 from sim_harness.studies.bench import PLANT_CONNECTIONS, run_plant
 
 SEEDS = {"rack": {"noise_seed": 2}, "vehicle": {"sensor_seed": 1, "road_seed": 3}}
@@ -83,7 +84,7 @@ def test_system_run_equals_the_same_bench_built_by_hand(plant_ssd, plant_fmus):
 
 
 def test_ssp_archive_runs_like_the_ssd(plant_ssd, tmp_path):
-    ssp = pack_ssp(plant_ssd, tmp_path / "sbw_hil.ssp")
+    ssp = pack_ssp(plant_ssd, tmp_path / "sbw_hil.ssp").path
     with zipfile.ZipFile(ssp) as zf:
         assert sorted(zf.namelist()) == ["SystemStructure.ssd", "resources/Driver.fmu",
                                          "resources/SbwRackActuator.fmu", "resources/VehiclePlant.fmu"]
@@ -180,6 +181,21 @@ def test_unknown_parameter_and_bad_value(plant_ssd, tmp_path, no_instances):
                    '<ssv:Parameter name="road_seed"><ssv:Real value="3.5"/>')
     (msg,) = problems_of(path)
     assert "parameter vehicle.road_seed: type Real but the FMU declares Integer" in msg
+
+
+@pytest.mark.parametrize("attribute, message", [
+    ('type="text/csv"', "parameter binding of type 'text/csv': only SSP parameter sets "
+                        "(application/x-ssp-parameter-set) are supported"),
+    ('sourceBase="component"', "parameter binding with sourceBase='component' (a file inside the FMU) is not "
+                               "supported; allowed: a source relative to the .ssd"),
+])
+def test_bindings_the_reader_cannot_read_faithfully_are_refused(plant_ssd, tmp_path, no_instances, attribute,
+                                                                message):
+    """A binding of another file type, or resolved against the FMU, is refused, not read as an .ssv
+    beside the .ssd."""
+    path = variant(plant_ssd, tmp_path, "<ssd:ParameterBinding>", f"<ssd:ParameterBinding {attribute}>")
+    (msg,) = problems_of(path)
+    assert re.search(rf"{re.escape(str(path))}:\d+: component 'rack': {re.escape(message)}", msg), msg
 
 
 def test_schema_violation_names_the_line(plant_ssd, tmp_path, no_instances):
