@@ -129,6 +129,10 @@ def test_libcosim_reads_the_archive_itself_and_agrees_with_our_jacobi_master(ssd
         worst = float(np.max(np.abs(theirs[signal] - b) / np.where(scale > 0.0, scale, np.inf)))
         assert worst <= RTOL, f"{signal}: relative difference {worst:.3g} > {RTOL}"
     assert np.max(np.abs(ours["estimator.torque_fusion"])) > 0.1  # the loop is excited: it steers
+    if name == "sbw_hil_native.ssd":  # an annotated copy of the archive (numWorkerThreads): the same run
+        calling_thread = run_libcosim(archives[name], LIBCOSIM_STOP, H, LIBCOSIM_RECORD, worker_threads=0)
+        for signal in ("time", *LIBCOSIM_RECORD):
+            assert np.array_equal(calling_thread[signal], theirs[signal]), signal
 
 
 # --- the tables ------------------------------------------------------------------------------------
@@ -282,8 +286,10 @@ def test_bad_input_is_refused_with_exit_2_and_nothing_is_written(ssds, tmp_path)
         ((tmp_path / "a.ssp", tmp_path / "b.ssp"),
          r"a\.ssp: allowed an \.ssd file \(an \.ssp archive is packed already\)"),
         ((ssd, tmp_path / "folder.ssp"), r"folder\.ssp: is an existing folder, where the result file goes"),
+        ((ssd, tmp_path / "blocker" / "a.ssp"), r"blocker is a file, in the way of the folder .*blocker"),
     ]
     (tmp_path / "folder.ssp").mkdir()
+    (tmp_path / "blocker").write_text("mine\n", encoding="utf-8")
     text = ssd.read_text(encoding="utf-8")
     assert text.index('<ssd:Component name="driver"') < text.index("</ssd:Connectors>\n      </ssd:Component>") \
         < text.index('<ssd:Component name="rack"')  # the driver's component has no bindings
@@ -328,3 +334,15 @@ def test_an_archive_of_another_system_or_another_file_is_replaced_only_with_forc
     with zipfile.ZipFile(target) as zf:
         assert zf.comment == b"sbw-fusion pack: system 'sbw_hil_native'"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bench.ssp", "notes.ssp"]  # the leftover removed
+
+
+def test_a_second_pack_into_the_same_archive_is_refused_while_the_first_writes(ssds, tmp_path):
+    from sim_harness.cosim.outdir import Lock
+
+    target = tmp_path / "bench.ssp"
+    with Lock(tmp_path / ".bench.ssp.lock", what=f"archive {target}", command="sbw-fusion pack (the first)"):
+        done = cli("pack", ssds["sbw_hil.ssd"], target)
+    assert done.returncode == 2
+    assert f"archive {target} is in use by another sbw-fusion process (pid " in done.stderr
+    assert "sbw-fusion pack (the first)" in done.stderr
+    assert not target.exists()

@@ -272,6 +272,7 @@ def pack_ssp(ssd: str | Path, dest: str | Path, *,
             names.take(name)
         tree, files = _rewrite(ssd, system, names)
         ssd_bytes = _xml_bytes(tree)
+        dest.parent.mkdir(parents=True, exist_ok=True)
         tmp, fd = _exclusive_temp(dest)
         try:
             with os.fdopen(fd, "wb") as fh:
