@@ -2,8 +2,8 @@
 
 ``python -m fmu_src.build [--dest DIR]`` builds ``VehiclePlant.fmu``, ``SbwRackActuator.fmu``,
 ``Driver.fmu`` and ``SbwTorqueEstimator.fmu`` into ``build/fmus/`` (scripts that do not exist yet
-are skipped with a message), then ``SbwTorqueEstimatorNative.fmu``, the estimator in C, with
-the Python estimator's interface (:mod:`fmu_src.native_fmu`).
+are skipped with a message), then the native FMUs (``SbwTorqueEstimatorNative.fmu``, the
+estimator in C, ...), each with its Python twin's interface (:mod:`fmu_src.native_fmu`).
 
 Inside an FMU, pythonfmu's wrapper puts ``resources/`` first on ``sys.path`` and imports the
 module named in ``resources/slavemodule.txt``, so the project packages are laid out there as in
@@ -56,9 +56,6 @@ FMU_SCRIPTS = {
     "Driver": "driver.py",
     "SbwTorqueEstimator": "sbw_torque_estimator.py",
 }
-
-#: the pythonfmu FMU whose interface SbwTorqueEstimatorNative.fmu (fmu_src/native_fmu.py) has
-NATIVE_FROM = "SbwTorqueEstimator"
 
 _IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", "*.pyo")
 
@@ -331,8 +328,8 @@ def _validate(fmu: Path) -> None:
 
 
 def build_all(dest_dir: Path = Path("build/fmus")) -> list[Path]:
-    """Build every FMU of :data:`FMU_SCRIPTS` whose script exists, then the native estimator
-    (:mod:`fmu_src.native_fmu`); return the FMU paths."""
+    """Build every FMU of :data:`FMU_SCRIPTS` whose script exists, then the native FMUs whose
+    twins were built (:func:`fmu_src.native_fmu.build_native_fmus`); return the FMU paths."""
     built = []
     for identifier, script_name in FMU_SCRIPTS.items():
         script = FMU_SRC / script_name
@@ -346,15 +343,15 @@ def build_all(dest_dir: Path = Path("build/fmus")) -> list[Path]:
             )
         print(f"built {fmu}")
         built.append(fmu)
-    if (dest_dir / f"{NATIVE_FROM}.fmu").is_file():  # the native estimator takes its interface from it
-        from fmu_src.native_fmu import NativeBuildError, build_native_fmu
+    from fmu_src.native_fmu import NativeBuildError, build_native_fmus
 
-        try:
-            fmu = build_native_fmu(dest_dir)
-        except NativeBuildError as exc:
-            raise FmuBuildError(str(exc)) from None
+    try:  # each takes its interface from its twin, built above
+        native = build_native_fmus(dest_dir)
+    except NativeBuildError as exc:
+        raise FmuBuildError(str(exc)) from None
+    for fmu in native:
         print(f"built {fmu}")
-        built.append(fmu)
+    built.extend(native)
     return built
 
 

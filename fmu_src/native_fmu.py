@@ -1,25 +1,31 @@
-"""Build SbwTorqueEstimatorNative.fmu: the estimator in C, no Python at run time.
+"""Build the bench's native FMUs: C99 models on one FMI 2.0 layer, no Python at run time.
 
 ``python -m fmu_src.native_fmu [--dest DIR]`` (``make fmus`` runs it after the pythonfmu FMUs)
-turns the C sources of ``fmu_src/native/`` into an FMI 2.0 co-simulation FMU:
+builds every FMU of :data:`NATIVE_FMUS` whose Python twin is in ``DIR``. Each is described by a
+:class:`NativeFmu` spec: the model's C sources (its equations and its adapter to the layer, see
+``fmu_src/native/fmi/sbw_fmu.h``), the C data struct its variables live in, its Python twin and
+the parameter dataclasses. From them the builder makes an FMI 2.0 co-simulation FMU:
 
-- **its interface is the Python FMU's**: the modelDescription is that of
-  ``SbwTorqueEstimator.fmu`` (same variables, value references, units, causalities, starts and
-  descriptions) with its own model identifier, GUID and capability flags
-  (``needsExecutionTool="false"``, ``canBeInstantiatedOnlyOncePerProcess="false"``, FMU states
-  and their serialization) and ``<SourceFiles>``;
+- **its interface is the twin's**: the modelDescription is that of the Python FMU (same
+  variables, value references, units, causalities, starts and descriptions) with its own model
+  identifier, GUID and capability flags (``needsExecutionTool="false"``,
+  ``canBeInstantiatedOnlyOncePerProcess="false"``, FMU states and their serialization) and
+  ``<SourceFiles>``;
 - **the table of variables** (``sbw_variables.c``/``.h``) is generated from that
-  modelDescription and from :class:`sbw_estimator.params.EstimatorParameters` (each parameter's
-  allowed range, worded as the Python FMU words it), so the defaults, the shipped calibration
-  and the ranges cannot drift apart; a parameter the C struct lacks fails the compilation;
+  modelDescription, from the twin's starting values of its outputs and from the parameter
+  dataclasses (each parameter's allowed range and choices, worded as the twin words them, and
+  the order the twin checks them in), so the defaults and the ranges cannot drift apart; a
+  variable the C struct lacks, or has with another type, fails the compilation;
 - **binaries**: ``linux64`` with gcc and ``win64`` with Debian's MinGW-w64 gcc
   (``x86_64-w64-mingw32-gcc``; without it the FMU has no win64 binary and the build says so),
-  both ``-std=c99 -O2 -ffp-contract=off`` (no fused multiply-add: the C must give the Python
-  package's doubles), linked against libc and libm only (``-static-libgcc`` on Windows);
-- ``sources/`` holds every C file and header, so an importer can compile the FMU itself;
-- the FMI cross-check's files go next to the FMU, in ``cross-check/SbwTorqueEstimatorNative/``:
-  ``_in.csv`` (a seeded synthetic excitation over the default experiment, 2 s at 1 ms),
-  ``_ref.csv`` (the Python package's outputs on it) and ``_ref.opt``.
+  both with :data:`CFLAGS` (C99, no fused multiply-add, no fast math, ``pow`` kept a call: the
+  C must give the Python's doubles), linked against libc and libm only (``-static-libgcc`` on
+  Windows); a warning fails the build;
+- ``sources/`` holds every C file and header (the layer, the model, the files of
+  ``vehicle_models/csrc`` it uses, the generated table), so an importer can compile the FMU;
+- a spec may add files next to the FMU: the estimator's FMI cross-check files go in
+  ``cross-check/SbwTorqueEstimatorNative/`` (``_in.csv``, a seeded synthetic excitation over the
+  default experiment, 2 s at 1 ms; ``_ref.csv``, the Python package's outputs on it; ``_ref.opt``).
 
 The GUID is a hash of the interface and the sources, so an unchanged FMU keeps it.
 """
@@ -28,7 +34,9 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import hashlib
+import importlib
 import io
 import math
 import os
@@ -38,27 +46,63 @@ import sys
 import tempfile
 import uuid
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 from xml.etree import ElementTree
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 NATIVE_DIR = REPO_ROOT / "fmu_src" / "native"
+#: the FMI layer every native FMU shares
+LAYER_DIR = NATIVE_DIR / "fmi"
+LAYER_SOURCES = ("sbw_fmi2.c", "sbw_state.c", "sbw_repr.c")
+LAYER_HEADERS = ("sbw_fmu.h", "sbw_state.h", "sbw_repr.h")
+#: the plant's C models, shared with their ctypes tests
+CSRC_DIR = REPO_ROOT / "vehicle_models" / "csrc"
 FMI2_TYPES = REPO_ROOT / "fmu_src" / "shim" / "fmi2_types.h"
-MODEL_IDENTIFIER = "SbwTorqueEstimatorNative"
-PYTHON_FMU = "SbwTorqueEstimator.fmu"
-#: the hand-written C files, in the order of <SourceFiles> (the generated one follows)
-C_SOURCES = ("sbw_core.c", "sbw_state.c", "sbw_fmi2.c")
-HEADERS = ("sbw_core.h", "sbw_model.h", "sbw_state.h")
 GENERATED = ("sbw_variables.c", "sbw_variables.h")
-MAX_STEP_SIZE = 1.0  # s, SbwSlave.max_step_size
-CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-shared")
+CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-fno-builtin-pow", "-Wall", "-Wextra",
+          "-pedantic", "-shared")
 MINGW_GCC = "x86_64-w64-mingw32-gcc"
-INPUTS = ("steer_angle", "vehicle_speed", "yaw_rate", "lateral_accel", "motor_current", "rack_position")
 
 
 class NativeBuildError(RuntimeError):
-    """The native FMU could not be built (the message says what is missing or failed)."""
+    """A native FMU could not be built (the message says what is missing or failed)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class NativeFmu:
+    """What the builder needs to know of one native FMU.
+
+    ``places`` maps a causality (``input``, ``output``, ``parameter``) to the member path of its
+    variables in ``data_type`` (``"in."``: the variable ``x`` is ``in.x``). ``parameter_sets``
+    are the twin's parameter dataclasses with their variable-name prefixes, in the order the
+    twin builds (and so checks) them; a parameter in none of them is not range-checked.
+    ``extra_files(model_description)`` returns files to write next to the FMU (relative path ->
+    text).
+    """
+
+    identifier: str
+    twin: str  #: the model identifier of the Python twin FMU
+    twin_class: str  #: "module:Class" of the twin's SbwSlave (its outputs' starting values)
+    folder: Path  #: where the model's sources and headers are
+    sources: tuple[str, ...]
+    headers: tuple[str, ...]
+    data_type: str
+    places: Mapping[str, str]
+    parameter_sets: tuple[tuple[str, str], ...]
+    csrc: tuple[str, ...] = ()  #: files of vehicle_models/csrc (C files and headers)
+    max_step_size: float = 1.0  #: s, the twin's SbwSlave.max_step_size
+    extra_files: Callable[[bytes], dict[str, str]] | None = None
+
+    def files(self) -> list[Path]:
+        """Every hand-written file shipped in ``sources/``, in the order of ``<SourceFiles>``
+        (C files first: the layer's, the model's, then those of vehicle_models/csrc)."""
+        c = [LAYER_DIR / n for n in LAYER_SOURCES] + [self.folder / n for n in self.sources] + \
+            [CSRC_DIR / n for n in self.csrc if n.endswith(".c")]
+        h = [LAYER_DIR / n for n in LAYER_HEADERS] + [self.folder / n for n in self.headers] + \
+            [CSRC_DIR / n for n in self.csrc if not n.endswith(".c")] + [FMI2_TYPES]
+        return c + h
 
 
 # --- the table of variables ------------------------------------------------------------------
@@ -83,77 +127,121 @@ def _c_double(value: float) -> str:
     return repr(float(value))
 
 
-def variable_table(model_description: bytes, guid: str) -> tuple[str, str]:
-    """The generated ``sbw_variables.h`` and ``sbw_variables.c`` for a modelDescription."""
-    import dataclasses
+def _load(dotted: str) -> Any:
+    module, _, name = dotted.partition(":")
+    return getattr(importlib.import_module(module), name)
 
-    from fmu_src.sbw_torque_estimator import _OUTPUTS
+
+def _parameter_fields(spec: NativeFmu) -> dict[str, tuple[int, Mapping[str, Any]]]:
+    """Variable name -> (group, metadata) of every parameter of the spec's dataclasses."""
+    from sbw_common.params import parameter_fields
+
+    out = {}
+    for group, (cls, prefix) in enumerate(spec.parameter_sets):
+        for field in parameter_fields(_load(cls)):
+            out[prefix + field.name] = (group, field.metadata)
+    return out
+
+
+def _output_starts(spec: NativeFmu) -> dict[str, Any]:
+    """The twin's values of its outputs before initialization (what its getters return then)."""
+    slave = _load(spec.twin_class)(instance_name="native_fmu")
+    if slave._sbw_define_error is not None:
+        raise NativeBuildError(f"{spec.twin_class}: {slave._sbw_define_error}")
+    return {name: getattr(slave, name) for name, info in slave._sbw_info.items() if info.causality == "output"}
+
+
+_KINDS = {"Real": "SBW_REAL", "Integer": "SBW_INTEGER", "Boolean": "SBW_BOOLEAN", "String": "SBW_STRING"}
+_C_TYPES = {"Real": "double *", "Integer": "int *", "Boolean": "int *"}
+
+
+def variable_table(spec: NativeFmu, model_description: bytes, guid: str) -> tuple[str, str]:
+    """The generated ``sbw_variables.h`` and ``sbw_variables.c`` for a twin's modelDescription."""
     from sbw_common.params import allowed_range
-    from sbw_estimator.params import EstimatorParameters
 
-    fields = {f.name: f for f in dataclasses.fields(EstimatorParameters)}
-    output_starts = {name: start for name, start, _, _ in _OUTPUTS}
+    fields = _parameter_fields(spec)
+    output_starts = _output_starts(spec)
     root = ElementTree.fromstring(model_description)
-    rows, real_outputs = [], []
+    rows, real_outputs, checks = [], [], []
     for index, sv in enumerate(root.iter("ScalarVariable")):
         name, vr, causality = sv.get("name"), int(sv.get("valueReference")), sv.get("causality")
         if vr != index:
             raise NativeBuildError(f"value references must be 0..n-1 in order: {name} has {vr}, not {index}")
         typed = next(iter(sv))
-        kind = {"Real": "SBW_REAL", "Boolean": "SBW_BOOLEAN", "String": "SBW_STRING"}.get(typed.tag)
+        kind = _KINDS.get(typed.tag)
         if kind is None:
             raise NativeBuildError(f"variable {name}: type {typed.tag} is not supported by the native FMU")
-        if causality == "input":
-            where, start = f"in.{name}", float(typed.get("start"))
-        elif causality == "output":
-            where, start = f"est.out.{name}", float(output_starts[name])
-            if kind == "SBW_REAL":
-                real_outputs.append(vr)
-        elif causality == "parameter":
-            where = f"p.{name}"
-            start = typed.get("start")
-        else:
+        if causality not in spec.places:
             raise NativeBuildError(f"variable {name}: causality {causality} is not supported")
+        member = spec.places[causality] + name
+        start: Any = output_starts[name] if causality == "output" else typed.get("start")
+        start_string, start_value = "", 0.0
+        if typed.tag == "String":
+            start_string = str(start)
+        elif typed.tag == "Boolean":
+            start_value = 1.0 if start in (True, "true", "1") else 0.0
+        else:
+            start_value = float(start)
         low = high = 0.0
         has_low = has_high = low_open = high_open = 0
-        allowed = ""
-        start_string = ""
-        if causality == "parameter":
-            meta = fields[name].metadata
+        allowed, choices, group = "", "NULL", -1
+        n_choices = 0
+        if causality == "parameter" and name in fields:
+            group, meta = fields[name]
             allowed = allowed_range(meta)
-            if kind == "SBW_STRING":
-                start_string, start = start, 0.0
-            elif kind == "SBW_BOOLEAN":
-                start = 1.0 if start == "true" else 0.0
-            else:
-                start = float(start)
+            if meta.get("choices") is not None and typed.tag in ("String", "Integer"):
+                values = [str(c) for c in meta["choices"]]
+                choices, n_choices = f"CHOICES_{vr}", len(values)
+                checks.append(f"static const char *const CHOICES_{vr}[] = {{"
+                              + ", ".join(map(_c_string, values)) + "};")
+            elif meta.get("choices") is not None and typed.tag != "Boolean":
+                raise NativeBuildError(f"parameter {name}: choices of a {typed.tag} are not supported")
+            elif typed.tag in ("Real", "Integer"):
                 if meta["low"] is not None:
                     has_low, low, low_open = 1, float(meta["low"]), int(bool(meta["low_open"]))
                 if meta["high"] is not None:
                     has_high, high, high_open = 1, float(meta["high"]), int(bool(meta["high_open"]))
+        if causality == "output" and typed.tag == "Real":
+            real_outputs.append(vr)
         role = {"input": "SBW_INPUT", "output": "SBW_OUTPUT", "parameter": "SBW_PARAMETER"}[causality]
-        rows.append(f"    {{{_c_string(name)}, {kind}, {role}, "
-                    f"offsetof(sbw_model, {where}), {_c_double(start)}, {_c_string(start_string)}, "
-                    f"{has_low}, {low_open}, {has_high}, {high_open}, {_c_double(low)}, {_c_double(high)}, "
-                    f"{_c_string(allowed)}}},")
-    banner = ("/* Generated by fmu_src/native_fmu.py from SbwTorqueEstimator.fmu's modelDescription and\n"
-              " * sbw_estimator.params.EstimatorParameters: do not edit. */\n")
-    header = (banner + "#ifndef SBW_VARIABLES_H\n#define SBW_VARIABLES_H\n\n#include \"sbw_model.h\"\n\n"
-              f"#define SBW_MODEL_IDENTIFIER {_c_string(MODEL_IDENTIFIER)}\n"
+        rows.append((member, typed.tag,
+                     f"    {{{_c_string(name)}, {kind}, {role}, offsetof({spec.data_type}, {member}), "
+                     f"sizeof(MEMBER({member})), {_c_double(start_value)}, {_c_string(start_string)}, "
+                     f"{has_low}, {low_open}, {has_high}, {high_open}, {_c_double(low)}, {_c_double(high)}, "
+                     f"{choices}, {n_choices}, {_c_string(allowed)}, {group}}},"))
+    if not real_outputs:
+        real_outputs.append(-1)  # (C99 has no empty arrays; SBW_N_REAL_OUTPUTS is 0 then)
+        n_real = 0
+    else:
+        n_real = len(real_outputs)
+    # every member has its variable's type: a mismatch is an incompatible assignment (unevaluated)
+    type_checks = [f"sizeof(*({_C_TYPES[tag]}*)0 = &MEMBER({member}))" if tag != "String"
+                   else f"sizeof(*(char **)0 = MEMBER({member}))" for member, tag, _ in rows]
+    banner = (f"/* Generated by fmu_src/native_fmu.py from {spec.twin}.fmu's modelDescription and its parameter\n"
+              " * dataclasses: do not edit. */\n")
+    header = (banner + "#ifndef SBW_VARIABLES_H\n#define SBW_VARIABLES_H\n\n#include \"sbw_fmu.h\"\n\n"
+              f"#define SBW_MODEL_IDENTIFIER {_c_string(spec.identifier)}\n"
               f"#define SBW_GUID {_c_string(guid)}\n"
               f"#define SBW_N_VARIABLES {len(rows)}\n"
-              f"#define SBW_MAX_STEP_SIZE {_c_double(MAX_STEP_SIZE)} /* s */\n"
-              f"#define SBW_N_REAL_OUTPUTS {len(real_outputs)}\n\n"
+              f"#define SBW_N_GROUPS {len(spec.parameter_sets)}\n"
+              f"#define SBW_MAX_STEP_SIZE {_c_double(spec.max_step_size)} /* s */\n"
+              f"#define SBW_N_REAL_OUTPUTS {n_real}\n\n"
               "/* every variable, indexed by its value reference */\n"
               "extern const sbw_variable SBW_VARIABLES[SBW_N_VARIABLES];\n"
               "/* the value references of the Real outputs (checked finite after every step) */\n"
-              "extern const unsigned SBW_REAL_OUTPUTS[SBW_N_REAL_OUTPUTS];\n\n#endif\n")
-    source = (banner + "#include <math.h>\n#include <stddef.h>\n\n#include \"sbw_variables.h\"\n\n"
-              "/* name, type, causality, offset, start, start string, has_low, low_open, has_high, "
-              "high_open, low, high, allowed */\n"
-              "const sbw_variable SBW_VARIABLES[SBW_N_VARIABLES] = {\n" + "\n".join(rows) + "\n};\n\n"
-              "const unsigned SBW_REAL_OUTPUTS[SBW_N_REAL_OUTPUTS] = {"
-              + ", ".join(map(str, real_outputs)) + "};\n")
+              f"extern const unsigned SBW_REAL_OUTPUTS[{max(n_real, 1)}];\n\n#endif\n")
+    model_headers = "".join(f'#include "{h}"\n' for h in spec.headers)
+    source = (banner + "#include <math.h>\n#include <stddef.h>\n\n" + model_headers
+              + "#include \"sbw_variables.h\"\n\n"
+              f"#define MEMBER(m) ((({spec.data_type} *)0)->m)\n\n"
+              "/* each member of the data has its variable's FMI type (else the compiler complains here) */\n"
+              "typedef char sbw_variable_types[" + "\n    + ".join(type_checks) + "];\n\n"
+              + "".join(c + "\n" for c in checks) + ("\n" if checks else "")
+              + "/* name, type, causality, offset, size, start, start string, has_low, low_open, has_high, "
+              "high_open, low, high,\n * choices, n_choices, allowed, group */\n"
+              "const sbw_variable SBW_VARIABLES[SBW_N_VARIABLES] = {\n" + "\n".join(r for _, _, r in rows) + "\n};\n\n"
+              f"const unsigned SBW_REAL_OUTPUTS[{max(n_real, 1)}] = {{"
+              + ", ".join(str(v) if v >= 0 else "0" for v in real_outputs) + "};\n")
     return header, source
 
 
@@ -168,29 +256,30 @@ def _interface(model_description: bytes) -> bytes:
     return ElementTree.tostring(root)
 
 
-def native_guid(model_description: bytes) -> str:
-    """A hash of the interface and of the hand-written C sources and headers."""
-    digest = hashlib.sha256(MODEL_IDENTIFIER.encode())
+def native_guid(spec: NativeFmu, model_description: bytes) -> str:
+    """A hash of the interface, the hand-written C sources and headers, and the flags."""
+    digest = hashlib.sha256(spec.identifier.encode())
     digest.update(_interface(model_description))
-    for name in (*C_SOURCES, *HEADERS):
-        digest.update(name.encode())
-        digest.update((NATIVE_DIR / name).read_bytes())
-    digest.update(FMI2_TYPES.read_bytes())
+    for path in spec.files():
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
     digest.update(" ".join(CFLAGS).encode())
+    digest.update(f"{spec.data_type} {sorted(spec.places.items())} {spec.parameter_sets} "
+                  f"{spec.max_step_size!r}".encode())
     return str(uuid.UUID(bytes=digest.digest()[:16], version=4))
 
 
-def native_model_description(model_description: bytes, guid: str) -> bytes:
+def native_model_description(spec: NativeFmu, model_description: bytes, guid: str) -> bytes:
     """The Python FMU's modelDescription made the native FMU's."""
     root = ElementTree.fromstring(model_description)
-    root.set("modelName", MODEL_IDENTIFIER)
+    root.set("modelName", spec.identifier)
     root.set("guid", guid)
     root.set("generationTool", "SBW test bench, fmu_src/native_fmu.py (C99)")
     root.set("description", root.get("description", "") + " (native C build: no Python at run time)")
     cs = root.find("CoSimulation")
     if cs is None:
-        raise NativeBuildError("the Python FMU's modelDescription has no CoSimulation element")
-    for key, value in (("modelIdentifier", MODEL_IDENTIFIER), ("needsExecutionTool", "false"),
+        raise NativeBuildError(f"{spec.twin}'s modelDescription has no CoSimulation element")
+    for key, value in (("modelIdentifier", spec.identifier), ("needsExecutionTool", "false"),
                        ("canHandleVariableCommunicationStepSize", "true"), ("canInterpolateInputs", "false"),
                        ("canBeInstantiatedOnlyOncePerProcess", "false"), ("canNotUseMemoryManagementFunctions", "true"),
                        ("canGetAndSetFMUstate", "true"), ("canSerializeFMUstate", "true"),
@@ -199,8 +288,10 @@ def native_model_description(model_description: bytes, guid: str) -> bytes:
     for old in cs.findall("SourceFiles"):
         cs.remove(old)
     files = ElementTree.SubElement(cs, "SourceFiles")
-    for name in (*C_SOURCES, "sbw_variables.c"):
-        ElementTree.SubElement(files, "File", name=name)
+    for path in spec.files():
+        if path.suffix == ".c":
+            ElementTree.SubElement(files, "File", name=path.name)
+    ElementTree.SubElement(files, "File", name="sbw_variables.c")
     ElementTree.indent(root, space="\t")
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ElementTree.tostring(root, encoding="utf-8") + b"\n"
 
@@ -214,7 +305,7 @@ def _run(command: list[str], what: str) -> None:
         raise NativeBuildError(f"{what} failed or warned:\n{' '.join(command)}\n{done.stderr}")
 
 
-def compile_binary(sources: Path, out: Path, platform: str = "linux64") -> Path:
+def compile_binary(sources: Path, out: Path, platform: str = "linux64", identifier: str = "the native FMU") -> Path:
     """Compile the C files of ``sources`` into the shared library ``out`` for ``platform``
     (``linux64`` with gcc, ``win64`` with MinGW-w64 gcc)."""
     if platform == "linux64":
@@ -230,25 +321,33 @@ def compile_binary(sources: Path, out: Path, platform: str = "linux64") -> Path:
     if compiler is None:
         name = "gcc" if platform == "linux64" else MINGW_GCC
         raise NativeBuildError(f"{name} was not found on PATH: it is needed for the {platform} binary of "
-                               f"{MODEL_IDENTIFIER}.fmu (Debian: apt-get install "
+                               f"{identifier} (Debian: apt-get install "
                                f"{'gcc' if platform == 'linux64' else 'gcc-mingw-w64-x86-64'})")
     files = sorted(str(p) for p in sources.glob("*.c"))
     _run([compiler, *CFLAGS, *extra, "-I", str(sources), "-o", str(out), *files, *libs],
-         f"compiling the {platform} binary")
+         f"compiling the {platform} binary of {identifier}")
     return out
 
 
-def _write_sources(folder: Path, model_description: bytes, guid: str) -> None:
+def write_sources(spec: NativeFmu, folder: Path, model_description: bytes, guid: str) -> None:
+    """The FMU's ``sources/``: every hand-written file and the generated table, side by side."""
     folder.mkdir(parents=True, exist_ok=True)
-    for name in (*C_SOURCES, *HEADERS):
-        shutil.copy2(NATIVE_DIR / name, folder / name)
-    shutil.copy2(FMI2_TYPES, folder / FMI2_TYPES.name)
-    header, source = variable_table(model_description, guid)
+    names: set[str] = set()
+    for path in spec.files():
+        if path.name in names:
+            raise NativeBuildError(f"{spec.identifier}: two source files named {path.name}")
+        names.add(path.name)
+        if not path.is_file():
+            raise NativeBuildError(f"{spec.identifier}: {path.relative_to(REPO_ROOT)} does not exist")
+        shutil.copy2(path, folder / path.name)
+    header, source = variable_table(spec, model_description, guid)
     (folder / "sbw_variables.h").write_text(header, encoding="utf-8")
     (folder / "sbw_variables.c").write_text(source, encoding="utf-8")
 
 
-# --- the cross-check files -------------------------------------------------------------------
+# --- the estimator's cross-check files ---------------------------------------------------------
+
+ESTIMATOR_INPUTS = ("steer_angle", "vehicle_speed", "yaw_rate", "lateral_accel", "motor_current", "rack_position")
 
 
 def cross_check_inputs(times: Sequence[float]) -> list[tuple[float, ...]]:
@@ -274,13 +373,15 @@ def cross_check_inputs(times: Sequence[float]) -> list[tuple[float, ...]]:
     return [tuple(float(v) for v in r) for r in rows]
 
 
-def cross_check_files(model_description: bytes) -> dict[str, str]:
+def estimator_cross_check_files(model_description: bytes) -> dict[str, str]:
     """``_in.csv``, ``_ref.csv`` and ``_ref.opt`` of the FMI cross-check for the default
-    experiment: :func:`cross_check_inputs` and the Python package's outputs on them (the outputs
-    at ``t`` are those of the step that ends at ``t``)."""
+    experiment, in ``cross-check/SbwTorqueEstimatorNative/``: :func:`cross_check_inputs` and the
+    Python package's outputs on them (the outputs at ``t`` are those of the step that ends at
+    ``t``)."""
     from sbw_estimator.estimator import FusionEstimator
 
     root = ElementTree.fromstring(model_description)
+    identifier = root.find("CoSimulation").get("modelIdentifier")
     experiment = root.find("DefaultExperiment")
     start = float(experiment.get("startTime", 0.0))
     stop, step = float(experiment.get("stopTime")), float(experiment.get("stepSize"))
@@ -291,7 +392,7 @@ def cross_check_files(model_description: bytes) -> dict[str, str]:
     est = FusionEstimator()
     inputs, refs = io.StringIO(), io.StringIO()
     win, wref = csv.writer(inputs, lineterminator="\n"), csv.writer(refs, lineterminator="\n")
-    win.writerow(["time", *INPUTS])
+    win.writerow(["time", *ESTIMATOR_INPUTS])
     wref.writerow(["time", *(n for n, _ in outputs)])
     for k, t in enumerate(times):
         win.writerow([repr(t), *map(repr, values[k])])
@@ -299,44 +400,65 @@ def cross_check_files(model_description: bytes) -> dict[str, str]:
         wref.writerow([repr(t), *(repr(float(getattr(out, name))) if kind == "Real" else str(int(getattr(out, name)))
                                   for name, kind in outputs)])
     opt = f"StartTime, {start!r}\nStopTime, {stop!r}\nStepSize, {step!r}\nRelTol, 1e-06\n"
-    return {f"{MODEL_IDENTIFIER}_in.csv": inputs.getvalue(), f"{MODEL_IDENTIFIER}_ref.csv": refs.getvalue(),
-            f"{MODEL_IDENTIFIER}_ref.opt": opt}
+    folder = f"cross-check/{identifier}"
+    return {f"{folder}/{identifier}_in.csv": inputs.getvalue(), f"{folder}/{identifier}_ref.csv": refs.getvalue(),
+            f"{folder}/{identifier}_ref.opt": opt}
 
 
-# --- the FMU ---------------------------------------------------------------------------------
+# --- the native FMUs -----------------------------------------------------------------------------
+
+#: the estimator: sbw_core.c, a port of sbw_estimator
+ESTIMATOR = NativeFmu(
+    identifier="SbwTorqueEstimatorNative",
+    twin="SbwTorqueEstimator",
+    twin_class="fmu_src.sbw_torque_estimator:SbwTorqueEstimator",
+    folder=NATIVE_DIR,
+    sources=("sbw_core.c", "sbw_estimator_fmu.c"),
+    headers=("sbw_core.h", "sbw_estimator_fmu.h"),
+    data_type="sbw_estimator_model",
+    places={"input": "in.", "output": "est.out.", "parameter": "p."},
+    parameter_sets=(("sbw_estimator.params:EstimatorParameters", ""),),
+    max_step_size=1.0,
+    extra_files=estimator_cross_check_files,
+)
+MODEL_IDENTIFIER = ESTIMATOR.identifier
+INPUTS = ESTIMATOR_INPUTS
+
+#: every native FMU, by model identifier
+NATIVE_FMUS: dict[str, NativeFmu] = {spec.identifier: spec for spec in (ESTIMATOR,)}
 
 
 def build_native_fmu(dest_dir: Path = Path("build/fmus"), python_fmu: Path | None = None,
-                     platforms: Sequence[str] = ("linux64", "win64")) -> Path:
-    """Build ``SbwTorqueEstimatorNative.fmu`` into ``dest_dir`` from the C sources and the
-    interface of ``python_fmu`` (default: ``SbwTorqueEstimator.fmu`` in ``dest_dir``).
+                     platforms: Sequence[str] = ("linux64", "win64"), spec: NativeFmu = ESTIMATOR) -> Path:
+    """Build ``<spec.identifier>.fmu`` into ``dest_dir`` from the C sources and the interface of
+    ``python_fmu`` (default: the twin's FMU in ``dest_dir``).
 
     A platform whose compiler is missing is left out with a message (linux64 is required).
     Returns the FMU's path.
     """
     dest_dir = Path(dest_dir)
-    python_fmu = Path(python_fmu) if python_fmu is not None else dest_dir / PYTHON_FMU
+    python_fmu = Path(python_fmu) if python_fmu is not None else dest_dir / f"{spec.twin}.fmu"
     if not python_fmu.is_file():
         raise NativeBuildError(f"{python_fmu} does not exist: build the Python FMU first (make fmus)")
     with zipfile.ZipFile(python_fmu) as zf:
         python_md = zf.read("modelDescription.xml")
-    guid = native_guid(python_md)
-    md = native_model_description(python_md, guid)
-    fmu = dest_dir / f"{MODEL_IDENTIFIER}.fmu"
+    guid = native_guid(spec, python_md)
+    md = native_model_description(spec, python_md, guid)
+    fmu = dest_dir / f"{spec.identifier}.fmu"
     with tempfile.TemporaryDirectory(prefix="sbw_native_") as tmp:
         stage = Path(tmp)
-        _write_sources(stage / "sources", python_md, guid)
-        binaries = {}
+        write_sources(spec, stage / "sources", python_md, guid)
         for platform in platforms:
             suffix = ".so" if platform == "linux64" else ".dll"
-            out = stage / "binaries" / platform / f"{MODEL_IDENTIFIER}{suffix}"
+            out = stage / "binaries" / platform / f"{spec.identifier}{suffix}"
             out.parent.mkdir(parents=True)
             try:
-                binaries[platform] = compile_binary(stage / "sources", out, platform)
+                compile_binary(stage / "sources", out, platform, f"{spec.identifier}.fmu")
             except NativeBuildError as exc:
                 if platform == "linux64" or shutil.which(MINGW_GCC) is not None:
                     raise
-                print(f"{MODEL_IDENTIFIER}.fmu: no win64 binary: {exc}", file=sys.stderr)
+                out.parent.rmdir()
+                print(f"{spec.identifier}.fmu: no win64 binary: {exc}", file=sys.stderr)
         handle, tmp_name = tempfile.mkstemp(prefix=f".{fmu.name}.", suffix=".tmp", dir=dest_dir)
         os.close(handle)
         try:
@@ -353,20 +475,38 @@ def build_native_fmu(dest_dir: Path = Path("build/fmus"), python_fmu: Path | Non
     from fmu_src.build import _validate
 
     _validate(fmu)
-    check = dest_dir / "cross-check" / MODEL_IDENTIFIER
-    check.mkdir(parents=True, exist_ok=True)
-    for name, text in cross_check_files(md).items():
-        (check / name).write_text(text, encoding="utf-8")
+    if spec.extra_files is not None:
+        for name, text in spec.extra_files(md).items():
+            path = dest_dir / name
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text, encoding="utf-8")
     return fmu
+
+
+def build_native_fmus(dest_dir: Path = Path("build/fmus"), platforms: Sequence[str] = ("linux64", "win64"),
+                      only: Sequence[str] | None = None) -> list[Path]:
+    """Build every native FMU of :data:`NATIVE_FMUS` (or those named in ``only``) whose twin's
+    FMU is in ``dest_dir``; a missing twin is skipped with a message. Returns the FMU paths."""
+    built = []
+    for identifier, spec in NATIVE_FMUS.items():
+        if only is not None and identifier not in only:
+            continue
+        if not (Path(dest_dir) / f"{spec.twin}.fmu").is_file():
+            print(f"skipping {identifier}.fmu: its twin {spec.twin}.fmu is not in {dest_dir}")
+            continue
+        built.append(build_native_fmu(dest_dir, platforms=platforms, spec=spec))
+    return built
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m fmu_src.native_fmu",
-                                     description=f"Build {MODEL_IDENTIFIER}.fmu from the C sources.")
-    parser.add_argument("--dest", type=Path, default=Path("build/fmus"), help="output folder")
+                                     description="Build the native FMUs from their C sources.")
+    parser.add_argument("--dest", type=Path, default=Path("build/fmus"), help="output folder (with the twins' FMUs)")
+    parser.add_argument("--only", nargs="*", metavar="ID", help=f"model identifiers (of {', '.join(NATIVE_FMUS)})")
     args = parser.parse_args(argv)
     try:
-        print(f"built {build_native_fmu(args.dest)}")
+        for fmu in build_native_fmus(args.dest, only=args.only):
+            print(f"built {fmu}")
     except NativeBuildError as exc:
         print(exc, file=sys.stderr)
         return 1

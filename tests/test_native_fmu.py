@@ -393,11 +393,12 @@ def test_value_references_and_the_call_sequence_are_checked(fmus, unzipped) -> N
 # --- the serialized state, read by its documentation ---------------------------------------------
 
 def _layout(md) -> list[tuple[str, str]]:
-    """(name, kind) of the payload after the layout version, as sbw_state.c documents it."""
+    """(name, kind) of the payload after the layout version, as fmi/sbw_state.c documents it (the
+    estimator's fields: STATE_FIELDS of sbw_estimator_fmu.c)."""
     fields = [("fmi_state", "u8"), ("initialized", "u8"), ("time", "f64"), ("error", "str")]
     kinds = {"Real": "f64", "Boolean": "u8", "String": "str"}
     fields += [(v.name, kinds[v.type]) for v in md.modelVariables]
-    text = (REPO / "fmu_src" / "native" / "sbw_state.c").read_text(encoding="utf-8")
+    text = (REPO / "fmu_src" / "native" / "sbw_estimator_fmu.c").read_text(encoding="utf-8")
     table = text[text.index("STATE_FIELDS[] = {"):text.index("};", text.index("STATE_FIELDS[] = {"))]
     fields += [(f"est.{n}", "f64" if k == "D" else "u8") for k, n in re.findall(r"\b([DB])\(([\w.]+)\)", table)]
     return fields
@@ -544,5 +545,6 @@ def test_an_importer_builds_the_fmu_from_its_sources_and_gets_the_same_outputs(f
 
 def test_the_shipped_c_matches_the_repository(fmus) -> None:
     with zipfile.ZipFile(fmus[NATIVE]) as zf:
-        for path in sorted((REPO / "fmu_src" / "native").glob("*.[ch]")):
+        for path in sorted([*(REPO / "fmu_src" / "native").glob("*.[ch]"),
+                            *(REPO / "fmu_src" / "native" / "fmi").glob("*.[ch]")]):
             assert zf.read(f"sources/{path.name}") == path.read_bytes(), path.name

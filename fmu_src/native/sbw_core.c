@@ -148,28 +148,6 @@ static int parse_grip(const char *text, sbw_table *t) {
     return 0;
 }
 
-const char *sbw_repr(double x, char *out) {
-    char sci[40];
-    int precision = 1, exponent;
-    if (!isfinite(x)) {
-        strcpy(out, isnan(x) ? "nan" : x > 0 ? "inf" : "-inf");
-        return out;
-    }
-    for (; precision < 17; precision++) { /* the shortest digits that read back */
-        snprintf(sci, sizeof sci, "%.*e", precision - 1, x);
-        if (strtod(sci, NULL) == x) break;
-    }
-    snprintf(sci, sizeof sci, "%.*e", precision - 1, x);
-    exponent = atoi(strpbrk(sci, "eE") + 1);
-    if (exponent < -4 || exponent >= 16) {
-        strcpy(out, sci);
-        return out;
-    }
-    snprintf(out, 32, "%.*f", precision - 1 - exponent > 0 ? precision - 1 - exponent : 0, x);
-    if (strpbrk(out, ".,") == NULL) strcat(out, ".0");
-    return out;
-}
-
 static void refuse_text(char *why, unsigned long n, const char *name, const char *value, const char *allowed) {
     snprintf(why, n, "parameter '%s' = '%.200s%s' is invalid: allowed %s", name, value,
              strlen(value) > 200 ? "..." : "", allowed);

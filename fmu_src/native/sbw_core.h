@@ -16,6 +16,8 @@
 #ifndef SBW_CORE_H
 #define SBW_CORE_H
 
+#include "sbw_repr.h" /* sbw_repr, for the messages */
+
 #define SBW_MAX_TABLE 64    /* most pairs in keq_table or grip_table */
 #define SBW_MAX_STRING 4096 /* longest String parameter, bytes with the terminating NUL */
 
@@ -147,10 +149,5 @@ void sbw_estimator_step(sbw_estimator *e, const sbw_params *p, double dt, const 
 /* Invalidate the exp() caches of the last dt (after a state is restored: they are functions
  * of dt and the parameters, so recomputing them gives the same doubles). */
 void sbw_estimator_forget_caches(sbw_estimator *e);
-
-/* A double as Python's repr writes it (the shortest digits that read back to it; fixed notation
- * for exponents -4 to 15, ".0" on an integral value), so that messages read as the Python FMU's.
- * `out` holds at least 32 bytes; returns it. */
-const char *sbw_repr(double x, char *out);
 
 #endif /* SBW_CORE_H */

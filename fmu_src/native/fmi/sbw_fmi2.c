@@ -1,18 +1,21 @@
 /*
- * SbwTorqueEstimatorNative: the FMI 2.0 co-simulation interface of the C estimator.
+ * The FMI 2.0 co-simulation functions of every native FMU of the bench, for the model of
+ * sbw_fmu.h (SBW_MODEL and its generated variable table).
  *
- * The behaviour is that of the Python FMU SbwTorqueEstimator.fmu (fmu_src/slave_base.py):
+ * The behaviour is that of the Python FMUs (fmu_src/slave_base.py), the model's twins:
  * - the FMI 2.0 state chart: a call outside it fails with fmi2Error and a message naming the
  *   function and the state; any fmi2Error puts the instance in the state error, from which
  *   only getters, FMU states, reset and free are allowed;
  * - sets are all or nothing; outputs cannot be set, parameters only before the end of
  *   initialization; an unknown value reference or one of another type is an error;
  * - bad parameters fail fmi2ExitInitializationMode with a message naming the parameter and its
- *   allowed range; bad inputs (NaN, inf, out of range) set input_fault and hold the outputs;
+ *   allowed range (the table's ranges and choices, then the model's check, set by set); what a
+ *   bad input does is the model's step's decision;
  * - a communication step must be > 0 and at most SBW_MAX_STEP_SIZE s and start at the end of
- *   the last one.
- * An instance is one calloc'd block (no global mutable state); doStep allocates nothing. FMU
- * states: sbw_state.c.
+ *   the last one; a failed step, and a Real output that is not finite after one, fail the call
+ *   with the Python FMU's message.
+ * An instance is one calloc'd block, plus the model's cache if it has one (no global mutable
+ * state); doStep allocates nothing. FMU states: sbw_state.c.
  */
 #include <math.h>
 #include <stdarg.h>
@@ -21,7 +24,7 @@
 #include <string.h>
 
 #include "fmi2_types.h"
-#include "sbw_model.h"
+#include "sbw_fmu.h"
 #include "sbw_state.h"
 #include "sbw_variables.h"
 
@@ -39,8 +42,11 @@ typedef struct {
     fmi2CallbackLogger logger;
     fmi2ComponentEnvironment env;
     int logging_on;
-    sbw_model m;
-    sbw_model fresh; /* the model just after fmi2Instantiate, for fmi2Reset */
+    sbw_snapshot *m;        /* the instance's status and model data */
+    sbw_snapshot *fresh;    /* the same just after fmi2Instantiate, for fmi2Reset */
+    sbw_snapshot *cache_of; /* the values the model's cache was built from (its parameters count) */
+    void *cache;            /* the model's cache (SBW_MODEL.init), or NULL */
+    int has_cache;          /* init has run for cache_of's parameters */
     char message[1024];
 } sbw_instance;
 
@@ -102,12 +108,12 @@ static fmi2Status fail(sbw_instance *s, const char *function, const char *format
     va_start(args, format);
     vfail_text(s, function, format, args);
     va_end(args);
-    if (s->m.state != SBW_ERROR) {
-        s->m.state = SBW_ERROR;
+    if (s->m->state != SBW_ERROR) {
+        s->m->state = SBW_ERROR;
         size_t n = strlen(s->message);
-        if (n >= sizeof s->m.error) n = sizeof s->m.error - 1; /* a long message is cut */
-        memcpy(s->m.error, s->message, n);
-        s->m.error[n] = '\0';
+        if (n >= sizeof s->m->error) n = sizeof s->m->error - 1; /* a long message is cut */
+        memcpy(s->m->error, s->message, n);
+        s->m->error[n] = '\0';
     }
     log_message(s, fmi2Error, "logStatusError", s->message);
     return fmi2Error;
@@ -116,16 +122,16 @@ static fmi2Status fail(sbw_instance *s, const char *function, const char *format
 /* The state chart: fmi2OK if `function` is allowed in the instance's state, else a failure. */
 static fmi2Status allowed(sbw_instance *s, const char *function, unsigned states) {
     char list[160] = "";
-    if (states & (1u << s->m.state)) return fmi2OK;
+    if (states & (1u << s->m->state)) return fmi2OK;
     for (int i = 0; i < SBW_N_STATES; i++) {
         if (!(states & (1u << i))) continue;
         if (list[0]) strcat(list, ", ");
         strcat(list, STATE_NAMES[i]);
     }
-    if (s->m.state == SBW_ERROR && s->m.error[0])
+    if (s->m->state == SBW_ERROR && s->m->error[0])
         return fail(s, function, "not allowed in the state error (allowed in: %s); the instance failed "
-                                 "earlier (%s): reset it or restore a state", list, s->m.error);
-    return fail(s, function, "not allowed in the state %s (allowed in: %s)", STATE_NAMES[s->m.state], list);
+                                 "earlier (%s): reset it or restore a state", list, s->m->error);
+    return fail(s, function, "not allowed in the state %s (allowed in: %s)", STATE_NAMES[s->m->state], list);
 }
 
 #define ENTER(function, states)                               \
@@ -133,9 +139,9 @@ static fmi2Status allowed(sbw_instance *s, const char *function, unsigned states
     if (s == NULL) return fmi2Error;                          \
     if (allowed(s, function, states) != fmi2OK) return fmi2Error
 
-static double *real_at(sbw_model *m, const sbw_variable *v) { return (double *)((char *)m + v->offset); }
-static int *bool_at(sbw_model *m, const sbw_variable *v) { return (int *)((char *)m + v->offset); }
-static char *string_at(sbw_model *m, const sbw_variable *v) { return (char *)m + v->offset; }
+static double *real_at(void *data, const sbw_variable *v) { return (double *)((char *)data + v->offset); }
+static int *int_at(void *data, const sbw_variable *v) { return (int *)((char *)data + v->offset); }
+static char *string_at(void *data, const sbw_variable *v) { return (char *)data + v->offset; }
 
 static const char *const TYPE_NAMES[] = {"float", "bool", "str", "int"}; /* as the Python FMU names them */
 
@@ -163,9 +169,9 @@ static const sbw_variable *settable(sbw_instance *s, const char *function, fmi2V
         fail(s, function, "'%s' is an output and cannot be set", v->name);
         return NULL;
     }
-    if (v->causality == SBW_PARAMETER && s->m.state != SBW_INSTANTIATED && s->m.state != SBW_INITIALIZATION) {
+    if (v->causality == SBW_PARAMETER && s->m->state != SBW_INSTANTIATED && s->m->state != SBW_INITIALIZATION) {
         fail(s, function, "parameter '%s' is fixed after initialization (this instance is in the state %s)",
-             v->name, STATE_NAMES[s->m.state]);
+             v->name, STATE_NAMES[s->m->state]);
         return NULL;
     }
     return v;
@@ -173,47 +179,112 @@ static const sbw_variable *settable(sbw_instance *s, const char *function, fmi2V
 
 /* --- the model ---------------------------------------------------------------------------- */
 
-static void model_defaults(sbw_model *m) {
-    memset(m, 0, sizeof *m);
+static size_t aligned(size_t n) { return (n + 15u) / 16u * 16u; }
+
+static void model_defaults(sbw_snapshot *m) {
+    void *data = sbw_data(m);
+    m->model = &SBW_MODEL;
     m->state = SBW_INSTANTIATED;
+    memset(data, 0, SBW_MODEL.size);
     for (int i = 0; i < SBW_N_VARIABLES; i++) {
         const sbw_variable *v = &SBW_VARIABLES[i];
-        if (v->type == SBW_REAL) *real_at(m, v) = v->start;
-        else if (v->type == SBW_BOOLEAN) *bool_at(m, v) = v->start != 0.0;
-        else snprintf(string_at(m, v), SBW_MAX_STRING, "%s", v->start_string);
+        if (v->type == SBW_REAL) *real_at(data, v) = v->start;
+        else if (v->type == SBW_INTEGER) *int_at(data, v) = (int)v->start;
+        else if (v->type == SBW_BOOLEAN) *int_at(data, v) = v->start != 0.0;
+        else snprintf(string_at(data, v), v->size, "%s", v->start_string);
     }
 }
 
-int sbw_check_parameters(const sbw_params *p, char *why, unsigned long n) {
-    sbw_model probe; /* the parameters at their offsets in a model */
-    probe.p = *p;
-    for (int i = 0; i < SBW_N_VARIABLES; i++) {
-        const sbw_variable *v = &SBW_VARIABLES[i];
-        double x;
-        if (v->causality != SBW_PARAMETER || v->type != SBW_REAL) continue;
-        x = *real_at(&probe, v);
+/* check one parameter as sbw_common.params.check_value does: choices first, then finiteness
+ * and the range; 0, or -1 with the ParameterError's text */
+static int check_variable(const void *data, const sbw_variable *v, char *why, size_t n) {
+    char value[40], shown[300];
+    double x;
+    if (v->type == SBW_BOOLEAN) return 0;
+    if (v->type == SBW_STRING) {
+        const char *text = (const char *)data + v->offset;
+        if (v->choices == NULL) return 0;
+        for (int i = 0; i < v->n_choices; i++)
+            if (strcmp(text, v->choices[i]) == 0) return 0;
+        snprintf(why, n, "parameter '%s' = %s is invalid: allowed %s", v->name,
+                 sbw_repr_string(text, shown, sizeof shown), v->allowed);
+        return -1;
+    }
+    if (v->type == SBW_INTEGER) {
+        int k = *(const int *)((const char *)data + v->offset);
+        snprintf(value, sizeof value, "%d", k);
+        if (v->choices != NULL) {
+            for (int i = 0; i < v->n_choices; i++)
+                if (strcmp(value, v->choices[i]) == 0) return 0;
+            snprintf(why, n, "parameter '%s' = %s is invalid: allowed %s", v->name, value, v->allowed);
+            return -1;
+        }
+        x = (double)k; /* exact: an int has at most 32 bits */
+    } else {
+        x = *(const double *)((const char *)data + v->offset);
         if (!isfinite(x)) {
             snprintf(why, n, "parameter '%s' = %s is invalid: allowed a finite number in %s", v->name,
                      isnan(x) ? "nan" : x > 0 ? "inf" : "-inf", v->allowed);
             return -1;
         }
-        if ((v->has_low && (x < v->low || (v->low_open && x == v->low))) ||
-            (v->has_high && (x > v->high || (v->high_open && x == v->high)))) {
-            char text[32];
-            snprintf(why, n, "parameter '%s' = %s is invalid: allowed %s", v->name, repr(x, text), v->allowed);
-            return -1;
-        }
+        repr(x, value);
     }
-    return sbw_check_tables(p, why, n);
+    if ((v->has_low && (x < v->low || (v->low_open && x == v->low))) ||
+        (v->has_high && (x > v->high || (v->high_open && x == v->high)))) {
+        snprintf(why, n, "parameter '%s' = %s is invalid: allowed %s", v->name, value, v->allowed);
+        return -1;
+    }
+    return 0;
+}
+
+int sbw_check_parameters(const void *data, char *why, size_t n) {
+    for (int group = 0; group < SBW_N_GROUPS; group++) {
+        for (int i = 0; i < SBW_N_VARIABLES; i++) {
+            const sbw_variable *v = &SBW_VARIABLES[i];
+            if (v->causality == SBW_PARAMETER && v->group == group && check_variable(data, v, why, n)) return -1;
+        }
+        if (SBW_MODEL.check != NULL && SBW_MODEL.check(data, group, why, n)) return -1;
+    }
+    return 0;
 }
 
 /* the first Real output that is not finite, or NULL */
-static const char *not_finite_output(sbw_model *m) {
+static const sbw_variable *not_finite_output(void *data) {
     for (int i = 0; i < SBW_N_REAL_OUTPUTS; i++) {
         const sbw_variable *v = &SBW_VARIABLES[SBW_REAL_OUTPUTS[i]];
-        if (!isfinite(*real_at(m, v))) return v->name;
+        if (!isfinite(*real_at(data, v))) return v;
     }
     return NULL;
+}
+
+/* the parameters of two model data are the same values (a cache built for one serves the other) */
+static int same_parameters(const void *a, const void *b) {
+    for (int i = 0; i < SBW_N_VARIABLES; i++) {
+        const sbw_variable *v = &SBW_VARIABLES[i];
+        const char *x = (const char *)a + v->offset, *y = (const char *)b + v->offset;
+        if (v->causality != SBW_PARAMETER) continue;
+        if (v->type == SBW_STRING ? strcmp(x, y) != 0 : memcmp(x, y, v->size) != 0) return 0;
+    }
+    return 1;
+}
+
+static void release_cache(sbw_instance *s) {
+    if (s->cache != NULL && SBW_MODEL.release != NULL) SBW_MODEL.release(s->cache);
+    s->cache = NULL;
+    s->has_cache = 0;
+}
+
+/* Run the model's init on the data of `m` with a new cache for the instance: 0, or -1 with the
+ * message (the instance then has no cache). cache_of remembers the parameters. */
+static int init_model(sbw_instance *s, sbw_snapshot *m, char *why, size_t n) {
+    release_cache(s);
+    if (SBW_MODEL.init(sbw_data(m), &s->cache, why, n)) {
+        release_cache(s);
+        return -1;
+    }
+    if (m != s->cache_of) sbw_snapshot_copy(s->cache_of, m);
+    s->has_cache = 1;
+    return 0;
 }
 
 /* --- common functions ---------------------------------------------------------------------- */
@@ -225,6 +296,8 @@ SBW_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuTy
                                          fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                                          fmi2Boolean visible, fmi2Boolean loggingOn) {
     sbw_instance *s;
+    char *block;
+    size_t head = aligned(sizeof *s), snapshot = aligned(sbw_snapshot_bytes());
     const char *name = instanceName != NULL ? instanceName : "";
     fmi2CallbackLogger logger = functions != NULL ? functions->logger : NULL;
     fmi2ComponentEnvironment env = functions != NULL ? functions->componentEnvironment : NULL;
@@ -241,28 +314,29 @@ SBW_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuTy
         if (logger != NULL) log_text(logger, env, name, fmi2Error, "logStatusError", text);
         return NULL;
     }
-    s = (sbw_instance *)calloc(1, sizeof *s);
-    if (s == NULL) return NULL;
-    s->name = (char *)malloc(strlen(name) + 1);
-    if (s->name == NULL) {
-        free(s);
-        return NULL;
-    }
+    /* one block: the instance, its model data three times (current, fresh, the cache's), the name */
+    block = (char *)calloc(1, head + 3 * snapshot + strlen(name) + 1);
+    if (block == NULL) return NULL;
+    s = (sbw_instance *)block;
+    s->m = (sbw_snapshot *)(block + head);
+    s->fresh = (sbw_snapshot *)(block + head + snapshot);
+    s->cache_of = (sbw_snapshot *)(block + head + 2 * snapshot);
+    s->name = block + head + 3 * snapshot;
     strcpy(s->name, name);
     s->magic = INSTANCE_MAGIC;
     s->logger = logger;
     s->env = env;
     s->logging_on = loggingOn != fmi2False;
-    model_defaults(&s->m);
-    s->fresh = s->m;
+    model_defaults(s->m);
+    sbw_snapshot_copy(s->fresh, s->m);
     return s;
 }
 
 SBW_EXPORT void fmi2FreeInstance(fmi2Component c) {
     sbw_instance *s = live(c);
     if (s == NULL) return;
+    release_cache(s);
     s->magic = 0;
-    free(s->name);
     free(s);
 }
 
@@ -286,37 +360,45 @@ SBW_EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolerance
     char text[32];
     if (!isfinite(startTime))
         return fail(s, "fmi2SetupExperiment", "start time %s is not finite", repr(startTime, text));
-    s->m.time = startTime;
+    s->m->time = startTime;
     return fmi2OK;
 }
 
 SBW_EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
     ENTER("fmi2EnterInitializationMode", 1u << SBW_INSTANTIATED);
-    s->m.state = SBW_INITIALIZATION;
+    s->m->state = SBW_INITIALIZATION;
     return fmi2OK;
 }
 
 SBW_EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     char why[600];
+    const sbw_variable *bad;
     ENTER("fmi2ExitInitializationMode", 1u << SBW_INITIALIZATION);
-    if (sbw_check_parameters(&s->m.p, why, sizeof why))
+    if (sbw_check_parameters(sbw_data(s->m), why, sizeof why))
         /* worded as the Python FMU's (its error kind, ParameterError, included) */
         return fail(s, "fmi2ExitInitializationMode", "initialization failed: ParameterError: %s", why);
-    sbw_estimator_init(&s->m.est, &s->m.p);
-    s->m.initialized = 1;
-    s->m.state = SBW_STEP_COMPLETE;
+    if (init_model(s, s->m, why, sizeof why))
+        return fail(s, "fmi2ExitInitializationMode", "initialization failed: %s", why);
+    if ((bad = not_finite_output(sbw_data(s->m))) != NULL) {
+        char text[32];
+        return fail(s, "fmi2ExitInitializationMode", "output '%s' is %s", bad->name,
+                    repr(*real_at(sbw_data(s->m), bad), text));
+    }
+    s->m->initialized = 1;
+    s->m->state = SBW_STEP_COMPLETE;
     return fmi2OK;
 }
 
 SBW_EXPORT fmi2Status fmi2Terminate(fmi2Component c) {
     ENTER("fmi2Terminate", (1u << SBW_STEP_COMPLETE) | (1u << SBW_STEP_FAILED));
-    s->m.state = SBW_TERMINATED;
+    s->m->state = SBW_TERMINATED;
     return fmi2OK;
 }
 
 SBW_EXPORT fmi2Status fmi2Reset(fmi2Component c) {
     ENTER("fmi2Reset", ALL_STATES);
-    s->m = s->fresh;
+    release_cache(s);
+    sbw_snapshot_copy(s->m, s->fresh);
     return fmi2OK;
 }
 
@@ -332,7 +414,7 @@ SBW_EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[]
     for (size_t i = 0; i < nvr; i++) {
         const sbw_variable *v = variable(s, "fmi2GetReal", vr[i], SBW_REAL);
         if (v == NULL) return fmi2Error;
-        value[i] = *real_at(&s->m, v);
+        value[i] = *real_at(sbw_data(s->m), v);
     }
     return fmi2OK;
 }
@@ -341,9 +423,11 @@ SBW_EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference v
                                      fmi2Integer value[]) {
     ENTER("fmi2GetInteger", READABLE);
     CHECK_ARRAYS("fmi2GetInteger");
-    (void)value;
-    for (size_t i = 0; i < nvr; i++) /* this FMU has no Integer variables: every reference fails */
-        if (variable(s, "fmi2GetInteger", vr[i], SBW_INTEGER) == NULL) return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) {
+        const sbw_variable *v = variable(s, "fmi2GetInteger", vr[i], SBW_INTEGER);
+        if (v == NULL) return fmi2Error;
+        value[i] = *int_at(sbw_data(s->m), v);
+    }
     return fmi2OK;
 }
 
@@ -354,7 +438,7 @@ SBW_EXPORT fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference v
     for (size_t i = 0; i < nvr; i++) {
         const sbw_variable *v = variable(s, "fmi2GetBoolean", vr[i], SBW_BOOLEAN);
         if (v == NULL) return fmi2Error;
-        value[i] = *bool_at(&s->m, v) ? fmi2True : fmi2False;
+        value[i] = *int_at(sbw_data(s->m), v) ? fmi2True : fmi2False;
     }
     return fmi2OK;
 }
@@ -366,7 +450,7 @@ SBW_EXPORT fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr
     for (size_t i = 0; i < nvr; i++) {
         const sbw_variable *v = variable(s, "fmi2GetString", vr[i], SBW_STRING);
         if (v == NULL) return fmi2Error;
-        value[i] = string_at(&s->m, v); /* valid until the next call on this instance */
+        value[i] = string_at(sbw_data(s->m), v); /* valid until the next call on this instance */
     }
     return fmi2OK;
 }
@@ -377,7 +461,7 @@ SBW_EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[]
     CHECK_ARRAYS("fmi2SetReal");
     for (size_t i = 0; i < nvr; i++) /* all or nothing: every reference checked first */
         if (settable(s, "fmi2SetReal", vr[i], SBW_REAL) == NULL) return fmi2Error;
-    for (size_t i = 0; i < nvr; i++) *real_at(&s->m, &SBW_VARIABLES[vr[i]]) = value[i];
+    for (size_t i = 0; i < nvr; i++) *real_at(sbw_data(s->m), &SBW_VARIABLES[vr[i]]) = value[i];
     return fmi2OK;
 }
 
@@ -385,9 +469,9 @@ SBW_EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference v
                                      const fmi2Integer value[]) {
     ENTER("fmi2SetInteger", WRITABLE);
     CHECK_ARRAYS("fmi2SetInteger");
-    (void)value;
-    for (size_t i = 0; i < nvr; i++) /* this FMU has no Integer variables: every reference fails */
+    for (size_t i = 0; i < nvr; i++)
         if (settable(s, "fmi2SetInteger", vr[i], SBW_INTEGER) == NULL) return fmi2Error;
+    for (size_t i = 0; i < nvr; i++) *int_at(sbw_data(s->m), &SBW_VARIABLES[vr[i]]) = value[i];
     return fmi2OK;
 }
 
@@ -397,7 +481,7 @@ SBW_EXPORT fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference v
     CHECK_ARRAYS("fmi2SetBoolean");
     for (size_t i = 0; i < nvr; i++)
         if (settable(s, "fmi2SetBoolean", vr[i], SBW_BOOLEAN) == NULL) return fmi2Error;
-    for (size_t i = 0; i < nvr; i++) *bool_at(&s->m, &SBW_VARIABLES[vr[i]]) = value[i] != fmi2False;
+    for (size_t i = 0; i < nvr; i++) *int_at(sbw_data(s->m), &SBW_VARIABLES[vr[i]]) = value[i] != fmi2False;
     return fmi2OK;
 }
 
@@ -409,12 +493,12 @@ SBW_EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr
         const sbw_variable *v = settable(s, "fmi2SetString", vr[i], SBW_STRING);
         if (v == NULL) return fmi2Error;
         if (value[i] == NULL) return fail(s, "fmi2SetString", "a NULL string for '%s'", v->name);
-        if (strlen(value[i]) >= SBW_MAX_STRING)
-            return fail(s, "fmi2SetString", "the string for '%s' has %lu bytes: allowed at most %d", v->name,
-                        (unsigned long)strlen(value[i]), SBW_MAX_STRING - 1);
+        if (strlen(value[i]) >= v->size)
+            return fail(s, "fmi2SetString", "the string for '%s' has %lu bytes: allowed at most %lu", v->name,
+                        (unsigned long)strlen(value[i]), (unsigned long)(v->size - 1));
     }
     for (size_t i = 0; i < nvr; i++) {
-        char *target = string_at(&s->m, &SBW_VARIABLES[vr[i]]);
+        char *target = string_at(sbw_data(s->m), &SBW_VARIABLES[vr[i]]);
         if (target != value[i]) memmove(target, value[i], strlen(value[i]) + 1); /* may be our own */
     }
     return fmi2OK;
@@ -424,9 +508,9 @@ SBW_EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr
 
 SBW_EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                                  fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
-    const char *bad;
+    const sbw_variable *bad;
     double expected, tolerance;
-    char a[32], b[32];
+    char a[32], b[32], why[600];
     ENTER("fmi2DoStep", 1u << SBW_STEP_COMPLETE);
     (void)noSetFMUStatePriorToCurrentPoint;
     if (!(isfinite(communicationStepSize) && 0.0 < communicationStepSize &&
@@ -434,20 +518,20 @@ SBW_EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationP
         return fail(s, "fmi2DoStep", "communication step size %s s must be > 0 and at most %s s "
                     "(max_step_size, the bound on one step)", repr(communicationStepSize, a),
                     repr(SBW_MAX_STEP_SIZE, b));
-    expected = s->m.time;
+    expected = s->m->time;
     tolerance = 1e-9 * (fabs(expected) > 1.0 ? fabs(expected) : 1.0);
     if (!isfinite(currentCommunicationPoint) || fabs(currentCommunicationPoint - expected) > tolerance)
         return fail(s, "fmi2DoStep", "communication point %s does not match the end of the last step %s "
                     "(restore an FMU state to go back in time)", repr(currentCommunicationPoint, a),
                     repr(expected, b));
-    sbw_estimator_step(&s->m.est, &s->m.p, communicationStepSize, &s->m.in);
-    if ((bad = not_finite_output(&s->m)) != NULL)
-        return fail(s, "fmi2DoStep", "output '%s' is not finite after the step at t=%s", bad,
-                    repr(currentCommunicationPoint, a));
-    s->m.time = currentCommunicationPoint + communicationStepSize;
+    if (SBW_MODEL.step(sbw_data(s->m), s->cache, currentCommunicationPoint, communicationStepSize, why, sizeof why))
+        return fail(s, "fmi2DoStep", "step at t=%s failed: %s", repr(currentCommunicationPoint, a), why);
+    if ((bad = not_finite_output(sbw_data(s->m))) != NULL)
+        return fail(s, "fmi2DoStep", "output '%s' is %s after the step at t=%s", bad->name,
+                    repr(*real_at(sbw_data(s->m), bad), b), repr(currentCommunicationPoint, a));
+    s->m->time = currentCommunicationPoint + communicationStepSize;
     return fmi2OK;
 }
-
 SBW_EXPORT fmi2Status fmi2CancelStep(fmi2Component c) {
     ENTER("fmi2CancelStep", ALL_STATES);
     return fail(s, "fmi2CancelStep", "this FMU never returns fmi2Pending: there is no step to cancel");
@@ -486,7 +570,7 @@ SBW_EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind ki
     sbw_instance *s = live(c);
     if (s == NULL) return fmi2Error;
     if (kind == fmi2LastSuccessfulTime && value != NULL) {
-        *value = s->m.time;
+        *value = s->m->time;
         return fmi2OK;
     }
     return fmi2Discard;
@@ -517,23 +601,32 @@ SBW_EXPORT fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind 
 /* --- FMU states ---------------------------------------------------------------------------- */
 
 SBW_EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    sbw_model *copy;
+    sbw_snapshot *copy;
     ENTER("fmi2GetFMUstate", ALL_STATES);
     if (FMUstate == NULL) return fail(s, "fmi2GetFMUstate", "NULL pointer for the state");
-    copy = (sbw_model *)(*FMUstate != NULL ? sbw_state_check(*FMUstate) : NULL);
+    copy = *FMUstate != NULL ? sbw_state_check(*FMUstate) : NULL;
     if (copy == NULL) copy = sbw_state_new();
     if (copy == NULL) return fail(s, "fmi2GetFMUstate", "out of memory");
-    *copy = s->m; /* an existing state of ours is overwritten, as the standard allows */
-    *FMUstate = sbw_state_handle(copy);
+    sbw_snapshot_copy(copy, s->m); /* an existing state of ours is overwritten, as the standard allows */
+    *FMUstate = copy;
     return fmi2OK;
 }
 
 SBW_EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
-    const sbw_model *m;
+    const sbw_snapshot *m;
+    char why[600];
     ENTER("fmi2SetFMUstate", ALL_STATES);
     m = sbw_state_check(FMUstate);
     if (m == NULL) return fail(s, "fmi2SetFMUstate", "not an FMU state of %s", SBW_MODEL_IDENTIFIER);
-    s->m = *m;
+    /* the model's cache must be that of the state's parameters: kept if it is, else rebuilt by
+     * init on a copy of the state (cache_of, which then holds those parameters) */
+    if (m->initialized && SBW_MODEL.release != NULL &&
+        !(s->has_cache && same_parameters(sbw_const_data(m), sbw_const_data(s->cache_of)))) {
+        sbw_snapshot_copy(s->cache_of, m);
+        if (init_model(s, s->cache_of, why, sizeof why))
+            return fail(s, "fmi2SetFMUstate", "the model cannot be rebuilt from the state's parameters: %s", why);
+    }
+    sbw_snapshot_copy(s->m, m);
     return fmi2OK;
 }
 
@@ -548,7 +641,7 @@ SBW_EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) 
 }
 
 SBW_EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
-    const sbw_model *m;
+    const sbw_snapshot *m;
     ENTER("fmi2SerializedFMUstateSize", ALL_STATES);
     m = sbw_state_check(FMUstate);
     if (m == NULL || size == NULL)
@@ -559,7 +652,7 @@ SBW_EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate F
 
 SBW_EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[],
                                             size_t size) {
-    const sbw_model *m;
+    const sbw_snapshot *m;
     ENTER("fmi2SerializeFMUstate", ALL_STATES);
     m = sbw_state_check(FMUstate);
     if (m == NULL) return fail(s, "fmi2SerializeFMUstate", "not an FMU state of %s", SBW_MODEL_IDENTIFIER);
@@ -572,17 +665,17 @@ SBW_EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUsta
 
 SBW_EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
                                               fmi2FMUstate *FMUstate) {
-    char why[600];
-    sbw_model *m;
+    char why[700];
+    sbw_snapshot *m;
     ENTER("fmi2DeSerializeFMUstate", ALL_STATES);
     if (FMUstate == NULL || (serializedState == NULL && size > 0))
         return fail(s, "fmi2DeSerializeFMUstate", "NULL pointer for the bytes or the state");
     m = sbw_state_new();
     if (m == NULL) return fail(s, "fmi2DeSerializeFMUstate", "out of memory");
     if (sbw_state_read(m, (const unsigned char *)serializedState, size, why, sizeof why)) {
-        sbw_state_free(sbw_state_handle(m));
+        sbw_state_free(m);
         return refuse_call(s, "fmi2DeSerializeFMUstate", "refused the serialized state: %s", why);
     }
-    *FMUstate = sbw_state_handle(m);
+    *FMUstate = m;
     return fmi2OK;
 }
