@@ -424,8 +424,39 @@ ESTIMATOR = NativeFmu(
 MODEL_IDENTIFIER = ESTIMATOR.identifier
 INPUTS = ESTIMATOR_INPUTS
 
+PLANTS_DIR = NATIVE_DIR / "plants"
+
+#: the rack actuator: vehicle_models/csrc/sbw_rack.c
+RACK = NativeFmu(
+    identifier="SbwRackActuatorNative",
+    twin="SbwRackActuator",
+    twin_class="fmu_src.sbw_rack_actuator:SbwRackActuator",
+    folder=PLANTS_DIR,
+    sources=("sbw_python_errors.c", "sbw_rack_fmu.c"),
+    headers=("sbw_python_errors.h", "sbw_rack_fmu.h"),
+    data_type="sbw_rack_model",
+    places={"input": "in.", "output": "out.", "parameter": "p."},
+    parameter_sets=(("vehicle_models.rack:RackParameters", ""), ("vehicle_models.rack:CurrentSensorParameters", ""),
+                    ("vehicle_models.steering:SteeringLinkage", "")),
+    csrc=("sbw_rack.c", "sbw_rng.c", "sbw_rack.h", "sbw_rng.h", "sbw_ziggurat.h"),
+)
+
+#: the driver: vehicle_models/csrc/sbw_driver.c
+DRIVER = NativeFmu(
+    identifier="DriverNative",
+    twin="Driver",
+    twin_class="fmu_src.driver:Driver",
+    folder=PLANTS_DIR,
+    sources=("sbw_python_errors.c", "sbw_driver_fmu.c"),
+    headers=("sbw_python_errors.h", "sbw_driver_fmu.h"),
+    data_type="sbw_driver_model",
+    places={"input": "in.", "output": "out.", "parameter": "p."},
+    parameter_sets=(("vehicle_models.driver:DriverParameters", ""),),
+    csrc=("sbw_driver.c", "sbw_driver.h"),
+)
+
 #: every native FMU, by model identifier
-NATIVE_FMUS: dict[str, NativeFmu] = {spec.identifier: spec for spec in (ESTIMATOR,)}
+NATIVE_FMUS: dict[str, NativeFmu] = {spec.identifier: spec for spec in (ESTIMATOR, RACK, DRIVER)}
 
 
 def build_native_fmu(dest_dir: Path = Path("build/fmus"), python_fmu: Path | None = None,

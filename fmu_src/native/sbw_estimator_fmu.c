@@ -58,7 +58,11 @@ static int step(void *data, void *cache, double time, double step, char *why, si
     return 0;
 }
 
-static void restored(void *data) { sbw_estimator_forget_caches(&((sbw_estimator_model *)data)->est); }
+static int restored(void *data, char *why, size_t n) {
+    (void)why, (void)n;
+    sbw_estimator_forget_caches(&((sbw_estimator_model *)data)->est);
+    return 0;
+}
 
 const sbw_model SBW_MODEL = {
     sizeof(sbw_estimator_model),

@@ -32,8 +32,9 @@
  *      set them and decides what a bad input does (the input policy: the estimator holds its
  *      outputs and raises input_fault; a plant does what its Python twin does, including a
  *      failure worded as the twin's exception);
- *    - restored (optional): after a serialized state's fields were filled in, forget what
- *      init derived that depends on them (e.g. factors cached for the last step size);
+ *    - restored (optional): after a serialized state's fields were filled in, check what the
+ *      field kinds cannot (a random generator's words) and forget what init derived that
+ *      depends on them (e.g. factors cached for the last step size); -1 refuses the state;
  *    - release (optional, required with a cache): free a cache.
  *
  * Caches and FMU states: a state holds the data only. fmi2SetFMUstate keeps the instance's cache
@@ -103,7 +104,8 @@ typedef struct {
     int (*init)(void *data, void **cache, char *why, size_t n);
     /* one step of `step` seconds from `time`: 0, or -1 with the message (the step fails) */
     int (*step)(void *data, void *cache, double time, double step, char *why, size_t n);
-    void (*restored)(void *data); /* may be NULL */
+    /* 0, or -1 with the reason the state is refused; may be NULL */
+    int (*restored)(void *data, char *why, size_t n);
     void (*release)(void *cache); /* may be NULL if init never sets a cache */
 } sbw_model;
 

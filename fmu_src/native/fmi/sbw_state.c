@@ -391,7 +391,10 @@ int sbw_state_read(sbw_snapshot *s, const unsigned char *bytes, size_t n, char *
         if (cache != NULL && SBW_MODEL.release != NULL) SBW_MODEL.release(cache);
         if (!failed) {
             copy_values(data, read);
-            if (SBW_MODEL.restored != NULL) SBW_MODEL.restored(data);
+            if (SBW_MODEL.restored != NULL && SBW_MODEL.restored(data, text, sizeof text)) {
+                snprintf(why, nwhy, "its state fields are not valid: %s", text);
+                failed = -1;
+            }
         }
     } else if (!failed) {
         if (state == SBW_STEP_COMPLETE || state == SBW_STEP_FAILED || state == SBW_TERMINATED)
