@@ -94,6 +94,9 @@ class NativeFmu:
     csrc: tuple[str, ...] = ()  #: files of vehicle_models/csrc (C files and headers)
     max_step_size: float = 1.0  #: s, the twin's SbwSlave.max_step_size
     extra_files: Callable[[bytes], dict[str, str]] | None = None
+    #: False: the model's init checks every parameter itself, in the twin's order (the table
+    #: still carries each range and its wording, but the layer checks none)
+    layer_checks: bool = True
 
     def files(self) -> list[Path]:
         """Every hand-written file shipped in ``sources/``, in the order of ``<SourceFiles>``
@@ -188,6 +191,8 @@ def variable_table(spec: NativeFmu, model_description: bytes, guid: str) -> tupl
         n_choices = 0
         if causality == "parameter" and name in fields:
             group, meta = fields[name]
+            if not spec.layer_checks:
+                group = -1
             allowed = allowed_range(meta)
             if meta.get("choices") is not None and typed.tag in ("String", "Integer"):
                 values = [str(c) for c in meta["choices"]]
@@ -223,7 +228,7 @@ def variable_table(spec: NativeFmu, model_description: bytes, guid: str) -> tupl
               f"#define SBW_MODEL_IDENTIFIER {_c_string(spec.identifier)}\n"
               f"#define SBW_GUID {_c_string(guid)}\n"
               f"#define SBW_N_VARIABLES {len(rows)}\n"
-              f"#define SBW_N_GROUPS {len(spec.parameter_sets)}\n"
+              f"#define SBW_N_GROUPS {len(spec.parameter_sets) if spec.layer_checks else 0}\n"
               f"#define SBW_MAX_STEP_SIZE {_c_double(spec.max_step_size)} /* s */\n"
               f"#define SBW_N_REAL_OUTPUTS {n_real}\n\n"
               "/* every variable, indexed by its value reference */\n"
@@ -265,7 +270,7 @@ def native_guid(spec: NativeFmu, model_description: bytes) -> str:
         digest.update(path.read_bytes())
     digest.update(" ".join(CFLAGS).encode())
     digest.update(f"{spec.data_type} {sorted(spec.places.items())} {spec.parameter_sets} "
-                  f"{spec.max_step_size!r}".encode())
+                  f"{spec.max_step_size!r} {spec.layer_checks}".encode())
     return str(uuid.UUID(bytes=digest.digest()[:16], version=4))
 
 
@@ -455,8 +460,27 @@ DRIVER = NativeFmu(
     csrc=("sbw_driver.c", "sbw_driver.h"),
 )
 
+#: the vehicle: vehicle_models/csrc/sbw_vehicle_plant.c (its kernel, road and sensors' generator)
+VEHICLE = NativeFmu(
+    identifier="VehiclePlantNative",
+    twin="VehiclePlant",
+    twin_class="fmu_src.vehicle_plant:VehiclePlant",
+    folder=PLANTS_DIR,
+    sources=("sbw_python_errors.c", "sbw_vehicle_fmu.c"),
+    headers=("sbw_python_errors.h", "sbw_vehicle_fmu.h"),
+    data_type="sbw_vehicle_model",
+    places={"input": "in.", "output": "out.", "parameter": "p."},
+    parameter_sets=(("vehicle_models.tire:MagicFormulaTire", "tire_"), ("vehicle_models.vehicle:VehicleParameters", ""),
+                    ("vehicle_models.steering:SteeringLinkage", ""), ("vehicle_models.steering:KingpinGeometry", ""),
+                    ("vehicle_models.road:RoadParameters", ""), ("vehicle_models.sensors:VehicleSensorParameters", ""),
+                    ("vehicle_models.plant:PlantSettings", "")),
+    csrc=("sbw_vehicle_plant.c", "sbw_vehicle_kernel.c", "sbw_road.c", "sbw_rng.c", "sbw_vehicle_plant.h",
+          "sbw_vehicle_kernel.h", "sbw_plant_constants.h", "sbw_road.h", "sbw_rng.h", "sbw_ziggurat.h"),
+    layer_checks=False,
+)
+
 #: every native FMU, by model identifier
-NATIVE_FMUS: dict[str, NativeFmu] = {spec.identifier: spec for spec in (ESTIMATOR, RACK, DRIVER)}
+NATIVE_FMUS: dict[str, NativeFmu] = {spec.identifier: spec for spec in (ESTIMATOR, RACK, DRIVER, VEHICLE)}
 
 
 def build_native_fmu(dest_dir: Path = Path("build/fmus"), python_fmu: Path | None = None,

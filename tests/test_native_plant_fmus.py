@@ -25,7 +25,7 @@ import sys
 import zipfile
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from xml.etree import ElementTree
 
@@ -74,9 +74,20 @@ def _driver_inputs(t: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndar
             "vehicle_speed": speed}
 
 
+def _vehicle_inputs(t: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Weaving road-wheel angles with a little noise, a slow throttle and brake sine."""
+    steer = 0.03 * np.sin(2 * np.pi * 0.5 * t) + 0.01 * np.sin(2 * np.pi * 2.1 * t) + 1e-4 * rng.standard_normal(t.size)
+    return {"steer_angle": steer, "accel_cmd": 0.8 * np.sin(2 * np.pi * 0.3 * t)}
+
+
 @dataclass(frozen=True)
 class Case:
-    """A native plant FMU, its twin, an excitation, other parameters, and bad parameters."""
+    """A native plant FMU, its twin, an excitation, other parameters, and bad parameters.
+
+    ``rounding(parameters)``: the parameters with which the outputs may differ from the twin's by
+    rounding (relative 1e-9): the vehicle's rough roads, whose tables come from the C inverse FFT
+    (sbw_road.c), not numpy's. ``state_parameters``: the other parameters of the state test.
+    """
 
     native: str
     twin: str
@@ -84,7 +95,8 @@ class Case:
     other_parameters: tuple[dict[str, object], ...]
     bad_parameters: tuple[dict[str, object], ...]
     steps: int = 2000
-    notes: dict[str, str] = field(default_factory=dict)
+    rounding: Callable[[dict[str, object]], bool] = lambda parameters: False
+    state_parameters: int = 0
 
 
 CASES = {
@@ -109,6 +121,18 @@ CASES = {
          {"maneuver": "csv", "csv_path": "@bad"}, {"sine_frequency": 0.0},
          {"target_speed": 0.0, "steer_lateral_accel": 2.0},
          {"maneuver": "bogus", "target_speed": -1.0}, {"driver_lag": math.nan}),
+        state_parameters=4,
+    ),
+    "VehiclePlantNative": Case(
+        "VehiclePlantNative", "VehiclePlant", _vehicle_inputs,
+        ({"road_class": 3, "road_seed": 5, "sensor_seed": 9}, {"speed_init": 12.0, "mu": 0.6, "road_bank_angle": 0.05},
+         {"tire_file": "@tir", "tire_pcy1": -1.0},  # the twin ignores tire_* with a TIR file
+         {"solver_step": 5e-4, "yaw_rate_noise": 0.01, "speed_scale_error": 0.02}),
+        ({"mass": 0.0}, {"road_class": 7}, {"sensor_seed": -3}, {"solver_step": 0.5}, {"tire_pcy1": -1.0},
+         {"tire_file": "@missing"}, {"tire_file": "@folder"}, {"n_max": 0.005},
+         {"road_class": 3, "road_spacing": 0.9, "road_length": 10.0}, {"mass": 0.0, "tire_pcy1": -1.0},
+         {"lateral_accel_bias": math.inf}),
+        rounding=lambda parameters: int(parameters.get("road_class", 0)) > 0,
     ),
 }
 
@@ -139,7 +163,8 @@ def files(tmp_path_factory) -> dict[str, str]:
                                                          zip(t, 0.7 * np.sin(2 * np.pi * 0.9 * t), strict=True)))
     bad = folder / "bad.csv"
     bad.write_text("time,handwheel_angle\n0.0,0.1\n0.5,zero\n")
-    return {"@table": str(table), "@missing": str(folder / "missing.csv"), "@bad": str(bad)}
+    return {"@table": str(table), "@missing": str(folder / "missing.csv"), "@bad": str(bad), "@folder": str(folder),
+            "@tir": str(REPO / "vehicle_models" / "data" / "pacejka2006_205_60R15.tir")}
 
 
 def _resolve(values: dict[str, object], files: dict[str, str]) -> dict[str, object]:
@@ -238,9 +263,13 @@ def test_the_outputs_are_the_twins_bit_for_bit(built, unzipped, files, name) -> 
                 h.init(**_resolve(parameters, files))
                 runs.append(_run(h, columns, case.steps))
             native, twin = runs
-            differ = np.argwhere(native.view(np.uint64) != twin.view(np.uint64))
-            assert differ.size == 0, (parameters, _outputs(hosts[0])[differ[0][1]], differ[0][0],
-                                      native[tuple(differ[0])], twin[tuple(differ[0])])
+            if case.rounding(parameters):
+                scale = np.maximum(np.abs(twin), np.max(np.abs(twin), axis=0) * 1e-6)
+                assert np.max(np.abs(native - twin) / scale) <= 1e-9, parameters
+            else:
+                differ = np.argwhere(native.view(np.uint64) != twin.view(np.uint64))
+                assert differ.size == 0, (parameters, _outputs(hosts[0])[differ[0][1]], differ[0][0],
+                                          native[tuple(differ[0])], twin[tuple(differ[0])])
             assert np.ptp(native, axis=0).max() > 0.0  # the outputs move
         finally:
             for h in hosts:
@@ -303,7 +332,7 @@ def test_a_state_restores_across_instances_and_parameters(built, unzipped, files
     cache) set into an instance with the defaults continues as the original, and back."""
     case = CASES[name]
     _, columns = _excitation(case, 400)
-    other = _resolve(case.other_parameters[-2 if name == "DriverNative" else 0], files)
+    other = _resolve(case.other_parameters[case.state_parameters], files)
     a, b = (Host(built[case.native], unzipped[case.native], n) for n in ("a", "b"))
     try:
         a.init(**other)
@@ -557,7 +586,8 @@ int main(int argc, char **argv) {
 """
 
 #: the amplitude of each FMU's inputs in the allocation test (value-reference order)
-ALLOC_SCALES = {"SbwRackActuatorNative": "1.0,2000.0", "DriverNative": "1.0,0.5,0.05,20.0"}
+ALLOC_SCALES = {"SbwRackActuatorNative": "1.0,2000.0", "DriverNative": "1.0,0.5,0.05,20.0",
+                "VehiclePlantNative": "0.05,1.0"}
 
 
 @gcc

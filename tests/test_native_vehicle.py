@@ -415,14 +415,16 @@ def test_bad_parameters_are_refused_with_the_pythons_message(lib, case):
 
 
 def test_bad_inputs_are_refused(lib):
+    """A bad step size is refused; a NaN or infinite input is not (it flows through the model, as in
+    VehiclePlantModel.advance: the FMU then fails or runs on where its twin does)."""
     c = NativePlant(lib, parameter_values(parameter_sets()))
     try:
-        for args, message in [((math.nan, 0.0, 1e-3), "steer_angle = nan rad is invalid: allowed a finite number"),
-                              ((0.0, math.inf, 1e-3), "accel_cmd = inf m/s2 is invalid: allowed a finite number"),
-                              ((0.0, 0.0, -1e-3), "step size = -0.001 s is invalid: allowed [0.0, 1000000000.0] s")]:
+        for args, message in [((0.0, 0.0, -1e-3), "step size = -0.001 s is invalid: allowed [0.0, 1000000000.0] s")]:
             with pytest.raises(ValueError) as err:
                 c.advance(*args)
             assert str(err.value) == message
+        c.advance(0.0, math.inf, 1e-3)
+        c.advance(math.nan, 0.0, 1e-3)
     finally:
         c.close()
 

@@ -768,14 +768,9 @@ int sbw_vehicle_plant_advance(const sbw_vehicle_plant_derived *d, sbw_vehicle_pl
     const sbw_vehicle_plant_params *p = &d->params;
     char text[40];
     if (!d->built) return fail(why, nwhy, "the vehicle plant is not initialised");
-    if (!isfinite(delta)) {
-        sbw_format_float(delta, text, sizeof text);
-        return fail(why, nwhy, "steer_angle = %s rad is invalid: allowed a finite number", text);
-    }
-    if (!isfinite(accel_cmd)) {
-        sbw_format_float(accel_cmd, text, sizeof text);
-        return fail(why, nwhy, "accel_cmd = %s m/s2 is invalid: allowed a finite number", text);
-    }
+    /* A NaN or infinite input is not refused: it flows through the model as in
+     * VehiclePlantModel.advance (the road lookup is NaN-safe), so that the native FMU fails, or
+     * runs on, where its twin does. */
     double steps = duration / p->solver_step - SBW_STEP_COUNT_SLACK;
     if (!(duration >= 0.0) || !(steps <= SBW_MAX_SUBSTEPS)) {
         char limit[40];

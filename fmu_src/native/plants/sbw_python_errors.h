@@ -18,4 +18,9 @@ int sbw_py_floor_refuses(double x, char *why, size_t n);
  * domain error" (a NaN argument gives NaN, as in C) */
 int sbw_py_trig_refuses(double x, char *why, size_t n);
 
+/* open(path) for reading: 0 if the file can be opened and read, else -1 with the OSError Python
+ * raises in why ("FileNotFoundError: [Errno 2] No such file or directory: 'x.tir'",
+ * PermissionError, IsADirectoryError, NotADirectoryError, OSError) */
+int sbw_py_open_refuses(const char *path, char *why, size_t n);
+
 #endif /* SBW_PYTHON_ERRORS_H */
