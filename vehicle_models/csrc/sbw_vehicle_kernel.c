@@ -32,14 +32,20 @@ double sbw_vehicle_relaxation_length(const sbw_vehicle_kernel *K, double fz) {
     return K->pty1 * sin(2.0 * atan(fz / (K->pty2 * fz0))) * K->r0 * K->lfzo;
 }
 
-/* vehicle_models.tire.lateral_force_and_aligning_moment with camber = 0 */
-void sbw_vehicle_magic_formula(const sbw_vehicle_kernel *K, double alpha, double fz, double mu,
-                               double *fy_out, double *mz_out) {
-    if (fz <= 0.0 || mu <= 0.0) {
-        *fy_out = 0.0;
-        *mz_out = 0.0;
-        return;
-    }
+/* The locals of vehicle_models.tire.lateral_force_and_aligning_moment (same names) that its
+ * aligning-moment half takes from its lateral-force half. */
+typedef struct {
+    double a;   /* the MF slip -tan(alpha) */
+    double dfz; /* relative load change */
+    double kya, svy, ay, by;
+    double fy; /* the lateral force */
+} mf_lateral;
+
+/* The lateral-force half of lateral_force_and_aligning_moment with camber = 0, for fz > 0 and
+ * mu > 0: `a` is -tan(alpha) and lmu is lmuy * mu, both the Python's expressions, evaluated by
+ * the caller so that it can share them between evaluations. */
+static void mf_lateral_force(const sbw_vehicle_kernel *K, double a, double fz, double lmu,
+                             mf_lateral *s) {
     const double *k = K->k;
     const double fz0 = k[SBW_TIRE_K_FZ0];
     const double inv_fz0 = k[SBW_TIRE_K_INV_FZ0];
@@ -63,14 +69,43 @@ void sbw_vehicle_magic_formula(const sbw_vehicle_kernel *K, double alpha, double
     const double pvy2 = k[SBW_TIRE_K_PVY2];
     const double pvy3 = k[SBW_TIRE_K_PVY3];
     const double pvy4 = k[SBW_TIRE_K_PVY4];
-    const double lmuy = k[SBW_TIRE_K_LMUY];
+    /* lgay (camber scaling) is unused at zero camber */
+
+    double dfz = (fz - fz0) * inv_fz0;
+    double gy = 0.0;
+
+    double kya = kya_fac * sin(pky4 * atan(fz * inv_pky2fz0)) * (1.0 - pky3 * fabs(gy));
+    double shy = phy1 + phy2 * dfz + phy3 * gy;
+    double svy = fz * (pvy1 + pvy2 * dfz + (pvy3 + pvy4 * dfz) * gy) * lmu;
+    double ay = a + shy;
+    double dy = (pdy1 + pdy2 * dfz) * (1.0 - pdy3 * gy * gy) * lmu * fz;
+    double ey = (pey1 + pey2 * dfz) * (1.0 - (pey3 + pey4 * gy) * (ay >= 0.0 ? 1.0 : -1.0)) * ley;
+    if (ey > 1.0) ey = 1.0;
+    double cd = cy * dy;
+    double by = kya / (cd >= 0.0 ? cd + K->eps_force : cd - K->eps_force);
+    double x = by * ay;
+    s->a = a;
+    s->dfz = dfz;
+    s->kya = kya;
+    s->svy = svy;
+    s->ay = ay;
+    s->by = by;
+    s->fy = dy * sin(cy * atan(x - ey * (x - atan(x)))) + svy;
+}
+
+/* The aligning-moment half of lateral_force_and_aligning_moment with camber = 0: the moment of
+ * the tire whose lateral force s holds, at load fz, lmu = lmuy * mu, cos_a = cos(alpha) and
+ * br_mu = qbz9 * lky / lmu (the first term of br, constant for a road). */
+static double mf_aligning_moment(const sbw_vehicle_kernel *K, const mf_lateral *s, double fz,
+                                 double lmu, double cos_a, double br_mu) {
+    const double *k = K->k;
+    const double cy = k[SBW_TIRE_K_CY];
     const double lky = k[SBW_TIRE_K_LKY];
     const double qbz1 = k[SBW_TIRE_K_QBZ1];
     const double qbz2 = k[SBW_TIRE_K_QBZ2];
     const double qbz3 = k[SBW_TIRE_K_QBZ3];
     const double qbz4 = k[SBW_TIRE_K_QBZ4];
     const double qbz5 = k[SBW_TIRE_K_QBZ5];
-    const double qbz9 = k[SBW_TIRE_K_QBZ9];
     const double qbz10 = k[SBW_TIRE_K_QBZ10];
     const double qcz1 = k[SBW_TIRE_K_QCZ1];
     const double qdz1 = k[SBW_TIRE_K_QDZ1];
@@ -92,26 +127,10 @@ void sbw_vehicle_magic_formula(const sbw_vehicle_kernel *K, double alpha, double
     const double qhz4 = k[SBW_TIRE_K_QHZ4];
     const double r0 = k[SBW_TIRE_K_R0];
     const double dt_fac = k[SBW_TIRE_K_DT_FAC];
-    /* lgay, lgaz (camber scaling) are unused at zero camber */
+    /* lgaz (camber scaling) is unused at zero camber */
 
-    double a = -tan(alpha);
-    double cos_a = cos(alpha);
-    double dfz = (fz - fz0) * inv_fz0;
-    double lmu = lmuy * mu;
-    double gy = 0.0, gz = 0.0;
-
-    double kya = kya_fac * sin(pky4 * atan(fz * inv_pky2fz0)) * (1.0 - pky3 * fabs(gy));
-    double shy = phy1 + phy2 * dfz + phy3 * gy;
-    double svy = fz * (pvy1 + pvy2 * dfz + (pvy3 + pvy4 * dfz) * gy) * lmu;
-    double ay = a + shy;
-    double dy = (pdy1 + pdy2 * dfz) * (1.0 - pdy3 * gy * gy) * lmu * fz;
-    double ey = (pey1 + pey2 * dfz) * (1.0 - (pey3 + pey4 * gy) * (ay >= 0.0 ? 1.0 : -1.0)) * ley;
-    if (ey > 1.0) ey = 1.0;
-    double cd = cy * dy;
-    double by = kya / (cd >= 0.0 ? cd + K->eps_force : cd - K->eps_force);
-    double x = by * ay;
-    double fy = dy * sin(cy * atan(x - ey * (x - atan(x)))) + svy;
-
+    double a = s->a, dfz = s->dfz, kya = s->kya, svy = s->svy, ay = s->ay, by = s->by;
+    double gz = 0.0;
     double at = a + qhz1 + qhz2 * dfz + (qhz3 + qhz4 * dfz) * gz;
     double ar = ay + svy / (kya < 0.0 ? kya - K->eps_stiff : kya + K->eps_stiff);
     double bt = (qbz1 + (qbz2 + qbz3 * dfz) * dfz) * (1.0 + qbz4 * gz + qbz5 * fabs(gz)) * lky / lmu;
@@ -121,11 +140,26 @@ void sbw_vehicle_magic_formula(const sbw_vehicle_kernel *K, double alpha, double
                 (1.0 + (qez4 + qez5 * gz) * K->two_over_pi * atan(xt * qcz1));
     if (et > 1.0) et = 1.0;
     double trail = dt * cos(qcz1 * atan(xt - et * (xt - atan(xt)))) * cos_a;
-    double br = qbz9 * lky / lmu + qbz10 * by * cy;
+    double br = br_mu + qbz10 * by * cy;
     double dr = fz * (qdz6 + qdz7 * dfz + (qdz8 + qdz9 * dfz) * gz) * r0 * lmu;
     double mzr = dr * cos(atan(br * ar)) * cos_a;
-    *fy_out = fy;
-    *mz_out = mzr - trail * fy;
+    return mzr - trail * s->fy;
+}
+
+/* vehicle_models.tire.lateral_force_and_aligning_moment with camber = 0 */
+void sbw_vehicle_magic_formula(const sbw_vehicle_kernel *K, double alpha, double fz, double mu,
+                               double *fy_out, double *mz_out) {
+    if (fz <= 0.0 || mu <= 0.0) {
+        *fy_out = 0.0;
+        *mz_out = 0.0;
+        return;
+    }
+    const double *k = K->k;
+    double lmu = k[SBW_TIRE_K_LMUY] * mu;
+    mf_lateral s;
+    mf_lateral_force(K, -tan(alpha), fz, lmu, &s);
+    *fy_out = s.fy;
+    *mz_out = mf_aligning_moment(K, &s, fz, lmu, cos(alpha), k[SBW_TIRE_K_QBZ9] * k[SBW_TIRE_K_LKY] / lmu);
 }
 
 /* vehicle_models.vehicle._wheel_loads: fz[4] and the front tires' dynamic forces */
@@ -142,16 +176,52 @@ static void wheel_loads(const double *fs, double dlong, double dlat_f, double dl
     fz[3] = py_max(fs[3] + dlong + dlat_r, 0.0);
 }
 
-/* VehicleModel.derivatives_python; out (N_OUT entries, may be NULL): ax, ay, fz[4], fy[4],
- * mz[4], fx_fl, fx_fr, a_imu. */
-void sbw_vehicle_derivatives(const sbw_vehicle_kernel *K, const double *x, double delta,
-                             double accel_cmd, double *dx, double *out) {
+/* What VehicleModel.derivatives_python computes from the inputs and the constants alone, the
+ * same in every call of a Runge-Kutta step (and of the steps of one integrate call): evaluated
+ * once per step by the caller, with the Python's expressions. */
+typedef struct {
+    double delta, cdl, sdl;  /* road-wheel angle, rad, its cosine and sine */
+    double drive_r, brake_f; /* drive force of a rear wheel, brake force of a front wheel, N */
+    double lim;              /* the longitudinal force limit per newton of load */
+    double lmu, br_mu;       /* the Magic Formula's lmuy * mu and qbz9 * lky / lmu */
+} held_inputs;
+
+static void hold_inputs(const sbw_vehicle_kernel *K, double delta, double accel_cmd,
+                        held_inputs *in) {
+    double mu = K->mu, m = K->mass;
+    in->delta = delta;
+    in->cdl = cos(delta);
+    in->sdl = sin(delta);
+    if (accel_cmd >= 0.0) {
+        in->drive_r = 0.5 * m * accel_cmd;
+        in->brake_f = 0.0;
+    } else {
+        in->drive_r = 0.5 * m * accel_cmd * (1.0 - K->brake_share_front);
+        in->brake_f = 0.5 * m * accel_cmd * K->brake_share_front;
+    }
+    in->lim = 0.9 * mu;
+    in->lmu = K->k[SBW_TIRE_K_LMUY] * mu;
+    in->br_mu = K->k[SBW_TIRE_K_QBZ9] * K->k[SBW_TIRE_K_LKY] / in->lmu;
+}
+
+/* VehicleModel.derivatives_python with the inputs held in `in`; out (N_OUT entries, may be
+ * NULL): ax, ay, fz[4], fy[4], mz[4], fx_fl, fx_fr, a_imu.
+ *
+ * The Python evaluates the Magic Formula eight times: at the elastic-only loads for the lateral
+ * force estimate of the load transfer (only fy is used), then at the final loads. Here the same
+ * values come cheaper: the first four evaluations stop after fy, the MF slip -tan(alpha) of a
+ * wheel (the same slip angle state in both) is computed once, and a wheel whose load the fixed
+ * point left unchanged keeps the lateral force of the first evaluation (the same arguments give
+ * the same bits). */
+static void derivatives(const sbw_vehicle_kernel *K, const held_inputs *in, const double *x,
+                        double *dx, double *out) {
     double mu = K->mu;
     double u = x[0], v = x[1], r = x[2], yaw = x[5], s = x[6];
     double a = K->a, b = K->b;
     double L = a + b, h = K->h;
     double hf = 0.5 * K->track_front, hr = 0.5 * K->track_rear;
     double m = K->mass;
+    double delta = in->delta, lmu = in->lmu;
 
     double axl = x[11], phi = x[12], phid = x[13];
     double dlong = 0.5 * m * axl * h / L;
@@ -165,14 +235,23 @@ void sbw_vehicle_derivatives(const sbw_vehicle_kernel *K, const double *x, doubl
     double kt = K->kt, ct = K->ct;
     double tire_l = kt * (zl - x[16]) + ct * (sl * u - x[17]);
     double tire_r = kt * (zr - x[20]) + ct * (sr * u - x[21]);
-    double cdl = cos(delta), sdl = sin(delta);
-    double fz[4], dyn_fl, dyn_fr, f1, f2, f3, f4, unused;
-    wheel_loads(fs, dlong, el_f, el_r, tire_l, tire_r, fz, &dyn_fl, &dyn_fr);
-    sbw_vehicle_magic_formula(K, x[7], fz[0], mu, &f1, &unused);
-    sbw_vehicle_magic_formula(K, -x[8], fz[1], mu, &f2, &unused);
-    sbw_vehicle_magic_formula(K, x[9], fz[2], mu, &f3, &unused);
-    sbw_vehicle_magic_formula(K, -x[10], fz[3], mu, &f4, &unused);
-    double fy_est = ((f1 - f2) * cdl + f3 - f4) / m;
+    double cdl = in->cdl, sdl = in->sdl;
+    /* the MF's slip angle of each wheel: the right-side tires are the left one's mirror image */
+    const double alpha[4] = {x[7], -x[8], x[9], -x[10]};
+    double fz1[4], fz[4], dyn_fl, dyn_fr, f[4];
+    int live1[4], i;
+    mf_lateral mf1[4], mf[4];
+    wheel_loads(fs, dlong, el_f, el_r, tire_l, tire_r, fz1, &dyn_fl, &dyn_fr);
+    for (i = 0; i < 4; i++) {
+        live1[i] = !(fz1[i] <= 0.0 || mu <= 0.0); /* else the MF gives 0 */
+        if (live1[i]) {
+            mf_lateral_force(K, -tan(alpha[i]), fz1[i], lmu, &mf1[i]);
+            f[i] = mf1[i].fy;
+        } else {
+            f[i] = 0.0;
+        }
+    }
+    double fy_est = ((f[0] - f[1]) * cdl + f[2] - f[3]) / m;
     double dlat_f = el_f + K->lt_geo_front * fy_est;
     double dlat_r = el_r + K->lt_geo_rear * fy_est;
     wheel_loads(fs, dlong, dlat_f, dlat_r, tire_l, tire_r, fz, &dyn_fl, &dyn_fr);
@@ -192,27 +271,30 @@ void sbw_vehicle_derivatives(const sbw_vehicle_kernel *K, const double *x, doubl
     double d_al_rl = fabs(vx_rl) / py_max(sbw_vehicle_relaxation_length(K, fz_rl), sig) * (alpha_rl - x[9]);
     double d_al_rr = fabs(vx_rr) / py_max(sbw_vehicle_relaxation_length(K, fz_rr), sig) * (alpha_rr - x[10]);
 
-    double fy_fl, mz_fl, fy_fr, mz_fr, fy_rl, mz_rl, fy_rr, mz_rr;
-    sbw_vehicle_magic_formula(K, x[7], fz_fl, mu, &fy_fl, &mz_fl);
-    sbw_vehicle_magic_formula(K, -x[8], fz_fr, mu, &fy_fr, &mz_fr);
-    sbw_vehicle_magic_formula(K, x[9], fz_rl, mu, &fy_rl, &mz_rl);
-    sbw_vehicle_magic_formula(K, -x[10], fz_rr, mu, &fy_rr, &mz_rr);
-    fy_fr = -fy_fr;
-    mz_fr = -mz_fr;
-    fy_rr = -fy_rr;
-    mz_rr = -mz_rr;
+    double fyw[4], mzw[4];
+    for (i = 0; i < 4; i++) {
+        if (fz[i] <= 0.0 || mu <= 0.0) {
+            fyw[i] = 0.0;
+            mzw[i] = 0.0;
+            continue;
+        }
+        if (live1[i] && fz[i] == fz1[i]) {
+            mf[i] = mf1[i]; /* the same load: the same lateral force */
+        } else {
+            mf_lateral_force(K, live1[i] ? mf1[i].a : -tan(alpha[i]), fz[i], lmu, &mf[i]);
+        }
+        fyw[i] = mf[i].fy;
+        mzw[i] = mf_aligning_moment(K, &mf[i], fz[i], lmu, cos(alpha[i]), in->br_mu);
+    }
+    double fy_fl = fyw[0], mz_fl = mzw[0];
+    double fy_fr = -fyw[1], mz_fr = -mzw[1];
+    double fy_rl = fyw[2], mz_rl = mzw[2];
+    double fy_rr = -fyw[3], mz_rr = -mzw[3];
 
     double sgn = u >= 0.0 ? 1.0 : -1.0;
     double crr = K->crr;
-    double lim = 0.9 * mu;
-    double drive_r, brake_f;
-    if (accel_cmd >= 0.0) {
-        drive_r = 0.5 * m * accel_cmd;
-        brake_f = 0.0;
-    } else {
-        drive_r = 0.5 * m * accel_cmd * (1.0 - K->brake_share_front);
-        brake_f = 0.5 * m * accel_cmd * K->brake_share_front;
-    }
+    double lim = in->lim;
+    double drive_r = in->drive_r, brake_f = in->brake_f;
     double fx_fl = clamp(brake_f, lim * fz_fl) - sgn * crr * fz_fl;
     double fx_fr = clamp(brake_f, lim * fz_fr) - sgn * crr * fz_fr;
     double fx_rl = clamp(drive_r, lim * fz_rl) - sgn * crr * fz_rl;
@@ -286,31 +368,48 @@ void sbw_vehicle_derivatives(const sbw_vehicle_kernel *K, const double *x, doubl
     }
 }
 
-/* vehicle_models.vehicle.rk4_step, in place */
-void sbw_vehicle_rk4_step(const sbw_vehicle_kernel *K, double *x, double h, double delta,
-                          double accel_cmd) {
+void sbw_vehicle_derivatives(const sbw_vehicle_kernel *K, const double *x, double delta,
+                             double accel_cmd, double *dx, double *out) {
+    held_inputs in;
+    hold_inputs(K, delta, accel_cmd, &in);
+    derivatives(K, &in, x, dx, out);
+}
+
+/* vehicle_models.vehicle.rk4_step with the inputs held in `in`, in place */
+static void rk4_step(const sbw_vehicle_kernel *K, const held_inputs *in, double *x, double h) {
     double k1[SBW_VEHICLE_N_STATES], k2[SBW_VEHICLE_N_STATES], k3[SBW_VEHICLE_N_STATES], k4[SBW_VEHICLE_N_STATES], xs[SBW_VEHICLE_N_STATES];
     int i;
-    sbw_vehicle_derivatives(K, x, delta, accel_cmd, k1, NULL);
+    derivatives(K, in, x, k1, NULL);
     for (i = 0; i < SBW_VEHICLE_N_STATES; i++) xs[i] = x[i] + 0.5 * h * k1[i];
-    sbw_vehicle_derivatives(K, xs, delta, accel_cmd, k2, NULL);
+    derivatives(K, in, xs, k2, NULL);
     for (i = 0; i < SBW_VEHICLE_N_STATES; i++) xs[i] = x[i] + 0.5 * h * k2[i];
-    sbw_vehicle_derivatives(K, xs, delta, accel_cmd, k3, NULL);
+    derivatives(K, in, xs, k3, NULL);
     for (i = 0; i < SBW_VEHICLE_N_STATES; i++) xs[i] = x[i] + h * k3[i];
-    sbw_vehicle_derivatives(K, xs, delta, accel_cmd, k4, NULL);
+    derivatives(K, in, xs, k4, NULL);
     double h6 = h / 6.0;
     for (i = 0; i < SBW_VEHICLE_N_STATES; i++)
         x[i] = x[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
 }
 
+void sbw_vehicle_rk4_step(const sbw_vehicle_kernel *K, double *x, double h, double delta,
+                          double accel_cmd) {
+    held_inputs in;
+    hold_inputs(K, delta, accel_cmd, &in);
+    rk4_step(K, &in, x, h);
+}
+
 void sbw_vehicle_integrate(const sbw_vehicle_kernel *K, double *x, double h, long long n,
                            double delta, double accel_cmd) {
-    for (long long i = 0; i < n; i++) sbw_vehicle_rk4_step(K, x, h, delta, accel_cmd);
+    held_inputs in;
+    hold_inputs(K, delta, accel_cmd, &in);
+    for (long long i = 0; i < n; i++) rk4_step(K, &in, x, h);
 }
 
 void sbw_vehicle_advance(const sbw_vehicle_kernel *K, double *x, double h, long long n,
                          double delta, double accel_cmd, double *out) {
     double dx[SBW_VEHICLE_N_STATES];
-    sbw_vehicle_integrate(K, x, h, n, delta, accel_cmd);
-    sbw_vehicle_derivatives(K, x, delta, accel_cmd, dx, out);
+    held_inputs in;
+    hold_inputs(K, delta, accel_cmd, &in);
+    for (long long i = 0; i < n; i++) rk4_step(K, &in, x, h);
+    derivatives(K, &in, x, dx, out);
 }
