@@ -1,7 +1,11 @@
 /*
  * The vehicle model's equations in C (see sbw_vehicle_kernel.h): VehicleModel.derivatives_python,
  * the Magic Formula and relaxation length of vehicle_models.tire and rk4_step, expression for
- * expression in the Python's order.
+ * expression in the Python's order. The Magic Formula is split in its lateral-force and
+ * aligning-moment halves, so that derivatives() can share the first between the two
+ * evaluations of a wheel and leave the second out where the Python drops it; what the inputs
+ * alone fix is evaluated once per Runge-Kutta step (held_inputs). The libm calls (tan, atan, sin,
+ * cos) are most of a step's cost.
  */
 #include "sbw_vehicle_kernel.h"
 

@@ -9,6 +9,9 @@
  * expression for expression in the same order as the Python, so that on IEEE-754 doubles with
  * the same libm (Python's math module calls the C library's tan, atan, sin and cos) the results
  * are bit-identical to the Python (tests/test_vehicle_kernel.py, tests/test_native_vehicle.py).
+ * It only skips work whose result the Python drops or computes again from the same arguments
+ * (the aligning moment of the load-transfer estimate, a second -tan of a slip angle, what the
+ * inputs alone fix within a Runge-Kutta step): tests/test_vehicle_kernel_shortcuts.py.
  * Build with -ffp-contract=off and without -ffast-math: a fused multiply-add or a reassociation
  * would change the last bits.
  *
