@@ -17,6 +17,12 @@ The old and new blocks alternate (which goes first swaps every repeat), ``--repe
 figures are the medians over the blocks, per step, and their ratio. The two builds must also end
 in the same state, bit for bit (the new kernel's changes are meant to keep every result): a
 difference is reported and fails the run (exit status 1).
+
+On shared cores the wall times move with the load (the ratio less so: the blocks alternate). For
+a figure that does not, count instructions: run this under ``valgrind --tool=callgrind`` (with
+``--repeats 2 --steps 1000``) and compare the inclusive counts of ``old_sbw_vehicle_rk4_step``
+and ``sbw_vehicle_rk4_step`` (``callgrind_annotate --inclusive=yes``); ``--build-dir`` keeps the
+library for a profiler that reads its symbols after the run (perf report).
 """
 
 from __future__ import annotations
