@@ -107,14 +107,39 @@ def test_the_parameter_defaults_are_the_shipped_calibration(fmus) -> None:
         assert start == expected, name
 
 
-def test_the_native_system_is_sbw_hil_but_for_the_estimator() -> None:
-    ours = (REPO / "systems" / "sbw_hil_native.ssd").read_text(encoding="utf-8")
-    base = (REPO / "systems" / "sbw_hil.ssd").read_text(encoding="utf-8")
+#: each system variant: (its base, the FMUs it swaps, its name and description as the base's are)
+PLANT_FMUS = ("Driver", "SbwRackActuator", "VehiclePlant")
+SYSTEM_VARIANTS = {
+    "sbw_hil_native.ssd": ("sbw_hil.ssd", {"SbwTorqueEstimator": "SbwTorqueEstimatorNative"},
+                           ("sbw_hil", "sbw_hil_native"), ("bench: driver", "bench, all native: driver")),
+    "sbw_hil_python.ssd": ("sbw_hil.ssd", {f"{m}Native": m for m in PLANT_FMUS},
+                           ("sbw_hil", "sbw_hil_python"), ("bench: driver", "bench, all pythonfmu: driver")),
+    "sbw_plant_python.ssd": ("sbw_plant.ssd", {f"{m}Native": m for m in PLANT_FMUS},
+                             ("sbw_plant", "sbw_plant_python"), ("bench: driver", "bench, all pythonfmu: driver")),
+}
+
+
+@pytest.mark.parametrize("variant", sorted(SYSTEM_VARIANTS))
+def test_each_system_variant_is_its_base_but_for_the_fmus(variant) -> None:
+    """The all-native bench and the all-pythonfmu references are the shipped systems (native plant)
+    but for their FMUs' sources and their names: the same connections, order and parameters."""
+    base, swaps, (old_name, new_name), (old_text, new_text) = SYSTEM_VARIANTS[variant]
     strip = re.compile(r"<!--.*?-->", re.S)
-    expected = strip.sub("", base).replace('name="sbw_hil"', 'name="sbw_hil_native"').replace(
-        "SbwTorqueEstimator.fmu", "SbwTorqueEstimatorNative.fmu").replace(
-        "vehicle, feedback-torque estimator", "vehicle, native feedback-torque estimator")
-    assert strip.sub("", ours) == expected
+    expected = strip.sub("", (REPO / "systems" / base).read_text(encoding="utf-8"))
+    for old, new in swaps.items():
+        assert f"/{old}.fmu" in expected, (base, old)
+        expected = expected.replace(f"/{old}.fmu", f"/{new}.fmu")
+    expected = expected.replace(f'name="{old_name}"', f'name="{new_name}"').replace(old_text, new_text)
+    assert strip.sub("", (REPO / "systems" / variant).read_text(encoding="utf-8")) == expected
+
+
+def test_the_shipped_systems_run_the_native_plant() -> None:
+    """sbw_hil.ssd (the demo's, the sweeps' and the evaluation's bench) and sbw_plant.ssd (the
+    calibration's) step the native plant FMUs, the estimator stays the pythonfmu one."""
+    for name in ("sbw_hil.ssd", "sbw_plant.ssd"):
+        text = (REPO / "systems" / name).read_text(encoding="utf-8")
+        sources = re.findall(r'source="\.\./build/fmus/(\w+)\.fmu"', text)
+        assert [s for s in sources if s != "SbwTorqueEstimator"] == [f"{m}Native" for m in PLANT_FMUS], name
 
 
 # --- the C: standalone, libc and libm only, no global mutable state, no allocation in doStep ----
