@@ -19,6 +19,7 @@ import shutil
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 from session_systems import system_on
 
@@ -126,17 +127,68 @@ def _metrics_rows(out: Path) -> dict[tuple[str, str], dict[str, str]]:
         return {(r["scenario"], r["method"]): r for r in csv.DictReader(fh)}
 
 
-def test_the_paper_on_the_native_estimator_gives_the_same_metrics(paper_run, plant_fmus, tmp_path) -> None:
-    """``sbw-fusion paper --system systems/sbw_hil_native.ssd``: every scenario on the bench with
-    SbwTorqueEstimatorNative.fmu. Every metric of every estimate equals the Python FMU's run to
-    1e-9 (relative, with a floor of 1e-9 in the metric's unit); the oracle is skipped here (it
-    reads the plant's signals only, not the estimator's)."""
-    native = system_on("sbw_hil_native.ssd", plant_fmus, tmp_path / "systems")
-    shutil.copytree(EVALUATION, tmp_path / "scenarios" / "evaluation")
-    result = run_paper(tmp_path / "out", workers=2, oracle=False, scenario_dir=tmp_path / "scenarios" / "evaluation",
-                       calibrate=False, system=native, log=lambda *_: None)
+def _paper_on(system: str, plant_fmus, root: Path) -> Path:
+    """``sbw-fusion paper --system systems/<system>`` (oracle skipped) into ``root/out``."""
+    ssd = system_on(system, plant_fmus, root / "systems")
+    shutil.copytree(EVALUATION, root / "scenarios" / "evaluation")
+    result = run_paper(root / "out", workers=2, oracle=False, scenario_dir=root / "scenarios" / "evaluation",
+                       calibrate=False, system=ssd, log=lambda *_: None)
     assert not result.failed, {n: result.runs[n]["error"] for n in result.failed}
-    ours, python = _metrics_rows(tmp_path / "out"), _metrics_rows(paper_run)
+    return root / "out"
+
+
+@pytest.fixture(scope="session")
+def native_paper_run(plant_fmus, tmp_path_factory) -> Path:
+    """The evaluation on ``sbw_hil_native.ssd``: all four FMUs native."""
+    return _paper_on("sbw_hil_native.ssd", plant_fmus, tmp_path_factory.mktemp("paper_native"))
+
+
+@pytest.fixture(scope="session")
+def python_paper_run(plant_fmus, tmp_path_factory) -> Path:
+    """The evaluation on ``sbw_hil_python.ssd``: all four FMUs the pythonfmu build (the reference)."""
+    return _paper_on("sbw_hil_python.ssd", plant_fmus, tmp_path_factory.mktemp("paper_python"))
+
+
+def _largest_difference(ours: Path, reference: Path) -> tuple[float, str]:
+    """The largest |a - b| / max(1, |b|) over every recorded signal and sample of two runs."""
+    from sim_harness.cosim.results import read_result
+
+    a, _ = read_result(ours)
+    b, _ = read_result(reference)
+    assert set(a) == set(b) and len(a["time"]) == len(b["time"]) > 1000
+    worst = (0.0, "")
+    for name, ref in b.items():
+        ref = np.asarray(ref, dtype=float)
+        d = float(np.max(np.abs(np.asarray(a[name], dtype=float) - ref) / np.maximum(1.0, np.abs(ref))))
+        assert not math.isnan(d), name
+        worst = max(worst, (d, name))
+    return worst
+
+
+@pytest.mark.parametrize("bench", ["shipped", "native"])
+def test_the_native_bench_records_the_python_benchs_signals(bench, request, python_paper_run) -> None:
+    """Every evaluation scenario, with its seeds (the random road, the sensor noise, the current
+    noise): every signal the run records, at every sample, on the shipped bench (native plant,
+    pythonfmu estimator) and on the all-native bench equals the all-pythonfmu bench's to 1e-9
+    (relative, floor 1). The plant's random streams are numpy's in C draw for draw; the road's
+    tables come from the C inverse FFT, within rounding of numpy's (the largest difference seen
+    is about 1e-12, on the rough roads' rack force)."""
+    out = request.getfixturevalue("paper_run" if bench == "shipped" else "native_paper_run")
+    worst = {name: _largest_difference(out / "runs" / name / "result.parquet",
+                                       python_paper_run / "runs" / name / "result.parquet")
+             for name in SCENARIOS}
+    assert len(worst) == len(SCENARIOS) >= 22
+    bad = {name: w for name, w in worst.items() if w[0] > 1e-9}
+    assert not bad, bad
+
+
+def test_the_paper_on_the_native_estimator_gives_the_same_metrics(paper_run, native_paper_run) -> None:
+    """``sbw-fusion paper --system systems/sbw_hil_native.ssd``: every scenario on the bench with
+    every FMU native, SbwTorqueEstimatorNative.fmu too. Every metric of every estimate equals the
+    shipped bench's (the pythonfmu estimator) to 1e-9 (relative, with a floor of 1e-9 in the
+    metric's unit); the oracle is skipped here (it reads the plant's signals only, not the
+    estimator's)."""
+    ours, python = _metrics_rows(native_paper_run), _metrics_rows(paper_run)
     assert set(ours) == {k for k in python if k[1] != "oracle"}
     for key, row in ours.items():
         for column in COLUMNS[2:]:
@@ -144,7 +196,7 @@ def test_the_paper_on_the_native_estimator_gives_the_same_metrics(paper_run, pla
             assert (a == "") == (b == ""), (key, column)
             if a:
                 assert abs(float(a) - float(b)) <= max(1e-9 * abs(float(b)), 1e-9), (key, column, a, b)
-    runs = json.loads((tmp_path / "out" / "runs.json").read_text(encoding="utf-8"))
+    runs = json.loads((native_paper_run / "runs.json").read_text(encoding="utf-8"))
     assert runs["system"] == "sbw_hil_native.ssd"
     # and in each run the FMU's outputs were the package's replay of its recorded inputs
     assert max(r["replay_difference"] for r in runs["runs"].values()) <= 1e-9
