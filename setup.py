@@ -16,8 +16,9 @@ setup(
             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math", "-fno-builtin-pow", "-std=c11"],
             libraries=["m"],
         ),
-        # the co-simulation master's stepping loop (sim_harness/cosim/master.py runs it when built)
+        # the co-simulation master's stepping loop (sim_harness/cosim/master.py runs it when built);
+        # its times t0 + k h must be the Python's: no contraction into a fused multiply-add
         Extension("sim_harness.cosim._stepper", sources=["sim_harness/cosim/_stepper.c"],
-                  extra_compile_args=["-O2", "-std=c11"]),
+                  extra_compile_args=["-O2", "-std=c99", "-ffp-contract=off", "-fno-fast-math"]),
     ]
 )

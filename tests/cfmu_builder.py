@@ -19,7 +19,11 @@ this table is the only place they are written down) and zips both into ``<kind>.
                    simulation (fmi2Terminated, or not if ask_to_terminate is false)
 
 Every block also has the parameter ``fail_at`` (s, default +inf): a doStep that would pass it
-logs ``"<instance>: deliberate failure at t = ..."`` and returns fmi2Error. What the blocks
+logs ``"<instance>: deliberate failure at t = ..."`` and returns fmi2Error. The ramp and
+passthrough blocks also have ``fail_get_at`` and ``fail_set_at`` (s, default +inf: their getters or
+setters fail from that time on) and ``fail_status`` (2, 3 or 4: the status every deliberate
+failure of theirs returns, default 3 fmi2Error), to test how a master handles a failing
+fmi2Get* or fmi2Set* and each failing status. What the blocks
 do, and what a pass-through means in co-simulation, is explained at the top of ``blocks.c``.
 """
 
@@ -92,16 +96,26 @@ _U = Variable("u", "input", "1", "input, held over each communication step", 0.0
 _FAIL_AT = Variable("fail_at", "parameter", "s", "a step that would pass this time fails with fmi2Error",
                     float("inf"))
 _K = Variable("k", "parameter", "1", "gain", 1.0)
+#: deliberate failures of the getters and setters, and the status of every deliberate failure
+#: (the ramp and passthrough blocks: see blocks.c)
+_FAILURES = (
+    Variable("fail_get_at", "parameter", "s", "from this time on, every fmi2Get* fails with fail_status",
+             float("inf")),
+    Variable("fail_set_at", "parameter", "s", "from this time on, every fmi2Set* fails with fail_status",
+             float("inf")),
+    Variable("fail_status", "parameter", None, "the status of a deliberate failure: 2 fmi2Discard, 3 fmi2Error, "
+             "4 fmi2Fatal", 3, "Integer"),
+)
 
 BLOCKS: dict[str, Block] = {
     "ramp": Block(
         "BLOCK_RAMP", "ramp source y = slope t + offset",
         (_TIME, _Y, _FAIL_AT, Variable("slope", "parameter", "1/s", "slope", 1.0),
-         Variable("offset", "parameter", "1", "value at t = 0", 0.0)),
+         Variable("offset", "parameter", "1", "value at t = 0", 0.0), *_FAILURES),
         (("y", ("time",), ("time", "slope", "offset")),)),
     "passthrough": Block(
         "BLOCK_PASSTHROUGH", "sample-and-hold pass-through: y(t + h) = u set before doStep(t, h)",
-        (_TIME, _Y, _U, _FAIL_AT), (("y", (), ("u",)),)),
+        (_TIME, _Y, _U, _FAIL_AT, *_FAILURES), (("y", (), ("u",)),)),
     "gain": Block(
         "BLOCK_GAIN", "gain: y(t + h) = k u set before doStep(t, h)",
         (_TIME, _Y, _U, _FAIL_AT, _K), (("y", (), ("u", "k")),)),

@@ -1,23 +1,32 @@
 /*
- * _stepper.c - the master's stepping loop compiled (sim_harness.cosim.stepping.run_plan).
+ * _stepper.c - the master's stepping loop compiled: an interpreter of the step program that
+ * sim_harness/cosim/stepping.py builds once per run (step_program) and that its Python
+ * interpreter (run_program_in_python) runs the same way.
  *
- * The same sequence of FMI calls as the Python loop of sim_harness/cosim/stepping.py, for a plan the
- * Python builds once per run (ctypes structures, same layout as below): per communication step,
- * in Gauss-Seidel each FMU takes its connected inputs (element copies from the outputs it reads),
- * sets them (one fmi2Set* per type), steps and gets its outputs (one fmi2Get* per type); in
- * Jacobi every FMU steps first, then all outputs are got, then (the sample, if one is due) all
- * inputs are copied and set. A sample is due every `every` steps and after the last step of
- * the run (k + 1 == k_last, which need not be a multiple of `every`): the recording's own gets
- * (when they are not among the outputs'), then each recorded batch copied whole into its row of
- * a history array, and the time. In Gauss-Seidel it comes at the end of the step, in Jacobi
- * before the transfers (what the connections carry, as libcosim samples).
- * The time of step k is t0 + k h, as in the Python. The GIL is released while the loop runs (the
- * FMUs take it themselves if they need it, as they do when fmpy calls them through ctypes).
- * A call that returns more than fmi2Warning stops the loop and is reported: its unit, its kind
- * and its index, and the status (so fmi2Discard, 2, is told from fmi2Error, 3); the caller
- * raises the error the Python loop would have, or, for an fmi2DoStep that returned fmi2Discard
- * from an FMU asking to end the simulation, finishes the step as the Python loop does.
- * INTERFACE is the version of run's arguments and results (stepping.py checks it).
+ * The program is a list of operations, in the order they are made in every communication step:
+ * copy one connected value from an output buffer into an input buffer, one fmi2Set* or fmi2Get*
+ * of a batch of value references, one fmi2DoStep, and the sample (each recorded batch copied
+ * whole into its row of a history array, and the time). What Gauss-Seidel and Jacobi mean (which
+ * FMU steps first, when the connections transfer, where the sample comes) is in the order of the
+ * list, decided in Python; this file only makes the operations. An operation marked `sampled`
+ * (the recording's own gets, and the sample itself) is made only in a step that ends with a
+ * sample: every `every` steps and after the last step of the run (k + 1 == k_last, which need
+ * not be a multiple of `every`). The time of step k is t0 + k h and that of its sample
+ * t0 + (k + 1) h, as in the Python.
+ *
+ * The FMI functions are called through the function pointers of the loaded FMU libraries (fmpy
+ * loads them; stepping.py takes their addresses), on the FMUs' own value-reference and value
+ * arrays: no Python object is touched per step. The GIL is released while the loop runs (an FMU
+ * that needs it, a pythonfmu FMU or a logger callback, takes it itself, as it does when fmpy calls
+ * it through ctypes).
+ *
+ * A call that returns more than fmi2Warning stops the loop at once and is reported by the index
+ * of its operation and its status (so fmi2Discard, 2, is told from fmi2Error, 3, and fmi2Fatal,
+ * 4); the Python side knows from the operation which FMU and function it was, and raises the
+ * error the Python interpreter would have, or, for an fmi2DoStep that returned fmi2Discard from
+ * an FMU asking to end the simulation, finishes the step as the Python interpreter does.
+ * INTERFACE is the version of run's arguments, of the structures and of the results (stepping.py
+ * checks it).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -27,30 +36,19 @@
 typedef int (*GetSetFn)(void *component, const unsigned int *vr, size_t n, void *values);
 typedef int (*DoStepFn)(void *component, double t, double h, int no_set_prior_state);
 
-typedef struct {
-    GetSetFn fn;
-    void *component;
-    const unsigned int *vr;
-    size_t n;
-    void *values;
-} Call;
+/* the kinds of operation; the same numbers as sim_harness/cosim/stepping.py's Op */
+enum { OP_COPY = 0, OP_SET = 1, OP_DO_STEP = 2, OP_GET = 3, OP_SAMPLE = 4 };
 
 typedef struct {
-    void *dst;
-    const void *src;
-    size_t size; /* bytes: 8 (Real) or 4 (Integer, Boolean) */
-} Copy;
-
-typedef struct {
-    DoStepFn do_step;
-    void *component;
-    const Copy *copies;
-    size_t n_copies;
-    const Call *sets;
-    size_t n_sets;
-    const Call *gets;
-    size_t n_gets;
-} Unit;
+    int32_t kind;      /* OP_* */
+    int32_t sampled;   /* 1: made only in a step that ends with a sample */
+    GetSetFn get_set;  /* OP_SET, OP_GET: the fmi2Set* or fmi2Get* function */
+    DoStepFn do_step;  /* OP_DO_STEP: fmi2DoStep */
+    void *component;   /* OP_SET, OP_GET, OP_DO_STEP: the FMU instance */
+    void *a;           /* OP_SET, OP_GET: the value references; OP_COPY: the destination */
+    void *b;           /* OP_SET, OP_GET: the values; OP_COPY: the source */
+    size_t n;          /* OP_SET, OP_GET: the number of values; OP_COPY: bytes (8 Real, 4 Integer or Boolean) */
+} Op;
 
 typedef struct {
     char *history;    /* row 0 of a C-contiguous (rows, batch) array */
@@ -58,131 +56,129 @@ typedef struct {
     const void *src;  /* the batch's values */
 } Record;
 
-#define INTERFACE 2 /* run(..., k_end, k_last, every, ...): the last step samples too */
+typedef struct {
+    const Op *ops;
+    size_t n_ops;
+    const Record *records;
+    size_t n_records;
+    double *times; /* one per row */
+    int64_t rows;  /* rows of times and of every history array */
+} Program;
 
-/* which call failed; the same numbers as sim_harness/cosim/stepping.py's Failed */
-enum { FAILED_SET = 0, FAILED_DO_STEP = 1, FAILED_GET = 2, FAILED_RECORD_GET = 3 };
+#define INTERFACE 3 /* run(program, t0, h, k_start, k_end, k_last, every, row) -> (k, row, op, status) */
 
 typedef struct {
     int64_t k;      /* steps done (the failing step's index if status > 1) */
     int64_t row;    /* rows recorded */
-    int64_t unit;   /* failing unit, or -1 */
-    int64_t what;   /* FAILED_* */
-    int64_t index;  /* index of the failing call in its list */
+    int64_t op;     /* the failing operation's index, or -1 */
     int64_t status; /* the failing call's status, or 0 */
 } Outcome;
 
-/* Make the n calls; at the first that fails, record it (as `what` of `unit`) and return 0. */
-static int call_all(const Call *calls, size_t n, Outcome *o, int64_t unit, int64_t what) {
-    for (size_t i = 0; i < n; i++) {
-        const Call *c = &calls[i];
-        int status = c->fn(c->component, c->vr, c->n, c->values);
-        if (status > 1) {
-            o->unit = unit, o->what = what, o->index = (int64_t)i, o->status = status;
-            return 0;
-        }
+/* The sample at t: each recorded batch into its row, and the time; 0 if the rows are full. */
+static int sample(const Program *p, double t, Outcome *o) {
+    if (o->row >= p->rows) return 0;
+    for (size_t i = 0; i < p->n_records; i++) {
+        const Record *r = &p->records[i];
+        memcpy(r->history + (size_t)o->row * r->row_bytes, r->src, r->row_bytes);
     }
-    return 1;
-}
-
-static int take_inputs(const Unit *u, Outcome *o, int64_t unit) {
-    for (size_t i = 0; i < u->n_copies; i++)
-        memcpy(u->copies[i].dst, u->copies[i].src, u->copies[i].size);
-    return call_all(u->sets, u->n_sets, o, unit, FAILED_SET);
-}
-
-static int give_outputs(const Unit *u, Outcome *o, int64_t unit) {
-    return call_all(u->gets, u->n_gets, o, unit, FAILED_GET);
-}
-
-static int step(const Unit *u, Outcome *o, int64_t unit, double t, double h) {
-    int status = u->do_step(u->component, t, h, 1);
-    if (status > 1) {
-        o->unit = unit, o->what = FAILED_DO_STEP, o->index = 0, o->status = status;
-        return 0;
-    }
-    return 1;
-}
-
-/* The sample at t: the recording's gets, each recorded batch into its row, the time. */
-static int sample(const Call *record_gets, size_t n_record_gets, const Record *records, size_t n_records,
-                  double *times, double t, Outcome *o) {
-    if (!call_all(record_gets, n_record_gets, o, -1, FAILED_RECORD_GET)) return 0;
-    for (size_t i = 0; i < n_records; i++)
-        memcpy(records[i].history + (size_t)o->row * records[i].row_bytes, records[i].src, records[i].row_bytes);
-    times[o->row] = t;
+    p->times[o->row] = t;
     o->row++;
     return 1;
 }
 
-static void run_loop(const Unit *units, size_t n_units, int jacobi, double t0, double h,
-                     int64_t k_end, int64_t k_last, int64_t every, const Call *record_gets,
-                     size_t n_record_gets, const Record *records, size_t n_records, double *times,
-                     Outcome *o) {
+static void run_program(const Program *p, double t0, double h, int64_t k_end, int64_t k_last, int64_t every,
+                        Outcome *o) {
     for (; o->k < k_end; o->k++) {
         int64_t k = o->k;
         double t = t0 + (double)k * h;
         int due = (k + 1) % every == 0 || k + 1 == k_last;
-        if (jacobi) {
-            for (size_t j = 0; j < n_units; j++)
-                if (!step(&units[j], o, (int64_t)j, t, h)) return;
-            for (size_t j = 0; j < n_units; j++)
-                if (!give_outputs(&units[j], o, (int64_t)j)) return;
-            if (due && !sample(record_gets, n_record_gets, records, n_records, times, t0 + (double)(k + 1) * h, o))
-                return;
-            for (size_t j = 0; j < n_units; j++)
-                if (!take_inputs(&units[j], o, (int64_t)j)) return;
-        } else {
-            for (size_t j = 0; j < n_units; j++) {
-                const Unit *u = &units[j];
-                if (!take_inputs(u, o, (int64_t)j) || !step(u, o, (int64_t)j, t, h) ||
-                    !give_outputs(u, o, (int64_t)j))
-                    return;
+        for (size_t i = 0; i < p->n_ops; i++) {
+            const Op *op = &p->ops[i];
+            int status = 0;
+            if (op->sampled && !due) continue;
+            switch (op->kind) {
+            case OP_COPY:
+                memcpy(op->a, op->b, op->n);
+                break;
+            case OP_SET:
+            case OP_GET:
+                status = op->get_set(op->component, (const unsigned int *)op->a, op->n, op->b);
+                break;
+            case OP_DO_STEP:
+                status = op->do_step(op->component, t, h, 1);
+                break;
+            default: /* OP_SAMPLE: the rows were counted in Python; -1 says they were too few */
+                if (!sample(p, t0 + (double)(k + 1) * h, o)) status = -1;
+                break;
             }
-            if (due && !sample(record_gets, n_record_gets, records, n_records, times, t0 + (double)(k + 1) * h, o))
+            if (status > 1 || status < 0) {
+                o->op = (int64_t)i, o->status = status;
                 return;
+            }
         }
     }
 }
 
-/* run(units, n_units, jacobi, t0, h, k_start, k_end, k_last, every, record_gets, n_record_gets,
- *     records, n_records, times, row) -> (k, row, unit, what, index, status); pointers as ints */
+/* A program whose operations can all be made: known kinds, functions where they are called. */
+static const char *invalid_op(const Program *p) {
+    for (size_t i = 0; i < p->n_ops; i++) {
+        const Op *op = &p->ops[i];
+        switch (op->kind) {
+        case OP_COPY:
+            if (op->a == NULL || op->b == NULL) return "a copy without its source or destination";
+            break;
+        case OP_SET:
+        case OP_GET:
+            if (op->get_set == NULL || op->a == NULL || op->b == NULL) return "a get or set without its function or arrays";
+            break;
+        case OP_DO_STEP:
+            if (op->do_step == NULL) return "a doStep without its function";
+            break;
+        case OP_SAMPLE:
+            break;
+        default:
+            return "an operation of unknown kind (0 to 4 allowed)";
+        }
+    }
+    return NULL;
+}
+
+/* run(program, t0, h, k_start, k_end, k_last, every, row) -> (k, row, op, status); the program's
+ * address as an int. status -1: a sample found no row left (the Python counted them wrong). */
 static PyObject *run(PyObject *Py_UNUSED(module), PyObject *args) {
-    Py_ssize_t units, record_gets, records, times;
-    Py_ssize_t n_units, n_record_gets, n_records;
-    int jacobi;
+    Py_ssize_t address;
     double t0, h;
     long long k_start, k_end, k_last, every, row;
-    if (!PyArg_ParseTuple(args, "nnpddLLLLnnnnnL", &units, &n_units, &jacobi, &t0, &h, &k_start,
-                          &k_end, &k_last, &every, &record_gets, &n_record_gets, &records, &n_records,
-                          &times, &row))
+    if (!PyArg_ParseTuple(args, "nddLLLLL", &address, &t0, &h, &k_start, &k_end, &k_last, &every, &row))
         return NULL;
-    if (every < 1 || n_units < 0 || n_record_gets < 0 || n_records < 0 || k_start < 0 ||
-        k_end < k_start || k_last < k_end || (n_units > 0 && units == 0) || times == 0) {
-        PyErr_SetString(PyExc_ValueError,
-                        "run: invalid plan (every >= 1, counts >= 0, k_start <= k_end <= k_last)");
+    const Program *p = (const Program *)address;
+    if (p == NULL || every < 1 || k_start < 0 || k_end < k_start || k_last < k_end || row < 0 ||
+        (p->n_ops > 0 && p->ops == NULL) || (p->n_records > 0 && p->records == NULL) || p->times == NULL) {
+        PyErr_SetString(PyExc_ValueError, "run: invalid program or steps (every >= 1, row >= 0, "
+                                          "0 <= k_start <= k_end <= k_last, arrays given)");
         return NULL;
     }
-    Outcome o = {k_start, row, -1, 0, 0, 0};
+    const char *bad = invalid_op(p);
+    if (bad != NULL) {
+        PyErr_Format(PyExc_ValueError, "run: invalid program: %s", bad);
+        return NULL;
+    }
+    Outcome o = {k_start, row, -1, 0};
     Py_BEGIN_ALLOW_THREADS
-    run_loop((const Unit *)units, (size_t)n_units, jacobi, t0, h, k_end, k_last, every,
-             (const Call *)record_gets, (size_t)n_record_gets, (const Record *)records,
-             (size_t)n_records, (double *)times, &o);
+    run_program(p, t0, h, k_end, k_last, every, &o);
     Py_END_ALLOW_THREADS
-    return Py_BuildValue("(LLLLLL)", (long long)o.k, (long long)o.row, (long long)o.unit,
-                         (long long)o.what, (long long)o.index, (long long)o.status);
+    return Py_BuildValue("(LLLL)", (long long)o.k, (long long)o.row, (long long)o.op, (long long)o.status);
 }
 
 static PyMethodDef methods[] = {
-    {"run", run, METH_VARARGS,
-     "run(units, n_units, jacobi, t0, h, k_start, k_end, k_last, every, record_gets, n_record_gets, "
-     "records, n_records, times, row) -> (k, row, unit, what, index, status)"},
+    {"run", run, METH_VARARGS, "run(program, t0, h, k_start, k_end, k_last, every, row) -> (k, row, op, status)"},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_stepper",
-    "The co-simulation master's stepping loop, compiled (see sim_harness/cosim/stepping.py).", -1, methods,
+    "The co-simulation master's step program, run compiled (see sim_harness/cosim/stepping.py).", -1, methods,
+    NULL, NULL, NULL, NULL,
 };
 
 PyMODINIT_FUNC PyInit__stepper(void) {

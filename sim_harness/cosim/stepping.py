@@ -2,14 +2,21 @@
 ``_stepper.c``, or in Python with ``SBW_MASTER_LOOP=python``: the same calls in the same order)
 and the recording of sampled values.
 
+The loop runs a step program (:func:`step_program`): the list of operations of one
+communication step in the order they are made (connection copies, batched fmi2Set*, fmi2DoStep,
+batched fmi2Get*, the sample), built once per run from the plan. It decides what Gauss-Seidel
+and Jacobi mean; two interpreters run it, the compiled one (``_stepper.c``, calling the FMUs'
+functions through their C addresses, no Python per step) and :func:`python_runner`, which make
+the same calls in the same order and so record the same bits.
+
 Samples (the semantics are documented in :mod:`sim_harness.cosim.master`): at ``t0``, after
 every ``every`` steps and after the last step (the stop time, also when ``every`` does not
 divide the run); in Gauss-Seidel at the end of the step, in Jacobi after all FMUs stepped and
-gave their outputs, before the connections transfer. An fmi2DoStep that returns fmi2Discard
-from an FMU whose fmi2GetBooleanStatus(fmi2Terminated) is true ends the run cleanly: the
-compiled loop returns at that call (its status tells fmi2Discard from fmi2Error) and the rest of
-that step, and the last sample at the FMU's fmi2LastSuccessfulTime, is made in Python by
-``finish_stopped_step``, the same function the Python loop calls.
+gave their outputs, before the connections transfer. A call that returns more than fmi2Warning
+stops either interpreter at its operation, whose FMU and function give the error. An
+fmi2DoStep that returns fmi2Discard from an FMU whose fmi2GetBooleanStatus(fmi2Terminated) is
+true ends the run cleanly: the rest of that step's program, and the last sample at the FMU's
+fmi2LastSuccessfulTime, is made in Python by ``finish_stopped_step``, whichever loop stopped.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import enum
 import math
 import os
 import time
+from typing import Any, NamedTuple
 
 import numpy as np
 from fmpy.fmi1 import FMICallException
@@ -33,46 +41,155 @@ LOOP_ENV = "SBW_MASTER_LOOP"
 (``sim_harness/cosim/_stepper.c``: the same calls in the same order; for comparisons)."""
 
 
-class Failed(enum.IntEnum):
-    """Which call of a unit failed, as the compiled loop reports it (``FAILED_*`` of _stepper.c)."""
+class Op(enum.IntEnum):
+    """The kinds of operation of a step program (``OP_*`` of _stepper.c)."""
 
-    SET = 0
-    DO_STEP = 1
-    GET = 2
-    RECORD_GET = 3
-
-
-#: the version of _stepper.run's arguments and results this module passes (_stepper.INTERFACE)
-_STEPPER_INTERFACE = 2
+    COPY = 0  # one connected value, from an output buffer into an input buffer
+    SET = 1  # one fmi2Set* of a batch
+    DO_STEP = 2  # one fmi2DoStep
+    GET = 3  # one fmi2Get* of a batch
+    SAMPLE = 4  # the recorded batches into their history rows, and the time
 
 
-class _CCall(ctypes.Structure):
-    _fields_ = [("fn", ctypes.c_void_p), ("component", ctypes.c_void_p), ("vr", ctypes.c_void_p),
-                ("n", ctypes.c_size_t), ("values", ctypes.c_void_p)]
+class Operation(NamedTuple):
+    """One operation of the step program: its kind, whether it is made only in a step that ends
+    with a sample (the recording's own gets, the sample), the index of its FMU in the stepping
+    order (that of the recorded FMU for the recording's gets, -1 for the sample), the FMI
+    function it calls (for the messages), its instance, and its arguments: COPY ``(input
+    values, index, output values, index)``; SET and GET ``(function, component, value
+    references, count, values)`` as ctypes objects; DO_STEP ``(function, component)``; SAMPLE
+    ``()``."""
+
+    kind: Op
+    sampled: bool
+    unit: int
+    function: str
+    inst: Any
+    args: tuple
 
 
-class _CCopy(ctypes.Structure):
-    _fields_ = [("dst", ctypes.c_void_p), ("src", ctypes.c_void_p), ("size", ctypes.c_size_t)]
+def step_program(units, jacobi: bool, record_gets) -> list[Operation]:
+    """The operations of one communication step, in the order they are made; both loops run
+    this list (:func:`python_runner`, :func:`compiled_runner`), so the order is decided here only.
+
+    ``units``: per FMU in the stepping order, ``(instance, copies, sets, gets)`` with ``copies``
+    the ``(input values, index, output values, index)`` of its connections and ``sets`` and
+    ``gets`` its input and output :class:`~sim_harness.cosim.instances.Buffer` s (no sets for an
+    FMU without connected inputs); ``record_gets``: the buffers the sample gets itself (none when
+    the recorded values are among the outputs' gets).
+
+    Gauss-Seidel: each FMU in turn takes its inputs (copies, then one fmi2Set* per type), steps
+    and gives its outputs (one fmi2Get* per type); then the sample. Jacobi: every FMU steps on the
+    last step's inputs, all give their outputs, the sample (what the connections carry), then all
+    connections transfer.
+    """
+    ops: list[Operation] = []
+
+    def call(kind: Op, j: int, b, sampled: bool = False) -> Operation:
+        name = f"fmi2{'Set' if kind == Op.SET else 'Get'}{FUNC[b.typ]}"
+        return Operation(kind, sampled, j, name, b.inst, (b.set_fn if kind == Op.SET else b.get_fn, *b.args))
+
+    def take_inputs(j: int) -> None:
+        inst, copies, sets, _ = units[j]
+        ops.extend(Operation(Op.COPY, False, j, "copy", inst, c) for c in copies)
+        ops.extend(call(Op.SET, j, b) for b in sets)
+
+    def step(j: int) -> None:
+        inst = units[j][0]
+        ops.append(Operation(Op.DO_STEP, False, j, "fmi2DoStep", inst, (inst.do_step, inst.component_arg)))
+
+    def give_outputs(j: int) -> None:
+        ops.extend(call(Op.GET, j, b) for b in units[j][3])
+
+    def sample() -> None:
+        insts = [u[0] for u in units]
+        ops.extend(call(Op.GET, next(j for j, inst in enumerate(insts) if inst is b.inst), b, sampled=True)
+                   for b in record_gets)
+        ops.append(Operation(Op.SAMPLE, True, -1, "sample", None, ()))
+
+    everyone = range(len(units))
+    if jacobi:
+        for j in everyone:
+            step(j)
+        for j in everyone:
+            give_outputs(j)
+        sample()
+        for j in everyone:
+            take_inputs(j)
+    else:
+        for j in everyone:
+            take_inputs(j)
+            step(j)
+            give_outputs(j)
+        sample()
+    return ops
 
 
-class _CUnit(ctypes.Structure):
-    _fields_ = [("do_step", ctypes.c_void_p), ("component", ctypes.c_void_p),
-                ("copies", ctypes.c_void_p), ("n_copies", ctypes.c_size_t),
-                ("sets", ctypes.c_void_p), ("n_sets", ctypes.c_size_t),
-                ("gets", ctypes.c_void_p), ("n_gets", ctypes.c_size_t)]
+def python_runner(program: list[Operation], history, times):
+    """``run(t0, h, k, end, k_last, every, row) -> (k, row, op, status)``: steps ``[k, end)``
+    of ``program`` in Python, the operations in their order (those marked sampled only in a step
+    that ends with a sample: every ``every`` steps and after step ``k_last - 1``, the run's last).
+    It stops at the first call that returns more than fmi2Warning: ``k`` is then that step,
+    ``op`` the operation's index and ``status`` its status; else ``k`` is ``end``, ``op`` -1 and
+    ``status`` 0. Status -1: a sample found no row left. The same as _stepper.c's run."""
+    code = [(int(op.kind), op.sampled, *op.args, *(None,) * (5 - len(op.args))) for op in program]
+    rows = len(times)
+    copy, do_step, sample = int(Op.COPY), int(Op.DO_STEP), int(Op.SAMPLE)
+
+    def run(t0, h, k, end, k_last, every, row):
+        for k in range(k, end):  # noqa: B020, PLR1704 - k is the step reached, returned
+            t = t0 + k * h
+            due = (k + 1) % every == 0 or k + 1 == k_last
+            for i, (kind, sampled, a, b, c, d, e) in enumerate(code):
+                if sampled and not due:
+                    continue
+                if kind == copy:
+                    a[b] = c[d]
+                    continue
+                if kind == do_step:
+                    status = a(b, t, h, 1)
+                elif kind == sample:
+                    if row >= rows:
+                        return k, row, i, -1
+                    for rows_of_batch, values, _, _ in history:
+                        rows_of_batch[row] = values
+                    times[row] = t0 + (k + 1) * h
+                    row += 1
+                    continue
+                else:
+                    status = a(b, c, d, e)
+                if status > 1:
+                    return k, row, i, status
+        return end, row, -1, 0
+
+    return run
+
+
+#: the version of _stepper.run's arguments, structures and results this module passes (_stepper.INTERFACE)
+_STEPPER_INTERFACE = 3
+
+
+class _COp(ctypes.Structure):
+    _fields_ = [("kind", ctypes.c_int32), ("sampled", ctypes.c_int32), ("get_set", ctypes.c_void_p),
+                ("do_step", ctypes.c_void_p), ("component", ctypes.c_void_p), ("a", ctypes.c_void_p),
+                ("b", ctypes.c_void_p), ("n", ctypes.c_size_t)]
 
 
 class _CRecord(ctypes.Structure):
     _fields_ = [("history", ctypes.c_void_p), ("row_bytes", ctypes.c_size_t), ("src", ctypes.c_void_p)]
 
 
-def _compiled_plan(plan_steps, in_bufs, out_bufs, names, record_gets, history, times):
-    """The stepping plan as the compiled loop's structures, with a function that runs steps
-    ``[k, end)`` of it: ``run(jacobi, t0, h, k, end, k_last, every, row) -> (k, row, unit, what,
-    index, status)`` (a sample every ``every`` steps and after step ``k_last - 1``, the run's
-    last); None when the compiled loop is not built (or built from another interface), not
-    wanted (:data:`LOOP_ENV`), or cannot run this plan (an FMI function that is not a C function,
-    a connection between types of different sizes)."""
+class _CProgram(ctypes.Structure):
+    _fields_ = [("ops", ctypes.c_void_p), ("n_ops", ctypes.c_size_t), ("records", ctypes.c_void_p),
+                ("n_records", ctypes.c_size_t), ("times", ctypes.c_void_p), ("rows", ctypes.c_int64)]
+
+
+def compiled_runner(program: list[Operation], history, times):
+    """The same ``run`` as :func:`python_runner`, by the compiled loop (``_stepper.run`` on
+    ``program`` as C structures: function pointers, value-reference and value arrays, copies as
+    addresses and sizes); None when the compiled loop is not built (or built from another
+    interface), not wanted (:data:`LOOP_ENV`), or cannot run this program (an FMI function that
+    is not a C function, a connection between types of different sizes)."""
     if os.environ.get(LOOP_ENV, "").strip().lower() == "python":
         return None
     try:
@@ -85,56 +202,43 @@ def _compiled_plan(plan_steps, in_bufs, out_bufs, names, record_gets, history, t
     def address(fn) -> int | None:
         return ctypes.cast(fn, ctypes.c_void_p).value if isinstance(fn, ctypes._CFuncPtr) else None
 
-    def calls(bufs) -> ctypes.Array | None:
-        out = (_CCall * max(len(bufs), 1))()
-        for i, (fn, c, vr, nv, values, _) in enumerate(bufs):
-            if address(fn) is None:
-                return None
-            out[i] = _CCall(address(fn), c.value, vr.value, nv.value, values.value)
-        return out
-
-    keep = []  # every structure array, alive while the plan is
-    units = (_CUnit * len(plan_steps))()
-    for j, (_inst, do_step, c, cps, sets, gets) in enumerate(plan_steps):
-        copies = (_CCopy * max(len(cps), 1))()
-        for i, (iv, ii, ov, oi) in enumerate(cps):
+    ops = (_COp * max(len(program), 1))()
+    for i, op in enumerate(program):
+        if op.kind == Op.COPY:
+            iv, ii, ov, oi = op.args
             size = ctypes.sizeof(iv._type_)
             if ctypes.sizeof(ov._type_) != size:
                 return None
-            copies[i] = _CCopy(ctypes.addressof(iv) + ii * size, ctypes.addressof(ov) + oi * size, size)
-        set_calls, get_calls = calls(sets), calls(gets)
-        if address(do_step) is None or set_calls is None or get_calls is None:
-            return None
-        units[j] = _CUnit(address(do_step), c.value, ctypes.addressof(copies), len(cps),
-                          ctypes.addressof(set_calls), len(sets), ctypes.addressof(get_calls), len(gets))
-        keep += [copies, set_calls, get_calls]
-    record_calls = calls([(b.get_fn, *b.args, b) for b in record_gets])
-    if record_calls is None:
-        return None
+            ops[i] = _COp(op.kind, op.sampled, None, None, None, ctypes.addressof(iv) + ii * size,
+                          ctypes.addressof(ov) + oi * size, size)
+        elif op.kind == Op.DO_STEP:
+            fn, c = op.args
+            if address(fn) is None:
+                return None
+            ops[i] = _COp(op.kind, op.sampled, None, address(fn), c.value, None, None, 0)
+        elif op.kind in (Op.SET, Op.GET):
+            fn, c, vr, n, values = op.args
+            if address(fn) is None:
+                return None
+            ops[i] = _COp(op.kind, op.sampled, address(fn), None, c.value, vr.value, values.value, n.value)
+        else:
+            ops[i] = _COp(op.kind, op.sampled, None, None, None, None, None, 0)
     records = (_CRecord * max(len(history), 1))()
     for i, (rows_of_batch, values, _, _) in enumerate(history):
         records[i] = _CRecord(rows_of_batch.ctypes.data, rows_of_batch.strides[0], values.ctypes.data)
-    keep += [units, record_calls, records]
+    c_program = _CProgram(ctypes.addressof(ops), len(program), ctypes.addressof(records), len(history),
+                          times.ctypes.data, len(times))
+    keep = (ops, records, history, times)  # alive while the program is
 
-    def run(jacobi, t0, h, k, end, k_last, every, row):
+    def run(t0, h, k, end, k_last, every, row):
         keep  # noqa: B018 - the structures must outlive every call
-        return _stepper.run(ctypes.addressof(units), len(plan_steps), jacobi, t0, h, k, end, k_last, every,
-                            ctypes.addressof(record_calls), len(record_gets), ctypes.addressof(records),
-                            len(history), times.ctypes.data, row)
+        return _stepper.run(ctypes.addressof(c_program), t0, h, k, end, k_last, every, row)
 
-    return run, record_gets
+    return run
 
 
 class _TimeoutError(Exception):
     pass
-
-
-class _StoppedByFmu(Exception):  # noqa: N818 - not an error: a clean end
-    """The Python loop: FMU ``unit`` ended the simulation in its fmi2DoStep."""
-
-    def __init__(self, unit: int) -> None:
-        super().__init__(unit)
-        self.unit = unit
 
 
 def _asks_to_stop(inst) -> bool:
@@ -232,11 +336,13 @@ def run_plan(components, instances, plan: Plan, t0, h, n_steps, every, algorithm
     history = [(np.empty((n_rows, values.size), values.dtype), values, idx, rows) for values, idx, rows in takes]
 
     def sample(t: float, first: bool = False) -> None:
+        """The sample at ``t``: the first one gets the recorded values itself and picks them
+        out; any other copies each recorded batch whole into its history (the batches were got
+        by the step program's operations before it)."""
         nonlocal row
-        if first or not merged:
+        if first:
             for b in rec_bufs:
                 b.get()
-        if first:
             for values, idx, rows in separate_takes:
                 data[rows, row] = values[idx]
         else:
@@ -275,124 +381,68 @@ def run_plan(components, instances, plan: Plan, t0, h, n_steps, every, algorithm
             transfer(n)
         sample(t0, first=True)
         phase = "stepping"
-        # Every function, handle and buffer bound once: per FMU its input copies, one fmi2Set* per
-        # type, fmi2DoStep, one fmi2Get* per type (Buffer.set and Buffer.get inlined: method
-        # layers cost more than the small FMUs' calls). Recording copies whole batches (history).
-        plan_steps = []
-        for n in names:
-            inst = instances[n]
-            sets = tuple((b.set_fn, *b.args, b) for b in in_bufs[n]) if copies[n] else ()
-            gets = tuple((b.get_fn, *b.args, b) for b in out_bufs[n])
-            plan_steps.append((inst, inst.do_step, inst.component_arg, tuple(copies[n]), sets, gets))
-        jacobi = algorithm == "jacobi"
+        # The step program: every function, handle and buffer bound once (per FMU its input
+        # copies, one fmi2Set* per type, fmi2DoStep, one fmi2Get* per type, in the algorithm's
+        # order), run by the compiled loop or by the Python one; recording copies whole batches
+        # into their histories.
+        units = [(instances[n], tuple(copies[n]), in_bufs[n] if copies[n] else [], out_bufs[n]) for n in names]
+        program = step_program(units, algorithm == "jacobi", [] if merged else rec_bufs)
+        run_steps = compiled_runner(program, history, times) or python_runner(program, history, times)
 
-        def take_inputs(inst, cps, sets) -> None:
-            for iv, ii, ov, oi in cps:
-                iv[ii] = ov[oi]
-            for fn, c_, vr, nv, values, b in sets:
-                if (status := fn(c_, vr, nv, values)) > 1:
-                    raise FmuCallError(inst, f"fmi2Set{FUNC[b.typ]}", status)
-
-        def give_outputs(inst, gets) -> None:
-            for fn, c_, vr, nv, values, b in gets:
-                if (status := fn(c_, vr, nv, values)) > 1:
-                    raise FmuCallError(inst, f"fmi2Get{FUNC[b.typ]}", status)
-
-        def finish_stopped_step(k: int, unit: int) -> None:
-            """Step ``k`` after FMU ``unit`` stopped in it (:func:`_asks_to_stop`), the same for
-            both loops: the other FMUs complete the step as usual (in Gauss-Seidel those after it
-            take their inputs, step and give their outputs; in Jacobi those after it step, then
-            every FMU gives its outputs), no input is set on a stopped FMU and no connection
-            transfers after the step; then the last sample, at the stopped FMUs' earliest
-            fmi2LastSuccessfulTime (the end of the step if an FMU gives none within it)."""
+        def finish_stopped_step(k: int, i: int) -> None:
+            """Step ``k`` after the fmi2DoStep of operation ``i`` stopped its FMU
+            (:func:`_asks_to_stop`), the same for both loops: the rest of the step's program up to
+            the sample, with every operation made (the sample is due), so the other FMUs complete
+            the step as usual (in Gauss-Seidel those after it take their inputs, step and give
+            their outputs; in Jacobi those after it step, then every FMU gives its outputs); a later
+            fmi2DoStep that stops its FMU too joins the stopped ones; nothing after the sample (in
+            Jacobi no connection transfers, so no input is set on a stopped FMU). Then the last
+            sample, at the stopped FMUs' earliest fmi2LastSuccessfulTime (the end of the step if
+            an FMU gives none within it)."""
             nonlocal stopped
             t_k = t0 + k * h
-            stops = [unit]
-
-            def step_unit(i: int) -> None:
-                inst, do_step, c, _, _, _ = plan_steps[i]
-                if (status := do_step(c, t_k, h, 1)) > 1:
-                    if status != 2 or not _asks_to_stop(inst):
-                        raise FmuCallError(inst, "fmi2DoStep", status)
-                    stops.append(i)
-
-            if jacobi:
-                for i in range(unit + 1, len(plan_steps)):
-                    step_unit(i)
-                for inst, _, _, _, _, gets in plan_steps:
-                    give_outputs(inst, gets)
-            else:
-                give_outputs(plan_steps[unit][0], plan_steps[unit][5])
-                for i in range(unit + 1, len(plan_steps)):
-                    inst, _, _, cps, sets, gets = plan_steps[i]
-                    take_inputs(inst, cps, sets)
-                    step_unit(i)
-                    give_outputs(inst, gets)
+            stops = [program[i].unit]
+            for op in program[i + 1:]:
+                if op.kind == Op.SAMPLE:
+                    break
+                if op.kind == Op.COPY:
+                    iv, ii, ov, oi = op.args
+                    iv[ii] = ov[oi]
+                    continue
+                if op.kind == Op.DO_STEP:
+                    fn, c = op.args
+                    if (status := fn(c, t_k, h, 1)) > 1:
+                        if status != 2 or not _asks_to_stop(op.inst):
+                            raise FmuCallError(op.inst, op.function, status)
+                        stops.append(op.unit)
+                elif (status := op.args[0](*op.args[1:])) > 1:
+                    raise FmuCallError(op.inst, op.function, status)
             t_next = t0 + (k + 1) * h
-            t_stop, first = min((_last_successful_time(plan_steps[i][0], t_k, t_next), i) for i in stops)
+            t_stop, first = min((_last_successful_time(order[j], t_k, t_next), j) for j in stops)
             sample(t_stop)
             stopped = {"component": names[first], "time": t_stop,
-                       "components": [names[i] for i in sorted(stops)],
+                       "components": [names[j] for j in sorted(stops)],
                        "message": f"stopped by the FMU at t = {t_stop:.9g} s: {names[first]} asked to end the "
                                   f"simulation in the step from t = {t_k:.9g} s (fmi2DoStep returned fmi2Discard, "
                                   f"fmi2GetBooleanStatus(fmi2Terminated) true)"}
 
-        stepper = _compiled_plan(plan_steps, in_bufs, out_bufs, names, [] if merged else rec_bufs, history, times)
-        if stepper is not None:
-            # the same loop compiled (sim_harness/cosim/_stepper.c), in chunks: between two, Python runs
-            # its signal handlers (Ctrl-C) and checks the deadline (every 256 steps, as below)
-            run_steps, record_gets = stepper
-            k = 0
-            while k < n_steps:
-                end = min(n_steps, k + (4096 if deadline is None else 256))
-                k, row, unit, what, index, status = run_steps(jacobi, t0, h, k, end, n_steps, every, row)
-                t = t0 + k * h
-                if status > 1:
-                    if what == Failed.RECORD_GET:
-                        b = record_gets[index]
-                        raise FmuCallError(b.inst, f"fmi2Get{FUNC[b.typ]}", status)
-                    inst, n = instances[names[unit]], names[unit]
-                    if what == Failed.DO_STEP:
-                        if status == 2 and _asks_to_stop(inst):
-                            finish_stopped_step(k, unit)
-                            break
-                        raise FmuCallError(inst, "fmi2DoStep", status)
-                    b = (in_bufs[n] if what == Failed.SET else out_bufs[n])[index]
-                    raise FmuCallError(inst, f"fmi2{'Set' if what == Failed.SET else 'Get'}{FUNC[b.typ]}", status)
-                if deadline is not None and time.perf_counter() > deadline:
-                    raise _TimeoutError
-        else:  # the Python loop: the same calls as _stepper.c's run_loop
-            try:
-                for k in range(n_steps):
-                    t = t0 + k * h
-                    due = (k + 1) % every == 0 or k + 1 == n_steps
-                    if jacobi:  # every FMU steps on the last step's inputs, all give their outputs, the
-                        # sample, then all connections transfer
-                        for j, (inst, do_step, c, _, _, _) in enumerate(plan_steps):
-                            if (status := do_step(c, t, h, 1)) > 1:
-                                if status == 2 and _asks_to_stop(inst):
-                                    raise _StoppedByFmu(j)
-                                raise FmuCallError(inst, "fmi2DoStep", status)
-                        for inst, _, _, _, _, gets in plan_steps:
-                            give_outputs(inst, gets)
-                        if due:
-                            sample(t0 + (k + 1) * h)
-                        for inst, _, _, cps, sets, _ in plan_steps:
-                            take_inputs(inst, cps, sets)
-                    else:  # Gauss-Seidel: each FMU takes its inputs, steps, and gives its outputs in turn
-                        for j, (inst, do_step, c, cps, sets, gets) in enumerate(plan_steps):
-                            take_inputs(inst, cps, sets)
-                            if (status := do_step(c, t, h, 1)) > 1:
-                                if status == 2 and _asks_to_stop(inst):
-                                    raise _StoppedByFmu(j)
-                                raise FmuCallError(inst, "fmi2DoStep", status)
-                            give_outputs(inst, gets)
-                        if due:
-                            sample(t0 + (k + 1) * h)
-                    if deadline is not None and not k & 255 and time.perf_counter() > deadline:
-                        raise _TimeoutError
-            except _StoppedByFmu as stop:
-                finish_stopped_step(k, stop.unit)
+        # in chunks of steps: between two, Python runs its signal handlers (Ctrl-C) and checks
+        # the deadline
+        k = 0
+        while k < n_steps:
+            end = min(n_steps, k + (4096 if deadline is None else 256))
+            k, row, i, status = run_steps(t0, h, k, end, n_steps, every, row)
+            t = t0 + k * h
+            if status < 0:
+                raise AssertionError(f"the record has {len(times)} rows: too few for step {k}")
+            if status > 1:
+                op = program[i]
+                if op.kind == Op.DO_STEP and status == 2 and _asks_to_stop(op.inst):
+                    finish_stopped_step(k, i)
+                    break
+                raise FmuCallError(op.inst, op.function, status)
+            if deadline is not None and time.perf_counter() > deadline:
+                raise _TimeoutError
     except _TimeoutError:
         error = f"timeout: the run took longer than its wall-time limit; stopped at t = {t:.9g} s"
     except FMICallException as exc:

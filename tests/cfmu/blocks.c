@@ -69,7 +69,14 @@
  * that ends on fail_at up to rounding succeeds) logs "<instance>: deliberate failure at t = ..."
  * with category logStatusError through the host's logger and returns fmi2Error; the instance is
  * then in the FMI 2.0 error state, where only getters, fmi2Reset and fmi2FreeInstance are
- * allowed. After fmi2Discard (the terminate block) the instance is in the state "step failed":
+ * allowed. The ramp and passthrough blocks also fail on purpose in their getters and
+ * setters, to test how a master handles those failures: once a doStep has brought the FMU to
+ * fail_get_at (s) or later, every fmi2Get* fails, and from fail_set_at every fmi2Set* fails
+ * (both +inf by default: never); each logs "<instance>: deliberate failure of fmi2GetReal at
+ * t = ..." (category logStatusError, or logStatusDiscard) and returns fail_status (Integer:
+ * 2 fmi2Discard, which leaves the state as it was; 3 fmi2Error, the default, or 4 fmi2Fatal,
+ * which put the instance in the error state). Their doStep failures (fail_at) return
+ * fail_status too: fmi2Discard then leaves the state "step failed", without fmi2Terminated. After fmi2Discard (the terminate block) the instance is in the state "step failed":
  * getters, the status functions, fmi2Terminate, fmi2Reset and fmi2FreeInstance are allowed.
  *
  * The FMUs check the FMI 2.0 calling sequence (a call out of order gets fmi2Error and a log
@@ -361,6 +368,15 @@ static fmi2Status check_parameters(Block *b) {
     const fmi2Real *r = b->r;
     if (isnan(r[VR_fail_at]) || r[VR_fail_at] == -INFINITY)
         FAIL(b, "%s: fail_at = %g s: allowed (-inf, inf] s", b->name, r[VR_fail_at]);
+#ifdef VR_fail_status
+    if (isnan(r[VR_fail_get_at]) || r[VR_fail_get_at] == -INFINITY)
+        FAIL(b, "%s: fail_get_at = %g s: allowed (-inf, inf] s", b->name, r[VR_fail_get_at]);
+    if (isnan(r[VR_fail_set_at]) || r[VR_fail_set_at] == -INFINITY)
+        FAIL(b, "%s: fail_set_at = %g s: allowed (-inf, inf] s", b->name, r[VR_fail_set_at]);
+    if (b->i[VR_fail_status] < fmi2Discard || b->i[VR_fail_status] > fmi2Fatal)
+        FAIL(b, "%s: fail_status = %d: allowed 2 (fmi2Discard), 3 (fmi2Error) or 4 (fmi2Fatal)", b->name,
+             (int)b->i[VR_fail_status]);
+#endif
 #if BLOCK_KIND == BLOCK_RAMP
     if (!isfinite(r[VR_slope])) FAIL(b, "%s: slope = %g 1/s: allowed (-inf, inf) 1/s", b->name, r[VR_slope]);
     if (!isfinite(r[VR_offset])) FAIL(b, "%s: offset = %g: allowed (-inf, inf)", b->name, r[VR_offset]);
@@ -607,8 +623,32 @@ static fmi2Status begin_set(const Block *b, const char *call, const fmi2ValueRef
     return fmi2OK;
 }
 
+#ifdef VR_fail_status
+/* The deliberate failure of a getter or setter: its message and fail_status; fmi2Error and
+ * fmi2Fatal put the instance in the error state, fmi2Discard leaves the state as it was. */
+static fmi2Status fail_on_purpose(Block *b, const char *call) {
+    const fmi2Status status = (fmi2Status)b->i[VR_fail_status];
+    log_message(b, status, status == fmi2Discard ? "logStatusDiscard" : "logStatusError",
+                "%s: deliberate failure of %s at t = %.15g s", b->name, call, b->r[VR_time]);
+    if (status != fmi2Discard) b->state = ST_ERROR;
+    return status;
+}
+
+/* fmi2Get* and fmi2Set* fail on purpose once a doStep has brought the FMU to `at` or later. */
+#define FAIL_IO_AT(b, call, at)                                                                   \
+    do {                                                                                          \
+        if ((b)->state == ST_STEP_COMPLETE && (b)->r[VR_time] >= (at)) return fail_on_purpose((b), (call)); \
+    } while (0)
+#define FAIL_GET(b, call) FAIL_IO_AT(b, call, (b)->r[VR_fail_get_at])
+#define FAIL_SET(b, call) FAIL_IO_AT(b, call, (b)->r[VR_fail_set_at])
+#else
+#define FAIL_GET(b, call) ((void)0)
+#define FAIL_SET(b, call) ((void)0)
+#endif
+
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
     BLOCK_OR_RETURN(c);
+    FAIL_GET(b, "fmi2GetReal");
     if (begin_get(b, "fmi2GetReal", vr, nvr, value, N_REALS) != fmi2OK) return fmi2Error;
     for (size_t i = 0; i < nvr; i++) value[i] = b->r[vr[i]];
     return fmi2OK;
@@ -616,6 +656,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 
 fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
     BLOCK_OR_RETURN(c);
+    FAIL_GET(b, "fmi2GetInteger");
     if (begin_get(b, "fmi2GetInteger", vr, nvr, value, N_INTEGERS) != fmi2OK) return fmi2Error;
     for (size_t i = 0; i < nvr; i++) value[i] = b->i[vr[i]];
     return fmi2OK;
@@ -623,6 +664,7 @@ fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
 
 fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
     BLOCK_OR_RETURN(c);
+    FAIL_GET(b, "fmi2GetBoolean");
     if (begin_get(b, "fmi2GetBoolean", vr, nvr, value, N_BOOLEANS) != fmi2OK) return fmi2Error;
     for (size_t i = 0; i < nvr; i++) value[i] = b->bo[vr[i]];
     return fmi2OK;
@@ -630,6 +672,7 @@ fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
 
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
     BLOCK_OR_RETURN(c);
+    FAIL_GET(b, "fmi2GetString");
     if (begin_get(b, "fmi2GetString", vr, nvr, value, N_STRINGS) != fmi2OK) return fmi2Error;
     for (size_t i = 0; i < nvr; i++) value[i] = b->s[vr[i]]; /* valid until the variable changes */
     return fmi2OK;
@@ -637,6 +680,7 @@ fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
     BLOCK_OR_RETURN(c);
+    FAIL_SET(b, "fmi2SetReal");
     if (begin_set(b, "fmi2SetReal", vr, nvr, value, N_REALS, real_kinds) != fmi2OK) return fmi2Error;
     for (size_t i = 0; i < nvr; i++) b->r[vr[i]] = value[i];
     return fmi2OK;
@@ -645,6 +689,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                           const fmi2Integer value[]) {
     BLOCK_OR_RETURN(c);
+    FAIL_SET(b, "fmi2SetInteger");
     if (begin_set(b, "fmi2SetInteger", vr, nvr, value, N_INTEGERS, integer_kinds) != fmi2OK) return fmi2Error;
     for (size_t i = 0; i < nvr; i++) b->i[vr[i]] = value[i];
     return fmi2OK;
@@ -653,6 +698,7 @@ fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
 fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                           const fmi2Boolean value[]) {
     BLOCK_OR_RETURN(c);
+    FAIL_SET(b, "fmi2SetBoolean");
     if (begin_set(b, "fmi2SetBoolean", vr, nvr, value, N_BOOLEANS, boolean_kinds) != fmi2OK) return fmi2Error;
     for (size_t i = 0; i < nvr; i++) b->bo[vr[i]] = value[i] != fmi2False;
     return fmi2OK;
@@ -660,6 +706,7 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
 
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
     BLOCK_OR_RETURN(c);
+    FAIL_SET(b, "fmi2SetString");
     if (begin_set(b, "fmi2SetString", vr, nvr, value, N_STRINGS, string_kinds) != fmi2OK) return fmi2Error;
     for (size_t i = 0; i < nvr; i++) { /* all or nothing: check every value first */
         if (value[i] == NULL || strlen(value[i]) >= STRING_CAPACITY) {
@@ -757,9 +804,18 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
         FAIL(b, "%s: fmi2DoStep: currentCommunicationPoint = %.17g s, but the FMU is at t = %.17g s: "
              "allowed: the end of the previous step", b->name, t, now);
     const fmi2Real end = t + h;
-    if (end > b->r[VR_fail_at] + 1e-9 * h)
-        FAIL(b, "%s: deliberate failure at t = %.15g s: the step to %.15g s would pass fail_at = %.15g s",
-             b->name, t, end, b->r[VR_fail_at]);
+#ifdef VR_fail_status
+    const fmi2Status fail_status = (fmi2Status)b->i[VR_fail_status];
+#else
+    const fmi2Status fail_status = fmi2Error;
+#endif
+    if (end > b->r[VR_fail_at] + 1e-9 * h) {
+        log_message(b, fail_status, fail_status == fmi2Discard ? "logStatusDiscard" : "logStatusError",
+                    "%s: deliberate failure at t = %.15g s: the step to %.15g s would pass fail_at = %.15g s",
+                    b->name, t, end, b->r[VR_fail_at]);
+        b->state = fail_status == fmi2Discard ? ST_STEP_FAILED : ST_ERROR;
+        return fail_status;
+    }
     const fmi2Status status = advance(b, t, h, end);
     if (status == fmi2OK) b->r[VR_time] = end;
     return status;
