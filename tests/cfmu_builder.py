@@ -37,7 +37,7 @@ import tempfile
 import uuid
 import xml.etree.ElementTree as ET
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import pytest
@@ -53,7 +53,8 @@ FMI2_HEADER_DIR = Path(__file__).resolve().parents[1] / "fmu_src" / "shim"  # fm
 
 #: unit name -> its exponents of the SI base units (of those the blocks need: m, s)
 UNITS = {"1": {}, "s": {"s": 1}, "1/s": {"s": -1}, "m": {"m": 1}, "m/s": {"m": 1, "s": -1},
-         "m/s2": {"m": 1, "s": -2}}
+         "m/s2": {"m": 1, "s": -2}, "rad": {"rad": 1}, "rad/s": {"rad": 1, "s": -1}, "A": {"A": 1},
+         "N.m": {"kg": 1, "m": 2, "s": -2}}
 #: FMI 2.0 variable type -> the prefix of its C definitions (N_REALS, REAL_KINDS, REAL_STARTS, ...)
 C_TABLES = {"Real": "REAL", "Integer": "INTEGER", "Boolean": "BOOLEAN", "String": "STRING"}
 
@@ -168,6 +169,23 @@ BLOCKS: dict[str, Block] = {
         (("counter", (), ()),),
         experiment=(0.0, 10.0, 0.2)),
 }
+
+
+def with_units(kind: str, units: dict[str, str]) -> str:
+    """A variant of block ``kind`` whose Real variables named in ``units`` have those units
+    instead (keys of :data:`UNITS`), so that it connects to an FMU's typed connectors (a ramp
+    giving a speed in m/s, a pass-through from N.m to A); it is added to :data:`BLOCKS` under
+    the name returned, ``<kind>_<units>``, which is also its model identifier and file name."""
+    block = BLOCKS[kind]
+    names = {v.name for v in block.variables if v.type == "Real"}
+    unknown = sorted(set(units) - names) + sorted(u for u in units.values() if u not in UNITS)
+    if unknown:
+        raise ValueError(f"{kind}: {', '.join(unknown)}: allowed variables {sorted(names)}, units {sorted(UNITS)}")
+    slug = "_".join(f"{name}_{unit}" for name, unit in sorted(units.items()))
+    name = kind + "_" + "".join(ch if ch.isalnum() else "_" for ch in slug)
+    BLOCKS[name] = replace(block, variables=tuple(replace(v, unit=units.get(v.name, v.unit)) if v.type == "Real"
+                                                  else v for v in block.variables))
+    return name
 
 
 class CFmuBuildError(RuntimeError):
