@@ -9,11 +9,11 @@ run is complete and on how it stopped. Each case also states what the documented
 last sample's time, and for a failure the step it happens in, the FMU, the FMI function and the
 status, and the FMU's own message.
 
-The FMUs: SbwTorqueEstimatorNative.fmu (two instances, one feeding the other) and the plain C
-test blocks of tests/cfmu/blocks.c (ramps as sources, a pass-through closing a feedback loop,
-the Integer counter and Boolean feedthrough, the terminate block), with the units the
-estimator's connectors need (cfmu_builder.with_units). Failures are the blocks' deliberate
-ones (fail_at, fail_get_at, fail_set_at with fail_status).
+The systems are those of tests/native_systems.py: SbwTorqueEstimatorNative.fmu (two instances,
+one feeding the other) and the plain C test blocks of tests/cfmu/blocks.c (ramps as sources, a
+pass-through closing a feedback loop, the Integer counter and Boolean feedthrough, the
+terminate block). Failures are the blocks' deliberate ones (fail_at, fail_get_at, fail_set_at
+with fail_status).
 """
 
 from __future__ import annotations
@@ -23,13 +23,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
+import native_systems
 import pytest
-from cfmu_builder import BUILDABLE, build_block_fmu, with_units
+from cfmu_builder import BUILDABLE
 
-from fmu_src.build import FMU_SRC, build_fmu
-from fmu_src.native_fmu import build_native_fmu
 from sim_harness.cosim import stepping
-from sim_harness.cosim.master import Component, Connection, simulate
+from sim_harness.cosim.master import simulate
 from sim_harness.cosim.stepping import Op
 
 pytestmark = [*BUILDABLE, pytest.mark.skipif(importlib.util.find_spec("sim_harness.cosim._stepper") is None,
@@ -42,51 +41,10 @@ STATUS = {2: "discard", 3: "error", 4: "fatal"}
 @pytest.fixture(scope="module")
 def native(tmp_path_factory) -> dict[str, Path]:
     """The native estimator and the C blocks with the estimator's units, built once."""
-    folder = tmp_path_factory.mktemp("native_system")
-    python_fmu = build_fmu(FMU_SRC / "sbw_torque_estimator.py", folder / "python")
-    fmus = {"estimator": build_native_fmu(folder, python_fmu, platforms=("linux64",))}
-    kinds = {"speed": with_units("ramp", {"y": "m/s"}), "steer": with_units("ramp", {"y": "rad"}),
-             "yaw": with_units("ramp", {"y": "rad/s"}), "accel": with_units("ramp", {"y": "m/s2"}),
-             "hold": with_units("passthrough", {"u": "N.m", "y": "A"}), "ramp": "ramp", "counter": "counter",
-             "feedthrough": "feedthrough", "terminate": "terminate"}
-    fmus.update({name: build_block_fmu(kind, folder) for name, kind in kinds.items()})
-    return fmus
+    return native_systems.build(tmp_path_factory.mktemp("native_system"))
 
 
-def estimators(fmus, parameters) -> tuple[list[Component], list[Connection]]:
-    """Ramps give speed, steering angle, yaw rate and lateral acceleration; est1 steps on them,
-    est2 on est1's effective steering angle; est2's fused torque comes back to est1 as its
-    motor current through a pass-through listed last (a feedback loop against the order)."""
-    def comp(name, kind, base=None):
-        return Component(name, fmus[kind], {**(base or {}), **parameters.get(name, {})})
-
-    components = [comp("speed", "speed", {"slope": 1.0, "offset": 15.0}),
-                  comp("steer", "steer", {"slope": 0.4, "offset": 0.01}),
-                  comp("yaw", "yaw", {"slope": 0.1}), comp("accel", "accel", {"slope": 1.5}),
-                  comp("est1", "estimator"), comp("est2", "estimator"), comp("hold", "hold")]
-    if "lone" in parameters:  # a recorded source connected to nothing
-        components.append(comp("lone", "ramp", {"slope": 3.0}))
-    if "stair" in parameters:  # an FMU that ends the simulation inside a step
-        components.insert(5, comp("stair", "terminate"))
-    links = [Connection("speed", "y", "est1", "vehicle_speed"), Connection("speed", "y", "est2", "vehicle_speed"),
-             Connection("steer", "y", "est1", "steer_angle"), Connection("yaw", "y", "est2", "yaw_rate"),
-             Connection("accel", "y", "est2", "lateral_accel"), Connection("est1", "delta_e", "est2", "steer_angle"),
-             Connection("est2", "torque_fusion", "hold", "u"), Connection("hold", "y", "est1", "motor_current")]
-    return components, links
-
-
-def typed(fmus, parameters) -> tuple[list[Component], list[Connection]]:
-    """Integer and Boolean connections (4-byte values): a counter's count and parity into a
-    feedthrough block, a ramp into its Real input."""
-    components = [Component("count", fmus["counter"], {"count_start": 3}),
-                  Component("ramp", fmus["ramp"], {"slope": -2.0, **parameters.get("ramp", {})}),
-                  Component("ft", fmus["feedthrough"], {"k": 0.5})]
-    links = [Connection("count", "count", "ft", "int_u"), Connection("count", "odd", "ft", "bool_u"),
-             Connection("ramp", "y", "ft", "u")]
-    return components, links
-
-
-SYSTEMS = {"estimators": estimators, "typed": typed}
+SYSTEMS = {"estimators": native_systems.estimators, "typed": native_systems.typed}
 
 
 @dataclass(frozen=True)
