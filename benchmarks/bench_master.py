@@ -11,6 +11,18 @@
     ``.ssd`` file, unchanged (libcosim's default worker-thread pool), and, for reference, on a
     copy annotated to step the FMUs in the calling thread (``worker_threads=0``).
 
+(c) systems of native FMUs only (tests/native_systems.py: a ramp through four C gains, and two
+    native estimators fed by C ramps with a feedback loop), ``--native-steps`` steps of 1 ms (a
+    tenth for the Python loop), everything recorded every step, Gauss-Seidel and Jacobi: the compiled loop against the
+    Python interpreter of the same step program (``SBW_MASTER_LOOP=python``), and a fixed
+    control that no master code touches: every FMU of the system, instantiated with fmpy and
+    initialised, stepped alone by ``benchmarks/do_step_loop.c`` (fmi2DoStep only, inputs held),
+    the sum over the FMUs per step. *ours - control* is then what the master's loop adds per
+    step (its gets, sets, copies and recording). With ``--json``, (c)'s figures are written too;
+    ``--compare BEFORE.json`` prints them side by side with those of an earlier run (for
+    example one of another checkout's master: ``--master-root DIR`` imports ``sim_harness``
+    from DIR, the FMUs and the control from here).
+
 Every run is timed whole (extracting and instantiating the FMUs, initialisation, stepping,
 recording, freeing), once with ``--steps`` and once with a tenth of them; the runs of all
 contenders are interleaved and repeated, and medians are taken. Two figures per contender:
@@ -20,26 +32,34 @@ contenders are interleaved and repeated, and medians are taken. Two figures per 
   FMUs), the cost of one more step without the fixed set-up cost.
 
 The goals (within 1.2x of fmpy per FMU step; faster than libcosim on the unchanged .ssd) are
-judged on the marginal figure and the whole-run figure is shown next to it. The process hosts pythonfmu FMUs, so it
-leaves through :func:`sim_harness.cosim.process.exit_now`.
+judged on the marginal figure and the whole-run figure is shown next to it. (c) is reported per
+system step (marginal) and is not judged. The process hosts pythonfmu FMUs, so it leaves
+through :func:`sim_harness.cosim.process.exit_now`.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import gc
+import json
 import os
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+sys.path.insert(1, str(ROOT / "tests"))  # cfmu_builder and native_systems, for (c)
+if "--master-root" in sys.argv[:-1]:  # another checkout's sim_harness, before anything imports it
+    sys.path.insert(0, str(Path(sys.argv[sys.argv.index("--master-root") + 1]).resolve()))
 
 import fmpy  # noqa: E402
 import numpy as np  # noqa: E402
+from fmpy.fmi2 import FMU2Slave  # noqa: E402
 
 # fmu_src and vehicle_models: the FMUs' Python packages live in one sys.modules per process; the
 # first FMU run would import them from its temporary extraction folder, which the master
@@ -47,6 +67,7 @@ import numpy as np  # noqa: E402
 # So import the project's copies (the FMUs' sources) first, as the test suite does.
 import fmu_src.slave_base  # noqa: E402, F401
 import vehicle_models  # noqa: E402, F401
+from sim_harness.cosim import stepping  # noqa: E402
 from sim_harness.cosim.libcosim import run_libcosim  # noqa: E402
 from sim_harness.cosim.master import Component, simulate, simulate_system  # noqa: E402
 from sim_harness.cosim.process import run_then_exit  # noqa: E402
@@ -101,6 +122,148 @@ def ratio_line(label: str, ours: tuple, theirs: tuple, goal: str | None, met: bo
     print(f"  {label:44s} whole {ours[1] / theirs[1]:5.2f}x   marginal {ours[2] / theirs[2]:5.2f}x   {verdict}")
 
 
+NATIVE_SYSTEMS = {"chain": "a ramp through four C gains", "estimators": "two native estimators, C ramps, feedback"}
+LOOPS = ("compiled", "python")
+
+
+def compile_control(dest_dir: Path) -> ctypes.CDLL | None:
+    """``do_step_loop.c``'s ``sbw_loop_do_step`` compiled into ``dest_dir`` and loaded; None
+    without gcc."""
+    import shutil
+    import subprocess
+
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if cc is None:
+        return None
+    lib = dest_dir / "do_step_loop.so"
+    subprocess.run([cc, "-O2", "-std=c99", "-shared", "-fPIC", "-o", str(lib),
+                    str(ROOT / "benchmarks" / "do_step_loop.c")], check=True, capture_output=True)
+    loop = ctypes.CDLL(str(lib))
+    loop.sbw_loop_do_step.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
+                                      ctypes.c_long, ctypes.POINTER(ctypes.c_int64), ctypes.POINTER(ctypes.c_long)]
+    loop.sbw_loop_do_step.restype = ctypes.c_int
+    return loop
+
+
+def held_inputs(components, links) -> dict[str, dict[str, float]]:
+    """The value of every connected input after 0.1 s of the system (Gauss-Seidel), by FMU: what
+    the control holds its inputs at, so that each FMU steps on values of the run and not on its
+    start values (the estimator does little at zero speed)."""
+    record = [f"{c.target}.{c.target_variable}" for c in links]
+    result = simulate(components, links, 0.1, H, record)
+    assert result.complete, result.error
+    held: dict[str, dict[str, float]] = {}
+    for c in links:
+        held.setdefault(c.target, {})[c.target_variable] = float(result.columns[f"{c.target}.{c.target_variable}"][-1])
+    return held
+
+
+def control_seconds(loop: ctypes.CDLL, components, held, n: int, folder: Path) -> float:
+    """The fixed control: each FMU of ``components`` instantiated by fmpy, its parameters and its
+    inputs (``held``) set, initialised, then ``n`` fmi2DoSteps of 1 ms timed in C with its
+    inputs held; the sum of the FMUs' times, in seconds."""
+    total = 0
+    for comp in components:
+        md = fmpy.read_model_description(str(comp.fmu))
+        unzipped = folder / comp.fmu.stem
+        if not unzipped.is_dir():
+            fmpy.extract(str(comp.fmu), str(unzipped))
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(unzipped), modelIdentifier=md.coSimulation.modelIdentifier,
+                        instanceName=comp.name)
+        fmu.instantiate(loggingOn=False)
+        try:
+            fmu.setupExperiment(startTime=0.0)
+            variables = {v.name: v for v in md.modelVariables}
+            for name, value in {**comp.parameters, **held.get(comp.name, {})}.items():
+                v = variables[name]
+                setter = {"Real": fmu.setReal, "Integer": fmu.setInteger, "Boolean": fmu.setBoolean}[v.type]
+                setter([v.valueReference], [value])
+            fmu.enterInitializationMode()
+            fmu.exitInitializationMode()
+            elapsed, done = ctypes.c_int64(), ctypes.c_long()
+            do_step = ctypes.cast(fmu._functions["fmi2DoStep"], ctypes.c_void_p)  # the C function, not the wrapper
+            status = loop.sbw_loop_do_step(do_step, fmu.component, 0.0, H, n,
+                                           ctypes.byref(elapsed), ctypes.byref(done))
+            if status > 1 or done.value != n:
+                raise RuntimeError(f"control: {comp.name} failed at step {done.value} (status {status})")
+            total += elapsed.value
+            fmu.terminate()
+        finally:
+            fmu.freeInstance()
+    return total * 1e-9
+
+
+def native_section(n_steps: int, repeats: int) -> dict:
+    """(c): marginal seconds per system step of the compiled loop (runs of ``n_steps`` and a
+    tenth of them) and of the Python interpreter (a tenth and a hundredth: it is some 30 times
+    slower), and the control's seconds per step (``n_steps``, timed in C), per native system and
+    algorithm; all contenders interleaved, medians of ``repeats``."""
+    import native_systems
+
+    loop_env = getattr(stepping, "LOOP_ENV", "SBW_MASTER_LOOP")
+    steps = {"compiled": (max(1, n_steps // 10), n_steps), "python": (max(1, n_steps // 100), max(2, n_steps // 10))}
+    figures: dict = {}
+    with tempfile.TemporaryDirectory(prefix="sbw_bench_native_") as tmp:
+        tmp = Path(tmp)
+        estimator = ROOT / "build" / "fmus" / native_systems.ESTIMATOR
+        fmus = native_systems.build(tmp / "fmus", estimator if estimator.is_file() else None)
+        control_lib = compile_control(tmp)
+        systems = {"chain": native_systems.chain(fmus), "estimators": native_systems.estimators(fmus)}
+        print(f"\n(c) native FMUs only, steps of {H * 1e3:g} ms, everything recorded every step: marginal cost "
+              f"per system step, medians of {repeats} runs (compiled {steps['compiled'][1]} - "
+              f"{steps['compiled'][0]} steps, python {steps['python'][1]} - {steps['python'][0]})")
+        print(f"  master: {Path(stepping.__file__).parents[2]}")
+        print(f"  {'system':28s} {'algorithm':13s} {'compiled':>9s} {'python':>9s} {'control':>9s} "
+              f"{'compiled-control':>17s} {'python-control':>15s}")
+        for name, (components, links) in systems.items():
+            label = f"{name} ({len(components)} FMUs)"
+            figures[label] = {}
+            held = held_inputs(components, links) if control_lib is not None else {}
+            for algorithm in ("gauss-seidel", "jacobi"):
+                def ours(loop: str, n: int, algorithm=algorithm, components=components, links=links):
+                    os.environ[loop_env] = loop
+                    try:
+                        result = simulate(components, links, n * H, H, None, algorithm=algorithm)
+                    finally:
+                        os.environ.pop(loop_env, None)
+                    assert result.complete, result.error
+
+                times = {loop: {n: [] for n in steps[loop]} for loop in LOOPS}
+                control: list[float] = []
+                for _ in range(repeats):
+                    for loop in LOOPS:
+                        for n in steps[loop]:
+                            times[loop][n].append(timed(lambda loop=loop, n=n: ours(loop, n)))
+                    if control_lib is not None:
+                        control.append(control_seconds(control_lib, components, held, n_steps, tmp / "control")
+                                       / n_steps)
+                row = {loop: per_fmu_step(times[loop], 1)[2] for loop in LOOPS}
+                row["control"] = statistics.median(control) if control else float("nan")
+                figures[label][algorithm] = row
+                print(f"  {label:28s} {algorithm:13s} {row['compiled'] * 1e6:6.2f} us {row['python'] * 1e6:6.2f} us "
+                      f"{row['control'] * 1e6:6.2f} us {(row['compiled'] - row['control']) * 1e6:14.2f} us "
+                      f"{(row['python'] - row['control']) * 1e6:12.2f} us")
+    print("  control: the same FMUs stepped alone by benchmarks/do_step_loop.c (fmi2DoStep only, inputs held at "
+          "their values after 0.1 s); compiled-control is about what the master's loop adds per step")
+    return figures
+
+
+def compare(before: dict, after: dict, before_name: str) -> None:
+    """(c)'s figures of an earlier run (``before``) and of this one side by side, in us per step."""
+    print(f"\n(c) before ({before_name}) and after (this run), us per system step")
+    print(f"  {'system':28s} {'algorithm':13s} {'loop':9s} {'before':>8s} {'after':>8s} {'control b/a':>15s} "
+          f"{'loop-control b/a':>18s}")
+    for label, algorithms in after.items():
+        for algorithm, row in algorithms.items():
+            old = before.get(label, {}).get(algorithm)
+            if old is None:
+                continue
+            for loop in LOOPS:
+                print(f"  {label:28s} {algorithm:13s} {loop:9s} {old[loop] * 1e6:8.2f} {row[loop] * 1e6:8.2f} "
+                      f"{old['control'] * 1e6:7.2f}/{row['control'] * 1e6:<7.2f} "
+                      f"{(old[loop] - old['control']) * 1e6:8.2f}/{(row[loop] - row['control']) * 1e6:<8.2f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--fmus", type=Path, default=ROOT / "build" / "fmus", help="folder of the built FMUs")
@@ -108,7 +271,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=2000, help="steps of the long runs (default 2000)")
     parser.add_argument("--repeats", type=int, default=7, help="runs per contender and length (default 7)")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures (marginal us per FMU step)")
+    parser.add_argument("--native-steps", type=int, default=100000,
+                        help="steps of (c)'s long compiled runs (default 100000; the Python loop's: a tenth)")
+    parser.add_argument("--only", choices=("all", "native"), default="all", help="native: only (c)")
+    parser.add_argument("--compare", type=Path, default=None, help="the --json of an earlier run: (c) side by side")
+    parser.add_argument("--master-root", type=Path, default=None,
+                        help="import sim_harness from this checkout (handled before the imports)")
     args = parser.parse_args(argv)
+    if args.only == "native":
+        native = native_section(args.native_steps, args.repeats)
+        if args.compare:
+            compare(json.loads(args.compare.read_text(encoding="utf-8"))["native"], native, args.compare.name)
+        if args.json:
+            args.json.write_text(json.dumps({"native": native}, indent=1), encoding="utf-8")
+        return 0
     vehicle_fmu = args.fmus / "VehiclePlant.fmu"
     for path in (vehicle_fmu, args.ssd):
         if not path.is_file():
@@ -178,12 +354,13 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("ours, Jacobi (simulate_system)", "ours, Gauss-Seidel (simulate_system)"):
             label = "(b) " + name.split(" (")[0] + " / " + short
             ratio_line(label, fig_b[name], fig_b[theirs], goal, fig_b[name][2] < fig_b[theirs][2])
+    native = native_section(args.native_steps, args.repeats)
+    if args.compare:
+        compare(json.loads(args.compare.read_text(encoding="utf-8"))["native"], native, args.compare.name)
     if args.json:
-        import json
-
         marginal = {k: v[2] * 1e6 for k, v in {**fig_a, **fig_b}.items()}
-        args.json.write_text(json.dumps({"ssd": args.ssd.name, "fmus_in_ssd": n_fmus, "us_per_fmu_step": marginal},
-                                        indent=1), encoding="utf-8")
+        args.json.write_text(json.dumps({"ssd": args.ssd.name, "fmus_in_ssd": n_fmus, "us_per_fmu_step": marginal,
+                                         "native": native}, indent=1), encoding="utf-8")
     return 0
 
 

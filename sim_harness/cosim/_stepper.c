@@ -1,7 +1,7 @@
 /*
  * _stepper.c - the master's stepping loop compiled: an interpreter of the step program that
  * sim_harness/cosim/stepping.py builds once per run (step_program) and that its Python
- * interpreter (run_program_in_python) runs the same way.
+ * interpreter (python_runner) runs the same way.
  *
  * The program is a list of operations, in the order they are made in every communication step:
  * copy one connected value from an output buffer into an input buffer, one fmi2Set* or fmi2Get*
