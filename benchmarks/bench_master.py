@@ -13,15 +13,14 @@
 
 (c) systems of native FMUs only (tests/native_systems.py: a ramp through four C gains, and two
     native estimators fed by C ramps with a feedback loop), ``--native-steps`` steps of 1 ms (a
-    tenth for the Python loop), everything recorded every step, Gauss-Seidel and Jacobi: the compiled loop against the
-    Python interpreter of the same step program (``SBW_MASTER_LOOP=python``), and a fixed
+    tenth for the Python loop), everything recorded every step, Gauss-Seidel and Jacobi: the
+    compiled loop and the Python one, of this checkout's master and, with ``--before DIR``, of
+    another checkout's (DIR/sim_harness/cosim with its compiled loop built in place, loaded
+    under another package name: the same FMUs, in the same process, interleaved), with a fixed
     control that no master code touches: every FMU of the system, instantiated with fmpy and
     initialised, stepped alone by ``benchmarks/do_step_loop.c`` (fmi2DoStep only, inputs held),
-    the sum over the FMUs per step. *ours - control* is then what the master's loop adds per
-    step (its gets, sets, copies and recording). With ``--json``, (c)'s figures are written too;
-    ``--compare BEFORE.json`` prints them side by side with those of an earlier run (for
-    example one of another checkout's master: ``--master-root DIR`` imports ``sim_harness``
-    from DIR, the FMUs and the control from here).
+    the sum over the FMUs per step. *ours - control* is then about what the master's loop adds
+    per step (its gets, sets, copies and recording).
 
 Every run is timed whole (extracting and instantiating the FMUs, initialisation, stepping,
 recording, freeing), once with ``--steps`` and once with a tenth of them; the runs of all
@@ -54,8 +53,6 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 sys.path.insert(1, str(ROOT / "tests"))  # cfmu_builder and native_systems, for (c)
-if "--master-root" in sys.argv[:-1]:  # another checkout's sim_harness, before anything imports it
-    sys.path.insert(0, str(Path(sys.argv[sys.argv.index("--master-root") + 1]).resolve()))
 
 import fmpy  # noqa: E402
 import numpy as np  # noqa: E402
@@ -67,7 +64,6 @@ from fmpy.fmi2 import FMU2Slave  # noqa: E402
 # So import the project's copies (the FMUs' sources) first, as the test suite does.
 import fmu_src.slave_base  # noqa: E402, F401
 import vehicle_models  # noqa: E402, F401
-from sim_harness.cosim import stepping  # noqa: E402
 from sim_harness.cosim.libcosim import run_libcosim  # noqa: E402
 from sim_harness.cosim.master import Component, simulate, simulate_system  # noqa: E402
 from sim_harness.cosim.process import run_then_exit  # noqa: E402
@@ -193,14 +189,35 @@ def control_seconds(loop: ctypes.CDLL, components, held, n: int, folder: Path) -
     return total * 1e-9
 
 
-def native_section(n_steps: int, repeats: int) -> dict:
+def load_master(checkout: Path):
+    """``checkout``'s ``sim_harness/cosim`` (its compiled loop built in place) imported as the
+    package ``sbw_before_cosim``, beside this checkout's: its ``master`` module. The engine
+    imports nothing outside its package, so the two do not mix."""
+    import importlib.util
+
+    folder = Path(checkout).resolve() / "sim_harness" / "cosim"
+    spec = importlib.util.spec_from_file_location("sbw_before_cosim", folder / "__init__.py",
+                                                  submodule_search_locations=[str(folder)])
+    if spec is None or not (folder / "master.py").is_file():
+        raise SystemExit(f"{checkout}: no sim_harness/cosim/master.py there")
+    package = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = package
+    spec.loader.exec_module(package)
+    return importlib.import_module("sbw_before_cosim.master")
+
+
+def native_section(n_steps: int, repeats: int, before: Path | None = None) -> dict:
     """(c): marginal seconds per system step of the compiled loop (runs of ``n_steps`` and a
-    tenth of them) and of the Python interpreter (a tenth and a hundredth: it is some 30 times
-    slower), and the control's seconds per step (``n_steps``, timed in C), per native system and
-    algorithm; all contenders interleaved, medians of ``repeats``."""
+    tenth of them) and of the Python one (a tenth and a hundredth: it is some 30 times slower),
+    of this master and of ``before``'s, and the control's seconds per step (``n_steps``, timed in
+    C), per native system and algorithm; all contenders interleaved, medians of ``repeats``."""
     import native_systems
 
-    loop_env = getattr(stepping, "LOOP_ENV", "SBW_MASTER_LOOP")
+    from sim_harness.cosim import master as after_master
+
+    masters = {"after": after_master}
+    if before is not None:
+        masters["before"] = load_master(before)
     steps = {"compiled": (max(1, n_steps // 10), n_steps), "python": (max(1, n_steps // 100), max(2, n_steps // 10))}
     figures: dict = {}
     with tempfile.TemporaryDirectory(prefix="sbw_bench_native_") as tmp:
@@ -210,58 +227,48 @@ def native_section(n_steps: int, repeats: int) -> dict:
         control_lib = compile_control(tmp)
         systems = {"chain": native_systems.chain(fmus), "estimators": native_systems.estimators(fmus)}
         print(f"\n(c) native FMUs only, steps of {H * 1e3:g} ms, everything recorded every step: marginal cost "
-              f"per system step, medians of {repeats} runs (compiled {steps['compiled'][1]} - "
+              f"per system step in us, medians of {repeats} runs (compiled {steps['compiled'][1]} - "
               f"{steps['compiled'][0]} steps, python {steps['python'][1]} - {steps['python'][0]})")
-        print(f"  master: {Path(stepping.__file__).parents[2]}")
-        print(f"  {'system':28s} {'algorithm':13s} {'compiled':>9s} {'python':>9s} {'control':>9s} "
-              f"{'compiled-control':>17s} {'python-control':>15s}")
+        for who, m in masters.items():
+            print(f"  {who}: {Path(m.__file__).parents[2]}")
+        columns = [(who, loop) for who in masters for loop in LOOPS]
+        print(f"  {'system':22s} {'algorithm':13s} " + " ".join(f"{who + ' ' + loop:>16s}" for who, loop in columns)
+              + f" {'control':>8s} " + " ".join(f"{who + ' compiled-ctl':>20s}" for who in masters))
         for name, (components, links) in systems.items():
             label = f"{name} ({len(components)} FMUs)"
             figures[label] = {}
             held = held_inputs(components, links) if control_lib is not None else {}
             for algorithm in ("gauss-seidel", "jacobi"):
-                def ours(loop: str, n: int, algorithm=algorithm, components=components, links=links):
-                    os.environ[loop_env] = loop
+                def ours(m, loop: str, n: int, algorithm=algorithm, components=components, links=links):
+                    comps = [m.Component(c.name, c.fmu, dict(c.parameters)) for c in components]
+                    conns = [m.Connection(c.source, c.source_variable, c.target, c.target_variable) for c in links]
+                    os.environ["SBW_MASTER_LOOP"] = loop
                     try:
-                        result = simulate(components, links, n * H, H, None, algorithm=algorithm)
+                        result = m.simulate(comps, conns, n * H, H, None, algorithm=algorithm)
                     finally:
-                        os.environ.pop(loop_env, None)
+                        os.environ.pop("SBW_MASTER_LOOP", None)
                     assert result.complete, result.error
 
-                times = {loop: {n: [] for n in steps[loop]} for loop in LOOPS}
+                times = {key: {n: [] for n in steps[key[1]]} for key in columns}
                 control: list[float] = []
                 for _ in range(repeats):
-                    for loop in LOOPS:
+                    for who, loop in columns:
                         for n in steps[loop]:
-                            times[loop][n].append(timed(lambda loop=loop, n=n: ours(loop, n)))
+                            m = masters[who]
+                            times[(who, loop)][n].append(timed(lambda m=m, loop=loop, n=n: ours(m, loop, n)))
                     if control_lib is not None:
                         control.append(control_seconds(control_lib, components, held, n_steps, tmp / "control")
                                        / n_steps)
-                row = {loop: per_fmu_step(times[loop], 1)[2] for loop in LOOPS}
+                row = {f"{who} {loop}": per_fmu_step(times[(who, loop)], 1)[2] for who, loop in columns}
                 row["control"] = statistics.median(control) if control else float("nan")
                 figures[label][algorithm] = row
-                print(f"  {label:28s} {algorithm:13s} {row['compiled'] * 1e6:6.2f} us {row['python'] * 1e6:6.2f} us "
-                      f"{row['control'] * 1e6:6.2f} us {(row['compiled'] - row['control']) * 1e6:14.2f} us "
-                      f"{(row['python'] - row['control']) * 1e6:12.2f} us")
+                print(f"  {label:22s} {algorithm:13s} "
+                      + " ".join(f"{row[f'{w} {lp}'] * 1e6:16.2f}" for w, lp in columns)
+                      + f" {row['control'] * 1e6:8.2f} "
+                      + " ".join(f"{(row[f'{w} compiled'] - row['control']) * 1e6:20.2f}" for w in masters))
     print("  control: the same FMUs stepped alone by benchmarks/do_step_loop.c (fmi2DoStep only, inputs held at "
-          "their values after 0.1 s); compiled-control is about what the master's loop adds per step")
+          "their values after 0.1 s); compiled-ctl is about what the master's loop adds per step")
     return figures
-
-
-def compare(before: dict, after: dict, before_name: str) -> None:
-    """(c)'s figures of an earlier run (``before``) and of this one side by side, in us per step."""
-    print(f"\n(c) before ({before_name}) and after (this run), us per system step")
-    print(f"  {'system':28s} {'algorithm':13s} {'loop':9s} {'before':>8s} {'after':>8s} {'control b/a':>15s} "
-          f"{'loop-control b/a':>18s}")
-    for label, algorithms in after.items():
-        for algorithm, row in algorithms.items():
-            old = before.get(label, {}).get(algorithm)
-            if old is None:
-                continue
-            for loop in LOOPS:
-                print(f"  {label:28s} {algorithm:13s} {loop:9s} {old[loop] * 1e6:8.2f} {row[loop] * 1e6:8.2f} "
-                      f"{old['control'] * 1e6:7.2f}/{row['control'] * 1e6:<7.2f} "
-                      f"{(old[loop] - old['control']) * 1e6:8.2f}/{(row[loop] - row['control']) * 1e6:<8.2f}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -274,14 +281,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--native-steps", type=int, default=100000,
                         help="steps of (c)'s long compiled runs (default 100000; the Python loop's: a tenth)")
     parser.add_argument("--only", choices=("all", "native"), default="all", help="native: only (c)")
-    parser.add_argument("--compare", type=Path, default=None, help="the --json of an earlier run: (c) side by side")
-    parser.add_argument("--master-root", type=Path, default=None,
-                        help="import sim_harness from this checkout (handled before the imports)")
+    parser.add_argument("--before", type=Path, default=None,
+                        help="(c) also with the master of this checkout (its compiled loop built in place)")
     args = parser.parse_args(argv)
     if args.only == "native":
-        native = native_section(args.native_steps, args.repeats)
-        if args.compare:
-            compare(json.loads(args.compare.read_text(encoding="utf-8"))["native"], native, args.compare.name)
+        native = native_section(args.native_steps, args.repeats, args.before)
         if args.json:
             args.json.write_text(json.dumps({"native": native}, indent=1), encoding="utf-8")
         return 0
@@ -354,9 +358,7 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("ours, Jacobi (simulate_system)", "ours, Gauss-Seidel (simulate_system)"):
             label = "(b) " + name.split(" (")[0] + " / " + short
             ratio_line(label, fig_b[name], fig_b[theirs], goal, fig_b[name][2] < fig_b[theirs][2])
-    native = native_section(args.native_steps, args.repeats)
-    if args.compare:
-        compare(json.loads(args.compare.read_text(encoding="utf-8"))["native"], native, args.compare.name)
+    native = native_section(args.native_steps, args.repeats, args.before)
     if args.json:
         marginal = {k: v[2] * 1e6 for k, v in {**fig_a, **fig_b}.items()}
         args.json.write_text(json.dumps({"ssd": args.ssd.name, "fmus_in_ssd": n_fmus, "us_per_fmu_step": marginal,

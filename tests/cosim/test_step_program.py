@@ -28,7 +28,7 @@ import pytest
 from cfmu_builder import BUILDABLE
 
 from sim_harness.cosim import stepping
-from sim_harness.cosim.master import simulate
+from sim_harness.cosim.master import simulate, simulate_system
 from sim_harness.cosim.stepping import Op
 
 pytestmark = [*BUILDABLE, pytest.mark.skipif(importlib.util.find_spec("sim_harness.cosim._stepper") is None,
@@ -207,3 +207,51 @@ def test_the_operations_carry_their_calls():
     assert [op.args for op in program if op.kind == Op.SET] == [("setb.u", "b", "b.u", 1, "b.u")]
     assert [op.args for op in program if op.kind == Op.COPY] == [("b.u", 0, "a.y", 0)]
     assert program[-1].kind == Op.SAMPLE and not any(op.sampled for op in program[:-1])
+
+
+# --- the bench with every FMU native --------------------------------------------------------
+
+NATIVE_PLANTS = {"VehiclePlant": "VehiclePlantNative", "SbwRackActuator": "SbwRackActuatorNative",
+                 "Driver": "DriverNative", "SbwTorqueEstimator": "SbwTorqueEstimatorNative",
+                 "SbwTorqueEstimatorNative": "SbwTorqueEstimatorNative"}
+
+
+def all_native_system(plant_fmus, folder: Path) -> Path:
+    """The closed loop with every FMU native: systems/sbw_hil_all_native.ssd if the repository
+    has it, else systems/sbw_hil_native.ssd with the native plant FMUs in place of the pythonfmu
+    ones (same names, connectors and parameters)."""
+    from session_systems import SYSTEMS as SYSTEM_DIR
+    from session_systems import system_on
+
+    native = {name: plant_fmus[n] for name, n in NATIVE_PLANTS.items()}
+    if (SYSTEM_DIR / "sbw_hil_all_native.ssd").is_file():
+        return system_on("sbw_hil_all_native.ssd", {**native, **{n: plant_fmus[n] for n in NATIVE_PLANTS.values()}},
+                         folder)
+    return system_on("sbw_hil_native.ssd", native, folder)
+
+
+@pytest.mark.parametrize(("algorithm", "output_interval"), [("gauss-seidel", None), ("jacobi", None),
+                                                             ("gauss-seidel", 7e-3)])
+def test_the_all_native_closed_loop_records_the_same_bits_both_ways(plant_fmus, tmp_path, monkeypatch, algorithm,
+                                                                    output_interval):
+    missing = sorted(n for n in set(NATIVE_PLANTS.values()) if n not in plant_fmus)
+    if missing:
+        pytest.skip(f"not built on this branch: {', '.join(missing)}")
+    from sim_harness.cosim.ssp import load_system
+
+    ssd = all_native_system(plant_fmus, tmp_path)
+    sine = {"driver.maneuver": "sine", "driver.sine_amplitude": 0.8, "driver.sine_frequency": 1.5,
+            "driver.sine_start_time": 0.1}
+    runs = {}
+    for loop in ("python", "compiled"):
+        monkeypatch.setenv(stepping.LOOP_ENV, loop)
+        with load_system(ssd) as system:
+            assert all("Native" in Path(c.fmu).name for c in system.components), [c.fmu for c in system.components]
+            runs[loop] = simulate_system(system, 0.6, 1e-3, algorithm=algorithm, parameters=sine,
+                                         output_interval=output_interval)
+    python, compiled = runs["python"], runs["compiled"]
+    assert python.complete and compiled.complete, (python.error, compiled.error)
+    assert list(compiled.columns) == list(python.columns)
+    for column in python.columns:
+        assert compiled.columns[column].tobytes() == python.columns[column].tobytes(), column
+    assert max(abs(compiled.columns["rack.steer_angle"])) > 0.01  # the loop really moved
