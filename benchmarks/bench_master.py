@@ -12,7 +12,8 @@
     copy annotated to step the FMUs in the calling thread (``worker_threads=0``).
 
 (c) systems of native FMUs only (tests/native_systems.py: a ramp through four C gains, and two
-    native estimators fed by C ramps with a feedback loop), ``--native-steps`` steps of 1 ms (a
+    native estimators fed by C ramps with a feedback loop; and, when build/fmus has the native
+    plant FMUs, the bench's closed loop with every FMU native), ``--native-steps`` steps of 1 ms (a
     tenth for the Python loop), everything recorded every step, Gauss-Seidel and Jacobi: the
     compiled loop and the Python one, of this checkout's master and, with ``--before DIR``, of
     another checkout's (DIR/sim_harness/cosim with its compiled loop built in place, loaded
@@ -172,7 +173,8 @@ def control_seconds(loop: ctypes.CDLL, components, held, n: int, folder: Path) -
             variables = {v.name: v for v in md.modelVariables}
             for name, value in {**comp.parameters, **held.get(comp.name, {})}.items():
                 v = variables[name]
-                setter = {"Real": fmu.setReal, "Integer": fmu.setInteger, "Boolean": fmu.setBoolean}[v.type]
+                setter = {"Real": fmu.setReal, "Integer": fmu.setInteger, "Boolean": fmu.setBoolean,
+                          "String": fmu.setString}[v.type]
                 setter([v.valueReference], [value])
             fmu.enterInitializationMode()
             fmu.exitInitializationMode()
@@ -226,13 +228,16 @@ def native_section(n_steps: int, repeats: int, before: Path | None = None) -> di
         fmus = native_systems.build(tmp / "fmus", estimator if estimator.is_file() else None)
         control_lib = compile_control(tmp)
         systems = {"chain": native_systems.chain(fmus), "estimators": native_systems.estimators(fmus)}
+        loop = native_systems.closed_loop(ROOT / "build" / "fmus", tmp / "closed_loop")
+        if loop is not None:  # the bench with every FMU native (make fmus builds them)
+            systems["all-native loop"] = loop
         print(f"\n(c) native FMUs only, steps of {H * 1e3:g} ms, everything recorded every step: marginal cost "
               f"per system step in us, medians of {repeats} runs (compiled {steps['compiled'][1]} - "
               f"{steps['compiled'][0]} steps, python {steps['python'][1]} - {steps['python'][0]})")
         for who, m in masters.items():
             print(f"  {who}: {Path(m.__file__).parents[2]}")
         columns = [(who, loop) for who in masters for loop in LOOPS]
-        print(f"  {'system':22s} {'algorithm':13s} " + " ".join(f"{who + ' ' + loop:>16s}" for who, loop in columns)
+        print(f"  {'system':26s} {'algorithm':13s} " + " ".join(f"{who + ' ' + loop:>16s}" for who, loop in columns)
               + f" {'control':>8s} " + " ".join(f"{who + ' compiled-ctl':>20s}" for who in masters))
         for name, (components, links) in systems.items():
             label = f"{name} ({len(components)} FMUs)"
@@ -262,7 +267,7 @@ def native_section(n_steps: int, repeats: int, before: Path | None = None) -> di
                 row = {f"{who} {loop}": per_fmu_step(times[(who, loop)], 1)[2] for who, loop in columns}
                 row["control"] = statistics.median(control) if control else float("nan")
                 figures[label][algorithm] = row
-                print(f"  {label:22s} {algorithm:13s} "
+                print(f"  {label:26s} {algorithm:13s} "
                       + " ".join(f"{row[f'{w} {lp}'] * 1e6:16.2f}" for w, lp in columns)
                       + f" {row['control'] * 1e6:8.2f} "
                       + " ".join(f"{(row[f'{w} compiled'] - row['control']) * 1e6:20.2f}" for w in masters))
