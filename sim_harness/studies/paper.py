@@ -3,7 +3,7 @@
 :func:`run_paper` builds the FMUs if they are missing, makes sure the installed calibration is
 that of the current inputs (:func:`sim_harness.studies.calibrate.ensure_calibrated`: it recalibrates and
 rebuilds only when an input changed), then runs every evaluation scenario of
-``scenarios/evaluation/`` on ``systems/sbw_hil.ssd`` (the plant with SbwTorqueEstimator.fmu in
+``scenarios/evaluation/`` on ``systems/sbw_hil.ssd`` (the native plant with SbwTorqueEstimator.fmu in
 the loop), in parallel over worker processes, and writes into ``DIR``:
 
 - ``runs/<scenario>/result.parquet`` (the co-simulation, every recorded signal with units and
@@ -24,6 +24,13 @@ both computed by the bench on the recorded sensor signals. The logic-off DR is t
 package replayed on those signals with one parameter changed; the replay with the shipped
 parameters is checked against the FMU's own outputs (``replay_difference``, N.m: zero when the
 FMU is the package with the installed calibration).
+
+Both estimator FMUs: each scenario also runs on its system's all-native twin, ``<system>_native.ssd``
+beside it (``systems/sbw_hil_native.ssd``: SbwTorqueEstimatorNative.fmu on the same native plant),
+into ``runs/<scenario>/native/``; ``native_difference`` is the largest difference of any recorded
+signal at any sample between the two runs, relative with a floor of 1 (zero when the C estimator
+gives the Python package's doubles). A system without such a twin, or one that is itself native,
+is not compared (``native_difference`` is then absent).
 
 An evaluation scenario must not set an estimator parameter (one tuned set serves all):
 :func:`evaluation_scenarios` refuses one that does.
@@ -105,6 +112,35 @@ def plant_overrides(scenario: Scenario) -> tuple[float, dict[str, Any]]:
     return mu, plant
 
 
+def native_twin(system: Path) -> Path | None:
+    """``<system>_native.ssd`` beside ``system`` if there is one (the same bench with every FMU
+    native), else ``None``; ``None`` too for a system that is itself the native one."""
+    system = Path(system)
+    if system.stem.endswith("_native"):
+        return None
+    twin = system.with_name(f"{system.stem}_native{system.suffix}")
+    return twin if twin.is_file() else None
+
+
+def largest_difference(ours: dict[str, Any], reference: dict[str, Any]) -> float:
+    """The largest ``|a - b| / max(1, |b|)`` over every signal and sample two runs both recorded
+    (``inf`` if they recorded different signals or sample counts)."""
+    import numpy as np
+
+    if set(ours) != set(reference):
+        return float("inf")
+    worst = 0.0
+    for name, b in reference.items():
+        a, b = np.asarray(ours[name], dtype=float), np.asarray(b, dtype=float)
+        if a.shape != b.shape:
+            return float("inf")
+        d = np.abs(a - b) / np.maximum(1.0, np.abs(b))
+        if np.any(np.isnan(d) & ~(np.isnan(a) & np.isnan(b))):
+            return float("inf")
+        worst = max(worst, float(np.nanmax(d, initial=0.0)))
+    return worst
+
+
 def run_evaluation(path: str, out_dir: str, oracle: bool = True, system: str | None = None) -> dict[str, Any]:
     """Worker: one evaluation scenario, co-simulated and scored (on ``system`` instead of the
     scenario's own if given). Never raises: a failure is returned as ``{"scenario", "error"}``,
@@ -133,6 +169,14 @@ def run_evaluation(path: str, out_dir: str, oracle: bool = True, system: str | N
             return {"scenario": name, "error": f"the co-simulation stopped early: {result.error}",
                     "wall_time_s": time.perf_counter() - start}
         c = result.columns
+        twin = native_twin(scenario.system)
+        native_difference = None
+        if twin is not None:
+            other = run_scenario(dataclasses.replace(scenario, system=twin), run_dir / "native", formats=(".parquet",))
+            if not other.complete:
+                return {"scenario": name, "error": f"the run on {twin.name} stopped early: {other.error}",
+                        "wall_time_s": time.perf_counter() - start}
+            native_difference = largest_difference(other.columns, c)
         shipped = EstimatorParameters()
         replay = run_estimator(c, shipped, step=scenario.step_size)
         # the replay is checked on every FMU output the package's replay also computes
@@ -163,6 +207,7 @@ def run_evaluation(path: str, out_dir: str, oracle: bool = True, system: str | N
             grip = {"rmse": rmse(*args), "max_error": max_error(*args),
                     "peak_truth": float(np.max(np.abs(c[GRIP_TRUTH])))}
         return {"scenario": name, "rows": rows, "replay_difference": difference, "replay_compared": compared,
+                **({} if twin is None else {"native_difference": native_difference, "native_system": twin.name}),
                 "grip": grip,
                 "saturation_fraction": float(np.mean(np.asarray(c["estimator.saturation_active"], dtype=float))),
                 "input_faults": int(np.sum(np.asarray(c["estimator.input_fault"], dtype=float) > 0.5)),

@@ -376,6 +376,20 @@ def _f(v: Any, digits: int = 3) -> str:
     return "-" if v is None else f"{v:.{digits}f}"
 
 
+def _native_sentence(runs: dict[str, dict]) -> str:
+    """What the report says of the second estimator FMU (paper.native_twin)."""
+    compared = {n: r["native_difference"] for n, r in runs.items() if r.get("native_difference") is not None}
+    if not compared:
+        return "The native estimator FMU was not compared (the system has no `_native` twin beside it)."
+    system = next(r["native_system"] for r in runs.values() if "native_system" in r)
+    worst = max(compared.values())
+    verdict = "the two estimator FMUs agree" if worst <= 1e-9 else "MORE THAN 1e-9: the two estimator FMUs DISAGREE"
+    return (f"Every scenario also ran on `{system}` (every FMU native, SbwTorqueEstimatorNative.fmu): "
+            f"column `native - pythonfmu` is the largest difference of any recorded signal at any sample, "
+            f"relative with a floor of 1; the largest over {len(compared)} scenarios is {worst:.1e} "
+            f"({verdict}).")
+
+
 def write_paper_report(out: Path, scenarios, result) -> Path:
     """``out/report.md`` with the tables and figures of the paper's evaluation."""
     rows = [r for run in result.runs.values() for r in run.get("rows", [])]
@@ -392,11 +406,13 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
         lines += ["**INCOMPLETE**: these scenarios failed and are missing from the tables: "
                   + "; ".join(f"`{n}`: {result.runs[n]['error']}" for n in result.failed), ""]
     lines += ["## Scenarios", "",
-              "System `systems/sbw_hil.ssd` (driver, SBW rack actuator, vehicle, SbwTorqueEstimator.fmu), 1 ms step, "
+              "System `systems/sbw_hil.ssd` (the native driver, SBW rack actuator and vehicle FMUs, "
+              "SbwTorqueEstimator.fmu), 1 ms step, "
               "Gauss-Seidel. The estimator runs with its shipped calibration in every scenario (none sets an "
               "estimator parameter). DR, DO and fusion are the FMU's outputs; `DR, logic off` and the oracle "
               "(a UKF on the plant's own model with the true mu) are computed by the bench on the recorded "
-              "sensor signals. Scored after the settling time of each file (0.5 s).", ""]
+              "sensor signals. Scored after the settling time of each file (0.5 s). "
+              + _native_sentence(result.runs), ""]
     srows = []
     for name, run in result.runs.items():
         s = by_name[name]
@@ -406,9 +422,11 @@ def write_paper_report(out: Path, scenarios, result) -> Path:
             continue
         srows.append([name, s.description, f"{run['simulated_s']:.1f}", f"{run['peak_lateral_accel']:.2f}",
                       f"{run['peak_truth']:.2f}", f"{100 * run['saturation_fraction']:.1f}",
-                      f"{run['replay_difference']:.1e}", seeds])
+                      f"{run['replay_difference']:.1e}",
+                      f"{run['native_difference']:.1e}" if "native_difference" in run else "-", seeds])
     lines += [_table(["id", "manoeuvre", "simulated (s)", "peak abs a_y (m/s2)", "peak abs truth (N.m)",
-                      "logic on channel 2 (% of samples)", "replay - FMU (N.m)", "seeds"], srows), ""]
+                      "logic on channel 2 (% of samples)", "replay - FMU (N.m)", "native - pythonfmu (rel.)",
+                      "seeds"], srows), ""]
 
     lines += ["## The paper's claims: the reproduction (fusion_paper) and the product (fusion)", "",
               "The paper: the fusion beats both methods it fuses. Each claim is judged on `fusion_paper` (the "

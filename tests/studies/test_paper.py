@@ -114,17 +114,13 @@ def test_the_installed_calibration_is_that_of_the_current_inputs(plant_fmus) -> 
 def paper_run(plant_fmus, tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("paper")
     system_on("sbw_hil.ssd", plant_fmus, root / "systems")
+    system_on("sbw_hil_native.ssd", plant_fmus, root / "systems")  # the twin every scenario also runs on
     shutil.copytree(EVALUATION, root / "scenarios" / "evaluation")
     out = root / "out"
     result = run_paper(out, workers=2, scenario_dir=root / "scenarios" / "evaluation", calibrate=False,
                        log=lambda *_: None)
     assert not result.failed, {n: result.runs[n]["error"] for n in result.failed}
     return out
-
-
-def _metrics_rows(out: Path) -> dict[tuple[str, str], dict[str, str]]:
-    with open(out / "metrics.csv", newline="", encoding="utf-8") as fh:
-        return {(r["scenario"], r["method"]): r for r in csv.DictReader(fh)}
 
 
 def _paper_on(system: str, plant_fmus, root: Path) -> Path:
@@ -135,12 +131,6 @@ def _paper_on(system: str, plant_fmus, root: Path) -> Path:
                        calibrate=False, system=ssd, log=lambda *_: None)
     assert not result.failed, {n: result.runs[n]["error"] for n in result.failed}
     return root / "out"
-
-
-@pytest.fixture(scope="session")
-def native_paper_run(plant_fmus, tmp_path_factory) -> Path:
-    """The evaluation on ``sbw_hil_native.ssd``: all four FMUs native."""
-    return _paper_on("sbw_hil_native.ssd", plant_fmus, tmp_path_factory.mktemp("paper_native"))
 
 
 @pytest.fixture(scope="session")
@@ -166,15 +156,16 @@ def _largest_difference(ours: Path, reference: Path) -> tuple[float, str]:
 
 
 @pytest.mark.parametrize("bench", ["shipped", "native"])
-def test_the_native_bench_records_the_python_benchs_signals(bench, request, python_paper_run) -> None:
+def test_the_native_bench_records_the_python_benchs_signals(bench, paper_run, python_paper_run) -> None:
     """Every evaluation scenario, with its seeds (the random road, the sensor noise, the current
     noise): every signal the run records, at every sample, on the shipped bench (native plant,
-    pythonfmu estimator) and on the all-native bench equals the all-pythonfmu bench's to 1e-9
-    (relative, floor 1). The plant's random streams are numpy's in C draw for draw; the road's
-    tables come from the C inverse FFT, within rounding of numpy's (the largest difference seen
-    is about 1e-12, on the rough roads' rack force)."""
-    out = request.getfixturevalue("paper_run" if bench == "shipped" else "native_paper_run")
-    worst = {name: _largest_difference(out / "runs" / name / "result.parquet",
+    pythonfmu estimator) and on the all-native bench (the run ``sbw-fusion paper`` makes of each
+    scenario on ``sbw_hil_native.ssd``) equals the all-pythonfmu bench's to 1e-9 (relative,
+    floor 1). The plant's random streams are numpy's in C draw for draw; the road's tables come
+    from the C inverse FFT, within rounding of numpy's (the largest difference seen is about
+    1e-12, on the rough roads' rack force)."""
+    where = "result.parquet" if bench == "shipped" else "native/result.parquet"
+    worst = {name: _largest_difference(paper_run / "runs" / name / where,
                                        python_paper_run / "runs" / name / "result.parquet")
              for name in SCENARIOS}
     assert len(worst) == len(SCENARIOS) >= 22
@@ -182,24 +173,23 @@ def test_the_native_bench_records_the_python_benchs_signals(bench, request, pyth
     assert not bad, bad
 
 
-def test_the_paper_on_the_native_estimator_gives_the_same_metrics(paper_run, native_paper_run) -> None:
-    """``sbw-fusion paper --system systems/sbw_hil_native.ssd``: every scenario on the bench with
-    every FMU native, SbwTorqueEstimatorNative.fmu too. Every metric of every estimate equals the
-    shipped bench's (the pythonfmu estimator) to 1e-9 (relative, with a floor of 1e-9 in the
-    metric's unit); the oracle is skipped here (it reads the plant's signals only, not the
-    estimator's)."""
-    ours, python = _metrics_rows(native_paper_run), _metrics_rows(paper_run)
-    assert set(ours) == {k for k in python if k[1] != "oracle"}
-    for key, row in ours.items():
-        for column in COLUMNS[2:]:
-            a, b = row[column], python[key][column]
-            assert (a == "") == (b == ""), (key, column)
-            if a:
-                assert abs(float(a) - float(b)) <= max(1e-9 * abs(float(b)), 1e-9), (key, column, a, b)
-    runs = json.loads((native_paper_run / "runs.json").read_text(encoding="utf-8"))
-    assert runs["system"] == "sbw_hil_native.ssd"
-    # and in each run the FMU's outputs were the package's replay of its recorded inputs
-    assert max(r["replay_difference"] for r in runs["runs"].values()) <= 1e-9
+def test_the_paper_compares_both_estimator_fmus(paper_run) -> None:
+    """``sbw-fusion paper`` runs every scenario on the all-native twin too (SbwTorqueEstimatorNative
+    on the same plant) and reports the largest difference of any recorded signal; the two FMUs
+    agree to 1e-9 (relative, floor 1) on every scenario, and the report says so. Recomputed here
+    from the two runs' files, not taken from the report."""
+    runs = json.loads((paper_run / "runs.json").read_text(encoding="utf-8"))["runs"]
+    assert set(runs) == set(SCENARIOS)
+    for name, run in runs.items():
+        assert run["native_system"] == "sbw_hil_native.ssd", name
+        ours = _largest_difference(paper_run / "runs" / name / "native" / "result.parquet",
+                                   paper_run / "runs" / name / "result.parquet")[0]
+        assert ours == pytest.approx(run["native_difference"], rel=1e-12, abs=1e-300), name
+        assert ours <= 1e-9, name
+        # and in each run the FMU's outputs were the package's replay of its recorded inputs
+        assert run["replay_difference"] <= 1e-9, name
+    report = (paper_run / "report.md").read_text(encoding="utf-8")
+    assert f"the largest over {len(SCENARIOS)} scenarios is" in report and "the two estimator FMUs agree" in report
 
 
 @pytest.fixture(scope="session")
