@@ -44,7 +44,8 @@ def pytest_unconfigure(config) -> None:
 
 @pytest.fixture(scope="session")
 def plant_ssd(plant_fmus, tmp_path_factory) -> Path:
-    """systems/sbw_plant.ssd with its component sources pointing at this session's plant FMUs."""
+    """systems/sbw_plant_python.ssd (the plant on its pythonfmu FMUs: the engine's tests exercise
+    pythonfmu in the host) with its component sources pointing at this session's plant FMUs."""
     from session_systems import system_on
 
-    return system_on("sbw_plant.ssd", plant_fmus, tmp_path_factory.mktemp("ssd"))
+    return system_on("sbw_plant_python.ssd", plant_fmus, tmp_path_factory.mktemp("ssd"))

@@ -71,7 +71,7 @@ def test_validate_and_simulate_refuse_a_bad_archive_with_the_same_message(bad_fm
     message = refusal(done.stdout + done.stderr, fmu, name)
 
     fmus = {n: BUILT / f"{n}.fmu" for n in PLANT} | {"Driver": fmu}
-    ssd = system_on("sbw_plant.ssd", fmus, tmp_path)  # the bad Driver.fmu beside it, as source="Driver.fmu"
+    ssd = system_on("sbw_plant_python.ssd", fmus, tmp_path)  # the bad Driver.fmu beside it, as source="Driver.fmu"
     done = cli("simulate", ssd, "--stop-time", "0.01", "--output", tmp_path / "r.csv")
     assert done.returncode == 2, done.stdout + done.stderr
     assert refusal(done.stderr, fmu, name) == message
