@@ -15,7 +15,8 @@ all: test
 
 venv: $(INSTALLED)
 
-$(INSTALLED): pyproject.toml setup.py vehicle_models/_kernels.c sim_harness/cosim/_stepper.c
+$(INSTALLED): pyproject.toml setup.py vehicle_models/_kernels.c vehicle_models/_kernels_api.h sim_harness/cosim/_stepper.c \
+              sim_harness/studies/_oracle.c sim_harness/studies/csrc/sbw_oracle.c sim_harness/studies/csrc/sbw_oracle.h
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'

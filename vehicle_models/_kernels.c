@@ -15,12 +15,15 @@
  * steering-geometry outputs (kingpin moment, rack force, feedback torque) stay in Python.
  *
  * Kernel(chassis, tire, relax, fz_static, mu, road, constants) - see _KERNEL_DOC below.
+ * _C_API: a capsule with Kernel's right-hand side for other extensions (_kernels_api.h).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+
+#include "_kernels_api.h"
 
 #define N_STATES 22
 #define N_TIRE_K 53
@@ -642,6 +645,17 @@ static PyObject *rack_advance(PyObject *Py_UNUSED(module), PyObject *const *args
     return Py_BuildValue("(dddd)", x, xd, cur, integ);
 }
 
+/* ------------------------------------------------------------------ C interface */
+
+/* the derivatives of a Kernel for other extensions (_kernels_api.h) */
+static void api_derivatives(const void *kernel, const double *x, double delta, double accel_cmd,
+                            double *dx, double *out) {
+    derivatives((const Kernel *)kernel, x, delta, accel_cmd, dx, out);
+}
+
+static const sbw_kernels_api kernels_api = {SBW_KERNELS_API_VERSION, N_STATES, N_OUT, &KernelType,
+                                            api_derivatives};
+
 static PyMethodDef module_methods[] = {
     {"rack_advance", (PyCFunction)(void (*)(void))rack_advance, METH_FASTCALL,
      "rack_advance(constants, state, x_ref, rack_force, h, n) -> state after n steps of "
@@ -668,6 +682,12 @@ PyMODINIT_FUNC PyInit__kernels(void) {
     }
     if (PyModule_AddIntConstant(m, "N_STATES", N_STATES) < 0 ||
         PyModule_AddIntConstant(m, "N_TIRE_K", N_TIRE_K) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    PyObject *api = PyCapsule_New((void *)&kernels_api, SBW_KERNELS_API_NAME, NULL);
+    if (api == NULL || PyModule_AddObject(m, "_C_API", api) < 0) {
+        Py_XDECREF(api);
         Py_DECREF(m);
         return NULL;
     }

@@ -79,8 +79,14 @@ measurements. A sample with a non-finite input or ``dt <= 0`` is skipped (output
 Cholesky factorisation or a non-finite state restarts the filter. No output is ever NaN and no
 random draw is made.
 
-Cost: ~42 model evaluations per sample (25 sigma points, those differing only in ``f_res`` and
-``c`` share one), in CPython: far slower than the estimator it is a bound for.
+Cost: 46 model evaluations per sample (27 sigma points in the prediction and again in the
+update; the four that differ from the mean only in ``f_res`` and ``c`` share its evaluation). In
+this class most of the time is the Python around the compiled model (``_fx``, ``_hx``, the
+steering geometry of ``VehicleModel._fill_outputs``), the rest filterpy's numpy calls on small
+arrays. :class:`CompiledOracle` is the same filter with the whole step in C
+(``csrc/sbw_oracle.c``, which calls the vehicle's compiled kernel), an order of magnitude cheaper
+(``benchmarks/bench_oracle.py``); :func:`run_oracle` uses it when it is built. This class stays the
+readable reference it is tested against (to 1e-9: the two round the linear algebra differently).
 
 Known limits: the rack channel refers to the rack force one sample earlier (the co-simulation's
 order), which is ignored; the distance travelled (hence the road under the wheels) is integrated
@@ -93,11 +99,13 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from types import ModuleType
 
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from scipy.linalg import LinAlgError
 
+from vehicle_models.kernels import compiled
 from vehicle_models.params import from_mapping, quantity, validate
 from vehicle_models.plant import PlantSettings
 from vehicle_models.rack import (
@@ -298,10 +306,13 @@ class OracleEstimator:
         alpha_r = math.atan(b * r / u)
         phi = self.vehicle.roll_gradient() * (lateral_accel - vs.lateral_accel_bias)  # steady roll
         self.ukf.x = np.array([u, 0.0, r, alpha_f, alpha_f, alpha_r, alpha_r, 0.0, phi, 0.0, 0.0, 0.0, 0.0])
-        col = max(self.current_sensor.current_colored_noise, self.settings.colored_noise_floor)
-        p0 = [0.1, 0.3, 0.02, 0.01, 0.01, 0.005, 0.005, 0.3, 0.01, 0.05, 0.5, self.settings.residual_force_init, col]
-        self.ukf.P = np.diag(p0) ** 2
+        self.ukf.P = np.diag(self._initial_std()) ** 2
         self.active = True
+
+    def _initial_std(self) -> list[float]:
+        """The initial standard deviations of the state (P0 = diag of their squares)."""
+        col = max(self.current_sensor.current_colored_noise, self.settings.colored_noise_floor)
+        return [0.1, 0.3, 0.02, 0.01, 0.01, 0.005, 0.005, 0.3, 0.01, 0.05, 0.5, self.settings.residual_force_init, col]
 
     def _colored_phi(self, dt: float) -> float:
         """AR(1) factor of the Gauss-Markov current noise over ``dt``."""
@@ -344,6 +355,44 @@ class OracleEstimator:
         self._cache.clear()
         for j in _ROAD_INDEX:
             self._x21[j] = self._road[j]
+
+    def compiled_constants(self) -> dict[str, object]:
+        """The constants of the compiled filter by name (``sbw_oracle_constants`` of
+        ``csrc/sbw_oracle.h``): the values this instance computes with, so that there is one source."""
+        p, t, k, ln = self.vehicle, self.tire, self.kingpin, self.linkage
+        rp, cs, vs, s = self.rack, self.current_sensor, self.sensors, self.settings
+        lambda_ = self.points.alpha**2 * (self.points.n + self.points.kappa) - self.points.n  # as filterpy
+        col = max(cs.current_colored_noise, s.colored_noise_floor)
+        return {
+            "flat_road": self.flat_road, "solver_step": self.solver_step,
+            "speed_scale_error": vs.speed_scale_error, "yaw_rate_bias": vs.yaw_rate_bias,
+            "lateral_accel_bias": vs.lateral_accel_bias,
+            "cg_to_front_axle": p.cg_to_front_axle, "cg_to_rear_axle": p.cg_to_rear_axle,
+            "track_front": p.track_front, "track_rear": p.track_rear,
+            "load_transfer_time_constant": p.load_transfer_time_constant, "roll_gradient": p.roll_gradient(),
+            "tire_pty1": t.pty1, "tire_pty2": t.pty2, "tire_fz0": t._k[0], "tire_unloaded_radius": t.unloaded_radius,
+            "tire_lfzo": t.lfzo, "min_relaxation_length": MIN_RELAXATION_LENGTH,
+            "caster_trail": k.caster_trail, "scrub_radius": k.scrub_radius, "caster_angle": k.caster_angle,
+            "kingpin_inclination": k.kingpin_inclination, "steering_arm": ln.steering_arm,
+            "steering_ratio": ln.steering_ratio,
+            "motor_to_rack_ratio": rp.motor_to_rack_ratio, "motor_pole_pairs": rp.motor_pole_pairs,
+            "cogging_torque": rp.cogging_torque, "cogging_periods": rp.cogging_periods,
+            "coulomb_friction": rp.coulomb_friction, "static_friction": rp.static_friction,
+            "stribeck_velocity": rp.stribeck_velocity, "friction_smoothing_velocity": rp.friction_smoothing_velocity,
+            "viscous_friction": rp.viscous_friction,
+            "current_offset": cs.current_offset, "commutation_ripple": cs.commutation_ripple,
+            "current_colored_time_constant": cs.current_colored_time_constant,
+            "torque_per_newton": self.torque_per_newton, "force_per_amp": self.force_per_amp,
+            "mass_rack": self.mass_rack,
+            "q_density": (s.q_speed, s.q_lateral_velocity, s.q_yaw_rate, *([s.q_slip_angle] * 4), s.q_lagged_accel,
+                          s.q_roll_angle, s.q_roll_rate, s.q_accel_cmd, s.q_residual_force),
+            "colored_variance": col**2, "p0_std": tuple(self._initial_std()),
+            "r_diag": tuple(np.diag(self.ukf.R).tolist()),
+            "wm": tuple(self.points.Wm.tolist()), "wc": tuple(self.points.Wc.tolist()),
+            "sigma_scale": lambda_ + self.points.n,
+            "min_speed": s.min_speed, "speed_hysteresis": s.speed_hysteresis,
+            "low_speed_bandwidth": s.low_speed_bandwidth,
+        }  # fmt: skip
 
     # ------------------------------------------------------------------ model functions
     def _evaluate(self, x: np.ndarray, delta: float) -> tuple:
@@ -527,11 +576,90 @@ SIGNALS = (
 """The recorded columns :func:`run_oracle` reads (also accepted without the component prefix)."""
 
 
-def run_oracle(columns: Mapping[str, np.ndarray], mu: float, **overrides: object) -> np.ndarray:
+def _compiled_module() -> ModuleType | None:
+    """``sim_harness.studies._oracle`` when it is built, else ``None``."""
+    try:
+        from . import _oracle
+    except ImportError:
+        return None
+    return _oracle
+
+
+class CompiledOracle:
+    """:class:`OracleEstimator` with its filter step in C (``_oracle.c`` on ``csrc/sbw_oracle.c``).
+
+    The same filter on the same model (the vehicle's right-hand side is the compiled kernel's,
+    called from C); only the linear algebra rounds differently from numpy's, so the estimates
+    agree with the Python's to about 1e-12 relative (``tests/studies/test_oracle_fast.py`` holds
+    them to 1e-9). About 10 times cheaper per sample. Parameters as for :class:`OracleEstimator`;
+    raises ``RuntimeError`` when the extension or the vehicle's compiled kernel is not there
+    (``SBW_KERNELS=python`` asks for the Python kernel): :func:`run_oracle` then uses the Python.
+    """
+
+    def __init__(self, mu: float, **overrides: object) -> None:
+        module = _compiled_module()
+        reference = OracleEstimator(mu, **overrides)  # reads and checks the parameters
+        kernel = reference.model.kernel
+        if module is None or kernel is None:
+            what = "sim_harness.studies._oracle is not built" if module is None else "no compiled vehicle kernel"
+            raise RuntimeError(f"CompiledOracle: {what} (use OracleEstimator)")
+        self.constants = reference.compiled_constants()
+        self._c = module.Oracle(self.constants, kernel)
+        self.model = reference.model
+
+    def step(self, dt: float, steer_angle: float, vehicle_speed: float, yaw_rate: float, lateral_accel: float,
+             motor_current: float, rack_position: float) -> float:
+        """:meth:`OracleEstimator.step`."""
+        return self._c.step(dt, steer_angle, vehicle_speed, yaw_rate, lateral_accel, motor_current, rack_position)
+
+    def run(self, dts, *signals) -> np.ndarray:
+        """:meth:`step` over sequences of samples (``dts`` and the six signals of :data:`SIGNALS`)."""
+        return np.asarray(self._c.run(list(dts), *(list(s) for s in signals)), dtype=float)
+
+    def rack_channel(self, dt: float, steer_angle: float, motor_current: float) -> float:
+        """:meth:`OracleEstimator.rack_channel`."""
+        return self._c.rack_channel(dt, steer_angle, motor_current)
+
+    def reset(self) -> None:
+        """:meth:`OracleEstimator.reset`."""
+        self._c.reset()
+
+    def state(self) -> dict[str, object]:
+        """The filter's state: ``x``, ``P`` (13 x 13), ``road`` (the plant's 22 states, road part set),
+        ``active``, ``output``, ``low_speed_force``, ``restarts`` and ``evaluations`` (model calls)."""
+        st = self._c.state()
+        st["x"] = np.asarray(st["x"])
+        st["P"] = np.asarray(st["P"]).reshape(len(STATE_NAMES), len(STATE_NAMES))
+        return st
+
+    @property
+    def active(self) -> bool:
+        return bool(self._c.state()["active"])
+
+    @property
+    def output(self) -> float:
+        return float(self._c.state()["output"])
+
+    @property
+    def restarts(self) -> int:
+        return int(self._c.state()["restarts"])
+
+
+def compiled_available() -> bool:
+    """Whether :class:`CompiledOracle` can run here (its extension and the vehicle's kernel are built)."""
+    return _compiled_module() is not None and compiled() is not None
+
+
+def run_oracle(columns: Mapping[str, np.ndarray], mu: float, *, backend: str = "auto",
+               **overrides: object) -> np.ndarray:
     """The oracle's torque estimate (N.m) on recorded columns: ``time`` and :data:`SIGNALS`.
 
     The first sample's step is taken as the second's. ``overrides`` as for :class:`OracleEstimator`.
+    ``backend``: ``"c"`` (:class:`CompiledOracle`), ``"python"`` (:class:`OracleEstimator`, the
+    reference) or ``"auto"`` (the C when it is built, else the Python).
     """
+    if backend not in ("auto", "c", "python"):
+        raise ValueError(f"run_oracle: backend = {backend!r}, allowed 'auto', 'c' or 'python'")
 
     def column(name: str) -> np.ndarray:
         if name in columns:
@@ -548,6 +676,8 @@ def run_oracle(columns: Mapping[str, np.ndarray], mu: float, **overrides: object
         return np.zeros(0)
     steps = np.diff(time)
     dts = [float(steps[0]) if n > 1 else 1e-3, *steps.tolist()]
+    if backend == "c" or (backend == "auto" and compiled_available()):
+        return CompiledOracle(mu, **overrides).run(dts, *signals)
     oracle = OracleEstimator(mu, **overrides)
     out = np.empty(n)
     for i in range(n):

@@ -4,12 +4,15 @@ The plant runs are short double lane changes (course at 10 m, so the steering st
 the first second) with the plant's default (noisy, biased) sensors: 80 km/h on mu 0.8, 14 m/s on
 mu 0.2, where the front tires saturate (front slip angle ~0.12 rad, force peak near 0.05 rad),
 and 80 km/h on an ISO 8608 class C road; the mu 0.8 one also with every sensor error set to zero.
+The compiled oracle (CompiledOracle, csrc/sbw_oracle.c) is held to the Python one, its reference,
+on those recordings and on synthetic faulty samples.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,7 +22,7 @@ from sbw_estimator.params import EstimatorParameters
 from sim_harness.studies.bench import run_plant
 from sim_harness.studies.metrics import max_error, rmse
 from sim_harness.studies.oracle import _PLANT_INDEX as PLANT_INDEX
-from sim_harness.studies.oracle import SIGNALS, OracleEstimator, run_oracle
+from sim_harness.studies.oracle import SIGNALS, CompiledOracle, OracleEstimator, compiled_available, run_oracle
 from vehicle_models.vehicle import rk4_step
 
 SETTLE = 0.5  # s, left out of every metric (filter start-up on straight running)
@@ -188,3 +191,160 @@ def test_deterministic_and_strict_about_parameters(recordings) -> None:
     OracleEstimator(
         0.8, speed_init=20.0, sensor_seed=3, noise_seed=4, solver_step=1e-3, road_class=0
     )  # the plant's own names
+
+
+# ------------------------------------------------------------------ the compiled oracle
+
+needs_compiled = pytest.mark.skipif(not compiled_available(), reason="sim_harness.studies._oracle is not built")
+
+TOLERANCE = 1e-9
+"""The compiled oracle against the Python one: |fast - reference| <= 1e-9 max(1, |reference|)."""
+
+
+def _worst(fast, reference) -> float:
+    fast, reference = np.asarray(fast, dtype=float), np.asarray(reference, dtype=float)
+    return float(np.max(np.abs(fast - reference) / np.maximum(1.0, np.abs(reference))))
+
+
+def _reference_run(oracle: OracleEstimator, dts, signals) -> tuple[np.ndarray, int]:
+    """The Python oracle over the samples, and how many model evaluations it made (the road's
+    RK4 steps, which pass no outputs, not counted)."""
+    model = oracle.model
+    plain = model.derivatives
+    count = [0]
+
+    def counting(x, delta, accel_cmd, out=None):
+        count[0] += out is not None
+        return plain(x, delta, accel_cmd, out)
+
+    model.derivatives = counting
+    try:
+        out = np.array([oracle.step(dt, *row) for dt, *row in zip(dts, *signals, strict=True)])
+    finally:
+        del model.derivatives
+    return out, count[0]
+
+
+def _inputs(cols, n: int | None = None) -> tuple[list[float], list[list[float]]]:
+    """run_oracle's dts and SIGNALS of a recording (its first n samples)."""
+    t = np.asarray(cols["time"], dtype=float)[:n]
+    steps = np.diff(t)
+    dts = [float(steps[0]), *steps.tolist()]
+    return dts, [np.asarray(cols[name], dtype=float)[:n].tolist() for name in SIGNALS]
+
+
+#: recording -> samples compared (None: all); flat and class C roads in full
+COMPARED = {("dlc_80kmh_mu08", False): None, ("dlc_80kmh_class_c", False): None,
+            ("dlc_14ms_mu02", False): 2500, ("dlc_80kmh_mu08", True): 2500}  # fmt: skip
+
+
+@needs_compiled
+@pytest.mark.parametrize("key", list(COMPARED), ids=[f"{c}{'-noise_free' if nf else ''}" for c, nf in COMPARED])
+def test_compiled_oracle_is_the_python_one(recordings, key) -> None:
+    """On recorded plant runs (flat road at mu 0.8 and 0.2, ISO 8608 class C, noise-free
+    sensors), sample by sample: the torque and the final state to 1e-9 (measured: ~1e-12, the
+    linear algebra's rounding), and the same number of model evaluations (the sigma points' cache)."""
+    case, noise_free = key
+    cols = recordings[key][0]
+    overrides = {"road_class": CASES[case][3], **({**NOISE_FREE_VEHICLE, **NOISE_FREE_RACK} if noise_free else {})}
+    dts, signals = _inputs(cols, COMPARED[key])
+    reference = OracleEstimator(CASES[case][2], **overrides)
+    expected, evaluations = _reference_run(reference, dts, signals)
+    fast = CompiledOracle(CASES[case][2], **overrides)
+    got = fast.run(dts, *signals)
+    worst = _worst(got, expected)
+    print(f"{key}: {len(got)} samples, worst relative difference {worst:.2e}, {evaluations} model evaluations")
+    assert worst <= TOLERANCE
+    state = fast.state()
+    assert _worst(state["x"], reference.ukf.x) <= TOLERANCE
+    assert _worst(state["P"], reference.ukf.P) <= TOLERANCE
+    assert (state["active"], state["restarts"]) == (reference.active, reference.restarts) == (True, 0)
+    assert state["evaluations"] == evaluations
+    assert np.array_equal(run_oracle({k: v[: len(got)] for k, v in cols.items()}, CASES[case][2], backend="c",
+                                     **overrides), got)  # fmt: skip
+
+
+def _faulty_inputs() -> tuple[list[float], list[list[float]]]:
+    """Standstill, a pull-away through min_speed, a slow-down through its hysteresis and a
+    second start, NaN and inf samples, a zero and a negative step, steps of 1 and 2 ms."""
+    speed_at = np.interp(np.arange(1700), [0, 300, 900, 1100, 1300, 1700], [0.0, 0.0, 4.0, 1.0, 4.0, 4.0])
+    dts, rows = [], []
+    for k in range(1700):
+        steer = 0.05 * math.sin(2.0 * math.pi * 1.0 * k * 1e-3)
+        dt = 2e-3 if 700 <= k < 800 else 1e-3
+        row = [dt, steer, float(speed_at[k]), 0.4 * steer, 3.0 * steer, 0.5 + 0.3 * math.sin(0.01 * k), 0.135 * steer]
+        if k in (200, 850, 1400):
+            row[1 + k % 6] = math.nan
+        if k in (250, 1000):
+            row[3] = math.inf
+        if k == 1450:
+            row[0] = 0.0
+        if k == 1460:
+            row[0] = -1e-3
+        dts.append(row[0])
+        rows.append(row[1:])
+    return dts, [list(column) for column in zip(*rows, strict=True)]
+
+
+@needs_compiled
+def test_compiled_oracle_is_the_python_one_on_faulty_samples() -> None:
+    """Skipped samples, the low-speed channel, start, stand-down and restart from the
+    measurements, with sensor errors the oracle removes: the same estimates to 1e-9."""
+    dts, signals = _faulty_inputs()
+    overrides = {"speed_scale_error": 0.01, "yaw_rate_bias": 0.002, "lateral_accel_bias": -0.05, "current_offset": 0.1}
+    reference = OracleEstimator(0.8, **overrides)
+    expected, evaluations = _reference_run(reference, dts, signals)
+    fast = CompiledOracle(0.8, **overrides)
+    got = fast.run(dts, *signals)
+    assert np.all(np.isfinite(got))
+    assert _worst(got, expected) <= TOLERANCE
+    assert fast.state()["evaluations"] == evaluations > 0
+    assert fast.active and reference.active  # running again after the stand-down
+    assert np.array_equal(got[:300], expected[:300])  # standstill, the low-speed channel: the same bits
+
+
+@needs_compiled
+def test_compiled_rack_channel_is_the_python_bit_for_bit() -> None:
+    """The rack channel (differences over 1 to 4 samples, ripple, cogging, friction) on seeded
+    random samples, with a history cleared by reset: the same bits."""
+    rng = np.random.default_rng(20261221)
+    overrides = {"current_offset": 0.05, "commutation_ripple": 0.02}
+    reference, fast = OracleEstimator(0.8, **overrides), CompiledOracle(0.8, **overrides)
+    for k in range(500):
+        if k == 250:
+            reference.reset()
+            fast.reset()
+        dt = float(rng.uniform(5e-4, 2e-3))
+        steer, current = float(rng.normal(0.0, 0.05)), float(rng.normal(0.0, 5.0))
+        assert fast.rack_channel(dt, steer, current) == reference.rack_channel(dt, steer, current)
+
+
+@needs_compiled
+def test_compiled_oracle_refuses_bad_constants_and_backends() -> None:
+    from sim_harness.studies import _oracle
+
+    oracle = OracleEstimator(0.8)
+    constants = oracle.compiled_constants()
+    assert set(constants) == set(_oracle.constant_names())
+    kernel = oracle.model.kernel
+    with pytest.raises(ValueError, match=r"steering_arm = 0: allowed \(0, 1\]"):
+        _oracle.Oracle({**constants, "steering_arm": 0.0}, kernel)
+    with pytest.raises(ValueError, match=r"r_diag\[2\] = -1: allowed \(0, "):
+        _oracle.Oracle({**constants, "r_diag": (1.0, 1.0, -1.0, 1.0)}, kernel)
+    with pytest.raises(ValueError, match=r"constants\[wm\]: 26 values, expected 27"):
+        _oracle.Oracle({**constants, "wm": constants["wm"][1:]}, kernel)
+    with pytest.raises(KeyError, match="solver_step missing"):
+        _oracle.Oracle({**{k: v for k, v in constants.items() if k != "solver_step"}, "extra": 1.0}, kernel)
+    with pytest.raises(TypeError, match="expected a vehicle_models._kernels.Kernel"):
+        _oracle.Oracle(constants, object())
+    with pytest.raises(ValueError, match="backend = 'fortran', allowed"):
+        run_oracle({"time": np.zeros(1)}, 0.8, backend="fortran")
+
+
+def test_compiled_oracle_core_is_warning_free_c99(tmp_path) -> None:
+    """csrc/sbw_oracle.c compiles with the native bench's flags (C99, -Wall -Wextra -pedantic -Werror)."""
+    from native_c import build_library
+
+    csrc = Path(__file__).resolve().parents[2] / "sim_harness" / "studies" / "csrc"
+    library = build_library(tmp_path, [csrc / "sbw_oracle.c"], name="sbw_oracle", include_dirs=[csrc])
+    assert hasattr(library, "sbw_oracle_step")
