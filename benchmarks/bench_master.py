@@ -11,6 +11,18 @@
     ``.ssd`` file, unchanged (libcosim's default worker-thread pool), and, for reference, on a
     copy annotated to step the FMUs in the calling thread (``worker_threads=0``).
 
+(c) systems of native FMUs only (tests/native_systems.py: a ramp through four C gains, and two
+    native estimators fed by C ramps with a feedback loop; and, when build/fmus has the native
+    plant FMUs, the bench's closed loop with every FMU native), ``--native-steps`` steps of 1 ms (a
+    tenth for the Python loop), everything recorded every step, Gauss-Seidel and Jacobi: the
+    compiled loop and the Python one, of this checkout's master and, with ``--before DIR``, of
+    another checkout's (DIR/sim_harness/cosim with its compiled loop built in place, loaded
+    under another package name: the same FMUs, in the same process, interleaved), with a fixed
+    control that no master code touches: every FMU of the system, instantiated with fmpy and
+    initialised, stepped alone by ``benchmarks/do_step_loop.c`` (fmi2DoStep only, inputs held),
+    the sum over the FMUs per step. *ours - control* is then about what the master's loop adds
+    per step (its gets, sets, copies and recording).
+
 Every run is timed whole (extracting and instantiating the FMUs, initialisation, stepping,
 recording, freeing), once with ``--steps`` and once with a tenth of them; the runs of all
 contenders are interleaved and repeated, and medians are taken. Two figures per contender:
@@ -20,26 +32,32 @@ contenders are interleaved and repeated, and medians are taken. Two figures per 
   FMUs), the cost of one more step without the fixed set-up cost.
 
 The goals (within 1.2x of fmpy per FMU step; faster than libcosim on the unchanged .ssd) are
-judged on the marginal figure and the whole-run figure is shown next to it. The process hosts pythonfmu FMUs, so it
-leaves through :func:`sim_harness.cosim.process.exit_now`.
+judged on the marginal figure and the whole-run figure is shown next to it. (c) is reported per
+system step (marginal) and is not judged. The process hosts pythonfmu FMUs, so it leaves
+through :func:`sim_harness.cosim.process.exit_now`.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import gc
+import json
 import os
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+sys.path.insert(1, str(ROOT / "tests"))  # cfmu_builder and native_systems, for (c)
 
 import fmpy  # noqa: E402
 import numpy as np  # noqa: E402
+from fmpy.fmi2 import FMU2Slave  # noqa: E402
 
 # fmu_src and vehicle_models: the FMUs' Python packages live in one sys.modules per process; the
 # first FMU run would import them from its temporary extraction folder, which the master
@@ -101,6 +119,163 @@ def ratio_line(label: str, ours: tuple, theirs: tuple, goal: str | None, met: bo
     print(f"  {label:44s} whole {ours[1] / theirs[1]:5.2f}x   marginal {ours[2] / theirs[2]:5.2f}x   {verdict}")
 
 
+NATIVE_SYSTEMS = {"chain": "a ramp through four C gains", "estimators": "two native estimators, C ramps, feedback"}
+LOOPS = ("compiled", "python")
+
+
+def compile_control(dest_dir: Path) -> ctypes.CDLL | None:
+    """``do_step_loop.c``'s ``sbw_loop_do_step`` compiled into ``dest_dir`` and loaded; None
+    without gcc."""
+    import shutil
+    import subprocess
+
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if cc is None:
+        return None
+    lib = dest_dir / "do_step_loop.so"
+    subprocess.run([cc, "-O2", "-std=c99", "-shared", "-fPIC", "-o", str(lib),
+                    str(ROOT / "benchmarks" / "do_step_loop.c")], check=True, capture_output=True)
+    loop = ctypes.CDLL(str(lib))
+    loop.sbw_loop_do_step.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
+                                      ctypes.c_long, ctypes.POINTER(ctypes.c_int64), ctypes.POINTER(ctypes.c_long)]
+    loop.sbw_loop_do_step.restype = ctypes.c_int
+    return loop
+
+
+def held_inputs(components, links) -> dict[str, dict[str, float]]:
+    """The value of every connected input after 0.1 s of the system (Gauss-Seidel), by FMU: what
+    the control holds its inputs at, so that each FMU steps on values of the run and not on its
+    start values (the estimator does little at zero speed)."""
+    record = [f"{c.target}.{c.target_variable}" for c in links]
+    result = simulate(components, links, 0.1, H, record)
+    assert result.complete, result.error
+    held: dict[str, dict[str, float]] = {}
+    for c in links:
+        held.setdefault(c.target, {})[c.target_variable] = float(result.columns[f"{c.target}.{c.target_variable}"][-1])
+    return held
+
+
+def control_seconds(loop: ctypes.CDLL, components, held, n: int, folder: Path) -> float:
+    """The fixed control: each FMU of ``components`` instantiated by fmpy, its parameters and its
+    inputs (``held``) set, initialised, then ``n`` fmi2DoSteps of 1 ms timed in C with its
+    inputs held; the sum of the FMUs' times, in seconds."""
+    total = 0
+    for comp in components:
+        md = fmpy.read_model_description(str(comp.fmu))
+        unzipped = folder / comp.fmu.stem
+        if not unzipped.is_dir():
+            fmpy.extract(str(comp.fmu), str(unzipped))
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(unzipped), modelIdentifier=md.coSimulation.modelIdentifier,
+                        instanceName=comp.name)
+        fmu.instantiate(loggingOn=False)
+        try:
+            fmu.setupExperiment(startTime=0.0)
+            variables = {v.name: v for v in md.modelVariables}
+            for name, value in {**comp.parameters, **held.get(comp.name, {})}.items():
+                v = variables[name]
+                setter = {"Real": fmu.setReal, "Integer": fmu.setInteger, "Boolean": fmu.setBoolean,
+                          "String": fmu.setString}[v.type]
+                setter([v.valueReference], [value])
+            fmu.enterInitializationMode()
+            fmu.exitInitializationMode()
+            elapsed, done = ctypes.c_int64(), ctypes.c_long()
+            do_step = ctypes.cast(fmu._functions["fmi2DoStep"], ctypes.c_void_p)  # the C function, not the wrapper
+            status = loop.sbw_loop_do_step(do_step, fmu.component, 0.0, H, n,
+                                           ctypes.byref(elapsed), ctypes.byref(done))
+            if status > 1 or done.value != n:
+                raise RuntimeError(f"control: {comp.name} failed at step {done.value} (status {status})")
+            total += elapsed.value
+            fmu.terminate()
+        finally:
+            fmu.freeInstance()
+    return total * 1e-9
+
+
+def load_master(checkout: Path):
+    """``checkout``'s ``sim_harness/cosim`` (its compiled loop built in place) imported as the
+    package ``sbw_before_cosim``, beside this checkout's: its ``master`` module. The engine
+    imports nothing outside its package, so the two do not mix."""
+    import importlib.util
+
+    folder = Path(checkout).resolve() / "sim_harness" / "cosim"
+    spec = importlib.util.spec_from_file_location("sbw_before_cosim", folder / "__init__.py",
+                                                  submodule_search_locations=[str(folder)])
+    if spec is None or not (folder / "master.py").is_file():
+        raise SystemExit(f"{checkout}: no sim_harness/cosim/master.py there")
+    package = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = package
+    spec.loader.exec_module(package)
+    return importlib.import_module("sbw_before_cosim.master")
+
+
+def native_section(n_steps: int, repeats: int, before: Path | None = None) -> dict:
+    """(c): marginal seconds per system step of the compiled loop (runs of ``n_steps`` and a
+    tenth of them) and of the Python one (a tenth and a hundredth: it is some 30 times slower),
+    of this master and of ``before``'s, and the control's seconds per step (``n_steps``, timed in
+    C), per native system and algorithm; all contenders interleaved, medians of ``repeats``."""
+    import native_systems
+
+    from sim_harness.cosim import master as after_master
+
+    masters = {"after": after_master}
+    if before is not None:
+        masters["before"] = load_master(before)
+    steps = {"compiled": (max(1, n_steps // 10), n_steps), "python": (max(1, n_steps // 100), max(2, n_steps // 10))}
+    figures: dict = {}
+    with tempfile.TemporaryDirectory(prefix="sbw_bench_native_") as tmp:
+        tmp = Path(tmp)
+        estimator = ROOT / "build" / "fmus" / native_systems.ESTIMATOR
+        fmus = native_systems.build(tmp / "fmus", estimator if estimator.is_file() else None)
+        control_lib = compile_control(tmp)
+        systems = {"chain": native_systems.chain(fmus), "estimators": native_systems.estimators(fmus)}
+        loop = native_systems.closed_loop(ROOT / "build" / "fmus", tmp / "closed_loop")
+        if loop is not None:  # the bench with every FMU native (make fmus builds them)
+            systems["all-native loop"] = loop
+        print(f"\n(c) native FMUs only, steps of {H * 1e3:g} ms, everything recorded every step: marginal cost "
+              f"per system step in us, medians of {repeats} runs (compiled {steps['compiled'][1]} - "
+              f"{steps['compiled'][0]} steps, python {steps['python'][1]} - {steps['python'][0]})")
+        for who, m in masters.items():
+            print(f"  {who}: {Path(m.__file__).parents[2]}")
+        columns = [(who, loop) for who in masters for loop in LOOPS]
+        print(f"  {'system':26s} {'algorithm':13s} " + " ".join(f"{who + ' ' + loop:>16s}" for who, loop in columns)
+              + f" {'control':>8s} " + " ".join(f"{who + ' compiled-ctl':>20s}" for who in masters))
+        for name, (components, links) in systems.items():
+            label = f"{name} ({len(components)} FMUs)"
+            figures[label] = {}
+            held = held_inputs(components, links) if control_lib is not None else {}
+            for algorithm in ("gauss-seidel", "jacobi"):
+                def ours(m, loop: str, n: int, algorithm=algorithm, components=components, links=links):
+                    comps = [m.Component(c.name, c.fmu, dict(c.parameters)) for c in components]
+                    conns = [m.Connection(c.source, c.source_variable, c.target, c.target_variable) for c in links]
+                    os.environ["SBW_MASTER_LOOP"] = loop
+                    try:
+                        result = m.simulate(comps, conns, n * H, H, None, algorithm=algorithm)
+                    finally:
+                        os.environ.pop("SBW_MASTER_LOOP", None)
+                    assert result.complete, result.error
+
+                times = {key: {n: [] for n in steps[key[1]]} for key in columns}
+                control: list[float] = []
+                for _ in range(repeats):
+                    for who, loop in columns:
+                        for n in steps[loop]:
+                            m = masters[who]
+                            times[(who, loop)][n].append(timed(lambda m=m, loop=loop, n=n: ours(m, loop, n)))
+                    if control_lib is not None:
+                        control.append(control_seconds(control_lib, components, held, n_steps, tmp / "control")
+                                       / n_steps)
+                row = {f"{who} {loop}": per_fmu_step(times[(who, loop)], 1)[2] for who, loop in columns}
+                row["control"] = statistics.median(control) if control else float("nan")
+                figures[label][algorithm] = row
+                print(f"  {label:26s} {algorithm:13s} "
+                      + " ".join(f"{row[f'{w} {lp}'] * 1e6:16.2f}" for w, lp in columns)
+                      + f" {row['control'] * 1e6:8.2f} "
+                      + " ".join(f"{(row[f'{w} compiled'] - row['control']) * 1e6:20.2f}" for w in masters))
+    print("  control: the same FMUs stepped alone by benchmarks/do_step_loop.c (fmi2DoStep only, inputs held at "
+          "their values after 0.1 s); compiled-ctl is about what the master's loop adds per step")
+    return figures
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--fmus", type=Path, default=ROOT / "build" / "fmus", help="folder of the built FMUs")
@@ -108,7 +283,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=2000, help="steps of the long runs (default 2000)")
     parser.add_argument("--repeats", type=int, default=7, help="runs per contender and length (default 7)")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures (marginal us per FMU step)")
+    parser.add_argument("--native-steps", type=int, default=100000,
+                        help="steps of (c)'s long compiled runs (default 100000; the Python loop's: a tenth)")
+    parser.add_argument("--only", choices=("all", "native"), default="all", help="native: only (c)")
+    parser.add_argument("--before", type=Path, default=None,
+                        help="(c) also with the master of this checkout (its compiled loop built in place)")
     args = parser.parse_args(argv)
+    if args.only == "native":
+        native = native_section(args.native_steps, args.repeats, args.before)
+        if args.json:
+            args.json.write_text(json.dumps({"native": native}, indent=1), encoding="utf-8")
+        return 0
     vehicle_fmu = args.fmus / "VehiclePlant.fmu"
     for path in (vehicle_fmu, args.ssd):
         if not path.is_file():
@@ -178,12 +363,11 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("ours, Jacobi (simulate_system)", "ours, Gauss-Seidel (simulate_system)"):
             label = "(b) " + name.split(" (")[0] + " / " + short
             ratio_line(label, fig_b[name], fig_b[theirs], goal, fig_b[name][2] < fig_b[theirs][2])
+    native = native_section(args.native_steps, args.repeats, args.before)
     if args.json:
-        import json
-
         marginal = {k: v[2] * 1e6 for k, v in {**fig_a, **fig_b}.items()}
-        args.json.write_text(json.dumps({"ssd": args.ssd.name, "fmus_in_ssd": n_fmus, "us_per_fmu_step": marginal},
-                                        indent=1), encoding="utf-8")
+        args.json.write_text(json.dumps({"ssd": args.ssd.name, "fmus_in_ssd": n_fmus, "us_per_fmu_step": marginal,
+                                         "native": native}, indent=1), encoding="utf-8")
     return 0
 
 

@@ -19,7 +19,11 @@ this table is the only place they are written down) and zips both into ``<kind>.
                    simulation (fmi2Terminated, or not if ask_to_terminate is false)
 
 Every block also has the parameter ``fail_at`` (s, default +inf): a doStep that would pass it
-logs ``"<instance>: deliberate failure at t = ..."`` and returns fmi2Error. What the blocks
+logs ``"<instance>: deliberate failure at t = ..."`` and returns fmi2Error. The ramp and
+passthrough blocks also have ``fail_get_at`` and ``fail_set_at`` (s, default +inf: their getters or
+setters fail from that time on) and ``fail_status`` (2, 3 or 4: the status every deliberate
+failure of theirs returns, default 3 fmi2Error), to test how a master handles a failing
+fmi2Get* or fmi2Set* and each failing status. What the blocks
 do, and what a pass-through means in co-simulation, is explained at the top of ``blocks.c``.
 """
 
@@ -33,7 +37,7 @@ import tempfile
 import uuid
 import xml.etree.ElementTree as ET
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import pytest
@@ -49,7 +53,8 @@ FMI2_HEADER_DIR = Path(__file__).resolve().parents[1] / "fmu_src" / "shim"  # fm
 
 #: unit name -> its exponents of the SI base units (of those the blocks need: m, s)
 UNITS = {"1": {}, "s": {"s": 1}, "1/s": {"s": -1}, "m": {"m": 1}, "m/s": {"m": 1, "s": -1},
-         "m/s2": {"m": 1, "s": -2}}
+         "m/s2": {"m": 1, "s": -2}, "rad": {"rad": 1}, "rad/s": {"rad": 1, "s": -1}, "A": {"A": 1},
+         "N.m": {"kg": 1, "m": 2, "s": -2}}
 #: FMI 2.0 variable type -> the prefix of its C definitions (N_REALS, REAL_KINDS, REAL_STARTS, ...)
 C_TABLES = {"Real": "REAL", "Integer": "INTEGER", "Boolean": "BOOLEAN", "String": "STRING"}
 
@@ -92,16 +97,26 @@ _U = Variable("u", "input", "1", "input, held over each communication step", 0.0
 _FAIL_AT = Variable("fail_at", "parameter", "s", "a step that would pass this time fails with fmi2Error",
                     float("inf"))
 _K = Variable("k", "parameter", "1", "gain", 1.0)
+#: deliberate failures of the getters and setters, and the status of every deliberate failure
+#: (the ramp and passthrough blocks: see blocks.c)
+_FAILURES = (
+    Variable("fail_get_at", "parameter", "s", "from this time on, every fmi2Get* fails with fail_status",
+             float("inf")),
+    Variable("fail_set_at", "parameter", "s", "from this time on, every fmi2Set* fails with fail_status",
+             float("inf")),
+    Variable("fail_status", "parameter", None, "the status of a deliberate failure: 2 fmi2Discard, 3 fmi2Error, "
+             "4 fmi2Fatal", 3, "Integer"),
+)
 
 BLOCKS: dict[str, Block] = {
     "ramp": Block(
         "BLOCK_RAMP", "ramp source y = slope t + offset",
         (_TIME, _Y, _FAIL_AT, Variable("slope", "parameter", "1/s", "slope", 1.0),
-         Variable("offset", "parameter", "1", "value at t = 0", 0.0)),
+         Variable("offset", "parameter", "1", "value at t = 0", 0.0), *_FAILURES),
         (("y", ("time",), ("time", "slope", "offset")),)),
     "passthrough": Block(
         "BLOCK_PASSTHROUGH", "sample-and-hold pass-through: y(t + h) = u set before doStep(t, h)",
-        (_TIME, _Y, _U, _FAIL_AT), (("y", (), ("u",)),)),
+        (_TIME, _Y, _U, _FAIL_AT, *_FAILURES), (("y", (), ("u",)),)),
     "gain": Block(
         "BLOCK_GAIN", "gain: y(t + h) = k u set before doStep(t, h)",
         (_TIME, _Y, _U, _FAIL_AT, _K), (("y", (), ("u", "k")),)),
@@ -154,6 +169,23 @@ BLOCKS: dict[str, Block] = {
         (("counter", (), ()),),
         experiment=(0.0, 10.0, 0.2)),
 }
+
+
+def with_units(kind: str, units: dict[str, str]) -> str:
+    """A variant of block ``kind`` whose Real variables named in ``units`` have those units
+    instead (keys of :data:`UNITS`), so that it connects to an FMU's typed connectors (a ramp
+    giving a speed in m/s, a pass-through from N.m to A); it is added to :data:`BLOCKS` under
+    the name returned, ``<kind>_<units>``, which is also its model identifier and file name."""
+    block = BLOCKS[kind]
+    names = {v.name for v in block.variables if v.type == "Real"}
+    unknown = sorted(set(units) - names) + sorted(u for u in units.values() if u not in UNITS)
+    if unknown:
+        raise ValueError(f"{kind}: {', '.join(unknown)}: allowed variables {sorted(names)}, units {sorted(UNITS)}")
+    slug = "_".join(f"{name}_{unit}" for name, unit in sorted(units.items()))
+    name = kind + "_" + "".join(ch if ch.isalnum() else "_" for ch in slug)
+    BLOCKS[name] = replace(block, variables=tuple(replace(v, unit=units.get(v.name, v.unit)) if v.type == "Real"
+                                                  else v for v in block.variables))
+    return name
 
 
 class CFmuBuildError(RuntimeError):

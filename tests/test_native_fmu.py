@@ -107,14 +107,39 @@ def test_the_parameter_defaults_are_the_shipped_calibration(fmus) -> None:
         assert start == expected, name
 
 
-def test_the_native_system_is_sbw_hil_but_for_the_estimator() -> None:
-    ours = (REPO / "systems" / "sbw_hil_native.ssd").read_text(encoding="utf-8")
-    base = (REPO / "systems" / "sbw_hil.ssd").read_text(encoding="utf-8")
+#: each system variant: (its base, the FMUs it swaps, its name and description as the base's are)
+PLANT_FMUS = ("Driver", "SbwRackActuator", "VehiclePlant")
+SYSTEM_VARIANTS = {
+    "sbw_hil_native.ssd": ("sbw_hil.ssd", {"SbwTorqueEstimator": "SbwTorqueEstimatorNative"},
+                           ("sbw_hil", "sbw_hil_native"), ("bench: driver", "bench, all native: driver")),
+    "sbw_hil_python.ssd": ("sbw_hil.ssd", {f"{m}Native": m for m in PLANT_FMUS},
+                           ("sbw_hil", "sbw_hil_python"), ("bench: driver", "bench, all pythonfmu: driver")),
+    "sbw_plant_python.ssd": ("sbw_plant.ssd", {f"{m}Native": m for m in PLANT_FMUS},
+                             ("sbw_plant", "sbw_plant_python"), ("bench: driver", "bench, all pythonfmu: driver")),
+}
+
+
+@pytest.mark.parametrize("variant", sorted(SYSTEM_VARIANTS))
+def test_each_system_variant_is_its_base_but_for_the_fmus(variant) -> None:
+    """The all-native bench and the all-pythonfmu references are the shipped systems (native plant)
+    but for their FMUs' sources and their names: the same connections, order and parameters."""
+    base, swaps, (old_name, new_name), (old_text, new_text) = SYSTEM_VARIANTS[variant]
     strip = re.compile(r"<!--.*?-->", re.S)
-    expected = strip.sub("", base).replace('name="sbw_hil"', 'name="sbw_hil_native"').replace(
-        "SbwTorqueEstimator.fmu", "SbwTorqueEstimatorNative.fmu").replace(
-        "vehicle, feedback-torque estimator", "vehicle, native feedback-torque estimator")
-    assert strip.sub("", ours) == expected
+    expected = strip.sub("", (REPO / "systems" / base).read_text(encoding="utf-8"))
+    for old, new in swaps.items():
+        assert f"/{old}.fmu" in expected, (base, old)
+        expected = expected.replace(f"/{old}.fmu", f"/{new}.fmu")
+    expected = expected.replace(f'name="{old_name}"', f'name="{new_name}"').replace(old_text, new_text)
+    assert strip.sub("", (REPO / "systems" / variant).read_text(encoding="utf-8")) == expected
+
+
+def test_the_shipped_systems_run_the_native_plant() -> None:
+    """sbw_hil.ssd (the demo's, the sweeps' and the evaluation's bench) and sbw_plant.ssd (the
+    calibration's) step the native plant FMUs, the estimator stays the pythonfmu one."""
+    for name in ("sbw_hil.ssd", "sbw_plant.ssd"):
+        text = (REPO / "systems" / name).read_text(encoding="utf-8")
+        sources = re.findall(r'source="\.\./build/fmus/(\w+)\.fmu"', text)
+        assert [s for s in sources if s != "SbwTorqueEstimator"] == [f"{m}Native" for m in PLANT_FMUS], name
 
 
 # --- the C: standalone, libc and libm only, no global mutable state, no allocation in doStep ----
@@ -393,11 +418,12 @@ def test_value_references_and_the_call_sequence_are_checked(fmus, unzipped) -> N
 # --- the serialized state, read by its documentation ---------------------------------------------
 
 def _layout(md) -> list[tuple[str, str]]:
-    """(name, kind) of the payload after the layout version, as sbw_state.c documents it."""
+    """(name, kind) of the payload after the layout version, as fmi/sbw_state.c documents it (the
+    estimator's fields: STATE_FIELDS of sbw_estimator_fmu.c)."""
     fields = [("fmi_state", "u8"), ("initialized", "u8"), ("time", "f64"), ("error", "str")]
     kinds = {"Real": "f64", "Boolean": "u8", "String": "str"}
     fields += [(v.name, kinds[v.type]) for v in md.modelVariables]
-    text = (REPO / "fmu_src" / "native" / "sbw_state.c").read_text(encoding="utf-8")
+    text = (REPO / "fmu_src" / "native" / "sbw_estimator_fmu.c").read_text(encoding="utf-8")
     table = text[text.index("STATE_FIELDS[] = {"):text.index("};", text.index("STATE_FIELDS[] = {"))]
     fields += [(f"est.{n}", "f64" if k == "D" else "u8") for k, n in re.findall(r"\b([DB])\(([\w.]+)\)", table)]
     return fields
@@ -544,5 +570,6 @@ def test_an_importer_builds_the_fmu_from_its_sources_and_gets_the_same_outputs(f
 
 def test_the_shipped_c_matches_the_repository(fmus) -> None:
     with zipfile.ZipFile(fmus[NATIVE]) as zf:
-        for path in sorted((REPO / "fmu_src" / "native").glob("*.[ch]")):
+        for path in sorted([*(REPO / "fmu_src" / "native").glob("*.[ch]"),
+                            *(REPO / "fmu_src" / "native" / "fmi").glob("*.[ch]")]):
             assert zf.read(f"sources/{path.name}") == path.read_bytes(), path.name
