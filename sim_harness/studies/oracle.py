@@ -590,10 +590,11 @@ class CompiledOracle:
 
     The same filter on the same model (the vehicle's right-hand side is the compiled kernel's,
     called from C); only the linear algebra rounds differently from numpy's, so the estimates
-    agree with the Python's to about 1e-12 relative (``tests/studies/test_oracle_fast.py`` holds
-    them to 1e-9). About 10 times cheaper per sample. Parameters as for :class:`OracleEstimator`;
-    raises ``RuntimeError`` when the extension or the vehicle's compiled kernel is not there
-    (``SBW_KERNELS=python`` asks for the Python kernel): :func:`run_oracle` then uses the Python.
+    agree with the Python's to about 1e-12 relative (``tests/studies/test_oracle.py`` holds
+    them to 1e-9). An order of magnitude cheaper per sample (``benchmarks/bench_oracle.py``).
+    Parameters as for :class:`OracleEstimator`; raises ``RuntimeError`` when the extension or the
+    vehicle's compiled kernel is not there (``SBW_KERNELS=python`` asks for the Python kernel):
+    :func:`run_oracle` then uses the Python.
     """
 
     def __init__(self, mu: float, **overrides: object) -> None:

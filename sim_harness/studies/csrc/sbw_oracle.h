@@ -11,7 +11,7 @@
  * Cholesky factorisation or a non-finite result. The model code is written expression for
  * expression as the Python; the linear algebra (Cholesky factor, unscented means and
  * covariances, the 4 x 4 inverse) sums in another order than numpy's BLAS and LAPACK, so the
- * two agree to rounding (tests/studies/test_oracle_fast.py holds them to 1e-9), not bit for bit.
+ * two agree to rounding (tests/studies/test_oracle.py holds them to 1e-9), not bit for bit.
  *
  * The vehicle's right-hand side is not here: the caller hands in a function that evaluates it
  * (vehicle_models' compiled Kernel in the CPython extension _oracle.c), so that there is one
