@@ -18,6 +18,7 @@
  * force, feedback torque) stay in Python.
  *
  * Kernel(chassis, tire, relax, fz_static, mu, road, constants) - see the type's methods below.
+ * _C_API: a capsule with Kernel's right-hand side for other extensions (_kernels_api.h).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -25,6 +26,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "_kernels_api.h"
 #include "sbw_rack.h"
 #include "sbw_vehicle_kernel.h"
 
@@ -354,6 +356,17 @@ static PyObject *rack_advance(PyObject *Py_UNUSED(module), PyObject *const *args
     return Py_BuildValue("(dddd)", st[0], st[1], st[2], st[3]);
 }
 
+/* ------------------------------------------------------------------ C interface */
+
+/* the derivatives of a Kernel for other extensions (_kernels_api.h) */
+static void api_derivatives(const void *kernel, const double *x, double delta, double accel_cmd,
+                            double *dx, double *out) {
+    sbw_vehicle_derivatives(&((const Kernel *)kernel)->k, x, delta, accel_cmd, dx, out);
+}
+
+static const sbw_kernels_api kernels_api = {SBW_KERNELS_API_VERSION, N_STATES, N_OUT, &KernelType,
+                                            api_derivatives};
+
 static PyMethodDef module_methods[] = {
     {"rack_advance", (PyCFunction)(void (*)(void))rack_advance, METH_FASTCALL,
      "rack_advance(constants, state, x_ref, rack_force, h, n) -> state after n steps of "
@@ -380,6 +393,12 @@ PyMODINIT_FUNC PyInit__kernels(void) {
     }
     if (PyModule_AddIntConstant(m, "N_STATES", N_STATES) < 0 ||
         PyModule_AddIntConstant(m, "N_TIRE_K", N_TIRE_K) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    PyObject *api = PyCapsule_New((void *)&kernels_api, SBW_KERNELS_API_NAME, NULL);
+    if (api == NULL || PyModule_AddObject(m, "_C_API", api) < 0) {
+        Py_XDECREF(api);
         Py_DECREF(m);
         return NULL;
     }
