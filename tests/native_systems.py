@@ -83,21 +83,20 @@ def chain(fmus: Mapping[str, Path], n_gains: int = 4):
     return components, [Connection(a, "y", b, "u") for a, b in zip(names, names[1:], strict=False)]
 
 
-#: the pythonfmu FMUs of systems/sbw_hil_native.ssd and their native counterparts
-NATIVE_PLANTS = {"VehiclePlant": "VehiclePlantNative", "SbwRackActuator": "SbwRackActuatorNative",
-                 "Driver": "DriverNative", "SbwTorqueEstimatorNative": "SbwTorqueEstimatorNative"}
+#: the FMUs of systems/sbw_hil_native.ssd, every one native
+NATIVE_FMUS = ("DriverNative", "SbwRackActuatorNative", "VehiclePlantNative", "SbwTorqueEstimatorNative")
 SINE = {"maneuver": "sine", "sine_amplitude": 0.8, "sine_frequency": 1.5, "sine_start_time": 0.1}
 
 
 def closed_loop(fmus_dir: Path, folder: Path):
-    """The bench's closed loop (systems/sbw_hil_native.ssd: driver, rack, vehicle, estimator, their
-    connections and seeds) with every FMU native, taken from ``fmus_dir``, the driver on a 1.5 Hz
-    sine; None if one of the native FMUs is not there."""
+    """The bench's closed loop (systems/sbw_hil_native.ssd: driver, rack, vehicle, estimator, every
+    one native, their connections and seeds) with the FMUs taken from ``fmus_dir``, the driver on a
+    1.5 Hz sine; None if one of the native FMUs is not there."""
     from session_systems import system_on
 
     from sim_harness.cosim.ssp import load_system
 
-    native = {name: Path(fmus_dir) / f"{n}.fmu" for name, n in NATIVE_PLANTS.items()}
+    native = {name: Path(fmus_dir) / f"{name}.fmu" for name in NATIVE_FMUS}
     if not all(path.is_file() for path in native.values()):
         return None
     with load_system(system_on("sbw_hil_native.ssd", native, folder)) as system:

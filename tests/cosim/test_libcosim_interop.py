@@ -217,7 +217,7 @@ def test_run_libcosim_reports_bad_input(ssd, tmp_path) -> None:
 
 
 def test_initialisation_failure_in_the_calling_thread_is_an_error(ssd) -> None:
-    with pytest.raises(RuntimeError, match="exitInitializationMode"):
+    with pytest.raises(RuntimeError, match=r"rack: fmi2ExitInitializationMode: .*'noise_seed' = -1 is invalid"):
         run_libcosim(ssd, 0.01, H, ["vehicle.x"], parameters={"rack.noise_seed": -1}, worker_threads=0)
 
 

@@ -1,7 +1,7 @@
 """Packing an .ssd into an .ssp (sim_harness.cosim.pack): the archive's layout against SSP 1.0's
 rules, its references, and how it is written (whole or not at all).
 
-The system is systems/sbw_plant.ssd on this session's FMUs (``plant_ssd``). What the archive
+The system is systems/sbw_plant_python.ssd on this session's FMUs (``plant_ssd``). What the archive
 must be is checked against the SSP 1.0 text ("System Structure Package"): a zip archive with
 ``SystemStructure.ssd`` at its root, entries stored or deflated, no encryption, nothing that
 needs a zip reader newer than version 2.0, the referenced files under ``resources/`` with
@@ -91,9 +91,9 @@ def test_the_archive_follows_the_ssp_packaging_rules(plant_ssd, plant_fmus, tmp_
         for name in names[1:]:  # every FMU byte for byte, stored (an FMU is a zip already)
             assert zf.getinfo(name).compress_type == zipfile.ZIP_STORED
             assert sha256(zf.read(name)) == sha256(plant_fmus[Path(name).stem].read_bytes())
-        assert zf.comment == b"sbw-fusion pack: system 'sbw_plant'"
-    assert packed.system == "sbw_plant" and [n for n, _ in packed.entries] == names
-    assert archive_identity(packed.path) == "sbw_plant" and archive_identity(plant_ssd) is None
+        assert zf.comment == b"sbw-fusion pack: system 'sbw_plant_python'"
+    assert packed.system == "sbw_plant_python" and [n for n, _ in packed.entries] == names
+    assert archive_identity(packed.path) == "sbw_plant_python" and archive_identity(plant_ssd) is None
 
 
 def test_the_archive_holds_the_ssd_with_its_sources_pointing_into_it(plant_ssd, tmp_path):

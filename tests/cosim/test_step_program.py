@@ -26,6 +26,7 @@ from types import SimpleNamespace
 import native_systems
 import pytest
 from cfmu_builder import BUILDABLE
+from native_systems import NATIVE_FMUS
 
 from sim_harness.cosim import stepping
 from sim_harness.cosim.master import simulate, simulate_system
@@ -211,30 +212,18 @@ def test_the_operations_carry_their_calls():
 
 # --- the bench with every FMU native --------------------------------------------------------
 
-NATIVE_PLANTS = {"VehiclePlant": "VehiclePlantNative", "SbwRackActuator": "SbwRackActuatorNative",
-                 "Driver": "DriverNative", "SbwTorqueEstimator": "SbwTorqueEstimatorNative",
-                 "SbwTorqueEstimatorNative": "SbwTorqueEstimatorNative"}
-
-
 def all_native_system(plant_fmus, folder: Path) -> Path:
-    """The closed loop with every FMU native: systems/sbw_hil_all_native.ssd if the repository
-    has it, else systems/sbw_hil_native.ssd with the native plant FMUs in place of the pythonfmu
-    ones (same names, connectors and parameters)."""
-    from session_systems import SYSTEMS as SYSTEM_DIR
+    """systems/sbw_hil_native.ssd, the closed loop with every FMU native, on this session's FMUs."""
     from session_systems import system_on
 
-    native = {name: plant_fmus[n] for name, n in NATIVE_PLANTS.items()}
-    if (SYSTEM_DIR / "sbw_hil_all_native.ssd").is_file():
-        return system_on("sbw_hil_all_native.ssd", {**native, **{n: plant_fmus[n] for n in NATIVE_PLANTS.values()}},
-                         folder)
-    return system_on("sbw_hil_native.ssd", native, folder)
+    return system_on("sbw_hil_native.ssd", {n: plant_fmus[n] for n in NATIVE_FMUS}, folder)
 
 
 @pytest.mark.parametrize(("algorithm", "output_interval"), [("gauss-seidel", None), ("jacobi", None),
                                                              ("gauss-seidel", 7e-3)])
 def test_the_all_native_closed_loop_records_the_same_bits_both_ways(plant_fmus, tmp_path, monkeypatch, algorithm,
                                                                     output_interval):
-    missing = sorted(n for n in set(NATIVE_PLANTS.values()) if n not in plant_fmus)
+    missing = sorted(n for n in NATIVE_FMUS if n not in plant_fmus)
     if missing:
         pytest.skip(f"not built on this branch: {', '.join(missing)}")
     from sim_harness.cosim.ssp import load_system

@@ -76,15 +76,15 @@ def table(path: Path) -> dict[str, list]:
     ('[grid]\n"vehicle.mu" = [0.5]\n[random]\n"vehicle.mu" = { uniform = [0.1, 0.2] }\n', "more than one of"),
     # the values' types, against the FMUs' variables: refused at load, not in every run
     ('[grid]\n"vehicle.mu" = [0.5, "0.8"]\n', r"\[grid\] vehicle.mu = '0.8': '0.8' is not a number: allowed a number "
-                                            r"\(vehicle.mu is a Real parameter of VehiclePlant\)"),
+                                            r"\(vehicle.mu is a Real parameter of VehiclePlantNative\)"),
     ('[grid]\n"vehicle.road_class" = [0, 2.5]\n', r"\[grid\] vehicle.road_class = 2.5: 2.5 is not an integer"),
     ('[grid]\n"driver.maneuver" = ["dlc", 3]\n', r"driver.maneuver = 3: 3 is not a string: allowed a string"),
     ('[grid]\n"stop_time" = [1.0, "2"]\n', r"\[grid\] stop_time = '2' \(str\): allowed a number of seconds"),
     ('[grid]\n"step_size" = [0]\n', r"\[grid\] step_size = 0 \(int\): allowed a number of seconds in \(0, inf\)"),
     ('[grid]\n"vehicle.muu" = [0.5]\n', r"\[grid\] vehicle.muu: the scenario's system .* has no such variable"),
-    ('[grid]\n"vehicle.yaw_rate" = [0.5]\n', r"vehicle.yaw_rate: an output of VehiclePlant, not a parameter"),
+    ('[grid]\n"vehicle.yaw_rate" = [0.5]\n', r"vehicle.yaw_rate: an output of VehiclePlantNative, not a parameter"),
     ('[random]\n"vehicle.road_class" = { uniform = [0, 3] }\n',
-     r"\[random\] vehicle.road_class: uniform draws are not values of an Integer parameter of VehiclePlant: "
+     r"\[random\] vehicle.road_class: uniform draws are not values of an Integer parameter of VehiclePlantNative: "
      r"allowed \{ integers = \[low, high\) \}"),
     ('[same]\n"vehicle.mu" = "driver.maneuver"\n', r"\[same\] vehicle.mu = 'sine': 'sine' is not a number"),
     ('[same]\n"vehicle.mu" = "vehicle.nothing"\n', r"vehicle.nothing is neither swept nor set by the scenario"),
