@@ -1,19 +1,20 @@
-"""The closed loop of the bench (four FMUs, 1 ms, Gauss-Seidel), with the pythonfmu estimator
-(systems/sbw_hil.ssd) and with the native one (systems/sbw_hil_native.ssd) side by side:
-real-time factor and where each step's time goes, through the harness.
+"""The closed loop of the bench (four FMUs, 1 ms, Gauss-Seidel) on its three systems side by side:
+every FMU the pythonfmu build (systems/sbw_hil_python.ssd, the reference), the native plant with
+the pythonfmu estimator (systems/sbw_hil.ssd, the shipped bench) and every FMU native
+(systems/sbw_hil_native.ssd): real-time factor and where each step's time goes, through the harness.
 
-    .venv/bin/python benchmarks/bench_closed_loop.py [--seconds 5] [--repeats 5] [--ssd FILE ...] [--json FILE]
+    .venv/bin/python benchmarks/bench_closed_loop.py [--seconds 8.3] [--repeats 5] [--ssd FILE ...] [--json FILE]
 
 Runs the double lane change of ``scenarios/evaluation/dlc_mu08.toml`` (its record list and
-parameters) for ``--seconds`` simulated, ``--repeats`` times, in one process on the built FMUs
-(``make fmus``), on each system of ``--ssd`` (default: ``systems/sbw_hil.ssd`` and
-``systems/sbw_hil_native.ssd``, the same bench with ``SbwTorqueEstimatorNative.fmu`` as the
-estimator). The systems' runs are interleaved, each first on every other repeat (same seconds,
+parameters; 8.3 s, the whole manoeuvre, by default) for ``--seconds`` simulated, ``--repeats``
+times, in one process on the built FMUs (``make fmus``), on each system of ``--ssd`` (default: the
+three above). The systems' runs are interleaved, each first on every other repeat (same seconds,
 same repeats, medians); a system that is missing, or whose FMUs are not built, or that fails
 to run, is skipped with its reason. For each system:
 
 - real-time factor = simulated / wall time of the whole run (instantiating, initialising,
-  stepping, recording, freeing the FMUs), median over the repeats (goal: >= 20), and
+  stepping, recording, freeing the FMUs), median over the repeats (goals: >= 200 with every FMU
+  native, >= 40 with the native plant and the pythonfmu estimator, see GOALS), and
   of the stepping alone: (simulated - a tenth of it) / (the difference of the two runs' medians);
   the same for the master's Python loop (``SBW_MASTER_LOOP=python``), interleaved, for comparison;
 - per FMU, the median cost per step of ``fmi2DoStep`` and of the harness's batched
@@ -44,7 +45,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-SYSTEMS = (ROOT / "systems" / "sbw_hil.ssd", ROOT / "systems" / "sbw_hil_native.ssd")
+#: the real-time factor each system's whole run should reach (the native bench's acceptance)
+GOALS = {"sbw_hil_native": 200.0, "sbw_hil": 40.0}
+SYSTEMS = tuple(ROOT / "systems" / f"{name}.ssd" for name in ("sbw_hil_python", "sbw_hil", "sbw_hil_native"))
 
 
 def shown(path: Path) -> str:
@@ -62,11 +65,11 @@ def main(argv: list[str] | None = None) -> int:
     from sim_harness.studies.scenario import load_scenario
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--seconds", type=float, default=8.3)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--ssd", type=Path, action="append", default=None,
-                        help="a system to run (repeat the option; default: systems/sbw_hil.ssd and "
-                             "systems/sbw_hil_native.ssd)")
+                        help="a system to run (repeat the option; default: systems/sbw_hil_python.ssd, "
+                             "systems/sbw_hil.ssd and systems/sbw_hil_native.ssd)")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
     args = parser.parse_args(argv)
     if args.seconds <= 0 or args.repeats < 1:
@@ -194,7 +197,9 @@ def main(argv: list[str] | None = None) -> int:
                for n in names[label]}
         rest = statistics.median(b["(master loop, recording)"]["rest"] for b in breakdown[label])
         print(f"\n{label} ({', '.join(f'{n}: {f}' for n, f in fmus[label].items())})")
-        print(f"  wall {wall:.3f} s: real-time factor {rtf:.2f} (goal >= 20: {'met' if rtf >= 20 else 'NOT met'}), "
+        goal = GOALS.get(Path(ssds[labels.index(label)]).stem)
+        verdict = "" if goal is None else f" (goal >= {goal:g}: {'met' if rtf >= goal else 'NOT met'})"
+        print(f"  wall {wall:.3f} s: real-time factor {rtf:.2f}{verdict}, "
               f"{wall / n_steps * 1e6:.1f} us per step of the four FMUs, the whole run")
         print(f"  stepping alone: real-time factor {stepping['compiled']:.2f} "
               f"({1e3 / stepping['compiled']:.1f} us per step)")
