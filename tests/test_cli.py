@@ -76,7 +76,7 @@ def test_simulate_defaults_come_from_the_system_and_the_fmus(plant_ssd, tmp_path
     (["--output", "r.csv", "--step", "0"], "step_size = 0.0 s: allowed (0, inf) s"),
     (["--output", "r.csv", "--stop-time", "0.0105"], "is not a positive multiple of step_size"),
     (["--output", "r.csv", "--set", "vehicle.mu=-1"],
-     "sbw_plant.ssd: parameter vehicle.mu (Real): -1.0 is outside the range the FMU declares for it: "
+     "sbw_plant_python.ssd: parameter vehicle.mu (Real): -1.0 is outside the range the FMU declares for it: "
      "allowed (0.0, 1.5]"),
     (["--output", "r.csv", "--set", "vehicle.mu=99"], "parameter vehicle.mu (Real): 99.0 is outside the range"),
     (["--output", "r.csv", "--set", "vehicle.road_class=7"],

@@ -302,7 +302,7 @@ def test_bad_input_is_refused_with_exit_2_and_nothing_is_written(ssds, tmp_path)
     cases.append(((variant_of(ssd, tmp_path / "csv", csv_path), tmp_path / "a.ssp"),
                   r"variant\.ssd:\d+: parameter driver\.csv_path = 'traces/steer\.csv' names a file the FMU opens "
                   r"on the host's file system, which an archive cannot carry"))
-    missing = text.replace('source="fmus/Driver.fmu"', 'source="fmus/Drver.fmu"')
+    missing = text.replace('source="fmus/DriverNative.fmu"', 'source="fmus/Drver.fmu"')
     cases.append(((variant_of(ssd, tmp_path / "missing", missing), tmp_path / "a.ssp"),
                   r"component 'driver': FMU file .*Drver\.fmu does not exist"))
     for args, message in cases:
