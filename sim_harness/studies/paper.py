@@ -267,7 +267,9 @@ def _ensure_fmus(scenarios: list[Scenario], log) -> None:
     from ..cosim.ssp import load_system
 
     fmus = set()
-    for path in {s.system for s in scenarios}:
+    systems = {s.system for s in scenarios}
+    systems |= {twin for twin in map(native_twin, systems) if twin is not None}  # each scenario runs on it too
+    for path in systems:
         with load_system(path, check_fmus=False) as system:
             fmus |= {Path(c.fmu).resolve() for c in system.components}
     ours = REPO / "build" / "fmus"

@@ -109,7 +109,7 @@ def test_no_fmu_outside_is_even_read(driver, tmp_path):
 
 def test_the_repository_systems_load_from_the_trusted_build_folder(monkeypatch):
     system = load_system(SYSTEMS / "sbw_plant.ssd", check_fmus=False)  # ../build/fmus: the checkout's own
-    assert system.component("driver").fmu == (SYSTEMS.parent / "build" / "fmus" / "Driver.fmu").resolve()
+    assert system.component("driver").fmu == (SYSTEMS.parent / "build" / "fmus" / "DriverNative.fmu").resolve()
     monkeypatch.setenv(FMU_DIRS_ENV, "")  # trust no folder: ../build/fmus is then outside
     with pytest.raises(SystemDefinitionError) as info:
         load_system(SYSTEMS / "sbw_plant.ssd", check_fmus=False)

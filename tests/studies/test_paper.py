@@ -103,7 +103,7 @@ def test_the_installed_calibration_is_that_of_the_current_inputs(plant_fmus) -> 
     (``sbw-fusion calibrate --install``; ``sbw-fusion paper`` does it by itself)."""
     from sim_harness.studies.calibrate import inputs_key, installed_key
 
-    plant = [plant_fmus[n] for n in ("Driver", "SbwRackActuator", "VehiclePlant")]
+    plant = [plant_fmus[n] for n in ("DriverNative", "SbwRackActuatorNative", "VehiclePlantNative")]
     assert installed_key() == inputs_key(plant)
 
 
@@ -528,11 +528,13 @@ def test_the_runner_rebuilds_missing_or_stale_fmus_of_the_build_folder(tmp_path,
         (tmp_path / folder / "model.py").write_text("x = 1\n", encoding="utf-8")
     fmus = tmp_path / "build" / "fmus"
     fmus.mkdir(parents=True)
-    names = ("Driver", "SbwRackActuator", "VehiclePlant", "SbwTorqueEstimator")
+    names = ("DriverNative", "SbwRackActuatorNative", "VehiclePlantNative", "SbwTorqueEstimator",
+             "SbwTorqueEstimatorNative")  # sbw_hil.ssd's and its native twin's
     for name in names:
         (fmus / f"{name}.fmu").write_bytes(b"PK")
     (tmp_path / "systems").mkdir()
     shutil.copy(REPO / "systems" / "sbw_hil.ssd", tmp_path / "systems")
+    shutil.copy(REPO / "systems" / "sbw_hil_native.ssd", tmp_path / "systems")
     (tmp_path / "scenarios" / "evaluation").mkdir(parents=True)
     shutil.copy(EVALUATION / "sine_2hz.toml", tmp_path / "scenarios" / "evaluation")
     from sim_harness.studies.scenario import load_scenario
@@ -550,8 +552,8 @@ def test_the_runner_rebuilds_missing_or_stale_fmus_of_the_build_folder(tmp_path,
     os.utime(tmp_path / "vehicle_models" / "model.py", (sources_time + 20, sources_time + 20))
     paper._ensure_fmus([scenario], log=lambda *_: None)
     assert builds == [fmus]
-    (fmus / "Driver.fmu").unlink()
-    for name in names[1:]:
+    (fmus / "SbwTorqueEstimatorNative.fmu").unlink()  # the twin's only: missing is rebuilt too
+    for name in names[:-1]:
         os.utime(fmus / f"{name}.fmu", (sources_time + 30, sources_time + 30))
     paper._ensure_fmus([scenario], log=lambda *_: None)
     assert builds == [fmus, fmus]
