@@ -10,11 +10,14 @@ string, the log buffer), most of a small FMU's step. So behind the project's shi
 
 from __future__ import annotations
 
+import builtins
 import ctypes
 import functools
+import keyword
 import math
 import operator
 import os
+import struct
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -52,12 +55,23 @@ class Mirror:
     """The Real and Boolean inputs and outputs of a slave in plain memory, shared with the FMU's
     C shim.
 
-    While ``block.fast`` is set the shim serves fmi2GetReal/fmi2GetBoolean of these inputs and
-    outputs and fmi2SetReal/fmi2SetBoolean of these inputs from ``values``/``booleans`` without
-    calling Python (see the top of fmi2_shim.c); then the arrays hold the inputs' latest values,
-    :meth:`pull` copies them to the slave's attributes, and :meth:`push_outputs` and
-    :meth:`push_inputs` write the attributes there (each run of consecutive value references as
-    one slice).
+    While :attr:`on` (and ``block.fast``, the shim's copy of it) is set the shim serves
+    fmi2GetReal/fmi2GetBoolean of these inputs and outputs and fmi2SetReal/fmi2SetBoolean of
+    these inputs from ``values``/``booleans`` without calling Python (see the top of
+    fmi2_shim.c); then the arrays hold the inputs' latest values, and the slave calls
+
+    - ``pull(slave)``: the inputs' values (set through the shim) into the slave's attributes;
+    - ``push_outputs(slave)``: the slave's outputs into the shared values; False (and not all
+      written) if a Real output is not a finite number (the caller reports it);
+    - :meth:`push_inputs`: the slave's inputs into the shared values.
+
+    ``pull`` and ``push_outputs`` run in every doStep, so they are functions written for this
+    slave's variables when the mirror is made (:func:`_pull_source`, :func:`_push_source`): one
+    statement per variable, reading and writing its attribute by name, so that CPython's
+    specialising interpreter caches each access, and one ``struct`` packer per run of
+    consecutive output value references that writes the run into the shared memory at once.
+    The variables must be plain instance attributes (:func:`plain_attributes` checks it), which
+    they are when registered by the base class.
     """
 
     def __init__(self, slave: Any) -> None:
@@ -74,49 +88,117 @@ class Mirror:
             return tuple((name, refs[name]) for name, i in infos.items()
                          if i.kind is kind and i.causality == causality)
 
-        self.inputs, self.boolean_inputs = _runs(named(float, "input")), _runs(named(bool, "input"))
-        self.outputs = tuple((a, b, fetcher(names)) for a, b, names in _runs(named(float, "output")))
-        self.boolean_outputs = tuple((a, b, fetcher(names)) for a, b, names in _runs(named(bool, "output")))
+        plain_attributes(slave, [name for name, info in infos.items() if info.causality != "parameter"])
+        self.inputs, self.boolean_inputs = named(float, "input"), named(bool, "input")
+        self.outputs, self.boolean_outputs = named(float, "output"), named(bool, "output")
+        # the same memory as the ctypes arrays, in the native formats: indexing and packing it
+        # reads and writes the doubles and int32s the shim sees, bit for bit
+        self._real = memoryview(self.values).cast("B").cast("d")
+        self._boolean = memoryview(self.booleans).cast("B").cast("i")
+        namespace: dict[str, Any] = {"real": self._real, "boolean": self._boolean}
+        self.pull: Callable[[Any], None] = _define("pull", _pull_source(self.inputs, self.boolean_inputs), namespace)
+        self.push_outputs: Callable[[Any], bool] = _define(
+            "push_outputs", _push_source(self.outputs, self.boolean_outputs, namespace), namespace)
+        #: whether the shim serves the mirrored values (the Python side of ``block.fast``)
+        self.on = False
         self.block = MirrorBlock(_MIRROR_MAGIC, _MIRROR_VERSION, 0, n,
                                   ctypes.cast(self.values, ctypes.POINTER(ctypes.c_double)),
                                   ctypes.cast(self.kind, ctypes.POINTER(ctypes.c_uint8)),
                                   ctypes.cast(self.booleans, ctypes.POINTER(ctypes.c_int32)))
 
-    def pull(self, slave: Any) -> None:
-        """The inputs' values (set through the shim) into the slave's attributes."""
-        attributes = slave.__dict__  # inputs are plain attributes (registered by _add)
-        values = self.values
-        for a, b, names in self.inputs:
-            attributes.update(zip(names, values[a:b], strict=True))
-        booleans = self.booleans
-        for a, b, names in self.boolean_inputs:
-            attributes.update(zip(names, [v != 0 for v in booleans[a:b]], strict=True))
-
-    def push_outputs(self, slave: Any) -> bool:
-        """The slave's outputs into the shared values; False (and not all written) if a Real
-        output is not a finite number (the caller reports it)."""
-        values = self.values
-        try:
-            for a, b, fetch in self.outputs:
-                current = fetch(slave)
-                if not all(map(math.isfinite, current)):
-                    return False
-                values[a:b] = current
-        except TypeError:  # not a number
-            return False
-        booleans = self.booleans
-        for a, b, fetch in self.boolean_outputs:
-            booleans[a:b] = [1 if v else 0 for v in fetch(slave)]
-        return True
+    def switch(self, on: bool) -> None:
+        """Let the shim serve the mirrored values (``on``) or forward every call to Python."""
+        self.on = bool(on)
+        self.block.fast = 1 if on else 0
 
     def push_inputs(self, slave: Any) -> None:
         """The slave's inputs into the shared values."""
         attributes = slave.__dict__
-        values, booleans = self.values, self.booleans
-        for a, b, names in self.inputs:
-            values[a:b] = [attributes[name] for name in names]
-        for a, b, names in self.boolean_inputs:
-            booleans[a:b] = [1 if attributes[name] else 0 for name in names]
+        for name, vr in self.inputs:
+            self._real[vr] = attributes[name]
+        for name, vr in self.boolean_inputs:
+            self._boolean[vr] = 1 if attributes[name] else 0
+
+
+#: The most values one generated statement sums or packs (a longer run is packed in pieces):
+#: CPython compiles a call with more than 30 arguments into a list built item by item and a
+#: call through a tuple, several times slower than a call with the arguments on the stack.
+_CHUNK = 24
+_DOUBLE, _INT32 = ctypes.sizeof(ctypes.c_double), ctypes.sizeof(ctypes.c_int32)
+
+
+def _attribute(name: str) -> str:
+    """The expression of the slave's attribute ``name`` in generated code."""
+    if not name.isidentifier():
+        raise ValueError(f"variable {name!r} is not an identifier: no fast path for it")
+    return f"slave.__dict__[{name!r}]" if keyword.iskeyword(name) else f"slave.{name}"
+
+
+def _pull_source(inputs: Sequence[tuple[str, int]], boolean_inputs: Sequence[tuple[str, int]]) -> list[str]:
+    """The body of ``pull(slave)``: one assignment per input, from its slot of the shared values."""
+    lines = [f"{_attribute(name)} = real[{vr}]" for name, vr in inputs]
+    lines += [f"{_attribute(name)} = boolean[{vr}] != 0" for name, vr in boolean_inputs]
+    return lines or ["pass"]
+
+
+def _push_source(outputs: Sequence[tuple[str, int]], boolean_outputs: Sequence[tuple[str, int]],
+                 namespace: dict[str, Any]) -> list[str]:
+    """The body of ``push_outputs(slave)``; what it calls goes into ``namespace``.
+
+    The Real outputs are packed into the shared memory, each run of consecutive value
+    references by one ``struct`` packer (at most :data:`_CHUNK` values a call), then their
+    finiteness is checked there, once per run, on the sum of the run's slots: a sum of floats
+    is finite only if every term is (a NaN or an infinity stays in the sum), so a finite sum
+    clears the whole run in one pass in C. A sum that is not finite (a NaN, an infinity, or
+    finite values whose sum overflows) sends the run to the check slot by slot. A value
+    ``struct`` cannot pack as a double (not a number) stops the push. Either way the function
+    returns False and the caller's check names the value; the caller then switches the fast
+    path off, so the shim never serves what was written. Then the Boolean outputs, as 1 or 0.
+    """
+    real = namespace["real"]
+    namespace.update(isfinite=math.isfinite, struct_error=struct.error)
+    lines: list[str] = []
+    for i, (start, names) in enumerate(_chunks(outputs)):
+        namespace[f"pack_real_{i}"] = struct.Struct(f"{len(names)}d").pack_into
+        lines.append(f"pack_real_{i}(real, {start * _DOUBLE}, {', '.join(map(_attribute, names))})")
+    for i, (start, stop, _) in enumerate(_runs(outputs)):
+        namespace[f"run_{i}"] = real[start:stop]  # a view of the run's slots, not a copy
+        lines += [f"if not isfinite(sum(run_{i})) and not all(map(isfinite, run_{i})):", "    return False"]
+    for i, (start, names) in enumerate(_chunks(boolean_outputs)):
+        namespace[f"pack_boolean_{i}"] = struct.Struct(f"{len(names)}i").pack_into
+        values = ", ".join(f"1 if {_attribute(name)} else 0" for name in names)
+        lines.append(f"pack_boolean_{i}(boolean, {start * _INT32}, {values})")
+    return ["try:", *(f"    {line}" for line in lines or ["pass"]),
+            "except (TypeError, struct_error):  # not a number",
+            "    return False",
+            "return True"]
+
+
+def _chunks(named: Sequence[tuple[str, int]]) -> list[tuple[int, tuple[str, ...]]]:
+    """``(name, value reference)`` pairs as runs of consecutive references, each cut into pieces
+    of at most :data:`_CHUNK`: ``(first reference, names)``."""
+    return [(a + k, names[k:k + _CHUNK]) for a, _, names in _runs(named) for k in range(0, len(names), _CHUNK)]
+
+
+def _define(name: str, body: list[str], namespace: dict[str, Any]) -> Callable[..., Any]:
+    """The function ``name(slave)`` with the generated ``body``, its globals ``namespace``."""
+    source = f"def {name}(slave):\n" + "".join(f"    {line}\n" for line in body)
+    scope: dict[str, Any] = {}
+    exec(compile(source, f"<fast path: {name}>", "exec"), dict(namespace, __builtins__=builtins), scope)  # noqa: S102 - our own variable names only
+    function = scope[name]
+    function.source = source  # for a reader (and the tests)
+    return function
+
+
+def plain_attributes(slave: Any, names: Sequence[str]) -> None:
+    """Check that every name is a plain attribute of ``slave`` (in its ``__dict__``, not shadowed
+    by a property or other data descriptor of its class), as the mirror reads and writes them;
+    ValueError naming the first that is not."""
+    cls = type(slave)
+    for name in names:
+        shadow = type(getattr(cls, name, None))
+        if name not in slave.__dict__ or hasattr(shadow, "__set__") or hasattr(shadow, "__delete__"):
+            raise ValueError(f"variable {name!r} is not a plain attribute of the {cls.__name__} instance")
 
 
 def attach_mirror(slave: Any) -> Mirror | None:
@@ -154,3 +236,4 @@ def fetcher(names: Sequence[str]) -> Callable[[Any], tuple]:
         one = operator.attrgetter(names[0])
         return lambda obj: (one(obj),)
     return operator.attrgetter(*names)
+

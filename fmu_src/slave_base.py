@@ -64,6 +64,8 @@ ALLOWED: dict[str, frozenset[str]] = {
     **{f"fmi2Get{t}": _READABLE for t in ("Real", "Integer", "Boolean", "String")},
     **{f"fmi2Set{t}": _WRITABLE for t in ("Real", "Integer", "Boolean", "String")},
 }
+_DO_STEP_ALLOWED = ALLOWED["fmi2DoStep"]
+_INF = math.inf
 
 class SavedState:
     """An FMU state in memory (``fmi2GetFMUstate``): the instance's attributes, deep-copied."""
@@ -204,32 +206,48 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
         self._sbw_state = STEP_COMPLETE
         self._mirror_on()
 
-    @_fmi_call("fmi2DoStep")
+    # fmi2DoStep, the one call of every step that always enters Python, does what _fmi_call
+    # does (the state chart's table, the same reports) in its own body: one Python frame less.
     def do_step(self, current_time: float, step_size: float) -> bool:
-        mirror = self._sbw_mirror
-        if mirror is not None and mirror.block.fast:
-            mirror.pull(self)
-        if not (math.isfinite(step_size) and 0.0 < step_size <= self.max_step_size):
-            raise FmuCallError(f"communication step size {step_size!r} s must be > 0 and at most "
-                               f"{self.max_step_size!r} s (max_step_size, the bound on one step)")
-        expected = self._sbw_time
-        if not math.isfinite(current_time) or abs(current_time - expected) > 1e-9 * max(
-            1.0, abs(expected)
-        ):
-            raise FmuCallError(
-                f"communication point {current_time!r} does not match the end of the last "
-                f"step {expected!r} (restore an FMU state to go back in time)"
-            )
         try:
-            self.step_model(current_time, step_size)
-        except Exception as exc:  # noqa: BLE001
-            message = f"step at t={current_time!r} failed: {describe_exception(exc)}"
-            raise FmuCallError(message) from None
-        # the outputs checked (finite) and, with the fast path on, shared in one pass
-        if mirror is None or not mirror.block.fast or not mirror.push_outputs(self):
-            self._check_outputs(current_time)
-        self._sbw_time = current_time + step_size
-        return True
+            if self._sbw_state not in _DO_STEP_ALLOWED:
+                raise FmuCallError(self._refusal("fmi2DoStep"))
+            mirror = self._sbw_mirror
+            fast = mirror is not None and mirror.on
+            if fast:
+                pull = mirror.pull  # (a function the mirror holds: called as one, not as a method)
+                pull(self)
+            # A NaN fails every comparison, so these checks also refuse a NaN (or an infinite)
+            # step size and communication point.
+            if not 0.0 < step_size <= self.max_step_size or step_size == _INF:
+                raise FmuCallError(f"communication step size {step_size!r} s must be > 0 and at most "
+                                   f"{self.max_step_size!r} s (max_step_size, the bound on one step)")
+            expected = self._sbw_time
+            if current_time != expected:
+                scale = abs(expected)
+                tolerance = 1e-9 * scale if scale > 1.0 else 1e-9  # 1e-9 * max(1, |expected|)
+                if not -tolerance <= current_time - expected <= tolerance:
+                    raise FmuCallError(
+                        f"communication point {current_time!r} does not match the end of the last "
+                        f"step {expected!r} (restore an FMU state to go back in time)"
+                    )
+            try:
+                self.step_model(current_time, step_size)
+            except Exception as exc:  # noqa: BLE001
+                message = f"step at t={current_time!r} failed: {describe_exception(exc)}"
+                raise FmuCallError(message) from None
+            # the outputs checked (finite) and, with the fast path on, shared in one pass
+            if fast:
+                push_outputs = mirror.push_outputs
+                fast = push_outputs(self)
+            if not fast:
+                self._check_outputs(current_time)
+            self._sbw_time = current_time + step_size
+            return True
+        except FmuCallError as exc:
+            raise self._report("fmi2DoStep", exc) from None
+        except Exception as exc:  # noqa: BLE001 - a bug here must not take the host down
+            raise self._report("fmi2DoStep", FmuCallError(describe_exception(exc))) from None
 
     @_fmi_call("fmi2Terminate")
     def terminate(self) -> None:
@@ -417,7 +435,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
     def _mirror_pull(self) -> None:
         """The inputs the shim has set into the attributes (if the fast path is on)."""
         mirror = self.__dict__.get("_sbw_mirror")
-        if mirror is not None and mirror.block.fast:
+        if mirror is not None and mirror.on:
             mirror.pull(self)
 
     def _mirror_on(self) -> None:
@@ -429,7 +447,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
         on = self._sbw_state == STEP_COMPLETE and mirror.push_outputs(self)  # non-finite: off
         if on:
             mirror.push_inputs(self)
-        mirror.block.fast = 1 if on else 0
+        mirror.switch(on)
 
     def _check_outputs(self, step_time: float | None = None) -> None:
         """Every Real output is a finite number, or FmuCallError naming the first that is not

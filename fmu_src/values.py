@@ -111,11 +111,11 @@ class ValueAccess:
         except (TypeError, ValueError) as exc:
             raise FmuCallError(f"a value is not a {kind.__name__}: {exc}") from None
         mirror = self._sbw_mirror
-        if mirror is not None and mirror.block.fast:  # the other inputs' latest values first
+        if mirror is not None and mirror.on:  # the other inputs' latest values first
             mirror.pull(self)
         for name, value in zip(names, converted, strict=True):
             setattr(self, name, value)
-        if mirror is not None and mirror.block.fast:
+        if mirror is not None and mirror.on:
             mirror.push_inputs(self)
 
     def _settable(self, vr: Any, kind: type) -> str:
