@@ -213,11 +213,12 @@ def main(argv: list[str] | None = None) -> int:
     for key in ("plain", "plumbing", "plant"):
         print(f"    {key}: pythonfmu's wrapper and the shim (C doStep - Python do_step): "
               f"{figures['wrapper_and_shim_ns'][key]:.0f} ns")
-    pieces = {"mirror pull": ns["py_pull"]["plant"], "output push and finiteness": ns["py_push_outputs"]["plant"]}
-    pieces["checks and state chart (the rest)"] = figures["python_plumbing_ns"] - sum(pieces.values())
-    pieces["wrapper and shim"] = figures["wrapper_and_shim_ns"]["plant"]
+    # the plumbing FMU's doStep in pieces (its step_model call, a no-op, is in the rest)
+    pieces = {"mirror pull": ns["py_pull"]["plumbing"], "output push and finiteness": ns["py_push_outputs"]["plumbing"]}
+    pieces["checks, state chart, the step call (the rest)"] = py["plumbing"] - sum(pieces.values())
+    pieces["wrapper and shim"] = figures["wrapper_and_shim_ns"]["plumbing"]
     figures["breakdown_ns"] = pieces
-    print("  VehiclePlant's plumbing: " + ", ".join(f"{k} {v:.0f} ns" for k, v in pieces.items()))
+    print("  the plumbing's doStep: " + ", ".join(f"{k} {v:.0f} ns" for k, v in pieces.items()))
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1), encoding="utf-8")
     return 0

@@ -6,11 +6,19 @@
 Each benchmark runs in its own process (a process that hosted pythonfmu FMUs leaves through
 ``os._exit``), one after the other on the same machine, and writes its figures as JSON:
 
+- ``bench_controls.py``, before and after every benchmark: the machine controls, two figures
+  the project's code does not change: the C control (``control_loop.c``, a fixed floating-point
+  workload compiled here, median ns per block) and the trivial FMU's doStep in the C loop. Every
+  timing of the table is also given as multiples of the two (``= a C, b T``), each against the
+  mean of the controls measured just before and just after its benchmark, so that a slow day
+  (another job on the machine) reads as a slow day and not as a regression;
 - ``bench_estimator_fmu.py``: the doStep of the native estimator (``SbwTorqueEstimatorNative.fmu``,
   C), of the trivial FMU (a plain pythonfmu FMU, one input, one output), of the SbwSlave
   pass-through and of ``SbwTorqueEstimator.fmu`` (pythonfmu), all through one harness, in a C
   timing loop and through ctypes (goals: the native at most 1 us and 0.25x the trivial FMU's;
   the pythonfmu estimator at most 4x the SbwSlave pass-through's);
+- ``bench_plumbing.py``: the FMI plumbing of the Python FMUs (``VehiclePlant.fmu`` with a step that
+  does nothing) against the trivial FMU's whole doStep, C loop (goal: at most 1.5 us above it);
 - ``bench_closed_loop.py``: the four-FMU closed loop at 1 ms with the pythonfmu estimator
   (``systems/sbw_hil.ssd``) and with the native one (``systems/sbw_hil_native.ssd``), side by
   side: real-time factor (goal: at least 20) and doStep, get and set cost per FMU through the
@@ -36,6 +44,7 @@ import datetime
 import json
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -99,6 +108,16 @@ def ns(value: float) -> str:
     return f"{value:.0f} ns" if value < 1000 else f"{value / 1000:.2f} us"
 
 
+def per(controls: dict | None, *ns_values: float) -> str:
+    """`` (= a C, b T)``: the timings ``ns_values`` (ns) as multiples of the C control (C) and of
+    the trivial FMU's doStep (T) measured around their benchmark; "" without controls."""
+    if not controls:
+        return ""
+    c, t = controls["c_control_ns"], controls["trivial_do_step_ns"]
+    return (f" (= {' / '.join(f'{v / c:.3g}' for v in ns_values)} C, "
+            f"{' / '.join(f'{v / t:.3g}' for v in ns_values)} T)")
+
+
 def estimator_rows(est: dict) -> list[str]:
     """The doStep rows of bench_estimator_fmu's figures."""
     figures, modes, names = est["ns_per_call"], est["modes"], est["contenders"]
@@ -106,47 +125,67 @@ def estimator_rows(est: dict) -> list[str]:
     short = {"native": "native (C)", "plain": "trivial (plain pythonfmu)", "sbwslave": "SbwSlave pass-through",
              "estimator": "SbwTorqueEstimator (pythonfmu)"}
     lines = []
+    ctl = est.get("controls")
     native = est.get("native", {})
     if "do_step_ns" in native:
         goal_mode = native["goal_mode"]
         met = "met" if native["goal_ns_met"] and native["goal_ratio_met"] else "NOT met"
         lines.append(f"| SbwTorqueEstimatorNative.fmu doStep ({modes[goal_mode]}) vs the trivial FMU (plain pythonfmu, "
                      f"1 in, 1 out) | {ns(native['do_step_ns'])} vs {ns(figures[goal_mode]['plain'])} = "
-                     f"{native['ratio']:.3f}x ({met}) | <= 1 us and <= 0.25x |")
+                     f"{native['ratio']:.3f}x ({met}){per(ctl, native['do_step_ns'])} | <= 1 us and <= 0.25x |")
     else:
         lines.append(f"| SbwTorqueEstimatorNative.fmu doStep | not measured: {native.get('skipped', 'no figures')} "
                      "| <= 1 us and <= 0.25x |")
     lines.append(f"| &nbsp; per call: {' / '.join(short[k] for k in order)} | | |")
     for mode, label in modes.items():
-        lines.append(f"| &nbsp; &nbsp; {label} | {' / '.join(ns(figures[mode][k]) for k in order)} | |")
+        values = [figures[mode][k] for k in order]
+        lines.append(f"| &nbsp; &nbsp; {label} | {' / '.join(map(ns, values))}{per(ctl, *values)} | |")
     each = figures.get("py_do_step_each", {})
     if "estimator" in each and "sbwslave" in each:
         lines.append(f"| SbwTorqueEstimator.fmu doStep vs the SbwSlave pass-through ({modes['py_do_step_each']}) | "
-                     f"{ns(each['estimator'])} vs {ns(each['sbwslave'])} = {est['estimator_over_pass_through']:.2f}x "
-                     "| <= 4x |")
+                     f"{ns(each['estimator'])} vs {ns(each['sbwslave'])} = {est['estimator_over_pass_through']:.2f}x"
+                     f"{per(ctl, each['estimator'], each['sbwslave'])} | <= 4x |")
         lines.append(f"| &nbsp; the same vs the trivial FMU (plain pythonfmu) | {ns(each['estimator'])} vs "
                      f"{ns(each['plain'])} = {est['estimator_over_plain']:.2f}x | |")
+    return lines
+
+
+def plumbing_rows(plumb: dict) -> list[str]:
+    """The rows of bench_plumbing's figures."""
+    ctl, c = plumb.get("controls"), plumb["ns_per_call"]["c_do_step"]
+    met = "met" if plumb["goal_met"] else "NOT met"
+    lines = [f"| Python FMU plumbing (VehiclePlant.fmu, step_model a no-op) above the trivial FMU's whole doStep, "
+             f"C loop | {ns(plumb['plumbing_over_plain_ns'])} ({ns(c['plumbing'])} - {ns(c['plain'])}; {met})"
+             f"{per(ctl, plumb['plumbing_over_plain_ns'])} | <= 1.5 us |"]
+    pieces = plumb.get("breakdown_ns", {})
+    if pieces:
+        lines.append("| &nbsp; of its doStep: " + " / ".join(pieces) + " | "
+                     + " / ".join(ns(v) for v in pieces.values()) + f"{per(ctl, *pieces.values())} | |")
+    lines.append(f"| &nbsp; VehiclePlant.fmu doStep: whole / its model's own step | {ns(c['plant'])} / "
+                 f"{ns(plumb['model_step_ns'])}{per(ctl, c['plant'], plumb['model_step_ns'])} | |")
     return lines
 
 
 def closed_loop_rows(loop: dict) -> list[str]:
     """The rows of bench_closed_loop's figures, one block per system."""
     lines = []
+    ctl = loop.get("controls")
     systems = loop["systems"]
     for label, fig in systems.items():
         estimator = fig["fmus"].get("estimator", "?")
         lines.append(f"| closed loop, 4 FMUs, 1 ms ({label}, estimator {estimator}), "
                      f"whole {loop['simulated_s']:g}-s run | real-time factor {fig['real_time_factor']:.2f} "
-                     f"({fig['us_per_step']:.0f} us per step) | >= 20 |")
+                     f"({fig['us_per_step']:.0f} us per step){per(ctl, fig['us_per_step'] * 1e3)} | >= 20 |")
         lines.append(f"| &nbsp; stepping alone (without instantiation and initialisation) | real-time factor "
                      f"{fig['real_time_factor_stepping']:.2f} | |")
         lines.append(f"| &nbsp; the same with the master's Python loop: whole run / stepping | "
                      f"{fig['python_loop_real_time_factor']:.2f} / {fig['python_loop_real_time_factor_stepping']:.2f} "
                      "| |")
         for name, c in fig["per_fmu_us"].items():
-            lines.append(f"| &nbsp; {name}: doStep / get / set | "
-                         f"{c['doStep']:.1f} / {c['get']:.1f} / {c['set']:.1f} us | |")
-        lines.append(f"| &nbsp; master's Python loop and recording (timed run) | {fig['master_rest_us']:.1f} us | |")
+            lines.append(f"| &nbsp; {name}: doStep / get / set | {c['doStep']:.1f} / {c['get']:.1f} / {c['set']:.1f} us"
+                         f"{per(ctl, c['doStep'] * 1e3, c['get'] * 1e3, c['set'] * 1e3)} | |")
+        lines.append(f"| &nbsp; master's Python loop and recording (timed run) | {fig['master_rest_us']:.1f} us"
+                     f"{per(ctl, fig['master_rest_us'] * 1e3)} | |")
     for label, why in loop.get("skipped", {}).items():
         lines.append(f"| closed loop ({label}) | skipped: {why.splitlines()[0]} | |")
     ran = list(systems)
@@ -158,7 +197,8 @@ def closed_loop_rows(loop: dict) -> list[str]:
                          f"{b['real_time_factor'] / a['real_time_factor']:.2f}x / "
                          f"{b['real_time_factor_stepping'] / a['real_time_factor_stepping']:.2f}x | |")
     for key, us in loop.get("floor_us_per_step", {}).items():
-        lines.append(f"| floor: {loop['floor_labels'][key]} alone in the harness, all in | {us:.1f} us per step | |")
+        lines.append(f"| floor: {loop['floor_labels'][key]} alone in the harness, all in | {us:.1f} us per step"
+                     f"{per(ctl, us * 1e3)} | |")
     return lines
 
 
@@ -169,25 +209,41 @@ def markdown(results: dict) -> str:
              "Medians; every benchmark in its own process, one after the other. "
              f"Load averages (1, 5, 15 min) at the start: {m.get('load_at_start', '?')}.", "",
              "| what | figure | goal |", "|---|---|---|"]
+    controls = results.get("controls", {})
+    if controls.get("runs"):
+        runs = controls["runs"]
+        c = [r["c_control_ns"] for r in runs]
+        t = [r["trivial_do_step_ns"] for r in runs]
+        lines.append(f"| machine controls (the code does not change them), {len(runs)} runs around the benchmarks: "
+                     f"C = the C control (control_loop.c, a block of {runs[0]['c_control']['block_iterations']} "
+                     "recurrence steps), T = the trivial FMU's doStep (C loop); every timing below also as "
+                     "multiples of them (= a C, b T) | "
+                     f"C {statistics.median(c):.0f} ns ({min(c):.0f} .. {max(c):.0f}), "
+                     f"T {statistics.median(t):.0f} ns ({min(t):.0f} .. {max(t):.0f}) | (machine) |")
     est = results.get("estimator_fmu", {})
     if "ns_per_call" in est:
         lines += estimator_rows(est)
+    plumb = results.get("plumbing", {})
+    if "ns_per_call" in plumb:
+        lines += plumbing_rows(plumb)
     loop = results.get("closed_loop", {})
     if "systems" in loop:
         lines += closed_loop_rows(loop)
     mas = results.get("master", {})
     if "us_per_fmu_step" in mas:
+        ctl = mas.get("controls")
         f = mas["us_per_fmu_step"]
         ours, fm = f.get("ours (sim_harness.cosim.master.simulate)"), f.get("fmpy.simulate_fmu")
         if ours and fm:
             lines.append(f"| VehiclePlant.fmu alone: ours vs fmpy.simulate_fmu, per step | {ours:.1f} vs {fm:.1f} us = "
-                         f"{ours / fm:.2f}x | <= 1.2x |")
+                         f"{ours / fm:.2f}x{per(ctl, ours * 1e3, fm * 1e3)} | <= 1.2x |")
         gs = f.get("ours, Gauss-Seidel (simulate_system)")
         lib = next((v for k, v in f.items() if k.startswith("libcosim") and "calling thread" not in k), None)
         lib0 = next((v for k, v in f.items() if "calling thread" in k), None)
         if gs and lib:
             lines.append(f"| {mas['ssd']} ({mas['fmus_in_ssd']} FMUs): ours (GS) vs libcosim, per FMU step | "
-                         f"{gs:.1f} vs {lib:.1f} us: ours {lib / gs:.2f}x faster | >= 5x faster |")
+                         f"{gs:.1f} vs {lib:.1f} us: ours {lib / gs:.2f}x faster{per(ctl, gs * 1e3, lib * 1e3)} "
+                         "| >= 5x faster |")
         if gs and lib0:
             lines.append(f"| &nbsp; vs libcosim stepping on the calling thread | {gs:.1f} vs {lib0:.1f} us: "
                          f"{lib0 / gs:.2f}x | (reference) |")
@@ -210,7 +266,8 @@ def markdown(results: dict) -> str:
     pap = results.get("paper", {})
     if "wall_s" in pap:
         note = " (it recalibrated)" if pap.get("recalibrated") else ""
-        lines.append(f"| paper reproduction (`sbw-fusion paper`) | {pap['wall_s']:.1f} s{note} | < 60 s |")
+        lines.append(f"| paper reproduction (`sbw-fusion paper`) | {pap['wall_s']:.1f} s{note}"
+                     f"{per(pap.get('controls'), pap['wall_s'] * 1e9)} | < 60 s |")
     errors = [k for k, v in results.items() if isinstance(v, dict) and "error" in v]
     if errors:
         lines += ["", "Failed: " + ", ".join(errors) + " (see latest.json)."]
@@ -251,18 +308,47 @@ def main() -> int:
         print(f"wrote {DOCS}")
         return 0
     q = args.quick
-    results: dict = {"machine": machine()}
+    results: dict = {"machine": machine(), "controls": {"runs": []}}
     with tempfile.TemporaryDirectory(prefix="sbw_bench_") as tmp:
         tmp = Path(tmp)
-        results["estimator_fmu"] = run("bench_estimator_fmu", ["--steps", "2000" if q else "20000",
-                                                               "--repeats", "3" if q else "15"], tmp)
-        results["closed_loop"] = run("bench_closed_loop", ["--seconds", "1" if q else "5",
-                                                           "--repeats", "3" if q else "9"], tmp)
-        results["master"] = run("bench_master", ["--ssd", str(ROOT / "systems" / "sbw_hil.ssd"),
-                                                 "--repeats", "3" if q else "7"], tmp)
-        results["sweep"] = run("bench_sweep", ["--runs", "6" if q else "24", "--repeats", "1" if q else "3"], tmp)
-        results["solver_steps"] = run("bench_solver_steps", [], tmp)
-        results["paper"] = paper(tmp)
+        control_args = ["--work", str(tmp / "controls"), "--blocks", "1001" if q else "4001",
+                        "--steps", "2000" if q else "5000"]
+        runs = results["controls"]["runs"]
+
+        def controls(after: str) -> dict | None:
+            """The machine controls now (after the benchmark ``after``); None if they failed."""
+            figures = run("bench_controls", control_args, tmp)
+            if "error" in figures:
+                results["controls"].setdefault("errors", []).append({"after": after, "error": figures["error"]})
+                return None
+            figures["after"] = after
+            runs.append(figures)
+            return figures
+
+        def bracketed(name: str, figures: dict, before: dict | None) -> dict | None:
+            """Store ``figures`` with the mean of the controls measured just before and just after them;
+            return the controls after."""
+            after = controls(name)
+            around = [c for c in (before, after) if c]
+            if around and "error" not in figures:
+                figures["controls"] = {key: statistics.fmean(c[key] for c in around)
+                                       for key in ("c_control_ns", "trivial_do_step_ns")}
+            results[name] = figures
+            return after
+
+        last = controls("start")
+        last = bracketed("estimator_fmu", run("bench_estimator_fmu", ["--steps", "2000" if q else "20000",
+                                                                        "--repeats", "3" if q else "15"], tmp), last)
+        last = bracketed("plumbing", run("bench_plumbing", ["--steps", "1000" if q else "3000",
+                                                            "--repeats", "3" if q else "9"], tmp), last)
+        last = bracketed("closed_loop", run("bench_closed_loop", ["--seconds", "1" if q else "5",
+                                                                  "--repeats", "3" if q else "9"], tmp), last)
+        last = bracketed("master", run("bench_master", ["--ssd", str(ROOT / "systems" / "sbw_hil.ssd"),
+                                                        "--repeats", "3" if q else "7"], tmp), last)
+        last = bracketed("sweep", run("bench_sweep", ["--runs", "6" if q else "24", "--repeats", "1" if q else "3"],
+                                      tmp), last)
+        results["solver_steps"] = run("bench_solver_steps", [], tmp)  # accuracy: no controls needed
+        bracketed("paper", paper(tmp), controls("solver_steps"))
     out = HERE / "results"
     out.mkdir(exist_ok=True)
     (out / "latest.json").write_text(json.dumps(results, indent=1), encoding="utf-8")
