@@ -214,18 +214,19 @@ def run_estimator(columns: Mapping[str, np.ndarray], p: EstimatorParameters,
     and ``replay_difference`` in ``sbw-fusion paper``).
     """
     t = np.asarray(columns["time"], dtype=float)
-    dts = np.diff(t, prepend=t[0]) if step is None else np.full(t.size, float(step))
-    est = FusionEstimator(p)
     n = t.size
+    # Python floats, not numpy scalars: the estimator's arithmetic on numpy scalars is about twice
+    # as slow, with the same IEEE results (the FMU is given Python floats too)
+    dts = np.diff(t, prepend=t[0]).tolist() if step is None else [float(step)] * n
+    est = FusionEstimator(p)
     names = REPLAY_OUTPUTS
-    rows = np.empty((n, len(names)))
     get = operator.attrgetter(*names)
-    d, u, r, ay, cur, x = _inputs(columns)
-    if n:
-        rows[0] = get(est.out)
-    step = est.step
-    for i in range(1, n):
-        rows[i] = get(step(dts[i], d[i], u[i], r[i], ay[i], cur[i], x[i]))
+    rows = [get(est.out)] if n else []
+    step_once = est.step
+    samples = zip(dts, *(x.tolist() for x in _inputs(columns)), strict=True)
+    next(samples, None)  # row 0: the outputs after initialisation, no step
+    rows.extend(get(step_once(*sample)) for sample in samples)
+    rows = np.array(rows, dtype=float).reshape(n, len(names))
     return {name: rows[:, j].copy() for j, name in enumerate(names)}
 
 

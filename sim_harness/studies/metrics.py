@@ -113,13 +113,40 @@ def _sample_interval(t: np.ndarray) -> float:
     return float(dt)
 
 
-def _correlation(e: np.ndarray, g: np.ndarray, k: int) -> float:
-    """Normalised (Pearson) correlation of ``e[n]`` and ``g[n - k]`` over their overlap."""
-    a, b = (e[k:], g[: g.size - k]) if k >= 0 else (e[: e.size + k], g[-k:])
-    a = a - a.mean()
-    b = b - b.mean()
-    denom = np.sqrt(np.dot(a, a) * np.dot(b, b))
-    return float(np.dot(a, b) / denom) if denom > 0.0 else 0.0
+def _correlations(e: np.ndarray, g: np.ndarray, k_max: int) -> np.ndarray:
+    """Normalised (Pearson) correlation of ``e[n]`` and ``g[n - k]`` over their overlap, for
+    ``k = -k_max .. k_max``.
+
+    Each shift's sums (of a, b, a^2, b^2 over the overlap) come from cumulative sums and its dot
+    product from one FFT cross-correlation: O(N log N) for all shifts rather than O(N k_max). The
+    signals are centred on their means first (which leaves every correlation as it is and keeps
+    the sums' cancellation small). A shift whose overlap of either signal is constant to within
+    1e-12 of the signal's whole variation has correlation 0.
+    """
+    from scipy import fft
+
+    n = e.size
+    e = e - e.mean()
+    g = g - g.mean()
+    size = fft.next_fast_len(n + k_max, real=True)  # no wrap-around for |k| <= k_max
+    xc = fft.irfft(fft.rfft(e, size) * np.conj(fft.rfft(g, size)), size)  # xc[k] = sum_n e[n + k] g[n]
+    shifts = np.arange(-k_max, k_max + 1)
+    dot = xc[shifts % size]
+    zero = np.zeros(1)
+    ce, cg = np.concatenate((zero, np.cumsum(e))), np.concatenate((zero, np.cumsum(g)))
+    ce2, cg2 = np.concatenate((zero, np.cumsum(e * e))), np.concatenate((zero, np.cumsum(g * g)))
+    m = n - np.abs(shifts)
+    # the overlap: e[lo_e : lo_e + m] against g[lo_g : lo_g + m]
+    lo_e, lo_g = np.maximum(shifts, 0), np.maximum(-shifts, 0)
+    sa, sb = ce[lo_e + m] - ce[lo_e], cg[lo_g + m] - cg[lo_g]
+    var_a = ce2[lo_e + m] - ce2[lo_e] - sa * sa / m
+    var_b = cg2[lo_g + m] - cg2[lo_g] - sb * sb / m
+    cov = dot - sa * sb / m
+    floor_a, floor_b = 1e-12 * ce2[-1], 1e-12 * cg2[-1]
+    ok = (var_a > floor_a) & (var_b > floor_b)
+    rho = np.zeros(shifts.size)
+    rho[ok] = cov[ok] / np.sqrt(var_a[ok] * var_b[ok])
+    return rho
 
 
 def lag(t: Any, est: Any, truth: Any, settle: float = 0.0, max_lag: float = 0.5) -> float:
@@ -168,7 +195,7 @@ def lag(t: Any, est: Any, truth: Any, settle: float = 0.0, max_lag: float = 0.5)
         if np.ptp(x) == 0.0:
             raise LagUndefinedError(f"{name} is constant after settle: the lag is undefined (allowed a varying signal)")
     shifts = np.arange(-k_max, k_max + 1)
-    rho = np.array([_correlation(e, g, int(k)) for k in shifts])
+    rho = _correlations(e, g, k_max)
     i = int(np.argmax(rho))
     if i == 0 or i == rho.size - 1:
         raise LagUndefinedError(f"the correlation peak lies at the edge of the searched range +-{max_lag:g} s: "

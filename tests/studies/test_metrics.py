@@ -271,3 +271,19 @@ def test_evaluate_reports_an_undefined_lag_as_none_and_scores_the_rest():
     assert row["amplitude_error"] == pytest.approx(0.0 - np.ptp(truth), abs=1e-12)
     with pytest.raises(LagUndefinedError, match="constant after settle"):
         lag(t, np.full(t.size, 0.5), truth, 0.0, 0.3)
+
+
+def test_the_correlation_of_every_shift_equals_numpy_s_pearson_over_the_overlap():
+    """The lag's FFT and cumulative-sum correlations against numpy's corrcoef, shift by shift, on
+    seeded noise with an offset, a slow drift and a constant stretch (whose shifts read 0)."""
+    from sim_harness.studies.metrics import _correlations
+
+    rng = np.random.default_rng(7)
+    n, k_max = 2000, 150
+    e = 50.0 + rng.normal(size=n) + np.linspace(0.0, 3.0, n)
+    g = np.concatenate((np.full(400, 2.0), rng.normal(size=n - 400)))
+    rho = _correlations(e, g, k_max)
+    for i, k in enumerate(range(-k_max, k_max + 1)):
+        a, b = (e[k:], g[: n - k]) if k >= 0 else (e[: n + k], g[-k:])
+        assert rho[i] == pytest.approx(np.corrcoef(a, b)[0, 1], abs=1e-12)
+    assert np.all(_correlations(e, np.r_[np.full(n - 100, 1.0), rng.normal(size=100)], 150)[-51:] == 0.0)  # k >= 100: g[: n - k] is constant
