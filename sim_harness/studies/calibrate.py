@@ -19,6 +19,12 @@ GUIDs of its FMUs, which are hashes of their bundled sources and so do not chang
 to the next, the estimator's sources and nominal data): the same inputs give the cached result
 without simulating. The installed file records its key too, so :func:`ensure_calibrated`
 (``sbw-fusion paper``) recalibrates only when an input changed.
+
+A new key runs the manoeuvres again (a minute or two), but the tuning (most of an hour) is
+reused when the recorded runs are bit for bit those of a cached calibration: the cache also keeps
+each result under :func:`runs_key`, the SHA-256 of the same files and of every recorded value.
+So a rebuilt FMU whose outputs did not change (a new GUID from an edited comment, a safer error
+path) costs the runs, not the tuning; the log says which was reused.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from __future__ import annotations
 import hashlib
 import re
 from pathlib import Path
+from typing import Any
 
 from ..cosim.results import atomic_write
 
@@ -41,20 +48,40 @@ SYSTEM = REPO / "systems" / "sbw_plant.ssd"
 _KEY_LINE = re.compile(r"^# inputs key \(sha256\): ([0-9a-f]{64})$", re.MULTILINE)
 
 
+def _hash_files(h) -> None:
+    """The files the calibration depends on besides the FMUs, into ``h``."""
+    files = sorted(CALIBRATION_DIR.glob("*.toml")) + sorted((REPO / "sbw_estimator").glob("*.py"))
+    files += [REPO / "sbw_estimator" / "data" / "vehicle.toml", SYSTEM]
+    for f in files:
+        h.update(f.name.encode() + b"\0" + f.read_bytes())
+
+
 def inputs_key(fmu_files: list[Path]) -> str:
     """SHA-256 over everything the calibration result depends on (FMUs by their GUIDs)."""
     from ..cosim.master import read_fmu_description
 
     h = hashlib.sha256()
-    files = sorted(CALIBRATION_DIR.glob("*.toml")) + sorted((REPO / "sbw_estimator").glob("*.py"))
-    files += [REPO / "sbw_estimator" / "data" / "vehicle.toml", SYSTEM]
-    for f in files:
-        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    _hash_files(h)
     for f in sorted(fmu_files, key=lambda f: f.name):
         md, problem = read_fmu_description(f)
         if md is None:
             raise FileNotFoundError(f"calibration: {problem} (build the FMUs: make fmus)")
         h.update(f.name.encode() + b"\0" + md.guid.encode())
+    return h.hexdigest()
+
+
+def runs_key(runs: dict[str, dict[str, Any]]) -> str:
+    """SHA-256 over the files of :func:`inputs_key` and the recorded runs themselves (each run's
+    name, and each column's name, dtype, shape and bytes, in order): what the tuning reads."""
+    import numpy as np
+
+    h = hashlib.sha256()
+    _hash_files(h)
+    for name, columns in runs.items():
+        h.update(b"run\0" + name.encode() + b"\0")
+        for column, values in columns.items():
+            a = np.ascontiguousarray(values)
+            h.update(f"{column}\0{a.dtype.str}\0{a.shape}\0".encode() + a.tobytes())
     return h.hexdigest()
 
 
@@ -90,10 +117,7 @@ def ensure_calibrated(out_dir: str | Path, *, log=print) -> bool:
 
 def calibrate(out_dir: str | Path, *, install: bool = False, log=print) -> Path:
     """Run (or reuse) the calibration; return the path of ``calibration.toml`` in ``out_dir``."""
-    from sbw_estimator.calibration import calibration_toml, circle_parameters, tune
-    from sbw_estimator.params import CALIBRATION_FILE, EstimatorParameters
-
-    from .scenario import load_scenario, run_scenario
+    from sbw_estimator.params import CALIBRATION_FILE
 
     out = Path(out_dir)
     (out / "cache").mkdir(parents=True, exist_ok=True)
@@ -104,40 +128,64 @@ def calibrate(out_dir: str | Path, *, install: bool = False, log=print) -> Path:
         log(f"calibration inputs unchanged (key {key[:16]}): reusing {cached}")
         text = cached.read_text(encoding="utf-8")
     else:
-        runs = {}
-        for name in dict.fromkeys((CIRCLE, *TUNING)):
-            scenario = load_scenario(CALIBRATION_DIR / f"{name}.toml")
-            result = run_scenario(scenario, out / "runs" / name, formats=(".parquet",))
-            if not result.complete:
-                raise RuntimeError(f"calibration run {name} stopped early: {result.error}")
-            runs[name] = result.columns
-            log(f"ran {name}: {len(result.columns['time'])} rows")
-        # the nominal data sheet values; the calibrated ones start from the shipped file's
-        base = EstimatorParameters()
-        p, points = circle_parameters(runs[CIRCLE], base)
-        log(f"circle test: {len(points)} steady points, |a_y| up to {points[-1].lateral_accel:.2f} m/s2, "
-            f"total trail {p.total_trail * 1e3:.2f} mm, k_eq {points[0].keq:.0f} -> {points[-1].keq:.0f} N/rad")
-        import os
-
-        tuned, info = tune([runs[n] for n in TUNING], p, workers=min(2, os.cpu_count() or 1), log=log)
-        provenance = {"inputs key (sha256)": key, "circle points": len(points),
-                      "DO mean RMSE on the tuning manoeuvres (N.m)": f"{info['do_rmse']:.4f}",
-                      "fusion mean RMSE on the tuning manoeuvres (N.m)": f"{info['fusion_rmse']:.4f}",
-                      "fusion tuning objective": f"{info['fusion_objective']:.4f}",
-                      "paper's fusion mean RMSE on the tuning manoeuvres (N.m)": f"{info['fusion_paper_rmse']:.4f}",
-                      "tuning evaluations": info["evaluations"]}
-        text = calibration_toml(tuned, provenance)
+        runs = _record_runs(out, log)
+        by_runs = out / "cache" / f"runs-{runs_key(runs)[:32]}.toml"
+        if by_runs.is_file():
+            log(f"the recorded runs are bit for bit those of a cached calibration: reusing its tuning ({by_runs.name})")
+            text = _KEY_LINE.sub(f"# inputs key (sha256): {key}", by_runs.read_text(encoding="utf-8"), count=1)
+        else:
+            text = _tune(runs, key, out, log)
+            atomic_write(by_runs, lambda tmp: tmp.write_text(text, encoding="utf-8"))
         atomic_write(cached, lambda tmp: tmp.write_text(text, encoding="utf-8"))
-        rows = "\n".join(f"| {pt.lateral_accel:.2f} | {pt.steer_angle:.4f} | {pt.yaw_rate:.4f} | {pt.keq:.0f} | "
-                         f"{pt.torque:.3f} |" for pt in points)
-        report = (f"# Calibration\n\nInputs key `{key}`.\n\n## Steady-state circular test\n\n"
-                  "| a_y (m/s2) | steer angle (rad) | yaw rate (rad/s) | k_eq (N/rad) | torque (N.m) |\n"
-                  f"|---|---|---|---|---|\n{rows}\n\nTotal trail: {p.total_trail * 1e3:.2f} mm.\n\n"
-                  f"## Tuning\n\n```\n{text}```\n")
-        atomic_write(out / "calibration.md", lambda tmp: tmp.write_text(report, encoding="utf-8"))
     atomic_write(target, lambda tmp: tmp.write_text(text, encoding="utf-8"))
     if install:
         atomic_write(CALIBRATION_FILE, lambda tmp: tmp.write_text(text, encoding="utf-8"))
         log(f"installed {CALIBRATION_FILE} (rebuild the FMUs to ship it: make fmus)")
     return target
+
+
+def _record_runs(out: Path, log) -> dict[str, dict[str, Any]]:
+    """The circle and the tuning manoeuvres on the plant system: name -> recorded columns."""
+    from .scenario import load_scenario, run_scenario
+
+    runs = {}
+    for name in dict.fromkeys((CIRCLE, *TUNING)):
+        scenario = load_scenario(CALIBRATION_DIR / f"{name}.toml")
+        result = run_scenario(scenario, out / "runs" / name, formats=(".parquet",))
+        if not result.complete:
+            raise RuntimeError(f"calibration run {name} stopped early: {result.error}")
+        runs[name] = result.columns
+        log(f"ran {name}: {len(result.columns['time'])} rows")
+    return runs
+
+
+def _tune(runs: dict[str, dict[str, Any]], key: str, out: Path, log) -> str:
+    """The circle's tables and trail, then the tuning: the text of ``calibration.toml`` (and
+    ``out/calibration.md``, what was found)."""
+    import os
+
+    from sbw_estimator.calibration import calibration_toml, circle_parameters, tune
+    from sbw_estimator.params import EstimatorParameters
+
+    # the nominal data sheet values; the calibrated ones start from the shipped file's
+    base = EstimatorParameters()
+    p, points = circle_parameters(runs[CIRCLE], base)
+    log(f"circle test: {len(points)} steady points, |a_y| up to {points[-1].lateral_accel:.2f} m/s2, "
+        f"total trail {p.total_trail * 1e3:.2f} mm, k_eq {points[0].keq:.0f} -> {points[-1].keq:.0f} N/rad")
+    tuned, info = tune([runs[n] for n in TUNING], p, workers=min(2, os.cpu_count() or 1), log=log)
+    provenance = {"inputs key (sha256)": key, "circle points": len(points),
+                  "DO mean RMSE on the tuning manoeuvres (N.m)": f"{info['do_rmse']:.4f}",
+                  "fusion mean RMSE on the tuning manoeuvres (N.m)": f"{info['fusion_rmse']:.4f}",
+                  "fusion tuning objective": f"{info['fusion_objective']:.4f}",
+                  "paper's fusion mean RMSE on the tuning manoeuvres (N.m)": f"{info['fusion_paper_rmse']:.4f}",
+                  "tuning evaluations": info["evaluations"]}
+    text = calibration_toml(tuned, provenance)
+    rows = "\n".join(f"| {pt.lateral_accel:.2f} | {pt.steer_angle:.4f} | {pt.yaw_rate:.4f} | {pt.keq:.0f} | "
+                     f"{pt.torque:.3f} |" for pt in points)
+    report = (f"# Calibration\n\nInputs key `{key}`.\n\n## Steady-state circular test\n\n"
+              "| a_y (m/s2) | steer angle (rad) | yaw rate (rad/s) | k_eq (N/rad) | torque (N.m) |\n"
+              f"|---|---|---|---|---|\n{rows}\n\nTotal trail: {p.total_trail * 1e3:.2f} mm.\n\n"
+              f"## Tuning\n\n```\n{text}```\n")
+    atomic_write(out / "calibration.md", lambda tmp: tmp.write_text(report, encoding="utf-8"))
+    return text
 

@@ -107,6 +107,37 @@ def test_the_installed_calibration_is_that_of_the_current_inputs(plant_fmus) -> 
     assert installed_key() == inputs_key(plant)
 
 
+def test_a_recalibration_on_bit_identical_runs_reuses_the_tuning(tmp_path, monkeypatch) -> None:
+    """A new inputs key (a rebuilt FMU) records the runs again; when they are bit for bit those
+    of a cached calibration its tuning is reused under the new key, and one changed bit of one
+    recorded value tunes again. The recording and the tuning are stand-ins here; the key of the
+    runs is computed from their values."""
+    import numpy as np
+
+    from sim_harness.studies import calibrate as cal
+
+    recorded = {"steady_circle": {"time": np.arange(3.0), "x": np.array([0.1, 0.2, 0.3])}}
+    tuned: list[str] = []
+
+    def tune(runs, key, out, log):
+        tuned.append(key)
+        return f"# inputs key (sha256): {key}\nvalue = {len(tuned)}\n"
+
+    monkeypatch.setattr(cal, "_record_runs", lambda out, log: {n: dict(c) for n, c in recorded.items()})
+    monkeypatch.setattr(cal, "_tune", tune)
+    keys = iter(["a" * 64, "b" * 64, "c" * 64])
+    monkeypatch.setattr(cal, "current_key", lambda: next(keys))
+    logged: list[str] = []
+    first = cal.calibrate(tmp_path, log=logged.append).read_text(encoding="utf-8")
+    second = cal.calibrate(tmp_path, log=logged.append).read_text(encoding="utf-8")
+    assert tuned == ["a" * 64]
+    assert second == first.replace("a" * 64, "b" * 64) and "value = 1" in second
+    assert "bit for bit those of a cached calibration" in logged[-1]
+    recorded["steady_circle"]["x"] = np.array([0.1, np.nextafter(0.2, 1.0), 0.3])
+    assert "value = 2" in cal.calibrate(tmp_path, log=logged.append).read_text(encoding="utf-8")
+    assert tuned == ["a" * 64, "c" * 64]
+
+
 # ------------------------------------------------------------- the run
 
 
