@@ -141,6 +141,49 @@ def largest_difference(ours: dict[str, Any], reference: dict[str, Any]) -> float
     return worst
 
 
+#: the estimator's inputs in the order of FusionEstimator.step
+INPUT_ORDER = ("steer_angle", "vehicle_speed", "yaw_rate", "lateral_accel", "motor_current", "rack_position")
+
+
+def run_dr(columns: dict[str, Any], p: Any, step: float | None = None) -> Any:
+    """The estimator's ``torque_dr`` replayed offline, N.m: what
+    ``sbw_estimator.calibration.run_estimator(columns, p, step)["torque_dr"]`` gives, bit for bit,
+    without the DO and the fusions (DR reads neither; ``dr_nologic`` is DR alone). The same
+    samples are rejected (the output held), the saturation logic restarts after them as the
+    estimator's does, and the output is 0 below ``min_speed``."""
+    import numpy as np
+
+    from sbw_estimator.calibration import SIGNALS
+    from sbw_estimator.estimator import FusionEstimator
+
+    t = np.asarray(columns["time"], dtype=float)
+    n = t.size
+    dts = np.diff(t, prepend=t[0]).tolist() if step is None else [float(step)] * n
+    est = FusionEstimator(p)
+    valid, dr = est._valid, est.dr
+    torque = est.out.torque_dr
+    out = [torque] if n else []
+    gap = False
+    inputs = (np.asarray(columns[SIGNALS[k]], dtype=float).tolist() for k in INPUT_ORDER)
+    samples = zip(dts, *inputs, strict=True)
+    next(samples, None)
+    for dt, d, u, r, ay, cur, x in samples:
+        try:
+            ok = valid(dt, d, u, r, ay, cur, x)
+        except TypeError:
+            ok = False
+        if not ok:
+            gap = True
+        else:
+            if gap:
+                dr.logic.restart()
+                gap = False
+            rec = dr.reconstruct(d, u, r, ay, dt)
+            torque = 0.0 if rec is None else rec.torque
+        out.append(torque)
+    return np.array(out, dtype=float)
+
+
 def run_evaluation(path: str, out_dir: str, oracle: bool = True, system: str | None = None) -> dict[str, Any]:
     """Worker: one evaluation scenario, co-simulated and scored (on ``system`` instead of the
     scenario's own if given). Never raises: a failure is returned as ``{"scenario", "error"}``,
@@ -184,8 +227,8 @@ def run_evaluation(path: str, out_dir: str, oracle: bool = True, system: str | N
         difference = max((float(np.max(np.abs(replay[f"torque_{m}"] - c[FMU_METHODS[m]]))) for m in compared),
                          default=float("nan"))
         offline = {"time": np.asarray(c["time"]),
-                   "dr_nologic": run_estimator(c, dataclasses.replace(shipped, saturation_logic=False),
-                                                step=scenario.step_size)["torque_dr"]}
+                   "dr_nologic": run_dr(c, dataclasses.replace(shipped, saturation_logic=False),
+                                        step=scenario.step_size)}
         if oracle and name in PAPER_SCENARIOS:
             mu, plant = plant_overrides(scenario)
             offline["oracle"] = run_oracle(c, mu, **plant)

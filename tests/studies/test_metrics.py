@@ -286,4 +286,5 @@ def test_the_correlation_of_every_shift_equals_numpy_s_pearson_over_the_overlap(
     for i, k in enumerate(range(-k_max, k_max + 1)):
         a, b = (e[k:], g[: n - k]) if k >= 0 else (e[: n + k], g[-k:])
         assert rho[i] == pytest.approx(np.corrcoef(a, b)[0, 1], abs=1e-12)
-    assert np.all(_correlations(e, np.r_[np.full(n - 100, 1.0), rng.normal(size=100)], 150)[-51:] == 0.0)  # k >= 100: g[: n - k] is constant
+    flat = np.r_[np.full(n - 100, 1.0), rng.normal(size=100)]
+    assert np.all(_correlations(e, flat, 150)[-51:] == 0.0)  # k >= 100: flat[: n - k] is constant

@@ -107,6 +107,39 @@ def test_the_installed_calibration_is_that_of_the_current_inputs(plant_fmus) -> 
     assert installed_key() == inputs_key(plant)
 
 
+@pytest.mark.parametrize("logic", [True, False])
+def test_the_dr_replay_is_the_estimators_torque_dr_bit_for_bit(logic) -> None:
+    """run_dr (DR alone, what the reproduction's 'DR, logic off' needs) against the whole
+    estimator's replay: a sine into the limit, a stretch below min_speed, NaN and out-of-range
+    samples (held, then the logic restarts) and one step of another length."""
+    import dataclasses
+
+    from sbw_estimator.calibration import run_estimator
+    from sbw_estimator.params import EstimatorParameters
+    from sim_harness.studies.paper import run_dr
+
+    rng = np.random.default_rng(11)
+    n = 6000
+    t = np.arange(n) * 1e-3
+    t[4000:] += 2e-4  # one step 1.2 ms
+    steer = 0.08 * np.sin(2 * math.pi * 0.4 * t)
+    speed = np.where((t > 2.0) & (t < 2.6), 0.5, 22.0)  # below min_speed for 0.6 s
+    ay = np.clip(200.0 * steer, -4.0, 4.0) + 0.06 * rng.standard_normal(n)  # a_y stops following
+    cols = {"time": t, "rack.steer_angle": steer, "vehicle.vehicle_speed": speed,
+            "vehicle.yaw_rate": ay / 22.0 + 0.004 * rng.standard_normal(n), "vehicle.lateral_accel": ay,
+            "rack.motor_current": 30.0 * steer + 0.6 * rng.standard_normal(n),
+            "rack.rack_position": np.round(0.135 * steer / 1e-5) * 1e-5}
+    cols["vehicle.lateral_accel"][[1500, 1501, 3300]] = np.nan
+    cols["rack.steer_angle"][4500] = 10.0  # beyond max_steer_angle
+    p = dataclasses.replace(EstimatorParameters(), saturation_logic=logic)
+    whole = run_estimator(cols, p)["torque_dr"]
+    alone = run_dr(cols, p)
+    assert np.array_equal(alone, whole)
+    assert np.array_equal(run_dr(cols, p, step=1e-3), run_estimator(cols, p, step=1e-3)["torque_dr"])
+    assert np.any(whole[2100:2500] == 0.0) and np.ptp(whole) > 1.0
+    assert np.any(run_estimator(cols, p)["saturation_active"] > 0.5) == logic  # channel 2 is reached
+
+
 def test_a_recalibration_on_bit_identical_runs_reuses_the_tuning(tmp_path, monkeypatch) -> None:
     """A new inputs key (a rebuilt FMU) records the runs again; when they are bit for bit those
     of a cached calibration its tuning is reused under the new key, and one changed bit of one
