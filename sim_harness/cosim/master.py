@@ -74,6 +74,7 @@ from typing import Any
 
 import numpy as np
 
+from .archive import UnsafeArchiveError
 from .fmus import extracted, file_sha256, make_callbacks, read_fmu_description, variable_unit
 from .instances import POOL, Instance
 from .limits import check_run
@@ -159,6 +160,9 @@ def simulate(
     ------
     SystemDefinitionError
         Any problem with the FMUs, connections, parameters or records, before instantiation.
+    UnsafeArchiveError
+        An FMU archive whose extraction finds what its central directory hid (an entry larger or
+        other than it declares): bad input, not a failed run, so no result is returned.
     ValueError
         An invalid time grid or algorithm.
     """
@@ -203,6 +207,8 @@ def simulate(
             for comp in components:
                 sha = meta["components"][comp.name]["sha256"]
                 instances[comp.name] = POOL.take(comp, plan.mds[comp.name], extracted(comp.fmu, sha), sha, log)
+        except UnsafeArchiveError:  # bad input found only while extracting (a lying central directory)
+            raise
         except Exception as exc:  # noqa: BLE001 - instantiation failures are FMU errors
             error = f"instantiating: {exc}"
         if error is None:

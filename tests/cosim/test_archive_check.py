@@ -47,6 +47,12 @@ BAD = {
     "symlink": ("resources/passwd", True),
     "duplicate": ("modelDescription.xml", False),
     "duplicate_after_normalising": ("resources/x/../../modelDescription.xml", False),
+    # shapes no file system extracts (issue 25, finding 8): each once exited 1 at instantiation
+    # after writing an empty result, and validate said valid
+    "file_beside_its_folder": ("modelDescription.xml/y", False),  # a file x, then an entry x/y
+    "folder_beside_a_file": ("resources", False),  # entries resources/..., then a file resources
+    "long_name": ("resources/" + "n" * 300, False),  # over the 255 bytes of a name
+    "deep": ("/".join(["d"] * 90) + "/f", False),  # 90 levels of folders
 }
 
 
@@ -99,3 +105,33 @@ def test_good_fmus_still_validate(tmp_path):
     assert done.stdout.count(": valid") == len(list(BUILT.glob("*.fmu"))) + 1
     assert safe_extract(copy, tmp_path / "out") == tmp_path / "out"
     assert (tmp_path / "out" / "modelDescription.xml").is_file()
+
+
+def test_an_archive_refused_only_while_extracting_is_bad_input_with_nothing_written(tmp_path):
+    """An entry whose central directory understates its size passes the check before the run
+    and is caught while extracting: that is still bad input (exit 2, nothing written), not an
+    FMU that failed to instantiate (it was exit 1 with an empty result written)."""
+    import random
+    import struct
+
+    fmu = tmp_path / "Driver.fmu"
+    with zipfile.ZipFile(BUILT / "Driver.fmu") as zin, zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.infolist():
+            zout.writestr(item, zin.read(item))
+        zout.writestr("resources/data.bin", random.Random(2).randbytes(300_000))  # the last entry
+    data = bytearray(fmu.read_bytes())
+    with zipfile.ZipFile(fmu) as zf:
+        offset = zf.getinfo("resources/data.bin").header_offset
+    central = data.rfind(b"PK\x01\x02")  # the last entry's central directory record
+    for at in (offset + 22, central + 24):  # its uncompressed size, local header and central directory
+        struct.pack_into("<I", data, at, 1000)
+    fmu.write_bytes(bytes(data))
+    assert cli("validate", fmu).returncode == 0  # the central directory looks harmless
+
+    fmus = {n: BUILT / f"{n}.fmu" for n in PLANT} | {"Driver": fmu}
+    ssd = system_on("sbw_plant_python.ssd", fmus, tmp_path)
+    done = cli("simulate", ssd, "--stop-time", "0.01", "--output", tmp_path / "r.csv")
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert f"{fmu}: archive entry 'resources/data.bin' does not inflate to its declared size and CRC" in done.stderr
+    assert "instantiating" not in done.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["Driver.fmu", "fmus", "sbw_plant_python.ssd"]
