@@ -166,12 +166,19 @@ def _file_parameter(path: Path, key: str, value: Any) -> Any:
 
 def read_toml(path: Path, error: type[InputError], missing: str) -> tuple[str, dict[str, Any]]:
     """The text and the table of the TOML file ``path``; ``error(missing)`` if it does not exist,
-    ``error`` naming the file and the parser's message if it is not valid TOML."""
+    ``error`` naming the file and the parser's message if it is not valid TOML, not UTF-8 (what
+    TOML allows) or cannot be read."""
     try:
         text = path.read_text(encoding="utf-8")
         return text, tomllib.loads(text)
     except FileNotFoundError:
         raise error(missing) from None
+    except UnicodeDecodeError as exc:
+        line = exc.object[:exc.start].count(b"\n") + 1
+        raise error(f"{path}:{line}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset {exc.start}): "
+                    "allowed a TOML file in UTF-8") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot be read ({exc.strerror or exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path}: not valid TOML: {exc}") from None
 

@@ -136,7 +136,7 @@ def _scalar(value: Any) -> bool:
 def load_sweep(path: str | Path) -> Sweep:
     """Read and check a sweep file. Raises :class:`SweepError` (or the scenario's ScenarioError)."""
     path = Path(path)
-    _, raw = read_toml(path, SweepError, f"{path}: no such sweep file")
+    text, raw = read_toml(path, SweepError, f"{path}: no such sweep file")
     unknown = sorted(set(raw) - _TOP)
     if unknown:
         raise SweepError(f"{path}: unknown key(s) {', '.join(unknown)}: allowed {', '.join(sorted(_TOP))}")
@@ -189,6 +189,9 @@ def load_sweep(path: str | Path) -> Sweep:
         if (dist in ("integers", "uniform") and not lo < hi) or (dist == "normal" and not hi >= 0):
             raise SweepError(f"{path}: [random] {key} = {{ {dist} = {args} }}: allowed {DISTRIBUTIONS[dist]} "
                              "with low < high (normal: std >= 0)")
+        if dist == "integers" and not math.ceil(lo) < math.ceil(hi):
+            raise SweepError(f"{_at(path, text, 'random', key)}: [random] {key} = {{ {dist} = {args} }}: no integer "
+                             "lies in [low, high): allowed [low, high) with an integer in it")
         random[key] = (dist, lo, hi)
     same = {}
     for key, source in dict(raw.get("same", {})).items():
@@ -199,10 +202,56 @@ def load_sweep(path: str | Path) -> Sweep:
     twice = sorted((set(grid) & set(random)) | (set(same) & (set(grid) | set(random))))
     if twice:
         raise SweepError(f"{path}: {', '.join(twice)} swept in more than one of [grid], [random], [same]")
-    _check_types(path, scenario, grid, random, same)
+    _check_types(path, text, scenario, grid, random, same)
     return Sweep(name=name, path=path, scenario=scenario, seed=seed, timeout=float(timeout), oracle=oracle,
                  record=record, grid=grid, draws=draws, random=random, same=same,
                  description=str(raw.get("description", "")))
+
+
+#: the bounds numpy's ``Generator.integers`` draws int64 values between: [low, high)
+_INT64 = (-(2**63), 2**63)
+
+
+def _draw_problem(dist: str, lo: float, hi: float, seconds: bool) -> str | None:
+    """What numpy cannot draw from ``{ dist = [lo, hi] }`` whatever the variable (None if it can):
+    integers beyond int64, uniform draws over a width past the largest float; for ``stop_time`` /
+    ``step_size`` (``seconds``), a draw that is not > 0."""
+    if dist == "integers":
+        low, high = math.ceil(lo), math.ceil(hi)
+        if low < _INT64[0] or high > _INT64[1]:
+            return (f"integers up to {high - 1:.4g}: allowed low >= -2**63 and high <= 2**63 "
+                    "(the 64-bit integers numpy draws)")
+    elif dist == "uniform" and not math.isfinite(hi - lo):
+        return f"a width of {hi - lo:g}: allowed high - low below {sys.float_info.max:.4g} (the largest float)"
+    if seconds and not lo > 0:
+        return f"draws {lo:g} s or less: allowed a number of seconds in (0, inf)"
+    return None
+
+
+def _draw_ends(dist: str, lo: float, hi: float) -> list[tuple[str, Any]]:
+    """``(which, value)``: the values a draw must be able to take: the lowest and the highest of
+    integers and uniform draws (high excluded), the mean of a normal one (whose tails reach
+    every value: a tail draw outside the range fails its run)."""
+    if dist == "integers":
+        return [("lowest", math.ceil(lo)), ("highest", math.ceil(hi) - 1)]
+    if dist == "uniform":
+        return [("lowest", lo), ("highest, just below high,", math.nextafter(hi, lo))]
+    return [("mean", lo)]
+
+
+def _at(path: Path, text: str, section: str, key: str) -> str:
+    """``path:line`` of ``key`` in the TOML table ``[section]`` of ``text`` (``path`` if not found)."""
+    table = None
+    for number, line in enumerate(text.splitlines(), 1):
+        stripped = line.strip()
+        if stripped.startswith("[") and not stripped.startswith("[["):
+            table = stripped[1:stripped.find("]")].strip()
+            continue
+        if table == section:
+            m = re.match(r"""\s*("[^"]*"|'[^']*'|[A-Za-z0-9_.-]+)\s*=""", line)
+            if m and m.group(1).strip("\"'") == key:
+                return f"{path}:{number}"
+    return str(path)
 
 
 def _a(word: str) -> str:
@@ -224,11 +273,16 @@ def _variables(path: Path, scenario: Scenario) -> dict[str, tuple[Any, str]]:
     return out
 
 
-def _check_types(path: Path, scenario: Scenario, grid: dict[str, list[Any]],
+def _check_types(path: Path, text: str, scenario: Scenario, grid: dict[str, list[Any]],
                  random: dict[str, tuple[str, float, float]], same: dict[str, str]) -> None:
     """Every swept name is a parameter of the scenario's FMUs and every value (grid, draws,
-    [same] sources) is of its type: refused now, with the file, the key and the value, rather
-    than in every run. (A value of the right type outside the declared range fails its run.)"""
+    [same] sources) is of its type; no grid lists a value twice (each would be the same run, of
+    the same run id); every draw's ends (:func:`_draw_ends`) are of the type and in the range
+    the FMU declares. Refused now, with the file, the key and the value, rather than in every run
+    or after the planning. (A grid value of the right type outside the declared range fails its
+    own run, recorded with the range; a draw's ends are checked, as which runs would fail is
+    left to chance.)"""
+    from ..cosim.limits import check_range
     from ..cosim.system import coerce
 
     variables = _variables(path, scenario)
@@ -257,28 +311,57 @@ def _check_types(path: Path, scenario: Scenario, grid: dict[str, list[Any]],
             raise SweepError(f"{path}: [{section}] {key} = {value!r}: {exc}: allowed {_ALLOWED.get(v.type, v.type)} "
                              f"({key} is {_a(v.type)} {v.causality} of {model})") from None
 
-    def check_draws(section: str, key: str, found, dist: str) -> None:
+    def check_draws(section: str, key: str, found, spec: tuple[str, float, float], drawn: str) -> None:
         if found is None:
             return
         v, model = found
+        dist = spec[0]
         if not (v.type == "Real" or (dist == "integers" and v.type in ("Integer", "Enumeration"))):
             allowed = "{ integers = [low, high) }" if v.type in ("Integer", "Enumeration") else "no distribution"
             raise SweepError(f"{path}: [{section}] {key}: {dist} draws are not values of {_a(v.type)} {v.causality} "
                              f"of {model}: allowed {allowed}")
+        for which, value in _draw_ends(*spec):
+            try:
+                check_range(v, coerce(v, value))
+            except ValueError as exc:
+                raise SweepError(
+                    f"{_at(path, text, section, key)}: [{section}] {key}: the {which} draw of {drawn}, {value!r}: "
+                    f"{exc}{'' if 'allowed' in str(exc) else f': allowed {_ALLOWED.get(v.type, v.type)}'} "
+                    f"({key} is {_a(v.type)} {v.causality} of {model})") from None
+
+    def check_repeats(key: str, found, values: list[Any]) -> None:
+        """No value twice in a grid (as the variable's type: 1 and 1.0 are one Real)."""
+        first: dict[Any, int] = {}
+        for i, value in enumerate(values, 1):
+            same_value = float(value) if found is None else coerce(found[0], value)
+            if same_value in first:
+                j = first[same_value]
+                twice = (f"{value!r} twice" if values[j - 1] == value and type(values[j - 1]) is type(value) else
+                         f"{values[j - 1]!r} and {value!r}, one value")
+                raise SweepError(f"{_at(path, text, 'grid', key)}: [grid] {key} lists {twice} (values {j} and {i} of "
+                                 f"{len(values)}): every run would be made twice, with one run id; allowed: distinct "
+                                 "values (remove the repeat)")
+            first[same_value] = i
 
     for key, values in grid.items():
         found = variable("grid", key)
         for value in values:
             check("grid", key, found, value)
-    for key, (dist, _, _) in random.items():
-        check_draws("random", key, variable("random", key), dist)
+        check_repeats(key, found, values)
+    for key, spec in random.items():
+        check_draws("random", key, variable("random", key), spec, f"{{ {spec[0]} = [{spec[1]:g}, {spec[2]:g}] }}")
+        problem_text = _draw_problem(*spec, key in _SCENARIO_KEYS)
+        if problem_text:
+            raise SweepError(f"{_at(path, text, 'random', key)}: [random] {key} = "
+                             f"{{ {spec[0]} = [{spec[1]:g}, {spec[2]:g}] }}: {problem_text}")
     for key, source in same.items():
         found = variable("same", key)
         if source in grid:
             for value in grid[source]:
                 check("same", key, found, value)
         elif source in random:
-            check_draws("same", key, found, random[source][0])
+            spec = random[source]
+            check_draws("same", key, found, spec, f"{source} ({{ {spec[0]} = [{spec[1]:g}, {spec[2]:g}] }})")
         elif source in scenario.overrides:
             check("same", key, found, scenario.overrides[source])
         else:
@@ -354,6 +437,9 @@ def expand(sweep: Sweep, identity: str = "") -> list[Run]:
     """The sweep's runs, in order: grid points (the last key fastest), then draws per point.
 
     ``identity`` (the scenario and FMU fingerprint, :func:`fingerprint`) enters each run id.
+    Every run id is distinct: a grid lists no value twice (:func:`load_sweep`), and two draws
+    that give the same values (integers from a small range) are both kept, as a Monte Carlo
+    sample counts each draw, the later one's id also hashing how many came before it.
     """
     import numpy as np
 
@@ -362,6 +448,7 @@ def expand(sweep: Sweep, identity: str = "") -> list[Run]:
         rng = np.random.default_rng([sweep.seed, d])
         draws.append({k: _draw(rng, *spec) for k, spec in sweep.random.items()})
     runs = []
+    repeats: dict[str, int] = {}
     keys = list(sweep.grid)
     for point in itertools.product(*(sweep.grid[k] for k in keys)):
         for drawn in draws:
@@ -375,7 +462,13 @@ def expand(sweep: Sweep, identity: str = "") -> list[Run]:
                     raise SweepError(f"{sweep.path}: [same] {key} = {source!r}: {source} is neither swept nor set "
                                      "by the scenario")
             text = json.dumps({"identity": identity, "params": params}, sort_keys=True)
+            repeat = repeats[text] = repeats.get(text, -1) + 1
+            if repeat:  # (the first keeps the id it always had)
+                text = json.dumps({"identity": identity, "params": params, "repeat": repeat}, sort_keys=True)
             runs.append(Run(hashlib.sha256(text.encode()).hexdigest()[:16], len(runs), params))
+    ids = {r.run_id for r in runs}
+    if len(ids) != len(runs):  # (16 hex digits of SHA-256: never seen; refused rather than miscounted)
+        raise SweepError(f"{sweep.path}: {len(runs) - len(ids)} run ids are given twice; allowed: distinct runs")
     return runs
 
 
@@ -504,6 +597,9 @@ class SweepResult:
 
 
 def _completed(out: Path, runs: list[Run]) -> dict[str, dict[str, Any]]:
+    """The records of ``runs`` complete in ``out``: ``runs/<run_id>.json`` says ``ok``, is the
+    record of this run (its id and parameters, not another file copied there) and the run's time
+    series is there. Counted per distinct run id (every run has its own, :func:`expand`)."""
     done = {}
     for run in runs:
         path = out / "runs" / f"{run.run_id}.json"
@@ -512,7 +608,9 @@ def _completed(out: Path, runs: list[Run]) -> dict[str, dict[str, Any]]:
                 rec = json.loads(path.read_text(encoding="utf-8"))
             except (OSError, ValueError):
                 continue
-            if rec.get("status") == "ok" and (out / "timeseries" / f"run_id={run.run_id}" / "data.parquet").is_file():
+            if (isinstance(rec, dict) and rec.get("status") == "ok" and rec.get("run_id") == run.run_id
+                    and rec.get("params") == run.params
+                    and (out / "timeseries" / f"run_id={run.run_id}" / "data.parquet").is_file()):
                 done[run.run_id] = rec
     return done
 

@@ -88,10 +88,64 @@ def table(path: Path) -> dict[str, list]:
      r"allowed \{ integers = \[low, high\) \}"),
     ('[same]\n"vehicle.mu" = "driver.maneuver"\n', r"\[same\] vehicle.mu = 'sine': 'sine' is not a number"),
     ('[same]\n"vehicle.mu" = "vehicle.nothing"\n', r"vehicle.nothing is neither swept nor set by the scenario"),
+    # issue 25, finding 9: draws checked against numpy's bounds, the variable's type and its declared range
+    ('[random]\n"vehicle.sensor_seed" = { integers = [0, 1e30] }\n',
+     r"bad.toml:6: \[random\] vehicle.sensor_seed: the highest draw of \{ integers = \[0, 1e\+30\] \}, "
+     r"1000000000000000019884624838655: 1000000000000000019884624838655 is outside the 32-bit range of an FMI "
+     r"Integer: allowed an integer \(vehicle.sensor_seed is an Integer parameter of VehiclePlantNative\)$"),
+    ('[random]\n"vehicle.road_class" = { integers = [2, 9] }\n',
+     r"the highest draw of \{ integers = \[2, 9\] \}, 8: 8 is outside the range the FMU declares for it: "
+     r"allowed one of 0, 1, 2, 3, 4, 5 \(vehicle.road_class is an Integer"),
+    ('[random]\n"vehicle.mass" = { integers = [1000, 1e30] }\n', r"the highest draw .* is outside the range the "
+                                                                  r"FMU declares for it: allowed \(0.0, 100000.0\] kg"),
+    ('[random]\n"vehicle.sensor_seed" = { integers = [0.2, 0.5] }\n',
+     r"bad.toml:6: \[random\] vehicle.sensor_seed = \{ integers = \[0.2, 0.5\] \}: no integer lies"),
+    ('[random]\n"vehicle.mu" = { uniform = [0.0, 0.5] }\n',
+     r"vehicle.mu: the lowest draw of \{ uniform = \[0, 0.5\] \}, 0.0: 0.0 is outside the range the FMU declares "
+     r"for it: allowed \(0.0, 1.5\] \(vehicle.mu is a Real parameter of VehiclePlantNative\)$"),
+    ('[random]\n"vehicle.mu" = { uniform = [0.5, 1.6] }\n', r"vehicle.mu: the highest, just below high, draw of "
+                                                             r"\{ uniform = \[0.5, 1.6\] \}, 1.59"),
+    ('[random]\n"vehicle.mass" = { normal = [-5.0, 1.0] }\n',
+     r"vehicle.mass: the mean draw of \{ normal = \[-5, 1\] \}"),
+    ('[random]\n"stop_time" = { uniform = [-1e308, 1e308] }\n',
+     r"stop_time = \{ uniform = \[-1e\+308, 1e\+308\] \}: a width of inf: allowed high - low below 1.798e\+308"),
+    ('[random]\n"stop_time" = { uniform = [0.0, 1.0] }\n', r"draws 0 s or less: allowed a number of seconds in "
+                                                            r"\(0, inf\)"),
+    ('[random]\n"vehicle.mu" = { uniform = [0.5, 0.8] }\n[same]\n"vehicle.sensor_seed" = "vehicle.mu"\n',
+     r"\[same\] vehicle.sensor_seed: uniform draws are not values of an Integer"),
+    ('[random]\n"vehicle.speed_init" = { uniform = [50.0, 150.0] }\n'
+     '[same]\n"driver.target_speed" = "vehicle.speed_init"\n',
+     r"\[random\] vehicle.speed_init: the highest, just below high, draw"),
+    # issue 25, finding 7: a value twice in a grid (as the variable's type) is refused, naming the line
+    ('[grid]\n"vehicle.mu" = [0.5, 0.5]\n',
+     r"bad.toml:6: \[grid\] vehicle.mu lists 0.5 twice \(values 1 and 2 of 2\): every run would be made twice, "
+     r"with one run id; allowed: distinct values \(remove the repeat\)$"),
+    ('[grid]\n"vehicle.mu" = [0.8, 1, 0.5, 1.0]\n', r"bad.toml:6: \[grid\] vehicle.mu lists 1 and 1.0, one value "
+                                                     r"\(values 2 and 4 of 4\)"),
+    ('[grid]\n"vehicle.road_class" = [0, 2, 2.0]\n', r"vehicle.road_class lists 2 and 2.0, one value"),
+    ('[grid]\n"stop_time" = [1, 2.0, 1.0]\n', r"\[grid\] stop_time lists 1 and 1.0, one value \(values 1 and 3"),
+    ('[grid]\n"driver.maneuver" = ["dlc", "sine", "dlc"]\n', r"driver.maneuver lists 'dlc' twice \(values 1 and 3"),
+    ('[grid]\n"vehicle.mu" = [\n  0.4,\n  0.6,\n]\n"driver.target_speed" = [20, 20]\n',
+     r"bad.toml:10: \[grid\] driver.target_speed lists 20 twice"),
 ])
 def test_a_bad_sweep_file_is_refused_with_what_is_allowed(bench, body: str, message: str) -> None:
     with pytest.raises(SweepError, match=message):
         load_sweep(sweep_file(bench, "bad", body))
+
+
+def test_draws_within_the_declared_range_are_fine(bench) -> None:
+    sweep = load_sweep(sweep_file(bench, "ok", '[random]\n"vehicle.mu" = { uniform = [0.5, 1.5] }\n'
+                                              '"vehicle.sensor_seed" = { integers = [0, 2147483648] }\n'))
+    assert sweep.random == {"vehicle.mu": ("uniform", 0.5, 1.5), "vehicle.sensor_seed": ("integers", 0.0, 2.0**31)}
+
+
+def test_a_sweep_file_that_is_not_utf8_is_refused_naming_the_file_and_the_line(bench) -> None:
+    """Issue 25, finding 9: a sweep file in Latin-1 gave a bare UnicodeDecodeError, no file named."""
+    path = bench / "latin1.toml"
+    path.write_bytes(b'name = "latin1"\nscenario = "scenarios/sine_2hz.toml"\ndescription = "\xb5 = 0.5"\n')
+    with pytest.raises(SweepError) as info:
+        load_sweep(path)
+    assert str(info.value) == (f"{path}:3: not UTF-8 text (byte 0xb5 at offset 68): allowed a TOML file in UTF-8")
 
 
 def test_the_runs_are_the_grid_times_numpys_seeded_draws(bench) -> None:
@@ -280,6 +334,70 @@ def test_cli_sweep_exit_status_and_bad_input(bench, embedded, tmp_path, capsys) 
     err = capsys.readouterr().err
     assert "--workers 0: allowed an integer >= 1" in err and "no such sweep file" in err
     assert not (tmp_path / "x").exists()
+
+
+def test_a_value_twice_in_a_grid_is_refused_before_anything_is_written(bench, tmp_path, capsys) -> None:
+    """Issue 25, finding 7: ``vehicle.mu = [0.5, 0.5]`` ran, then exited 2 with only a run id as
+    the message and wrote no metrics. Now refused before the planning, naming the line, the key
+    and the value, with nothing written."""
+    from sim_harness.cli import main
+
+    path = sweep_file(bench, "twice", '[grid]\n"stop_time" = [1.0]\n"vehicle.mu" = [0.5, 0.5]\n')
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1"]) == 2
+    done = capsys.readouterr()
+    assert (f"sbw-fusion sweep: error: {path}:7: [grid] vehicle.mu lists 0.5 twice (values 1 and 2 of 2): every run "
+            "would be made twice, with one run id; allowed: distinct values (remove the repeat)") in done.err
+    assert "runs (" not in done.out  # refused before the planning
+    assert not out.exists()
+
+
+def test_draws_beyond_the_variables_type_are_refused_before_the_planning(bench, tmp_path, capsys) -> None:
+    """Issue 25, finding 9: ``integers = [0, 1e30]`` failed after the planning with numpy's
+    'high is out of bounds for int64'."""
+    from sim_harness.cli import main
+
+    out = tmp_path / "out"
+    for body, message in (('"vehicle.sensor_seed" = { integers = [0, 1e30] }', "is outside the 32-bit range of an "
+                                                                               "FMI Integer: allowed an integer"),
+                          ('"vehicle.mass" = { integers = [1000, 1e30] }', "allowed (0.0, 100000.0] kg"),
+                          ('"vehicle.mu" = { uniform = [0, 1] }', "allowed (0.0, 1.5]")):
+        path = sweep_file(bench, "huge_draws", f"[grid]\n\"stop_time\" = [1.0]\n[random]\n{body}\n")
+        assert main(["sweep", str(path), "--out", str(out), "--workers", "1"]) == 2
+        done = capsys.readouterr()
+        assert f"sbw-fusion sweep: error: {path}:8: [random] " in done.err and message in done.err, done.err
+        assert "runs (" not in done.out and "int64" not in done.err
+        assert not out.exists()
+
+
+def test_draws_that_repeat_are_runs_of_their_own_and_a_rerun_counts_each(bench, tmp_path) -> None:
+    """Two draws of the same values (integers from a range of one) are two runs of a Monte Carlo
+    sample: each has its own run id (the first keeps the id it always had), so each is run,
+    recorded and counted once; a rerun skips both. A record copied over another run's is not
+    taken for that run's."""
+    import hashlib
+
+    from sim_harness.studies.sweep import _completed
+
+    path = sweep_file(bench, "repeat", '[grid]\n"stop_time" = [1.0]\n[random]\ndraws = 2\n'
+                                       '"vehicle.sensor_seed" = { integers = [5, 6] }\n')
+    sweep = load_sweep(path)
+    identity = fingerprint(sweep)
+    runs = expand(sweep, identity)
+    params = {"stop_time": 1.0, "vehicle.sensor_seed": 5}
+    assert [r.params for r in runs] == [params, params]
+    first = json.dumps({"identity": identity, "params": params}, sort_keys=True)
+    assert runs[0].run_id == hashlib.sha256(first.encode()).hexdigest()[:16]
+    assert runs[1].run_id != runs[0].run_id
+    out = tmp_path / "out"
+    result = run_sweep(path, out, workers=1, **QUIET)
+    assert not result.failed and len(result.records) == 2
+    assert sorted(pq.read_table(out / "metrics.parquet").column("run_id").to_pylist()) == sorted(
+        [r.run_id for r in runs] * 4)
+    assert run_sweep(path, out, workers=1, **QUIET).skipped == 2
+    # the record of run 0 under run 1's name: run 1 is not complete
+    (out / "runs" / f"{runs[1].run_id}.json").write_bytes((out / "runs" / f"{runs[0].run_id}.json").read_bytes())
+    assert list(_completed(out, runs)) == [runs[0].run_id]
 
 
 def test_an_unreachable_scheduler_is_a_clear_error(bench, tmp_path) -> None:
