@@ -23,7 +23,7 @@ Commands::
 Exit status: 0 success; 1 a run stopped early (its rows are written, marked incomplete);
 2 bad input (the message names the file, the element and what is allowed); 130 interrupted
 (Ctrl-C; a sweep keeps its finished runs and resumes). ``check``: 0 every acceptance criterion
-holds, 1 one fails (or its run does), 2 bad input. A system loads FMUs
+holds, 1 one fails (or its run does), 2 bad input. A system loads FMUs and parameter files (.ssv)
 only from inside its .ssp, or its .ssd's folder and below (and build/fmus): ``--allow-outside-fmus``
 (simulate, run, paper, sweep, pack) lifts that. Outputs (simulate, run, paper, sweep, pack) are checked before
 any work, locked against a second writer and replaced whole; one holding something other than a
@@ -66,8 +66,8 @@ def _parse_sets(items: Sequence[str]) -> dict:
 
 def _add_outside_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--allow-outside-fmus", action="store_true",
-                   help="let the system load FMUs from outside its .ssp archive or its .ssd's folder "
-                   "(default: refused; they would run native code from anywhere)")
+                   help="let the system load FMUs and parameter files from outside its .ssp archive or its .ssd's "
+                   "folder (default: refused; FMUs would run native code from anywhere, parameter files read any file)")
 
 
 def _add_force_option(p: argparse.ArgumentParser, what: str) -> None:

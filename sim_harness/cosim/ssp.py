@@ -10,7 +10,8 @@ once in one :class:`SystemDefinitionError`, each line naming the file, the line 
 element: the document against the SSP 1.0 schema (the XSDs fmpy ships), FMU files that do not
 exist or whose archive entries escape their folder (zip slip), FMU sources outside the system
 (:func:`source_problem`: an ``.ssp`` loads FMUs only from inside itself, an ``.ssd`` only from its
-folder and below, or from :data:`TRUSTED_FMU_DIRS`), connectors the FMU does not have
+folder and below, or from :data:`TRUSTED_FMU_DIRS`), parameter files (``.ssv``) outside the system
+(the same rule, the same trusted folders, lifted by the same flag), connectors the FMU does not have
 or declares with another causality, type or unit, connections to unknown components or
 connectors, from an input or into an output, between different types or units (no unit
 conversion is done), an input connected twice, and parameters the FMU does not have or whose
@@ -132,10 +133,11 @@ def load_system(path: str | Path, *, check_fmus: bool = True, allow_outside_sour
     modelDescription is read and the connectors, connections and parameters are checked
     against it.
 
-    FMU sources must stay inside the archive (``.ssp``) or inside the ``.ssd``'s folder and
-    below, or lie in a trusted folder (bare ``.ssd`` only: :data:`TRUSTED_FMU_DIRS`, replaced by
-    the environment variable ``SBW_FMU_DIRS``): an absolute path, ``..`` above the top or a
-    symlink out is a problem naming the component, the source and the line, unless
+    FMU sources, and the parameter files of ``ParameterBinding`` sources, must stay inside the
+    archive (``.ssp``) or inside the ``.ssd``'s folder and below, or lie in a trusted folder (bare
+    ``.ssd`` only: :data:`TRUSTED_FMU_DIRS`, replaced by the environment variable
+    ``SBW_FMU_DIRS``): an absolute path, ``..`` above the top or a symlink out is a problem naming
+    the component, the source and the line (and the file is not read), unless
     ``allow_outside_sources`` is true (None: true if the environment variable
     ``SBW_ALLOW_OUTSIDE_FMUS`` is ``1``). See :func:`source_problem`.
 
@@ -202,11 +204,13 @@ def _inside(path: Path, folder: Path) -> bool:
     return path == folder or folder in path.parents
 
 
-def source_problem(source: str, base: Path, trusted: tuple[Path, ...] = (), *, archive: bool = False) -> str | None:
+def source_problem(source: str, base: Path, trusted: tuple[Path, ...] = (), *, archive: bool = False,
+                   what: str = "FMUs") -> str | None:
     """Why the FMU ``source`` (as written in the ``.ssd`` in folder ``base``) must not be loaded,
     as the rest of a sentence (None if it may): it is outside ``base`` (for an archive: outside
     the archive), by an absolute path, a drive letter or URI scheme, ``..`` above ``base``, or a
-    symlink resolving out of it; and it is not inside one of the ``trusted`` folders."""
+    symlink resolving out of it; and it is not inside one of the ``trusted`` folders. ``what``
+    the message calls the files (a ``ParameterBinding``'s source: "parameter files")."""
     where = "the archive" if archive else f"the folder of the .ssd ({base})"
     target = (base / source).resolve()
     if any(_inside(target, Path(t).resolve()) for t in trusted):
@@ -228,8 +232,8 @@ def source_problem(source: str, base: Path, trusted: tuple[Path, ...] = (), *, a
         reason = f"it resolves to {target} through a symlink"
     if reason is None:
         return None
-    allowed = ("an .ssp loads FMUs only from inside itself" if archive else
-               "an .ssd loads FMUs only from its folder and below"
+    allowed = (f"an .ssp loads {what} only from inside itself" if archive else
+               f"an .ssd loads {what} only from its folder and below"
                + (f" or from {', '.join(map(str, trusted))} ({FMU_DIRS_ENV})" if trusted else ""))
     return (f"is outside {where} ({reason}); {allowed}; to load it anyway pass allow_outside_sources=True "
             f"(command line: --allow-outside-fmus)")
@@ -297,7 +301,7 @@ def _read_ssd(ssd_file: Path, label: str, check_fmus: bool, trusted: tuple[Path,
             if cname in connectors:
                 problems.append(f"{where(c)}: component '{name}': connector '{cname}' is declared twice")
             connectors[cname] = Connector(cname, c.get("kind"), ctyp, unit, c.sourceline)
-        parameters = _read_bindings(el, name, base, label, problems)
+        parameters = _read_bindings(el, name, base, label, problems, trusted, archive)
         source = el.get("source")
         if trusted is not None:
             problem = source_problem(source, base, trusted, archive=archive)
@@ -375,7 +379,10 @@ def _parse_value(typ: str, text: str | None) -> Any:
     return text
 
 
-def _read_bindings(el, comp: str, base: Path, label: str, problems: list[str]) -> dict[str, Any]:
+def _read_bindings(el, comp: str, base: Path, label: str, problems: list[str], trusted: tuple[Path, ...] | None,
+                   archive: bool) -> dict[str, Any]:
+    """The component's parameter values; a ``source`` parameter file is confined as FMU sources
+    are (:func:`source_problem`, ``trusted`` as :func:`_read_ssd`'s): one outside is not read."""
     from lxml import etree
 
     values: dict[str, Any] = {}
@@ -394,7 +401,13 @@ def _read_bindings(el, comp: str, base: Path, label: str, problems: list[str]) -
         sets = list(b.findall("ssd:ParameterValues/ssv:ParameterSet", NS))
         src_label = label
         if b.get("source"):
-            ssv = base / b.get("source")
+            source = b.get("source")
+            problem = None if trusted is None else source_problem(source, base, trusted, archive=archive,
+                                                                  what="parameter files")
+            if problem:
+                problems.append(f"{line}: component '{comp}': parameter file source '{source}' {problem}")
+                continue
+            ssv = base / source
             if not ssv.is_file():
                 problems.append(f"{line}: component '{comp}': parameter file {ssv} does not exist")
                 continue

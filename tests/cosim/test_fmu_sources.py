@@ -56,6 +56,18 @@ def driver(plant_fmus, tmp_path) -> Path:
     return link_fmu(plant_fmus["Driver"], tmp_path / "elsewhere")
 
 
+def simulate_refused_unless_allowed(ssd: Path, message: str, out: Path) -> None:
+    """``sbw-fusion simulate`` refuses ``ssd`` (exit 2, ``message``, nothing written) and runs it
+    with ``--allow-outside-fmus``."""
+    done = cli("simulate", ssd, "--stop-time", "0.01", "--output", out)
+    assert done.returncode == 2, done.stderr
+    assert message in done.stderr
+    assert not out.exists()
+    done = cli("simulate", ssd, "--stop-time", "0.01", "--output", out, "--allow-outside-fmus")
+    assert done.returncode == 0, done.stderr
+    assert out.is_file()
+
+
 def test_an_ssp_pointing_outside_itself_is_refused(driver, tmp_path):
     above = "../" + os.path.relpath(driver, tempfile.gettempdir())  # from the folder it is extracted to
     for source, reason in ((str(driver), "an absolute path"), (above, "'..' above the top")):
@@ -120,14 +132,8 @@ def test_the_repository_systems_load_from_the_trusted_build_folder(monkeypatch):
 
 def test_cli_refuses_an_outside_fmu_unless_allowed(driver, tmp_path):
     ssd = ssd_with(tmp_path / "system", "../elsewhere/Driver.fmu")
-    out = tmp_path / "r.csv"
-    done = cli("simulate", ssd, "--stop-time", "0.01", "--output", out)
-    assert done.returncode == 2, done.stderr
-    assert f"{ssd}:{LINE}: component 'driver': FMU source '../elsewhere/Driver.fmu' is outside" in done.stderr
-    assert not out.exists()
-    done = cli("simulate", ssd, "--stop-time", "0.01", "--output", out, "--allow-outside-fmus")
-    assert done.returncode == 0, done.stderr
-    assert out.is_file()
+    simulate_refused_unless_allowed(ssd, f"{ssd}:{LINE}: component 'driver': FMU source '../elsewhere/Driver.fmu' "
+                                    "is outside", tmp_path / "r.csv")
 
     scenario = tmp_path / "s.toml"
     scenario.write_text(f'name = "outside"\nsystem = "{ssd}"\nstop_time = 0.01\n', encoding="utf-8")
@@ -135,3 +141,117 @@ def test_cli_refuses_an_outside_fmu_unless_allowed(driver, tmp_path):
     assert done.returncode == 2 and "FMU source '../elsewhere/Driver.fmu' is outside" in done.stderr
     done = cli("run", scenario, "--out", tmp_path / "run", "--no-report", "--allow-outside-fmus")
     assert done.returncode == 0, done.stderr
+
+
+# ------------------------------------------------------------- parameter files (issue 25, finding 9)
+
+BOUND = """<?xml version="1.0" encoding="UTF-8"?>
+<ssd:SystemStructureDescription version="1.0" name="one"
+    xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription">
+  <ssd:System name="one">
+    <ssd:Elements>
+      <ssd:Component name="driver" type="application/x-fmu-sharedlibrary" source="{source}">
+        <ssd:ParameterBindings>
+          <ssd:ParameterBinding source="{ssv}"/>
+        </ssd:ParameterBindings>
+      </ssd:Component>
+    </ssd:Elements>
+  </ssd:System>
+</ssd:SystemStructureDescription>
+"""
+BINDING_LINE = 8  # the ParameterBinding element's line in BOUND
+SSV = """<?xml version="1.0" encoding="UTF-8"?>
+<ssv:ParameterSet version="1.0" name="speed" xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues">
+  <ssv:Parameters>
+    <ssv:Parameter name="target_speed"><ssv:Real value="{speed}"/></ssv:Parameter>
+  </ssv:Parameters>
+</ssv:ParameterSet>
+"""
+
+
+def bound_ssd(folder: Path, driver: Path, ssv: str) -> Path:
+    """An .ssd in ``folder`` with ``driver`` linked beside it and a binding to ``ssv``."""
+    link_fmu(driver, folder / "fmus")
+    path = folder / "one.ssd"
+    path.write_text(BOUND.format(source="fmus/Driver.fmu", ssv=ssv), encoding="utf-8")
+    return path
+
+
+def write_ssv(path: Path, speed: float = 12.5) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(SSV.format(speed=speed), encoding="utf-8")
+    return path
+
+
+def test_a_parameter_file_outside_the_system_is_refused_and_not_read(driver, tmp_path):
+    """A ParameterBinding's source read any file (/etc/passwd, ../../x.ssv) while FMU sources
+    were confined: it is confined the same way, and a refused file is not opened."""
+    folder = tmp_path / "system"
+    outside = write_ssv(tmp_path / "x.ssv")
+    for ssv, reason in (("/etc/passwd", "an absolute path"), ("../x.ssv", "'..' above the top"),
+                        ("params/../../x.ssv", "'..' above the top"),
+                        ("file:///etc/passwd", "a drive letter or URI scheme")):
+        ssd = bound_ssd(folder, driver, ssv)
+        msg = refusal(ssd)
+        assert msg == (f"{ssd}:{BINDING_LINE}: component 'driver': parameter file source '{ssv}' is outside the folder "
+                       f"of the .ssd ({folder}) ({reason}); an .ssd loads parameter files only from its folder and "
+                       f"below or from {Path(__file__).resolve().parents[2] / 'build' / 'fmus'} (SBW_FMU_DIRS); to "
+                       "load it anyway pass allow_outside_sources=True (command line: --allow-outside-fmus)")
+        assert "not well-formed" not in msg  # /etc/passwd was not parsed
+    ssd = bound_ssd(folder, driver, "../x.ssv")
+    with load_system(ssd, allow_outside_sources=True) as system:  # asked for: read
+        assert system.component("driver").parameters["target_speed"].value == 12.5
+    assert outside.is_file()
+
+
+def test_a_parameter_file_through_a_symlink_out_is_refused(driver, tmp_path):
+    folder = tmp_path / "system"
+    write_ssv(tmp_path / "elsewhere" / "x.ssv")
+    (folder / "params").parent.mkdir(parents=True, exist_ok=True)
+    (folder / "params").symlink_to(tmp_path / "elsewhere")
+    msg = refusal(bound_ssd(folder, driver, "params/x.ssv"))
+    assert f"parameter file source 'params/x.ssv' is outside the folder of the .ssd ({folder}) (it resolves to " \
+           f"{tmp_path / 'elsewhere' / 'x.ssv'} through a symlink)" in msg
+
+
+def test_parameter_files_inside_the_system_or_a_trusted_folder_are_read(driver, tmp_path, monkeypatch):
+    folder = tmp_path / "system"
+    write_ssv(folder / "params" / "p.ssv", 14.0)
+    for ssv in ("params/p.ssv", "./params/../params/p.ssv"):
+        with load_system(bound_ssd(folder, driver, ssv)) as system:
+            assert system.component("driver").parameters["target_speed"].value == 14.0
+    write_ssv(tmp_path / "trusted" / "t.ssv", 16.0)
+    monkeypatch.setenv(FMU_DIRS_ENV, str(tmp_path / "trusted"))  # the FMUs' trusted folders: the same
+    with load_system(bound_ssd(folder, driver, str(tmp_path / "trusted" / "t.ssv"))) as system:
+        assert system.component("driver").parameters["target_speed"].value == 16.0
+    monkeypatch.setenv(ALLOW_OUTSIDE_ENV, "1")  # the FMUs' flag: the same
+    monkeypatch.setenv(FMU_DIRS_ENV, "")
+    with load_system(bound_ssd(folder, driver, str(tmp_path / "trusted" / "t.ssv"))) as system:
+        assert system.component("driver").parameters["target_speed"].value == 16.0
+
+
+def test_an_ssp_reads_parameter_files_only_from_inside_itself(driver, tmp_path):
+    outside = write_ssv(tmp_path / "x.ssv")
+    ssp = tmp_path / "bound.ssp"
+    with zipfile.ZipFile(ssp, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("SystemStructure.ssd", BOUND.format(source="resources/Driver.fmu", ssv=str(outside)))
+        zf.write(driver, "resources/Driver.fmu")
+        zf.writestr("resources/p.ssv", SSV.format(speed=15.0))
+    msg = refusal(ssp)
+    assert msg == (f"{ssp}!SystemStructure.ssd:{BINDING_LINE}: component 'driver': parameter file source "
+                   f"'{outside}' is outside the archive (an absolute path); an .ssp loads parameter files only from "
+                   "inside itself; to load it anyway pass allow_outside_sources=True (command line: "
+                   "--allow-outside-fmus)")
+    with zipfile.ZipFile(ssp, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("SystemStructure.ssd", BOUND.format(source="resources/Driver.fmu", ssv="resources/p.ssv"))
+        zf.write(driver, "resources/Driver.fmu")
+        zf.writestr("resources/p.ssv", SSV.format(speed=15.0))
+    with load_system(ssp) as system:
+        assert system.component("driver").parameters["target_speed"].value == 15.0
+
+
+def test_cli_refuses_an_outside_parameter_file_unless_allowed(driver, tmp_path):
+    write_ssv(tmp_path / "x.ssv")
+    ssd = bound_ssd(tmp_path / "system", driver, "../x.ssv")
+    simulate_refused_unless_allowed(ssd, f"{ssd}:{BINDING_LINE}: component 'driver': parameter file source '../x.ssv' "
+                                    "is outside", tmp_path / "r.csv")
