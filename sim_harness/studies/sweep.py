@@ -49,7 +49,9 @@ with its message and the sweep goes on; the exit status says how many failed.
 
 Checked before anything is written: every swept name is a parameter (or input) of the scenario's
 FMUs and every value is of its type (a string in a number grid is refused when the file is read,
-naming the file, the key and the value); the runs are counted from the grid sizes, printed, and
+naming the file, the key and the value); no grid lists a value twice (as its variable's type);
+the ends of every draw are of the type and in the declared range (see :func:`_check_types`);
+the runs are counted from the grid sizes, printed, and
 more than ``max_runs`` (default 10,000; ``--max-runs``) are refused without expanding one; each
 run's size (record and steps) is checked against :mod:`sim_harness.cosim.limits`, which the
 workers then run under. Ctrl-C cancels the unfinished runs, stops the embedded cluster's workers

@@ -47,7 +47,7 @@ BAD = {
     "symlink": ("resources/passwd", True),
     "duplicate": ("modelDescription.xml", False),
     "duplicate_after_normalising": ("resources/x/../../modelDescription.xml", False),
-    # shapes no file system extracts (issue 25, finding 8): each once exited 1 at instantiation
+    # shapes no file system extracts: each once exited 1 at instantiation
     # after writing an empty result, and validate said valid
     "file_beside_its_folder": ("modelDescription.xml/y", False),  # a file x, then an entry x/y
     "folder_beside_a_file": ("resources", False),  # entries resources/..., then a file resources

@@ -143,7 +143,7 @@ def empty_entries_zip(path: Path, n: int) -> Path:
 
 
 def test_an_archive_of_60000_empty_entries_is_refused_before_extracting_one(tmp_path):
-    """Issue 25, finding 8: 60,000 empty entries passed the size limits (they inflate to nothing)
+    """60,000 empty entries passed the size limits (they inflate to nothing)
     and took 11 s to extract. The entry count is limited (10,000) and read from the central
     directory: refused at once, naming the archive, the count and the limit."""
     archive = empty_entries_zip(tmp_path / "many.fmu", 60_000)

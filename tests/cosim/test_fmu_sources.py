@@ -143,7 +143,7 @@ def test_cli_refuses_an_outside_fmu_unless_allowed(driver, tmp_path):
     assert done.returncode == 0, done.stderr
 
 
-# ------------------------------------------------------------- parameter files (issue 25, finding 9)
+# ------------------------------------------------------------- parameter files
 
 BOUND = """<?xml version="1.0" encoding="UTF-8"?>
 <ssd:SystemStructureDescription version="1.0" name="one"

@@ -88,7 +88,7 @@ def table(path: Path) -> dict[str, list]:
      r"allowed \{ integers = \[low, high\) \}"),
     ('[same]\n"vehicle.mu" = "driver.maneuver"\n', r"\[same\] vehicle.mu = 'sine': 'sine' is not a number"),
     ('[same]\n"vehicle.mu" = "vehicle.nothing"\n', r"vehicle.nothing is neither swept nor set by the scenario"),
-    # issue 25, finding 9: draws checked against numpy's bounds, the variable's type and its declared range
+    # draws checked against numpy's bounds, the variable's type and its declared range
     ('[random]\n"vehicle.sensor_seed" = { integers = [0, 1e30] }\n',
      r"bad.toml:6: \[random\] vehicle.sensor_seed: the highest draw of \{ integers = \[0, 1e\+30\] \}, "
      r"1000000000000000019884624838655: 1000000000000000019884624838655 is outside the 32-bit range of an FMI "
@@ -116,7 +116,7 @@ def table(path: Path) -> dict[str, list]:
     ('[random]\n"vehicle.speed_init" = { uniform = [50.0, 150.0] }\n'
      '[same]\n"driver.target_speed" = "vehicle.speed_init"\n',
      r"\[random\] vehicle.speed_init: the highest, just below high, draw"),
-    # issue 25, finding 7: a value twice in a grid (as the variable's type) is refused, naming the line
+    # a value twice in a grid (as the variable's type) is refused, naming the line
     ('[grid]\n"vehicle.mu" = [0.5, 0.5]\n',
      r"bad.toml:6: \[grid\] vehicle.mu lists 0.5 twice \(values 1 and 2 of 2\): every run would be made twice, "
      r"with one run id; allowed: distinct values \(remove the repeat\)$"),
@@ -140,7 +140,7 @@ def test_draws_within_the_declared_range_are_fine(bench) -> None:
 
 
 def test_a_sweep_file_that_is_not_utf8_is_refused_naming_the_file_and_the_line(bench) -> None:
-    """Issue 25, finding 9: a sweep file in Latin-1 gave a bare UnicodeDecodeError, no file named."""
+    """A sweep file in Latin-1 gave a bare UnicodeDecodeError, no file named."""
     path = bench / "latin1.toml"
     path.write_bytes(b'name = "latin1"\nscenario = "scenarios/sine_2hz.toml"\ndescription = "\xb5 = 0.5"\n')
     with pytest.raises(SweepError) as info:
@@ -337,7 +337,7 @@ def test_cli_sweep_exit_status_and_bad_input(bench, embedded, tmp_path, capsys) 
 
 
 def test_a_value_twice_in_a_grid_is_refused_before_anything_is_written(bench, tmp_path, capsys) -> None:
-    """Issue 25, finding 7: ``vehicle.mu = [0.5, 0.5]`` ran, then exited 2 with only a run id as
+    """``vehicle.mu = [0.5, 0.5]`` ran, then exited 2 with only a run id as
     the message and wrote no metrics. Now refused before the planning, naming the line, the key
     and the value, with nothing written."""
     from sim_harness.cli import main
@@ -353,7 +353,7 @@ def test_a_value_twice_in_a_grid_is_refused_before_anything_is_written(bench, tm
 
 
 def test_draws_beyond_the_variables_type_are_refused_before_the_planning(bench, tmp_path, capsys) -> None:
-    """Issue 25, finding 9: ``integers = [0, 1e30]`` failed after the planning with numpy's
+    """``integers = [0, 1e30]`` failed after the planning with numpy's
     'high is out of bounds for int64'."""
     from sim_harness.cli import main
 
