@@ -133,9 +133,10 @@ def _shape_problem(name: str) -> str | None:
     whole name or the depth over its limit."""
     parts = [p for p in name.split("/") if p not in ("", ".")]
     for part in parts:
-        if len(part.encode("utf-8", "surrogatepass")) > MAX_PART_BYTES:
-            return (f"has a name part of {len(part.encode('utf-8', 'surrogatepass'))} bytes ('{part[:40]}...'), "
-                    f"over the limit of {MAX_PART_BYTES} bytes a file system stores")
+        size = len(part.encode("utf-8", "surrogatepass"))
+        if size > MAX_PART_BYTES:
+            return (f"has a name part of {size} bytes ('{part[:40]}...'), over the limit of {MAX_PART_BYTES} "
+                    "bytes a file system stores")
     size = len(name.encode("utf-8", "surrogatepass"))
     if size > MAX_NAME_BYTES:
         return f"has a name of {size} bytes, over the limit of {MAX_NAME_BYTES} bytes"
@@ -169,7 +170,8 @@ def _entry_problem(info: zipfile.ZipInfo, seen: _Seen) -> str | None:
     key = posixpath.normpath(name).rstrip("/")
     if key in seen.names:
         return "repeats the name of an earlier entry (extracting one would overwrite the other)"
-    parents = [str(p) for p in PurePosixPath(key).parents if str(p) != "."]
+    parts = key.split("/")
+    parents = ["/".join(parts[:i]) for i in range(1, len(parts))] if key != "." else []
     clash = next((p for p in parents if p in seen.files), None)
     if clash is not None:
         return f"lies in a folder '{clash}' that an earlier entry is a file of ({_ONE_KIND})"
