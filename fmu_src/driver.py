@@ -3,6 +3,7 @@
 from pythonfmu.default_experiment import DefaultExperiment
 
 from fmu_src.slave_base import SbwSlave
+from fmu_src.state_schema import Fields, Real
 
 
 class Driver(SbwSlave):
@@ -13,6 +14,9 @@ class Driver(SbwSlave):
         "pure-pursuit ISO 3888-1 double-lane-change path follower, and PI speed keeping"
     )
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
+    #: the steering lag's and the speed controller's states; the manoeuvre, its amplitudes and
+    #: its csv table (read again from the file) are the parameters'
+    state_schema = {"driver": Fields("vehicle_models.driver:Driver", {"handwheel": Real(), "speed_integral": Real()})}
 
     def define_variables(self) -> None:
         from vehicle_models.driver import DriverParameters

@@ -3,6 +3,16 @@
 from pythonfmu.default_experiment import DefaultExperiment
 
 from fmu_src.slave_base import SbwSlave
+from fmu_src.state_schema import NORMAL_DRAWS, Fields, Maybe, Real
+
+
+def _colored_noise(actuator, values):
+    """The Gauss-Markov current noise of ``actuator`` (built at its first measurement), for the
+    sample step ``values["h"]``: its correlation time and level are the parameters'."""
+    from vehicle_models.sensors import GaussMarkov
+
+    sp = actuator.sp
+    return GaussMarkov(sp.current_colored_noise, sp.current_colored_time_constant, values["h"])
 
 
 class SbwRackActuator(SbwSlave):
@@ -14,6 +24,17 @@ class SbwRackActuator(SbwSlave):
         "current sensor with white, coloured, commutation-ripple noise, offset and quantisation"
     )
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=2.0, step_size=1e-3)
+    #: the motion and the controller's integral, the sensor's noise and the coloured noise
+    #: process (its value and sample step: its factors follow from them and the parameters)
+    state_schema = {
+        "actuator": Fields("vehicle_models.rack:RackActuator", {
+            **dict.fromkeys(("position", "velocity", "current", "integral"), Real()),
+            "noise": NORMAL_DRAWS,
+            "colored": Maybe(Fields("vehicle_models.sensors:GaussMarkov",
+                                    {"value": Real(), "h": Real(0.0, SbwSlave.max_step_size, low_open=True)},
+                                    build=_colored_noise)),
+        }),
+    }
 
     def define_variables(self) -> None:
         from vehicle_models.rack import CurrentSensorParameters, RackParameters

@@ -11,6 +11,11 @@ the FMU (``resources/sbw_estimator/data/``). It does not import the plant models
 from pythonfmu.default_experiment import DefaultExperiment
 
 from fmu_src.slave_base import SbwSlave
+from fmu_src.state_schema import Fields, Flag, Maybe, Real
+
+_RATE_FILTER = Fields("sbw_estimator.dr:_RateFilter", {"previous": Maybe(Real()), "smoothed": Real(), "rate": Real()})
+#: ForceFusion's fields a state may lack: they are set at its first active sample
+_FORCE_DIAGNOSTICS = ("reliability", "specific_force", "consistency", "smooth")
 
 
 class SbwTorqueEstimator(SbwSlave):
@@ -23,6 +28,42 @@ class SbwTorqueEstimator(SbwSlave):
         "dynamics reconstruction and observer (torque_fusion_paper), and a front-axle grip estimate"
     )
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=2.0, step_size=1e-3)
+    #: the filters' states, modes and last outputs (the native twin's STATE_FIELDS); the
+    #: parameters, tables and gains derived from them, and the factors cached for the last step
+    #: size, are rebuilt (the caches at the next step)
+    state_schema = {
+        "estimator": Fields("sbw_estimator.estimator:FusionEstimator", {
+            "dr": Fields("sbw_estimator.dr:DynamicsReconstruction", {
+                "logic": Fields("sbw_estimator.dr:SaturationLogic", {
+                    "steer_rate": _RATE_FILTER, "jerk": _RATE_FILTER, "saturated": Flag(), "delta_emax": Real(),
+                    "dwell": Real(0.0), "candidate": Real()}),
+                "lookup_accel": Maybe(Real()),
+            }),
+            "do": Fields("sbw_estimator.do:DisturbanceObserver", {
+                "z": Maybe(Real()), "last_position": Maybe(Real()),
+                **dict.fromkeys(("last_force", "velocity", "friction_velocity_estimate", "disturbance",
+                                 "load_force"), Real()),
+            }),
+            "fusion": Fields("sbw_estimator.fusion:KalmanFusion",
+                             dict.fromkeys(("x1", "x2", "p11", "p12", "p22", "k1", "k2"), Real())),
+            "force": Fields("sbw_estimator.force_fusion:ForceFusion", {
+                **dict.fromkeys(("started", "_restart", "_restart_rough"), Flag()),
+                **dict.fromkeys(("a1", "a2", "r1", "r2", "roll", "roll_rate", "phi", "gxy", "grip_trail", "relaxed",
+                                 "cxy", "lag1", "lag2", "hp1", "hp2", "dr_share", "phi_model", "gain", "applied_gain",
+                                 "offset_mean", "offset", "innovation", "crossover", "doubt", "q", "force_torque",
+                                 "model", "model_torque", *_FORCE_DIAGNOSTICS), Real()),
+                # sums of squares and a variance: never negative
+                **dict.fromkeys(("gxx", "cxx", "roughness_power", "gain_variance", "force_max"), Real(0.0)),
+            }, optional=_FORCE_DIAGNOSTICS),
+            "out": Fields("sbw_estimator.estimator:Outputs", {
+                **dict.fromkeys(("torque_dr", "torque_do", "torque_fusion", "torque_fusion_paper",
+                                 "front_grip_utilization", "trail_ratio", "torque_model", "keq", "delta_e"), Real()),
+                **dict.fromkeys(("saturation_active", "input_fault", "model_active"), Flag()),
+            }),
+            "last_steer": Maybe(Real()),
+            "_gap": Flag(),
+        }),
+    }
 
     def define_variables(self) -> None:
         from sbw_estimator.params import EstimatorParameters

@@ -13,8 +13,12 @@ does the FMI plumbing:
   failed call. A set call is all or nothing. A step longer than :attr:`SbwSlave.max_step_size`
   is refused.
 - **FMU states** hold every instance attribute (random generators, matrices, model objects),
-  deep-copied, so a restored state reproduces a run bit for bit; serialised states use
-  :mod:`fmu_src.fmu_state`, which never runs code.
+  deep-copied, so a restored state reproduces a run bit for bit. A serialized state
+  (:mod:`fmu_src.fmu_state`, which never runs code) holds the FMI flags, the variables and the
+  dynamic state the class declares in :attr:`SbwSlave.state_schema` (:mod:`fmu_src.state_schema`),
+  nothing else: reading one rebuilds the model from its parameters and fills that in, every value
+  checked. A state that does not fit is refused with fmi2Error and changes nothing, not even the
+  instance's FMI state.
 - The modelDescription is completed by :mod:`fmu_src.model_description` (units,
   dependencies, a stable GUID); Real and Boolean inputs and outputs are served by the C shim's
   fast path (:mod:`fmu_src.fast_path`); what pythonfmu 0.7.0 gets wrong is worked around in
@@ -26,7 +30,7 @@ from __future__ import annotations
 import copy
 import functools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 from xml.etree.ElementTree import Element
 
@@ -36,6 +40,7 @@ from pythonfmu.enums import Fmi2Status
 
 from fmu_src import fmu_state, model_description, pythonfmu_070
 from fmu_src.fast_path import Mirror, attach_mirror
+from fmu_src.state_schema import INT32, Flag, Integer, Maybe, Real, Spec, Text
 from fmu_src.values import FmuCallError, ValueAccess
 from fmu_src.variables import PLUMBING, Registration, VariableInfo, describe_exception
 
@@ -66,12 +71,19 @@ ALLOWED: dict[str, frozenset[str]] = {
 }
 _DO_STEP_ALLOWED = ALLOWED["fmi2DoStep"]
 _INF = math.inf
+_AFTER_INITIALIZATION = frozenset({STEP_COMPLETE, STEP_FAILED, TERMINATED})
+#: The FMI flags of an instance, as a serialized state holds them.
+FLAGS: dict[str, Spec] = {"_sbw_time": Real(), "_sbw_initialized": Flag(), "_sbw_state": Text(STATES),
+                          "_sbw_error": Maybe(Text())}
+
 
 class SavedState:
-    """An FMU state in memory (``fmi2GetFMUstate``): the instance's attributes, deep-copied."""
+    """An FMU state in memory (``fmi2GetFMUstate``): the instance's attributes, deep-copied, and
+    its variables' records (shared, never changed), which say how a variable is serialized."""
 
-    def __init__(self, attributes: dict[str, Any], model: str, guid: str) -> None:
-        self.attributes, self.model, self.guid = attributes, model, guid
+    def __init__(self, attributes: dict[str, Any], model: str, guid: str,
+                 info: Mapping[str, VariableInfo] | None = None) -> None:
+        self.attributes, self.model, self.guid, self.info = attributes, model, guid, info or {}
 
 
 class BrokenState:
@@ -79,6 +91,21 @@ class BrokenState:
 
     def __init__(self, reason: str) -> None:
         self.reason = reason
+
+
+class StateRefusedError(FmuCallError):
+    """An FMU state that does not fit the instance: fmi2SetFMUstate fails and leaves the instance
+    as it was, its FMI state included (as the native FMU's refused serialized state does)."""
+
+
+def variable_spec(info: VariableInfo) -> Spec:
+    """What a state may hold for a variable: what fmi2Set<Type> can set (a C double, int,
+    fmi2Boolean or string), and for a Real output a finite number (every step checks it)."""
+    if info.kind is float:
+        return Real() if info.causality == "output" else Real(finite=False)
+    if info.kind is int:
+        return Integer(*INT32)
+    return Flag() if info.kind is bool else Text()
 
 
 def _fmi_call(where: str) -> Callable[[F], F]:
@@ -93,6 +120,8 @@ def _fmi_call(where: str) -> Callable[[F], F]:
                 if self._sbw_state not in allowed:
                     raise FmuCallError(self._refusal(where))
                 return method(self, *args)
+            except StateRefusedError as exc:
+                raise self._report(where, exc, enter_error=False) from None
             except FmuCallError as exc:
                 raise self._report(where, exc) from None
             except Exception as exc:  # noqa: BLE001 - a bug here must not take the host down
@@ -114,9 +143,11 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
     #: The longest communication step (s) fmi2DoStep accepts: it bounds the work of one call.
     max_step_size = 1.0
-    #: The packages whose classes a deserialized state may create objects of (objects the
-    #: rebuilt model lacks, such as a noise filter built at the first measurement).
-    state_packages = frozenset({"vehicle_models", "sbw_estimator", "sbw_common"})
+    #: The dynamic state of the model's attributes (see :mod:`fmu_src.state_schema`): what a
+    #: serialized state holds besides the FMI flags and the variables. Attributes it does not
+    #: name are derived from the parameters (rebuilt by :meth:`initialize_model` when a state is
+    #: read). None: the class declares none, and its states cannot be serialized.
+    state_schema: Mapping[str, Spec] | None = None
 
     def __init__(self, **kwargs: Any) -> None:
         # Never raise from here: a failing constructor can take the host down. Remember the
@@ -325,71 +356,92 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
     @_fmi_call("fmi2GetFMUstate")
     def _get_fmu_state(self) -> SavedState:
         try:
-            return SavedState(self._snapshot(), type(self).__name__, self._guid())
+            return SavedState(self._snapshot(), type(self).__name__, self._guid(), self._sbw_info)
         except Exception as exc:  # noqa: BLE001
             raise FmuCallError(f"cannot copy the state: {describe_exception(exc)}") from None
 
     @_fmi_call("fmi2SetFMUstate")
     def _set_fmu_state(self, state: Any) -> None:
+        # Everything is checked, and a deserialized state built aside, before the instance is
+        # touched: a refusal (StateRefusedError) leaves it as it was.
         if isinstance(state, BrokenState):
-            raise FmuCallError(f"cannot restore this FMU state: {state.reason}")
+            raise StateRefusedError(f"cannot restore this FMU state: {state.reason}")
         if isinstance(state, fmu_state.Decoded):
             self._check_identity(state.model, state.guid)
             try:
-                self._replace(self._rebuild(state))
+                attributes = self._rebuild(state)
             except fmu_state.StateFormatError as exc:
-                raise FmuCallError(f"refused the deserialized state: {exc}") from None
+                raise StateRefusedError(f"refused the deserialized state: {exc}") from None
+            self._replace(attributes)
             return
         if not isinstance(state, SavedState):
-            raise FmuCallError(f"not an FMU state of this model: {type(state).__name__}")
+            raise StateRefusedError(f"not an FMU state of this model: {type(state).__name__}")
         self._check_identity(state.model, state.guid)
         self._replace(copy.deepcopy(state.attributes, self._memo()))  # the state stays reusable
 
     def _check_identity(self, model: str, guid: str) -> None:
         if model != type(self).__name__:
-            raise FmuCallError(f"a state of model {model!r}, not of {type(self).__name__!r}")
+            raise StateRefusedError(f"a state of model {model!r}, not of {type(self).__name__!r}")
         if guid != self._guid():
-            raise FmuCallError(f"a state of {model} with GUID {guid}, but this FMU's GUID is "
+            raise StateRefusedError(f"a state of {model} with GUID {guid}, but this FMU's GUID is "
                                f"{self._guid()} (another build of the model)")
 
     def _rebuild(self, state: fmu_state.Decoded) -> dict[str, Any]:
         """The attributes a deserialized state describes, built on a copy of this instance
-        (which is not touched): its variables and flags are checked, the model rebuilt from its
-        parameters, and every object of the state filled into the rebuilt one."""
-        plain = fmu_state.top_level(state)
-        self._check_plain(plain)
+        (which is not touched): its flags and variables are checked as fmi2Set<Type> would take
+        them, the model is rebuilt from its parameters (checked as at initialization) and the
+        declared dynamic state (:attr:`state_schema`) filled in, every field checked."""
+        schema = self.state_schema
+        if schema is None:
+            raise fmu_state.StateFormatError(f"{type(self).__name__} declares no state schema")
+        nodes = fmu_state.top_level_nodes(state)
+        specs = {**FLAGS, **{name: variable_spec(info) for name, info in self._sbw_info.items()}}
+        unknown = [name for name in nodes if name not in specs and name not in schema]
+        if unknown:
+            raise fmu_state.StateFormatError(
+                f"it holds {unknown[0]!r}, which is not part of a {type(self).__name__} state (that is "
+                f"the FMI flags, the variables and {', '.join(schema) or 'nothing else'})")
+        missing = [name for name in specs if name not in nodes]
+        if missing:
+            raise fmu_state.StateFormatError(f"it lacks {missing[0]!r}")
+        values = {name: spec.restore(nodes[name], None, None, state.blob, name) for name, spec in specs.items()}
+        self._check_flags(values)
         clone = object.__new__(type(self))
         clone.__dict__.update({k: v for k, v in self.__dict__.items() if k in PLUMBING})
         clone.__dict__.update(copy.deepcopy(self._sbw_fresh, self._memo()))
-        clone.__dict__.update(plain)
-        if plain["_sbw_initialized"]:
+        clone.__dict__.update(values)
+        if values["_sbw_initialized"]:
             try:
                 clone.initialize_model()
             except Exception as exc:  # noqa: BLE001
                 raise fmu_state.StateFormatError(
                     f"its parameters do not build the model: {describe_exception(exc)}") from None
-        template = {k: v for k, v in clone.__dict__.items() if k not in PLUMBING}
-        attributes = fmu_state.apply(state, template, fmu_state.resolver(self.state_packages))
-        missing = sorted(set(template) - set(attributes))
-        if missing:
-            raise fmu_state.StateFormatError(f"it lacks the attributes {missing}")
-        return attributes
-
-    def _check_plain(self, plain: dict[str, Any]) -> None:
-        kinds = {float: (float, int), int: (int,), bool: (bool,), str: (str,)}  # a Real may hold an int
-        for name, info in self._sbw_info.items():
-            if name not in plain:
-                raise fmu_state.StateFormatError(f"it lacks the variable {name!r}")
-            if type(plain[name]) not in kinds[info.kind]:
+            clone.__dict__.update(values)  # (initialize_model sets the outputs' initial values)
+        for name, spec in schema.items():
+            built = clone.__dict__.get(name)
+            if name not in nodes:
+                if built is not None:
+                    raise fmu_state.StateFormatError(f"it lacks {name!r}")
+                continue
+            if not values["_sbw_initialized"]:
                 raise fmu_state.StateFormatError(
-                    f"variable {name!r} is a {type(plain[name]).__name__}, not a {info.kind.__name__}")
-        time, state, error = (plain.get(k) for k in ("_sbw_time", "_sbw_state", "_sbw_error"))
-        if type(time) is not float or not math.isfinite(time):
-            raise fmu_state.StateFormatError(f"its time {time!r} is not a finite float")
-        if state not in STATES or type(plain.get("_sbw_initialized")) is not bool:
-            raise fmu_state.StateFormatError(f"its FMI state {state!r} is not one of {STATES}")
-        if error is not None and type(error) is not str:
-            raise fmu_state.StateFormatError("its error message is not a string")
+                    f"it holds {name!r}, but a state before initialization holds only the FMI flags and "
+                    "the variables")
+            clone.__dict__[name] = spec.restore(nodes[name], built, clone, state.blob, name)
+        return {k: v for k, v in clone.__dict__.items() if k not in PLUMBING}
+
+    @staticmethod
+    def _check_flags(values: dict[str, Any]) -> None:
+        """The FMI flags of a state fit together: a state after initialization is initialized, one
+        before it is not, and the instance has an error message exactly in the state error."""
+        fmi_state, initialized = values["_sbw_state"], values["_sbw_initialized"]
+        if fmi_state in _AFTER_INITIALIZATION and not initialized:
+            raise fmu_state.StateFormatError(f"its FMI state is {fmi_state}, but it is not initialized")
+        if fmi_state in (INSTANTIATED, INITIALIZATION) and initialized:
+            raise fmu_state.StateFormatError(f"its FMI state is {fmi_state}, but it is initialized")
+        if (values["_sbw_error"] is None) != (fmi_state != ERROR):
+            raise fmu_state.StateFormatError("it has an error message in a state other than error, or "
+                                             "none in the state error")
 
     # The wrapper calls these two on the class (no instance to log to), so they never raise: a
     # state that cannot be written or read becomes a BrokenState, reported when it is restored.
@@ -398,20 +450,35 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
     @classmethod
     def _fmu_state_to_bytes(cls, state: SavedState) -> bytes:
         try:
-            return fmu_state.encode(state.attributes, state.model, state.guid,
-                                    lambda obj: isinstance(obj, Fmi2Slave))
+            return fmu_state.frame(*cls._state_tree(state), state.model, state.guid)
         except Exception as exc:  # noqa: BLE001
-            return fmu_state.encode({"_sbw_broken": f"serializing failed: {describe_exception(exc)}"},
-                                    getattr(state, "model", cls.__name__), getattr(state, "guid", ""))
+            broken = {"D": [["_sbw_broken", f"serializing failed: {describe_exception(exc)}"]]}
+            return fmu_state.frame(broken, b"", getattr(state, "model", cls.__name__), getattr(state, "guid", ""))
+
+    @classmethod
+    def _state_tree(cls, state: SavedState) -> tuple[Any, bytes]:
+        """The tree and array bytes of a serialized state: the flags, the variables and the
+        attributes of :attr:`state_schema`, in the instance's order."""
+        schema = cls.state_schema
+        if schema is None:
+            raise TypeError(f"{cls.__name__} declares no state_schema: its states cannot be serialized")
+        blob = bytearray()
+        entries = []
+        for name, value in state.attributes.items():
+            info = state.info.get(name)
+            spec = FLAGS.get(name) or (variable_spec(info) if info is not None else schema.get(name))
+            if spec is not None:
+                entries.append([name, spec.encode(value, blob, name)])
+        return {"D": entries}, bytes(blob)
 
     @classmethod
     def _fmu_state_from_bytes(cls, data: bytes) -> Any:
         try:
             decoded = fmu_state.decode(data, cls.__name__)
+            broken = fmu_state.top_level_nodes(decoded).get("_sbw_broken")
+            return BrokenState(broken) if isinstance(broken, str) else decoded
         except Exception as exc:  # noqa: BLE001
             return BrokenState(str(exc))
-        broken = dict(fmu_state.top_level(decoded)).get("_sbw_broken")
-        return BrokenState(broken) if isinstance(broken, str) else decoded
 
     # --- errors ----------------------------------------------------------------------------
 
@@ -422,12 +489,14 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
             text += f"; the instance failed earlier ({self._sbw_error}): reset it or restore a state"
         return text
 
-    def _report(self, where: str, error: FmuCallError) -> FmuCallError:
-        """Log a failed call at fmi2Error, enter the state error, and prepare the wrapper."""
+    def _report(self, where: str, error: FmuCallError, enter_error: bool = True) -> FmuCallError:
+        """Log a failed call at fmi2Error, enter the state error (unless not ``enter_error``: a
+        refusal that changed nothing), and prepare the wrapper."""
         text = f"{self.instance_name}: {where}: {error}"
-        if self._sbw_state != ERROR:
-            self._sbw_state, self._sbw_error = ERROR, text
-        self._mirror_on()  # off: every later call takes the checked path
+        if enter_error:
+            if self._sbw_state != ERROR:
+                self._sbw_state, self._sbw_error = ERROR, text
+            self._mirror_on()  # off: every later call takes the checked path
         self.log(text, Fmi2Status.error)
         pythonfmu_070.balance_exception_references(self)
         return FmuCallError(text)
@@ -473,7 +542,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
         """The modelDescription, with units, InitialUnknowns, dependencies and a stable GUID."""
         if self._sbw_define_error is not None:
             raise RuntimeError(f"{type(self).__name__}: {self._sbw_define_error}")
-        options = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
+        options = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": self.state_schema is not None}
         options.update(model_options or {})
         state, self._sbw_state = self._sbw_state, INITIALIZATION  # pythonfmu reads the starts
         try:

@@ -3,6 +3,7 @@
 from pythonfmu.default_experiment import DefaultExperiment
 
 from fmu_src.slave_base import SbwSlave
+from fmu_src.state_schema import NORMAL_DRAWS, Fields, Items, Real
 
 
 class VehiclePlant(SbwSlave):
@@ -15,6 +16,21 @@ class VehiclePlant(SbwSlave):
         "speed / yaw-rate / lateral-acceleration sensors"
     )
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=5.0, step_size=1e-3)
+    #: the 22 states of vehicle_models.vehicle.STATE_NAMES, the outputs of the last model
+    #: evaluation, the measured signals and the sensors' noise; the vehicle model, its tire,
+    #: road tables and compiled kernel, and the settings are the parameters'
+    state_schema = {
+        "plant": Fields("vehicle_models.plant:VehiclePlantModel", {
+            "state": Items(Real()),  # as many as the rebuilt model's initial state
+            "out": Fields("vehicle_models.vehicle:VehicleOutputs", {
+                **dict.fromkeys(("accel_x", "accel_y", "accel_y_imu", "front_grip_utilization"), Real()),
+                **dict.fromkeys(("fz", "fy", "mz"), Items(Real(), 4, kind=tuple)),
+                **dict.fromkeys(("kingpin_moment", "rack_force", "feedback_torque"), Real()),
+            }),
+            "measured": Items(Real(), 3, kind=tuple),
+            "noise": NORMAL_DRAWS,
+        }),
+    }
 
     def define_variables(self) -> None:
         from vehicle_models.plant import PlantSettings

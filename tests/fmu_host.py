@@ -60,6 +60,14 @@ class Host:
             rows.append(self.reals(outputs))
         return rows
 
+    def serialized_state(self) -> bytes:
+        """The bytes of the instance's present FMU state (fmi2SerializeFMUstate)."""
+        state = self.fmu.getFMUstate()
+        try:
+            return bytes(self.fmu.serializeFMUstate(state))
+        finally:
+            self.fmu.freeFMUstate(state)
+
     def free(self, terminate: bool = True) -> None:
         """Terminate and free; ``terminate=False`` where FMI 2.0 does not allow fmi2Terminate
         (before initialisation, after a failed call)."""

@@ -124,14 +124,6 @@ def test_the_python_side_never_unpickles_either(plant_fmus, tmp_path) -> None:
     assert not (tmp_path / "m").exists()
 
 
-def _serialized(host: Host) -> bytes:
-    state = host.fmu.getFMUstate()
-    try:
-        return bytes(host.fmu.serializeFMUstate(state))
-    finally:
-        host.fmu.freeFMUstate(state)
-
-
 def _tampered(good: bytes, other_model: bytes) -> dict[str, tuple[bytes, str]]:
     n_model, n_guid = struct.unpack_from("<II", good, 12)
     guid_at = 32 + n_model
@@ -161,11 +153,11 @@ def test_a_foreign_truncated_or_corrupted_state_is_refused_and_the_instance_unto
     try:
         donor.init()
         run(donor, 2, other)
-        other_state = _serialized(donor)
+        other_state = donor.serialized_state()
         for h in (host, twin):
             h.init()
             run(h, 5, name)
-        good = _serialized(host)
+        good = host.serialized_state()
         for case, (data, words) in _tampered(good, other_state).items():
             host.logs.clear()
             with pytest.raises(FMICallException) as info:
@@ -188,7 +180,7 @@ def test_a_state_with_a_forged_checksum_that_does_not_fit_is_refused(plant_fmus,
         for h in (host, twin):
             h.init()
             run(h, 5, name)
-        good = _serialized(host)
+        good = host.serialized_state()
         n_model, n_guid = struct.unpack_from("<II", good, 12)
         payload = good[32 + n_model + n_guid:]
         (n_json,) = struct.unpack_from("<Q", payload)
@@ -199,12 +191,9 @@ def test_a_state_with_a_forged_checksum_that_does_not_fit_is_refused(plant_fmus,
         with pytest.raises(FMICallException):
             host.fmu.setFMUstate(state)  # ... the content is not
         host.fmu.freeFMUstate(state)
-        assert "a os:system in the state, a sbw_estimator.estimator:FusionEstimator here" in host.log_text()
-        host.fmu.reset()  # the failed restore left it in the state error
-        twin.fmu.reset()
-        for h in (host, twin):
-            h.init()
-        assert run(host, 10, name) == run(twin, 10, name)
+        assert "estimator is a os:system in the state, not a sbw_estimator.estimator:FusionEstimator" \
+            in host.log_text()
+        assert run(host, 10, name) == run(twin, 10, name)  # the refused state left it as it was
     finally:
         host.free()
         twin.free()
@@ -219,14 +208,14 @@ def test_a_deserialized_state_reproduces_the_run_bit_for_bit_in_a_fresh_instance
     try:
         first.init()
         run(first, 400, name)  # the estimator: the saturation logic on channel 2 by now
-        data = _serialized(first)
+        data = first.serialized_state()
         expected = run(first, 300, name)
         state = fresh.fmu.deSerializeFMUstate(data)
         fresh.fmu.setFMUstate(state)
         fresh.fmu.freeFMUstate(state)
         fresh.n = 400
         assert run(fresh, 300, name) == expected
-        assert _serialized(fresh) == _serialized(first)  # every leaf: covariances, modes, RNGs
+        assert fresh.serialized_state() == first.serialized_state()  # every leaf: covariances, modes, RNGs
     finally:
         first.free()
         fresh.free()

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pythonfmu.default_experiment import DefaultExperiment
 
 from fmu_src.slave_base import SbwSlave
+from fmu_src.state_schema import Array, Generator, Real
 from vehicle_models.params import quantity, validate
 
 
@@ -35,6 +36,8 @@ class FirstOrder(SbwSlave):
 
     description = "First-order lag test model for fmu_src.slave_base"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=2.0, step_size=1e-2)
+    #: the hidden state (params and A are the parameters')
+    state_schema = {"rng": Generator(), "P": Array("<f8", (2, 2)), "x": Real()}
 
     def define_variables(self) -> None:
         self.add_parameters_from(FirstOrderParams)
