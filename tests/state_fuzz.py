@@ -173,7 +173,7 @@ def mutate(data: bytes, kind: str, rng: np.random.Generator) -> bytes:
     return _with_tree(data, tree, blob)
 
 
-# --- crafted states: the findings of issue 25 -------------------------------------------------
+# --- crafted states: what an adversarial review found to crash or mislead ---------------------
 
 
 def _attribute(tree: dict, name: str) -> dict:
