@@ -372,6 +372,8 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
                 attributes = self._rebuild(state)
             except fmu_state.StateFormatError as exc:
                 raise StateRefusedError(f"refused the deserialized state: {exc}") from None
+            except Exception as exc:  # noqa: BLE001 - a state nobody foresaw: still refused, nothing changed
+                raise StateRefusedError(f"refused the deserialized state: {describe_exception(exc)}") from None
             self._replace(attributes)
             return
         if not isinstance(state, SavedState):
@@ -384,7 +386,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
             raise StateRefusedError(f"a state of model {model!r}, not of {type(self).__name__!r}")
         if guid != self._guid():
             raise StateRefusedError(f"a state of {model} with GUID {guid}, but this FMU's GUID is "
-                               f"{self._guid()} (another build of the model)")
+                                    f"{self._guid()} (another build of the model)")
 
     def _rebuild(self, state: fmu_state.Decoded) -> dict[str, Any]:
         """The attributes a deserialized state describes, built on a copy of this instance
