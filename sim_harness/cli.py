@@ -22,9 +22,10 @@ Commands::
 
 Exit status: 0 success; 1 a run stopped early (its rows are written, marked incomplete);
 2 bad input (the message names the file, the element and what is allowed); 130 interrupted
-(Ctrl-C; a sweep keeps its finished runs and resumes). ``check``: 0 every acceptance criterion
-holds, 1 one fails (or its run does), 2 bad input. A system loads FMUs
-only from inside its .ssp, or its .ssd's folder and below (and build/fmus): ``--allow-outside-fmus``
+(Ctrl-C; a sweep keeps its finished runs and resumes); 143 terminated (SIGTERM). On either
+signal the FMU call under way finishes first; nothing half-written is kept and no lock is left.
+``check``: 0 every acceptance criterion holds, 1 one fails (or its run does), 2 bad input. A
+system loads FMUs only from inside its .ssp, or its .ssd's folder and below (and build/fmus): ``--allow-outside-fmus``
 (simulate, run, paper, sweep, pack) lifts that. Outputs (simulate, run, paper, sweep, pack) are checked before
 any work, locked against a second writer and replaced whole; one holding something other than a
 previous result of the same run is refused unless ``--force``. ``validate``:
@@ -38,6 +39,7 @@ import argparse
 import contextlib
 import functools
 import os
+import signal
 import sys
 import tomllib
 from collections.abc import Sequence
@@ -447,34 +449,41 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (see the module docstring)."""
-    from fmu_src.build import FmuBuildError
+    from .cosim import interrupts
 
-    from .cosim.errors import exit_status
+    with interrupts.handling():  # SIGINT and SIGTERM: acted on between FMU calls, exit 130 and 143
+        from fmu_src.build import FmuBuildError
 
-    args = build_parser().parse_args(argv)
-    allow_outside = os.environ.get("SBW_ALLOW_OUTSIDE_FMUS")
-    if getattr(args, "allow_outside_fmus", False):  # for every system this process and its workers load
-        os.environ["SBW_ALLOW_OUTSIDE_FMUS"] = "1"
-    try:
-        with _limits(args):
-            return args.func(args)
-    except KeyboardInterrupt:
-        print(f"sbw-fusion {args.command}: interrupted (Ctrl-C)", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except (FmuBuildError, FileNotFoundError, KeyError, ValueError, HarnessError) as exc:
-        # the harness's own errors carry their exit status; a missing file, a bad key or value
-        # and a failed FMU build found by the libraries are bad input too
-        text = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
-        status = exit_status(exc)
-        label = "" if status == EXIT_INTERRUPTED else "error: "  # Ctrl-C is no error
-        print(f"sbw-fusion {args.command}: {label}{text}", file=sys.stderr)
-        return EXIT_BAD_INPUT if status is None else status
-    finally:
-        if getattr(args, "allow_outside_fmus", False):
-            if allow_outside is None:
-                os.environ.pop("SBW_ALLOW_OUTSIDE_FMUS", None)
-            else:
-                os.environ["SBW_ALLOW_OUTSIDE_FMUS"] = allow_outside
+        from .cosim.errors import exit_status
+
+        args = build_parser().parse_args(argv)
+        allow_outside = os.environ.get("SBW_ALLOW_OUTSIDE_FMUS")
+        if getattr(args, "allow_outside_fmus", False):  # for every system this process and its workers load
+            os.environ["SBW_ALLOW_OUTSIDE_FMUS"] = "1"
+        try:
+            with _limits(args):
+                return args.func(args)
+        except KeyboardInterrupt:
+            signum = interrupts.received()
+            how = "terminated (SIGTERM)" if signum == signal.SIGTERM else "interrupted (Ctrl-C)"
+            print(f"sbw-fusion {args.command}: {how}", file=sys.stderr)
+            return interrupts.EXIT_STATUS.get(signum, EXIT_INTERRUPTED)
+        except (FmuBuildError, FileNotFoundError, KeyError, ValueError, HarnessError) as exc:
+            # the harness's own errors carry their exit status; a missing file, a bad key or value
+            # and a failed FMU build found by the libraries are bad input too
+            text = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+            status = exit_status(exc)
+            if status == EXIT_INTERRUPTED:  # Ctrl-C is no error; a SIGTERM has its own status
+                status = interrupts.EXIT_STATUS.get(interrupts.received(), status)
+            label = "" if status in interrupts.EXIT_STATUS.values() else "error: "
+            print(f"sbw-fusion {args.command}: {label}{text}", file=sys.stderr)
+            return EXIT_BAD_INPUT if status is None else status
+        finally:
+            if getattr(args, "allow_outside_fmus", False):
+                if allow_outside is None:
+                    os.environ.pop("SBW_ALLOW_OUTSIDE_FMUS", None)
+                else:
+                    os.environ["SBW_ALLOW_OUTSIDE_FMUS"] = allow_outside
 
 
 def console_main() -> None:

@@ -8,8 +8,9 @@ allowed range.
 from __future__ import annotations
 
 #: Exit statuses of ``sbw-fusion``: done; a run stopped early (rows so far written, flagged
-#: incomplete); bad input (nothing run, nothing written); interrupted (Ctrl-C).
-EXIT_OK, EXIT_INCOMPLETE, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+#: incomplete); bad input (nothing run, nothing written); interrupted (Ctrl-C); terminated
+#: (SIGTERM). The last two are the shell's 128 + the signal.
+EXIT_OK, EXIT_INCOMPLETE, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
 
 
 class HarnessError(Exception):
@@ -33,6 +34,6 @@ def exit_status(exc: BaseException) -> int | None:
     """The exit status for ``exc``, or None if it is not one of the harness's errors."""
     if isinstance(exc, HarnessError):
         return exc.exit_status
-    if isinstance(exc, KeyboardInterrupt):
-        return EXIT_INTERRUPTED
+    if isinstance(exc, KeyboardInterrupt):  # SIGTERM too (interrupts.Interrupted says which)
+        return getattr(exc, "exit_status", EXIT_INTERRUPTED)
     return None

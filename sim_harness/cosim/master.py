@@ -74,6 +74,7 @@ from typing import Any
 
 import numpy as np
 
+from . import interrupts
 from .fmus import extracted, file_sha256, make_callbacks, read_fmu_description, variable_unit
 from .instances import POOL, Instance
 from .limits import check_run
@@ -197,24 +198,29 @@ def simulate(
                       f"Enumeration and Boolean outputs" for r, typ in plan.not_recorded.items()]
     instances: dict[str, Instance] = {}
     wall = time.perf_counter()
-    try:
-        error = None
+    # Ctrl-C and SIGTERM wait for the FMU call under way (interrupts: raised inside a pythonfmu
+    # FMU's code they crash the host); acted on between two calls, after the instances are freed
+    with interrupts.deferred():
         try:
-            for comp in components:
-                sha = meta["components"][comp.name]["sha256"]
-                instances[comp.name] = POOL.take(comp, plan.mds[comp.name], extracted(comp.fmu, sha), sha, log)
-        except Exception as exc:  # noqa: BLE001 - instantiation failures are FMU errors
-            error = f"instantiating: {exc}"
-        if error is None:
-            deadline = None if timeout is None else wall + float(timeout)
-            result = run_plan(components, instances, plan, start_time, step_size, n_steps, every, algorithm, log,
-                          deadline)
-        else:
-            result = RunResult(columns={"time": np.empty(0)} | {r: np.empty(0) for r, _, _ in plan.records},
-                               complete=False, log=log, error=error)
-    finally:
-        for name, inst in instances.items():
-            POOL.give_back(inst, meta["components"][name]["sha256"])
+            error = None
+            try:
+                for comp in components:
+                    interrupts.check()
+                    sha = meta["components"][comp.name]["sha256"]
+                    instances[comp.name] = POOL.take(comp, plan.mds[comp.name], extracted(comp.fmu, sha), sha, log)
+            except Exception as exc:  # noqa: BLE001 - instantiation failures are FMU errors
+                error = f"instantiating: {exc}"
+            interrupts.check()
+            if error is None:
+                deadline = None if timeout is None else wall + float(timeout)
+                result = run_plan(components, instances, plan, start_time, step_size, n_steps, every, algorithm,
+                                  log, deadline)
+            else:
+                result = RunResult(columns={"time": np.empty(0)} | {r: np.empty(0) for r, _, _ in plan.records},
+                                   complete=False, log=log, error=error)
+        finally:
+            for name, inst in instances.items():
+                POOL.give_back(inst, meta["components"][name]["sha256"])
     meta.update(complete=result.complete, error=result.error, stopped=result.metadata.get("stopped"),
                 log=list(log), rows=len(result.columns["time"]), wall_time_s=time.perf_counter() - wall)
     result.metadata = meta

@@ -33,11 +33,14 @@ def exit_now(code: int) -> NoReturn:
 def run_then_exit(main, *, usage_status: int = 1, crash_status: int = 1) -> NoReturn:
     """Run ``main()`` (returns an exit status) and leave through :func:`exit_now`: a
     ``SystemExit`` (argparse) keeps its code, or ``usage_status`` if it has none that is an int;
-    any other exception is printed and ends with ``crash_status``."""
+    a ``KeyboardInterrupt`` ends with 130 (its ``exit_status``: 143 for SIGTERM); any other
+    exception is printed and ends with ``crash_status``."""
     try:
         status = main()
     except SystemExit as exc:  # argparse: --help, bad arguments
         status = exc.code if isinstance(exc.code, int) else usage_status
+    except KeyboardInterrupt as exc:  # a signal after main() returned: 130 (143 for SIGTERM)
+        status = getattr(exc, "exit_status", 130)
     except BaseException:  # noqa: BLE001 - report, then still leave through exit_now
         import traceback
 

@@ -32,6 +32,7 @@ import numpy as np
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
 
+from . import interrupts
 from .instances import FmuCallError, buffers
 from .results import RunResult
 from .system import FUNC, Plan
@@ -426,8 +427,9 @@ def run_plan(components, instances, plan: Plan, t0, h, n_steps, every, algorithm
                                   f"simulation in the step from t = {t_k:.9g} s (fmi2DoStep returned fmi2Discard, "
                                   f"fmi2GetBooleanStatus(fmi2Terminated) true)"}
 
-        # in chunks of steps: between two, Python runs its signal handlers (Ctrl-C) and checks
-        # the deadline
+        # in chunks of steps: between two, a Ctrl-C or SIGTERM that came during the chunk is acted
+        # on (interrupts.check: never inside an FMU's code) and the deadline checked
+        interrupts.check()
         k = 0
         while k < n_steps:
             end = min(n_steps, k + (4096 if deadline is None else 256))
@@ -441,6 +443,7 @@ def run_plan(components, instances, plan: Plan, t0, h, n_steps, every, algorithm
                     finish_stopped_step(k, i)
                     break
                 raise FmuCallError(op.inst, op.function, status)
+            interrupts.check()
             if deadline is not None and time.perf_counter() > deadline:
                 raise _TimeoutError
     except _TimeoutError:
