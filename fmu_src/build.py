@@ -25,7 +25,8 @@ fmi2Instantiate and a foreign or damaged state refused at fmi2DeSerializeFMUstat
 comment at the top of the C file). Without ``gcc`` the build fails. The Windows binary
 (``binaries/win64``) is pythonfmu's own, unchanged: it still reports fmi2Fatal and checks
 neither the GUID nor a state's header (the Python side still refuses a bad state, at
-fmi2SetFMUstate).
+fmi2SetFMUstate). The same pass declares the model's ``max_step_size`` in the modelDescription
+(:func:`declare_max_step`), so a host can refuse a longer step before it instantiates the FMU.
 """
 
 from __future__ import annotations
@@ -172,7 +173,7 @@ def build_fmu(script: Path, dest_dir: Path, project_files: Sequence[Path] = ()) 
         sys.path.insert(0, str(REPO_ROOT))  # the script imports fmu_src and vehicle_models
     try:
         _import_from_repo(script)
-        class_name = _model_class_name(script)
+        class_name, max_step = _model_class(script)
         with tempfile.TemporaryDirectory(prefix="sbw_fmu_stage_") as tmp:
             stage = Path(tmp)
             staged = _stage(script, project_files, stage / "resources")
@@ -204,19 +205,21 @@ def build_fmu(script: Path, dest_dir: Path, project_files: Sequence[Path] = ()) 
     finally:
         if added_root:
             sys.path.remove(str(REPO_ROOT))
-    add_shim(Path(fmu))
+    add_shim(Path(fmu), max_step)
     _validate(Path(fmu))
     return Path(fmu)
 
 
-def _model_class_name(script: Path) -> str:
-    """The name of the Fmi2Slave subclass of ``script`` (the one pythonfmu would build)."""
+def _model_class(script: Path) -> tuple[str, float | None]:
+    """The name of the Fmi2Slave subclass of ``script`` (the one pythonfmu would build) and its
+    ``max_step_size`` (the longest step its fmi2DoStep accepts; None for a class without one)."""
     from pythonfmu.builder import get_model_class
 
     folder = str(script.parent)
     sys.path.insert(0, folder)
     try:
-        return get_model_class(script).__name__
+        cls = get_model_class(script)
+        return cls.__name__, getattr(cls, "max_step_size", None)
     except Exception as exc:
         raise FmuBuildError(f"{script.name}: {exc}") from exc
     finally:
@@ -276,13 +279,35 @@ def compile_shim(out: Path, model: str = "", guid: str = "") -> Path:
     return out
 
 
-def add_shim(fmu: Path) -> None:
+def declare_max_step(model_description: bytes, max_step_size: float) -> bytes:
+    """``model_description`` with the vendor annotation that declares the longest communication
+    step (s) fmi2DoStep accepts (:data:`sim_harness.cosim.fmus.MAX_STEP_ELEMENT`: a host checks a
+    run's step against it before instantiating), inserted as text before ``<ModelVariables>`` (where
+    the FMI 2.0 schema puts VendorAnnotations), the rest of the text unchanged. The GUID does not
+    depend on it (it hashes the sources)."""
+    from sim_harness.cosim.fmus import MAX_STEP_ELEMENT, MAX_STEP_TOOL
+
+    if b"<VendorAnnotations" in model_description:
+        raise FmuBuildError("the modelDescription already has VendorAnnotations (declare_max_step applied twice?)")
+    at = model_description.find(b"<ModelVariables")
+    if at < 0:
+        raise FmuBuildError("the modelDescription has no ModelVariables")
+    line = model_description.rfind(b"\n", 0, at) + 1
+    indent = model_description[line:at]
+    block = (f'<VendorAnnotations>\n{indent.decode()}\t<Tool name="{MAX_STEP_TOOL}">\n'
+             f'{indent.decode()}\t\t<{MAX_STEP_ELEMENT} value="{max_step_size!r}" unit="s"/>\n'
+             f'{indent.decode()}\t</Tool>\n{indent.decode()}</VendorAnnotations>\n{indent.decode()}').encode()
+    return model_description[:at] + block + model_description[at:]
+
+
+def add_shim(fmu: Path, max_step_size: float | None = None) -> None:
     """Make the C shim the FMU's Linux binary, pythonfmu's binary the one it forwards to.
 
     ``binaries/linux64/<id>.so`` becomes ``binaries/linux64/<id>_pythonfmu.so`` and the shim is
     added as ``binaries/linux64/<id>.so`` (same timestamp, mode 755). The zip is rewritten to a
     temporary file next to it, then renamed over it. Linux binaries only: ``binaries/win64`` is
-    left as pythonfmu built it.
+    left as pythonfmu built it. ``max_step_size``: declared in the modelDescription
+    (:func:`declare_max_step`) in the same pass.
     """
     identifier = fmu.stem  # pythonfmu names the FMU after its modelIdentifier
     binary = f"binaries/linux64/{identifier}.so"
@@ -301,6 +326,8 @@ def add_shim(fmu: Path) -> None:
                                         f"{moved} (shim added twice?)")
                 for info in zin.infolist():
                     data = zin.read(info)
+                    if info.filename == "modelDescription.xml" and max_step_size is not None:
+                        data = declare_max_step(data, max_step_size)
                     if info.filename != binary:
                         zout.writestr(info, data)
                         continue

@@ -254,10 +254,13 @@ def variable_table(spec: NativeFmu, model_description: bytes, guid: str) -> tupl
 
 
 def _interface(model_description: bytes) -> bytes:
-    """The Python FMU's modelDescription without what differs between builds (GUID, date)."""
+    """The Python FMU's modelDescription without what differs between builds (GUID, date) and
+    without its VendorAnnotations (added after the GUID was made, see fmu_src.build.declare_max_step)."""
     root = ElementTree.fromstring(model_description)
     for key in ("guid", "generationDateAndTime"):
         root.attrib.pop(key, None)
+    for annotations in root.findall("VendorAnnotations"):  # the declared step: spec.max_step_size is hashed
+        root.remove(annotations)
     return ElementTree.tostring(root)
 
 
@@ -290,6 +293,10 @@ def native_model_description(spec: NativeFmu, model_description: bytes, guid: st
                        ("canGetAndSetFMUstate", "true"), ("canSerializeFMUstate", "true"),
                        ("providesDirectionalDerivative", "false")):
         cs.set(key, value)
+    from sim_harness.cosim.fmus import MAX_STEP_ELEMENT, MAX_STEP_TOOL
+
+    for declared in root.iterfind(f"VendorAnnotations/Tool[@name='{MAX_STEP_TOOL}']/{MAX_STEP_ELEMENT}"):
+        declared.set("value", repr(spec.max_step_size))  # the twin's, compiled in as SBW_MAX_STEP_SIZE
     for old in cs.findall("SourceFiles"):
         cs.remove(old)
     files = ElementTree.SubElement(cs, "SourceFiles")

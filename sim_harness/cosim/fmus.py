@@ -4,6 +4,7 @@ the folder each is extracted to, and the FMI callbacks an instance gets."""
 from __future__ import annotations
 
 import hashlib
+import math
 import shutil
 import tempfile
 from pathlib import Path
@@ -88,6 +89,43 @@ def read_fmu_description(fmu: str | Path) -> tuple[Any, str | None]:
         return md, None
 
     return _cached("modelDescription", fmu, compute)  # the description is only read, never changed
+
+
+#: The vendor annotation by which an FMU declares the longest communication step its fmi2DoStep
+#: accepts (FMI 2.0 has no attribute for it): in the modelDescription,
+#: ``<VendorAnnotations><Tool name="sbw-fusion"><MaxCommunicationStepSize value="1.0" unit="s"/>``.
+#: The bench's FMUs declare theirs (``max_step_size``); a run with a longer step is refused before
+#: any FMU is instantiated.
+MAX_STEP_TOOL, MAX_STEP_ELEMENT = "sbw-fusion", "MaxCommunicationStepSize"
+
+
+def max_step_size(fmu: str | Path) -> float | None:
+    """The longest communication step (s) the FMU ``fmu`` declares (:data:`MAX_STEP_ELEMENT`), or
+    None if it declares none (or none that is a finite number > 0). Call it after
+    :func:`read_fmu_description` accepted the file."""
+    fmu = Path(fmu)
+
+    def compute() -> float | None:
+        import zipfile
+
+        from lxml import etree
+
+        try:
+            with zipfile.ZipFile(fmu) as zf:
+                text = zf.read("modelDescription.xml")
+            parser = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False)
+            root = etree.fromstring(text, parser)
+        except (OSError, KeyError, zipfile.BadZipFile, etree.XMLSyntaxError):
+            return None
+        for el in root.iterfind(f"VendorAnnotations/Tool[@name='{MAX_STEP_TOOL}']/{MAX_STEP_ELEMENT}"):
+            try:
+                value = float(el.get("value", ""))
+            except ValueError:
+                return None
+            return value if math.isfinite(value) and value > 0 else None
+        return None
+
+    return _cached("max_step_size", fmu, compute)
 
 
 _EXTRACTED: dict[str, Path] = {}  # SHA-256 of an FMU file -> its folder, for this process

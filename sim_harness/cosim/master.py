@@ -75,7 +75,7 @@ from typing import Any
 import numpy as np
 
 from . import interrupts
-from .fmus import extracted, file_sha256, make_callbacks, read_fmu_description, variable_unit
+from .fmus import extracted, file_sha256, make_callbacks, max_step_size, read_fmu_description, variable_unit
 from .instances import POOL, Instance
 from .limits import check_run
 from .results import RunResult
@@ -102,6 +102,21 @@ def _grid(start_time: float, stop_time: float, step_size: float, output_interval
         raise ValueError(f"output_interval = {output_interval!r} s: allowed a positive multiple of "
                          f"step_size = {step_size!r} s")
     return n_steps, every
+
+
+def check_max_steps(components: Sequence[Component], step_size: float, where: str = "") -> None:
+    """Refuse (:class:`SystemDefinitionError`, before any FMU is instantiated) a communication
+    step longer than the longest one a component's FMU declares (:func:`.fmus.max_step_size`:
+    its fmi2DoStep would refuse the first step)."""
+    problems = []
+    for c in components:
+        largest = max_step_size(c.fmu)
+        if largest is not None and not step_size <= largest:
+            problems.append(f"{where + ': ' if where else ''}step_size = {step_size!r} s is longer than component "
+                            f"'{c.name}' accepts ({Path(c.fmu).name} declares its longest communication step in "
+                            f"its modelDescription): allowed (0, {largest!r}] s")
+    if problems:
+        raise SystemDefinitionError(problems)
 
 
 def simulate(
@@ -159,7 +174,8 @@ def simulate(
     Raises
     ------
     SystemDefinitionError
-        Any problem with the FMUs, connections, parameters or records, before instantiation.
+        Any problem with the FMUs, connections, parameters or records, or a step longer than an
+        FMU declares it accepts (:func:`check_max_steps`), before instantiation.
     ValueError
         An invalid time grid or algorithm.
     """
@@ -168,6 +184,7 @@ def simulate(
     check_run(components, record, start_time, stop_time, step_size, output_interval, where)  # size
     n_steps, every = _grid(start_time, stop_time, step_size, output_interval)
     plan = check_system(components, connections, record, where)
+    check_max_steps(components, step_size, where)
     meta: dict[str, Any] = {
         "system": where or None,
         "algorithm": algorithm,

@@ -23,6 +23,7 @@ import fcntl
 import json
 import os
 import shutil
+import stat
 import sys
 import tempfile
 import time
@@ -30,6 +31,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+from . import interrupts
 from .errors import InputError
 
 LOCK_NAME = ".sbw-fusion.lock"
@@ -49,6 +51,70 @@ class OutputBusyError(OutputPathError):
 
 # ------------------------------------------------------------------ checks before any work
 
+#: bytes a lock or temporary name adds to the name of the output it belongs to, at most
+#: (``.<name>.partial-XXXXXXXX`` beside a folder; ``.<stem>.meta.json.XXXXXXXX.part`` beside a CSV)
+NAME_RESERVE = 24
+#: bytes of the paths written inside an output folder, at most (a sweep's
+#: ``timeseries/run_id=<id>/.data.parquet.XXXXXXXX.part``)
+PATH_RESERVE = 256
+
+
+def _limit(folder: Path, name: str, default: int) -> int:
+    """The file system's ``pathconf`` limit ``name`` for ``folder`` (its nearest existing parent)."""
+    for p in (folder, *folder.parents):
+        try:
+            return os.pathconf(p, name)
+        except (OSError, ValueError):
+            continue
+    return default
+
+
+def length_problem(path: str | Path) -> str | None:
+    """Why ``path`` is too long to be written (with the lock and temporary files written beside it
+    and, for a folder, the files written in it), as the rest of a sentence naming it, or None: a
+    name longer than the file system's limit (``NAME_MAX``, 255 bytes on most) less
+    :data:`NAME_RESERVE`, a folder name above it longer than that limit, or a whole path longer
+    than ``PATH_MAX`` (4096 bytes) less :data:`PATH_RESERVE`."""
+    path = Path(os.path.abspath(path))
+    name_max = _limit(path.parent, "PC_NAME_MAX", 255)
+    path_max = _limit(path.parent, "PC_PATH_MAX", 4096)
+    size = len(os.fsencode(path.name))
+    if size > name_max - NAME_RESERVE:
+        return (f"its name is {size} bytes long: allowed at most {name_max - NAME_RESERVE} bytes (the file system's "
+                f"limit of {name_max} less {NAME_RESERVE} for the lock and temporary files written beside it)")
+    for part in path.parent.parts:
+        if len(os.fsencode(part)) > name_max:
+            return (f"the name of its folder {part[:40]}... is {len(os.fsencode(part))} bytes long: allowed at most "
+                    f"{name_max} bytes (the file system's limit)")
+    size = len(os.fsencode(str(path)))
+    if size > path_max - PATH_RESERVE:
+        return (f"the path is {size} bytes long: allowed at most {path_max - PATH_RESERVE} bytes (the file system's "
+                f"limit of {path_max} less {PATH_RESERVE} for the files written in it and beside it)")
+    return None
+
+
+def private_temp(path: Path, suffix: str = ".part") -> Path:
+    """A new, empty file beside ``path`` for it to be written to and renamed over ``path``:
+    ``.<name>.XXXXXXXX<suffix>``, created with ``O_EXCL`` under a random name (``mkstemp``: no
+    file, symbolic link or other process's temporary file is ever written through), with the
+    permissions a new file gets (the umask's, not mkstemp's 0600)."""
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    try:
+        os.fchmod(fd, 0o666 & ~_UMASK)
+    finally:
+        os.close(fd)
+    return Path(name)
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _umask()
+
+
 def _probe(folder: Path) -> str | None:
     """None if a file can be created in ``folder``, else why not (the OS's words)."""
     try:
@@ -62,11 +128,15 @@ def _probe(folder: Path) -> str | None:
 
 def output_problem(path: str | Path, *, folder: bool, beside: bool = True) -> str | None:
     """Why ``path`` cannot be written as a folder (``folder``) or a file, as the rest of a
-    sentence naming it, or None: a file in the way of it or of a folder above it, an existing
+    sentence naming it, or None: too long (:func:`length_problem`), a file in the way of it or
+    of a folder above it, an existing
     folder where a file goes or a file where a folder goes, a folder that cannot be written
     (an existing folder itself, and, with ``beside``, the folder it is in: a result is written
     beside it and renamed)."""
     path = Path(os.path.abspath(path))
+    too_long = length_problem(path)  # first: exists() raises for a name over the limit
+    if too_long:
+        return too_long
     if path.exists() or path.is_symlink():
         if folder and not path.is_dir():
             return "exists and is not a folder (allowed: a folder, or a path that does not exist yet)"
@@ -124,11 +194,28 @@ def _holder_text(info: dict[str, Any] | None) -> str:
 
 
 def read_lock(path: str | Path) -> dict[str, Any] | None:
-    """What the holder of the lock file ``path`` wrote into it (pid, command, started, host)."""
+    """What the holder of the lock file ``path`` wrote into it (pid, command, started, host); None
+    if it is not a plain file of at most 64 KiB (a symbolic link is not followed) or not JSON."""
     try:
-        return json.loads(Path(path).read_text(encoding="utf-8"))
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError:
+        return None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return None
+        info = json.loads(os.read(fd, 1 << 16).decode("utf-8"))
     except (OSError, ValueError):
         return None
+    finally:
+        os.close(fd)
+    return info if isinstance(info, dict) else None
+
+
+def _not_ours(path: Path, what: str, kind: str) -> OutputPathError:
+    return OutputPathError(
+        f"{what}: its lock file {path} is {kind}, not a plain file sbw-fusion created; refusing to open or write "
+        "through it: remove it (a lock file left by a process that ended is reused as it is); nothing was run or "
+        "written")
 
 
 class Lock:
@@ -144,9 +231,21 @@ class Lock:
         self._fd: int | None = None
 
     def acquire(self) -> Lock:
+        """Take the lock. The file is opened with ``O_NOFOLLOW`` (a symbolic link planted at its
+        name is refused, never written through) and must be a plain file; one with other hard
+        links is never written into: its name is dropped and a new file made. A file left by a
+        process that ended (no ``flock``) is reused."""
         while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
             try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC,
+                             0o644)
+            except OSError as exc:
+                if exc.errno == errno.ELOOP:
+                    raise _not_ours(self.path, self.what, "a symbolic link") from None
+                raise
+            try:
+                if not stat.S_ISREG(os.fstat(fd).st_mode):
+                    raise _not_ours(self.path, self.what, "not a plain file (a folder, FIFO or device)")
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as exc:
                 os.close(fd)
@@ -156,9 +255,16 @@ class Lock:
                     f"{self.what} is in use by another sbw-fusion process ({_holder_text(read_lock(self.path))}); "
                     "refusing to write into it at the same time: wait for that process to finish, or choose "
                     f"another path (lock file {self.path})") from None
+            except BaseException:
+                os.close(fd)
+                raise
+            st = os.fstat(fd)
             try:  # the file may have been removed by its previous holder between open and flock
-                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+                same = st.st_ino == os.lstat(self.path).st_ino
             except FileNotFoundError:
+                same = False
+            if same and st.st_nlink > 1:  # a hard link to a file of someone's: never written into
+                os.unlink(self.path)
                 same = False
             if same:
                 break
@@ -174,7 +280,7 @@ class Lock:
         if self._fd is None:
             return
         try:
-            if os.fstat(self._fd).st_ino == os.stat(self.path).st_ino:
+            if os.fstat(self._fd).st_ino == os.lstat(self.path).st_ino:
                 os.unlink(self.path)
         except FileNotFoundError:
             pass
@@ -200,9 +306,12 @@ def write_mark(folder: str | Path, identity: str, command: str | None = None) ->
     info = {"identity": identity, "command": command if command is not None else " ".join(sys.argv),
             "written": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     path = Path(folder) / MARK_NAME
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
-    tmp.write_text(json.dumps(info, indent=1) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    tmp = private_temp(path)
+    try:
+        tmp.write_text(json.dumps(info, indent=1) + "\n", encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _entries(folder: Path) -> list[str]:
@@ -224,22 +333,29 @@ class ResultFolder:
 
     ``in_place``: :attr:`work` is ``out`` itself (a sweep, resumable: it keeps what finished),
     marked on entry; ``force`` then empties it first if it holds something else (so the forced
-    run is resumable too). If the block raises, what it wrote stays (it is resumable); only
+    run is resumable too). ``foreign(out)``: the entries of a previous result of the same run
+    that the run does not write (a folder written in place would mix them in); any is refused as
+    "something else" is. If the block raises, what it wrote stays (it is resumable); only
     when nothing but the mark and empty folders was added are they removed again.
     """
 
     def __init__(self, out: str | Path, *, identity: str, force: bool = False,
                  recognise: Callable[[Path], str | None] | None = None, in_place: bool = False,
-                 option: str = "--out", files: Iterable[str] = (), folders: Iterable[str] = ()):
+                 option: str = "--out", files: Iterable[str] = (), folders: Iterable[str] = (),
+                 foreign: Callable[[Path], list[str]] | None = None):
         self.shown = Path(out)  # as the user wrote it, for the messages
         out = Path(os.path.abspath(out))
-        self.out = out.resolve() if out.is_symlink() else out
+        try:
+            self.out = out.resolve() if out.is_symlink() else out
+        except OSError:  # a name over the file system's limit: refused on entry (length_problem)
+            self.out = out
         self.identity = identity
         self.force = force
         self.recognise = recognise
         self.in_place = in_place
         self.option = option
         self.files, self.folders = tuple(files), tuple(folders)
+        self.foreign = foreign
         self.work: Path = self.out
         self.replaced: str | None = None  # what a forced run replaced
         self._lock: Lock | None = None
@@ -265,8 +381,21 @@ class ResultFolder:
         """Refuse (OutputPathError) ``out`` holding something else unless ``force``; True if it
         will be replaced by something that is not a previous result of this run."""
         whose = self.previous()
-        if whose is None or whose == self.identity:
+        if whose is None:
             return False
+        if whose == self.identity:
+            extra = self.foreign(self.out) if self.foreign is not None else []
+            if not extra:
+                return False
+            if not self.force:
+                shown = ", ".join(extra[:5]) + (f" and {len(extra) - 5} more" if len(extra) > 5 else "")
+                raise OutputPathError(
+                    f"{self.option} {self.shown}: the folder holds a previous result of {self.identity} and "
+                    f"{len(extra)} entr{'y' if len(extra) == 1 else 'ies'} it does not write ({shown}); refusing "
+                    "to write into it: move them out, pass --force to empty it first, or choose another folder; "
+                    "nothing was run or written")
+            self.replaced = f"{whose}, with {len(extra)} entries of something else"
+            return True
         if not self.force:
             raise OutputPathError(
                 f"{self.option} {self.shown}: the folder is not empty and is not a previous result of {self.identity} "
@@ -276,6 +405,15 @@ class ResultFolder:
         return True
 
     def __enter__(self) -> ResultFolder:
+        # a signal waits until the folder is taken (or refused) whole, then is acted on here
+        try:
+            with interrupts.deferred():
+                return self._enter()
+        except BaseException:
+            self._release(failed=True)
+            raise
+
+    def _enter(self) -> ResultFolder:
         check_output_dir(self.shown, option=self.option, files=self.files if self.in_place else (),
                          folders=self.folders if self.in_place else (), in_place=self.in_place)
         self._check_contents()
@@ -319,8 +457,7 @@ class ResultFolder:
         stays the same file under ``out`` throughout."""
         write_mark(self.work, self.identity)
         os.link(self.out / LOCK_NAME, self.work / LOCK_NAME)
-        old = self.out.with_name(f".{self.out.name}.old-{os.getpid()}")
-        shutil.rmtree(old, ignore_errors=True)
+        old = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.old-", dir=self.out.parent))  # empty: renamed onto
         self.out.rename(old)
         self.work.rename(self.out)
         self.work = self.out
@@ -344,16 +481,17 @@ class ResultFolder:
             self.out.rmdir()  # made by this run, which wrote nothing
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            try:
-                if not self.in_place:
-                    self._swap_in()
-            except BaseException:
+        with interrupts.deferred():  # the swap and the release are not cut short by a signal
+            if exc_type is None:
+                try:
+                    if not self.in_place:
+                        self._swap_in()
+                except BaseException:
+                    self._release(failed=True)
+                    raise
+                self._release(failed=False)
+            else:
                 self._release(failed=True)
-                raise
-            self._release(failed=False)
-        else:
-            self._release(failed=True)
 
 
 class ResultFile:
@@ -386,6 +524,14 @@ class ResultFile:
             "or written")
 
     def __enter__(self) -> ResultFile:
+        try:
+            with interrupts.deferred():  # as ResultFolder: taken or refused whole
+                return self._enter()
+        except BaseException:
+            self._release(failed=True)
+            raise
+
+    def _enter(self) -> ResultFile:
         check_output_file(self.path, option=self.option, also=self.also)
         self._check_existing()
         folder = Path(os.path.abspath(self.path)).parent
@@ -411,7 +557,8 @@ class ResultFile:
                     break
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        self._release(failed=exc_type is not None)
+        with interrupts.deferred():
+            self._release(failed=exc_type is not None)
 
 
 __all__ = ["LOCK_NAME", "MARK_NAME", "Lock", "OutputBusyError", "OutputPathError", "ResultFile", "ResultFolder",

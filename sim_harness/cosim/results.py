@@ -6,8 +6,9 @@
   round trip); the metadata goes beside it, to ``<name>.meta.json`` (``result.csv`` ->
   ``result.meta.json``).
 
-Every file is written to a temporary name in the same folder and renamed, data first and
-metadata last, so a reader never sees a half-written file. A run that stopped early is still
+Every file is written to a temporary name in the same folder (random, created with
+``O_EXCL``) and renamed, data first and metadata last (both written before either is renamed,
+and the renames not cut apart by Ctrl-C), so a reader never sees a half-written file. A run that stopped early is still
 written (the rows it has), with ``"complete": false`` and the error in its metadata; readers
 (:func:`read_result`, the report) check that flag.
 """
@@ -68,15 +69,31 @@ def metadata_json(metadata: dict[str, Any]) -> str:
 
 
 def atomic_write(path: Path, write) -> None:
-    """Call ``write(tmp)`` on a temporary name beside ``path``, then rename it to ``path``; on
-    failure the temporary file is removed and ``path`` is left as it was."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    """Call ``write(tmp)`` on a new temporary file beside ``path`` (``.<name>.XXXXXXXX.part``,
+    :func:`~sim_harness.cosim.outdir.private_temp`: created with ``O_EXCL`` under a random name),
+    then rename it to ``path``; on failure the temporary file is removed and ``path`` is left as
+    it was."""
+    atomic_write_all([(Path(path), write)])
+
+
+def atomic_write_all(items) -> None:
+    """:func:`atomic_write` of several ``(path, write)`` together: every file is written to its
+    temporary name first, then all are renamed, with SIGINT and SIGTERM held until the last
+    rename (a CSV and its metadata: never the new data beside the old metadata)."""
+    from . import interrupts
+    from .outdir import private_temp
+
+    temps: list[Path] = []
     try:
-        write(tmp)
-        os.replace(tmp, path)
+        for path, write in items:
+            temps.append(private_temp(path))
+            write(temps[-1])
+        with interrupts.deferred():
+            for (path, _), tmp in zip(items, temps, strict=True):
+                os.replace(tmp, path)
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        for tmp in temps:
+            tmp.unlink(missing_ok=True)
 
 
 def meta_path(path: str | Path) -> Path:
@@ -121,8 +138,8 @@ def write_result(result, path: str | Path) -> Path:
                 fh.write(",".join(names) + "\n")
                 np.savetxt(fh, data, delimiter=",", fmt="%.17g")
 
-        atomic_write(path, write_csv)
-        atomic_write(meta_path(path), lambda tmp: tmp.write_text(text + "\n", encoding="utf-8"))
+        atomic_write_all([(path, write_csv),
+                          (meta_path(path), lambda tmp: tmp.write_text(text + "\n", encoding="utf-8"))])
     return path
 
 

@@ -69,6 +69,34 @@ def recognise_sweep(folder: Path) -> str | None:
     return None
 
 
+def sweep_foreign(folder: Path) -> list[str]:
+    """The entries of a sweep's folder that a sweep does not write (relative paths, sorted): its
+    own are ``runs/<id>.json``, ``timeseries/run_id=<id>/data.parquet``, ``metrics.parquet``,
+    ``report.md``, its PNG plots, the mark and the lock, and the temporary ``.*.part`` of each;
+    a symbolic link is never its own."""
+    def own(p: Path, files: tuple[str, ...], patterns: tuple[str, ...] = ()) -> bool:
+        if p.is_symlink() or not p.is_file():
+            return False
+        return p.name in files or any(p.match(pat) for pat in (*patterns, ".*.part"))
+
+    out = []
+    for p in sorted(folder.iterdir()):
+        if p.name in (".sbw-fusion.lock", ".sbw-fusion.json"):
+            continue
+        if p.name in SWEEP_FOLDERS and p.is_dir() and not p.is_symlink():
+            for q in sorted(p.iterdir()):
+                if p.name == "runs":
+                    ok = own(q, (), ("*.json",))
+                else:
+                    ok = q.name.startswith("run_id=") and q.is_dir() and not q.is_symlink() and all(
+                        own(f, ("data.parquet",)) for f in q.iterdir())
+                if not ok:
+                    out.append(str(q.relative_to(folder)))
+        elif not own(p, SWEEP_FILES, ("rmse_vs_*.png", "heatmap_*.png")):
+            out.append(p.name)
+    return out
+
+
 def run_folder(scenario_name: str, out: str | Path, *, force: bool = False) -> ResultFolder:
     """The result folder of ``sbw-fusion run`` (written beside ``out`` and swapped in)."""
     return ResultFolder(out, identity=run_identity(scenario_name), force=force, recognise=recognise_run)
@@ -82,9 +110,10 @@ def paper_folder(out: str | Path, *, force: bool = False) -> ResultFolder:
 def sweep_folder(sweep_name: str, out: str | Path, *, force: bool = False) -> ResultFolder:
     """The result folder of a sweep: written in place, so that an interrupted sweep resumes
     (:func:`sim_harness.studies.sweep.run_sweep` skips its complete runs); the hook a caller of
-    ``run_sweep`` (the command line) wraps it in."""
+    ``run_sweep`` (the command line) wraps it in. A previous result of the same sweep that holds
+    anything a sweep does not write (:func:`sweep_foreign`) is refused unless ``force``."""
     return ResultFolder(out, identity=sweep_identity(sweep_name), force=force, recognise=recognise_sweep,
-                        in_place=True, files=SWEEP_FILES, folders=SWEEP_FOLDERS)
+                        in_place=True, files=SWEEP_FILES, folders=SWEEP_FOLDERS, foreign=sweep_foreign)
 
 
 def simulation_file(path: str | Path, system: str | Path, *, force: bool = False) -> ResultFile:
@@ -135,4 +164,4 @@ def archive_file(path: str | Path, ssd: str | Path, *, force: bool = False) -> R
 
 __all__ = ["PAPER_IDENTITY", "archive_file", "archive_identity", "paper_folder", "recognise_paper", "recognise_run",
            "recognise_sweep", "run_folder", "run_identity", "simulation_file", "simulation_identity", "sweep_folder",
-           "sweep_identity"]
+           "sweep_foreign", "sweep_identity"]
