@@ -259,8 +259,8 @@ def _interface(model_description: bytes) -> bytes:
     root = ElementTree.fromstring(model_description)
     for key in ("guid", "generationDateAndTime"):
         root.attrib.pop(key, None)
-    for annotations in root.findall("VendorAnnotations"):  # the declared step: spec.max_step_size is hashed
-        root.remove(annotations)
+    for vendor in root.findall("VendorAnnotations"):  # the declared step: spec.max_step_size is hashed
+        root.remove(vendor)
     return ElementTree.tostring(root)
 
 

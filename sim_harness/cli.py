@@ -447,16 +447,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupted(who: str) -> int:
+    """Say that SIGINT or SIGTERM stopped ``who``; its exit status (130, 143)."""
+    from .cosim import interrupts
+
+    signum = interrupts.received()
+    how = "terminated (SIGTERM)" if signum == signal.SIGTERM else "interrupted (Ctrl-C)"
+    print(f"{who}: {how}", file=sys.stderr)
+    return interrupts.EXIT_STATUS.get(signum, EXIT_INTERRUPTED)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (see the module docstring)."""
     from .cosim import interrupts
 
     with interrupts.handling():  # SIGINT and SIGTERM: acted on between FMU calls, exit 130 and 143
-        from fmu_src.build import FmuBuildError
+        try:
+            from fmu_src.build import FmuBuildError
 
-        from .cosim.errors import exit_status
+            from .cosim.errors import exit_status
 
-        args = build_parser().parse_args(argv)
+            args = build_parser().parse_args(argv)
+        except KeyboardInterrupt:  # before the command started
+            return _interrupted("sbw-fusion")
         allow_outside = os.environ.get("SBW_ALLOW_OUTSIDE_FMUS")
         if getattr(args, "allow_outside_fmus", False):  # for every system this process and its workers load
             os.environ["SBW_ALLOW_OUTSIDE_FMUS"] = "1"
@@ -464,10 +477,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             with _limits(args):
                 return args.func(args)
         except KeyboardInterrupt:
-            signum = interrupts.received()
-            how = "terminated (SIGTERM)" if signum == signal.SIGTERM else "interrupted (Ctrl-C)"
-            print(f"sbw-fusion {args.command}: {how}", file=sys.stderr)
-            return interrupts.EXIT_STATUS.get(signum, EXIT_INTERRUPTED)
+            return _interrupted(f"sbw-fusion {args.command}")
         except (FmuBuildError, FileNotFoundError, KeyError, ValueError, HarnessError) as exc:
             # the harness's own errors carry their exit status; a missing file, a bad key or value
             # and a failed FMU build found by the libraries are bad input too

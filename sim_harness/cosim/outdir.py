@@ -161,7 +161,8 @@ def check_output_file(path: str | Path, *, option: str = "--output", also: Itera
     for p in (path, *also):
         problem = output_problem(p, folder=False)
         if problem:
-            raise OutputPathError(f"{option} {path}: {p} {problem}; nothing was run or written" if p != path
+            sep = ": " if problem.startswith(("its ", "the ")) else " "  # length_problem's sentences
+            raise OutputPathError(f"{option} {path}: {p}{sep}{problem}; nothing was run or written" if p != path
                                   else f"{option} {path}: {problem}; nothing was run or written")
 
 

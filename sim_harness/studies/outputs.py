@@ -85,12 +85,9 @@ def sweep_foreign(folder: Path) -> list[str]:
             continue
         if p.name in SWEEP_FOLDERS and p.is_dir() and not p.is_symlink():
             for q in sorted(p.iterdir()):
-                if p.name == "runs":
-                    ok = own(q, (), ("*.json",))
-                else:
-                    ok = q.name.startswith("run_id=") and q.is_dir() and not q.is_symlink() and all(
-                        own(f, ("data.parquet",)) for f in q.iterdir())
-                if not ok:
+                if p.name == "timeseries" and q.name.startswith("run_id=") and q.is_dir() and not q.is_symlink():
+                    out += [str(f.relative_to(folder)) for f in sorted(q.iterdir()) if not own(f, ("data.parquet",))]
+                elif p.name == "timeseries" or not own(q, (), ("*.json",)):
                     out.append(str(q.relative_to(folder)))
         elif not own(p, SWEEP_FILES, ("rmse_vs_*.png", "heatmap_*.png")):
             out.append(p.name)
