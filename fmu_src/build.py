@@ -279,14 +279,18 @@ def compile_shim(out: Path, model: str = "", guid: str = "") -> Path:
     return out
 
 
+#: The vendor annotation that declares the longest communication step an FMU accepts (FMI 2.0 has
+#: no attribute for it); sim_harness.cosim.fmus reads the same names (the engine imports nothing
+#: of the project) and refuses a longer step before it instantiates the FMU.
+MAX_STEP_TOOL, MAX_STEP_ELEMENT = "sbw-fusion", "MaxCommunicationStepSize"
+
+
 def declare_max_step(model_description: bytes, max_step_size: float) -> bytes:
     """``model_description`` with the vendor annotation that declares the longest communication
-    step (s) fmi2DoStep accepts (:data:`sim_harness.cosim.fmus.MAX_STEP_ELEMENT`: a host checks a
-    run's step against it before instantiating), inserted as text before ``<ModelVariables>`` (where
-    the FMI 2.0 schema puts VendorAnnotations), the rest of the text unchanged. The GUID does not
-    depend on it (it hashes the sources)."""
-    from sim_harness.cosim.fmus import MAX_STEP_ELEMENT, MAX_STEP_TOOL
-
+    step (s) fmi2DoStep accepts (:data:`MAX_STEP_ELEMENT`: a host checks a run's step against it
+    before instantiating), inserted as text before ``<ModelVariables>`` (where the FMI 2.0 schema
+    puts VendorAnnotations), the rest of the text unchanged. The GUID does not depend on it (it
+    hashes the sources)."""
     if b"<VendorAnnotations" in model_description:
         raise FmuBuildError("the modelDescription already has VendorAnnotations (declare_max_step applied twice?)")
     at = model_description.find(b"<ModelVariables")

@@ -293,7 +293,7 @@ def native_model_description(spec: NativeFmu, model_description: bytes, guid: st
                        ("canGetAndSetFMUstate", "true"), ("canSerializeFMUstate", "true"),
                        ("providesDirectionalDerivative", "false")):
         cs.set(key, value)
-    from sim_harness.cosim.fmus import MAX_STEP_ELEMENT, MAX_STEP_TOOL
+    from fmu_src.build import MAX_STEP_ELEMENT, MAX_STEP_TOOL
 
     for declared in root.iterfind(f"VendorAnnotations/Tool[@name='{MAX_STEP_TOOL}']/{MAX_STEP_ELEMENT}"):
         declared.set("value", repr(spec.max_step_size))  # the twin's, compiled in as SBW_MAX_STEP_SIZE

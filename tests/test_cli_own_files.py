@@ -215,6 +215,10 @@ def test_an_output_name_over_the_limit_is_refused_before_any_work(plant_ssd, tmp
 def test_a_step_longer_than_the_fmus_accept_is_refused_before_any_work(plant_ssd, plant_fmus, tmp_path):
     """The bench's FMUs accept steps of at most 1 s (docs/fmu-reference.md: a bound of 1 s on one
     communication step); they declare it in their modelDescription."""
+    from fmu_src import build
+    from sim_harness.cosim import fmus
+
+    assert (build.MAX_STEP_TOOL, build.MAX_STEP_ELEMENT) == (fmus.MAX_STEP_TOOL, fmus.MAX_STEP_ELEMENT)  # one format
     for fmu in plant_fmus.values():
         with zipfile.ZipFile(fmu) as zf:
             assert b'<Tool name="sbw-fusion">' in zf.read("modelDescription.xml"), fmu.name

@@ -590,10 +590,11 @@ def run_sweep(sweep_file: str | Path, out_dir: str | Path, *, workers: int | Non
         try:
             compute = _compute(sweep, todo, out, records, finished, workers=workers, scheduler=scheduler,
                                connect_timeout=connect_timeout, progress=progress, limits=limits, start=start)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:
             kept = len(_completed(out, runs))
+            how = "terminated (SIGTERM)" if getattr(exc, "signum", None) == signal.SIGTERM else "interrupted (Ctrl-C)"
             raise SweepInterruptedError(
-                f"{sweep.path}: interrupted (Ctrl-C): {kept} of {len(runs)} runs complete, kept in {out}; the "
+                f"{sweep.path}: {how}: {kept} of {len(runs)} runs complete, kept in {out}; the "
                 "workers are stopped. Run the same command again to resume (complete runs are skipped)") from None
     ordered = {r.run_id: records[r.run_id] for r in runs}
     result = SweepResult(out, runs, ordered, skipped, time.perf_counter() - start, compute, finished)

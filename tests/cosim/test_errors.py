@@ -5,9 +5,11 @@ from __future__ import annotations
 import importlib
 import inspect
 import pkgutil
+import signal
 
 import sim_harness
 from sim_harness.cosim.errors import EXIT_BAD_INPUT, EXIT_INCOMPLETE, HarnessError, InputError, RunError, exit_status
+from sim_harness.cosim.interrupts import Interrupted
 
 
 def public_exceptions() -> dict[str, type]:
@@ -24,12 +26,17 @@ def public_exceptions() -> dict[str, type]:
 def test_every_public_error_of_the_harness_is_a_harness_error() -> None:
     errors = public_exceptions()
     assert len(errors) >= 8, errors  # the engine's and the studies' (SystemDefinitionError, ScenarioError, ...)
-    assert [n for n, cls in errors.items() if not issubclass(cls, HarnessError)] == []
+    # a signal is no error: interrupts.Interrupted is a KeyboardInterrupt, so that every
+    # `except Exception` lets it through and every `except KeyboardInterrupt` catches it
+    assert [n for n, cls in errors.items() if not issubclass(cls, (HarnessError, KeyboardInterrupt))] == []
+    assert [n for n, cls in errors.items() if issubclass(cls, KeyboardInterrupt)] == \
+        ["sim_harness.cosim.interrupts.Interrupted"]
 
 
 def test_exit_statuses() -> None:
     assert exit_status(InputError("x")) == EXIT_BAD_INPUT == 2
     assert exit_status(RunError("x")) == EXIT_INCOMPLETE == 1
     assert exit_status(KeyboardInterrupt()) == 130
+    assert exit_status(Interrupted(signal.SIGINT)) == 130 and exit_status(Interrupted(signal.SIGTERM)) == 143
     assert exit_status(RuntimeError("a bug")) is None  # not ours: a traceback, exit 3
     assert isinstance(InputError("x"), ValueError)  # callers that catch ValueError still do
