@@ -27,8 +27,9 @@ metadata, a result folder swapped in).
   default handler, it is deferred the same way for the duration; SIGTERM is left as it is.
 
 A signal that arrives before the command line has installed its handlers (the first few tens
-of milliseconds, while Python starts) takes the default action: the process ends by that signal
-(a shell reports 130 or 143 all the same), having written nothing.
+of milliseconds, while Python starts) is Python's: the process ends by that signal (a shell
+reports 130 or 143 all the same) or, while Python imports its ``site`` module, with Python's own
+"init_import_site" error (exit 1); either way having written nothing.
 """
 
 from __future__ import annotations
