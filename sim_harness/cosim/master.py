@@ -74,8 +74,9 @@ from typing import Any
 
 import numpy as np
 
+from . import interrupts
 from .archive import UnsafeArchiveError
-from .fmus import extracted, file_sha256, make_callbacks, read_fmu_description, variable_unit
+from .fmus import extracted, file_sha256, make_callbacks, max_step_size, read_fmu_description, variable_unit
 from .instances import POOL, Instance
 from .limits import check_run
 from .results import RunResult
@@ -102,6 +103,21 @@ def _grid(start_time: float, stop_time: float, step_size: float, output_interval
         raise ValueError(f"output_interval = {output_interval!r} s: allowed a positive multiple of "
                          f"step_size = {step_size!r} s")
     return n_steps, every
+
+
+def check_max_steps(components: Sequence[Component], step_size: float, where: str = "") -> None:
+    """Refuse (:class:`SystemDefinitionError`, before any FMU is instantiated) a communication
+    step longer than the longest one a component's FMU declares (:func:`.fmus.max_step_size`:
+    its fmi2DoStep would refuse the first step)."""
+    problems = []
+    for c in components:
+        largest = max_step_size(c.fmu)
+        if largest is not None and not step_size <= largest:
+            problems.append(f"{where + ': ' if where else ''}step_size = {step_size!r} s is longer than component "
+                            f"'{c.name}' accepts ({Path(c.fmu).name} declares its longest communication step in "
+                            f"its modelDescription): allowed (0, {largest!r}] s")
+    if problems:
+        raise SystemDefinitionError(problems)
 
 
 def simulate(
@@ -159,7 +175,8 @@ def simulate(
     Raises
     ------
     SystemDefinitionError
-        Any problem with the FMUs, connections, parameters or records, before instantiation.
+        Any problem with the FMUs, connections, parameters or records, or a step longer than an
+        FMU declares it accepts (:func:`check_max_steps`), before instantiation.
     UnsafeArchiveError
         An FMU archive whose extraction finds what its central directory hid (an entry larger or
         other than it declares): bad input, not a failed run, so no result is returned.
@@ -171,6 +188,7 @@ def simulate(
     check_run(components, record, start_time, stop_time, step_size, output_interval, where)  # size
     n_steps, every = _grid(start_time, stop_time, step_size, output_interval)
     plan = check_system(components, connections, record, where)
+    check_max_steps(components, step_size, where)
     meta: dict[str, Any] = {
         "system": where or None,
         "algorithm": algorithm,
@@ -201,26 +219,31 @@ def simulate(
                       f"Enumeration and Boolean outputs" for r, typ in plan.not_recorded.items()]
     instances: dict[str, Instance] = {}
     wall = time.perf_counter()
-    try:
-        error = None
+    # Ctrl-C and SIGTERM wait for the FMU call under way (interrupts: raised inside a pythonfmu
+    # FMU's code they crash the host); acted on between two calls, after the instances are freed
+    with interrupts.deferred():
         try:
-            for comp in components:
-                sha = meta["components"][comp.name]["sha256"]
-                instances[comp.name] = POOL.take(comp, plan.mds[comp.name], extracted(comp.fmu, sha), sha, log)
-        except UnsafeArchiveError:  # bad input found only while extracting (a lying central directory)
-            raise
-        except Exception as exc:  # noqa: BLE001 - instantiation failures are FMU errors
-            error = f"instantiating: {exc}"
-        if error is None:
-            deadline = None if timeout is None else wall + float(timeout)
-            result = run_plan(components, instances, plan, start_time, step_size, n_steps, every, algorithm, log,
-                          deadline)
-        else:
-            result = RunResult(columns={"time": np.empty(0)} | {r: np.empty(0) for r, _, _ in plan.records},
-                               complete=False, log=log, error=error)
-    finally:
-        for name, inst in instances.items():
-            POOL.give_back(inst, meta["components"][name]["sha256"])
+            error = None
+            try:
+                for comp in components:
+                    interrupts.check()
+                    sha = meta["components"][comp.name]["sha256"]
+                    instances[comp.name] = POOL.take(comp, plan.mds[comp.name], extracted(comp.fmu, sha), sha, log)
+            except UnsafeArchiveError:  # bad input found only while extracting (a lying central directory)
+                raise
+            except Exception as exc:  # noqa: BLE001 - instantiation failures are FMU errors
+                error = f"instantiating: {exc}"
+            interrupts.check()
+            if error is None:
+                deadline = None if timeout is None else wall + float(timeout)
+                result = run_plan(components, instances, plan, start_time, step_size, n_steps, every, algorithm,
+                                  log, deadline)
+            else:
+                result = RunResult(columns={"time": np.empty(0)} | {r: np.empty(0) for r, _, _ in plan.records},
+                                   complete=False, log=log, error=error)
+        finally:
+            for name, inst in instances.items():
+                POOL.give_back(inst, meta["components"][name]["sha256"])
     meta.update(complete=result.complete, error=result.error, stopped=result.metadata.get("stopped"),
                 log=list(log), rows=len(result.columns["time"]), wall_time_s=time.perf_counter() - wall)
     result.metadata = meta
