@@ -1,11 +1,20 @@
-"""The fast path of Real and Boolean values: a mirror in plain memory that the FMU's C shim serves.
+"""The slave's link to the FMU's C shim, and the fast path of Real and Boolean values: a mirror
+in plain memory that the shim serves.
+
+While pythonfmu constructs a slave, the slave hands the project's shim
+(``fmu_src/shim/fmi2_shim.c``) a :class:`ShimLink` (:func:`link`): the objects the shim holds a
+reference to, so that pythonfmu 0.7.0's exception handler, which drops references it does not
+own, never frees them (the shim gives them back after each failed call), its variables' names
+for the shim's messages, and the mirror. The slave finds the shim already loaded in the process
+(``dlopen`` with ``RTLD_NOLOAD``, closed again at once): it adds no reference to the shim's
+file, so the host's ``dlclose`` unloads it, as the host expects.
 
 Every pythonfmu call costs microseconds (a Python list per call, a method call with a format
-string, the log buffer), most of a small FMU's step. So behind the project's shim
-(``fmu_src/shim/fmi2_shim.c``) the Real and Boolean inputs and outputs of a slave live in a
-:class:`Mirror` the shim reads and writes itself while the slave is in the FMI state
-*stepComplete* and without error: the host's fmi2Get/fmi2Set of them never enter Python.
-``SBW_FMU_FAST_PATH=0`` turns that off for new instances.
+string, the log buffer), most of a small FMU's step. So behind the shim the Real and Boolean
+inputs and outputs of a slave live in a :class:`Mirror` the shim reads and writes itself while
+the slave is in the FMI state *stepComplete* and without error: the host's fmi2Get/fmi2Set of
+them never enter Python. ``SBW_FMU_FAST_PATH=0`` turns that off for new instances (the link
+stays).
 """
 
 from __future__ import annotations
@@ -31,10 +40,19 @@ class MirrorBlock(ctypes.Structure):
                 ("kind", ctypes.POINTER(ctypes.c_uint8)), ("boolean", ctypes.POINTER(ctypes.c_int32))]
 
 
+class LinkBlock(ctypes.Structure):
+    """``SbwLink`` of fmu_src/shim/fmi2_shim.c (the same layout)."""
+
+    _fields_ = [("magic", ctypes.c_uint32), ("version", ctypes.c_uint32), ("objects", ctypes.c_void_p * 4),
+                ("mirror", ctypes.POINTER(MirrorBlock)), ("n_names", ctypes.c_uint32),
+                ("names", ctypes.POINTER(ctypes.c_char_p))]
+
+
 FAST_PATH_ENV = "SBW_FMU_FAST_PATH"
 """Environment variable: ``0`` gives FMUs instantiated afterwards no fast path (every call goes
 through pythonfmu, as before it existed: for comparisons)."""
 _MIRROR_MAGIC, _MIRROR_VERSION = 0x4D574253, 2
+_LINK_MAGIC, _LINK_VERSION = 0x4C574253, 1
 # the shim's MIRROR_* kinds: what the fast path may do with a value reference
 _KIND = {(float, "input"): 1, (float, "output"): 2, (bool, "input"): 3, (bool, "output"): 4}
 
@@ -201,31 +219,67 @@ def plain_attributes(slave: Any, names: Sequence[str]) -> None:
             raise ValueError(f"variable {name!r} is not a plain attribute of the {cls.__name__} instance")
 
 
-def attach_mirror(slave: Any) -> Mirror | None:
-    """Give the FMU's shim a mirror of the slave's Real inputs and outputs; None if there is no
-    shim to take it (a host that loads pythonfmu's own binary, the builder, a unit test)."""
-    if not slave._sbw_wrapped or not slave.resources or os.environ.get(FAST_PATH_ENV, "") == "0":
+class ShimLink:
+    """What a slave hands the shim (:class:`LinkBlock`), and the memory the block points to.
+
+    The shim holds a reference to this object (and to the slave, its class and its log queue)
+    from the link until the instance is freed or reset, so the names and the mirror stay
+    valid as long as it may read them.
+    """
+
+    def __init__(self, slave: Any, mirror: Mirror | None) -> None:
+        self.mirror = mirror
+        refs = {name: var.value_reference for name, var in slave._sbw_by_name.items()}
+        n = 1 + max(refs.values(), default=-1)
+        self.names = (ctypes.c_char_p * max(n, 1))()
+        for name, vr in refs.items():
+            self.names[vr] = name.encode("utf-8", "backslashreplace")
+        held = (ctypes.c_void_p * 4)(id(slave), id(type(slave)), id(slave._get_log_queue()), id(self))
+        self.block = LinkBlock(_LINK_MAGIC, _LINK_VERSION, held,
+                               ctypes.pointer(mirror.block) if mirror is not None else None, n,
+                               ctypes.cast(self.names, ctypes.POINTER(ctypes.c_char_p)))
+
+
+def link(slave: Any, warn: Callable[[Exception], None], fast: bool = True) -> ShimLink | None:
+    """Link the slave to the FMU's shim, with a mirror if ``fast`` unless ``SBW_FMU_FAST_PATH=0``
+    or the slave cannot have one (``warn`` gets the reason); None if there is no shim to take it (a host that
+    loads pythonfmu's own binary, or another copy of the FMU, the builder, a unit test)."""
+    if not slave._sbw_wrapped or not slave.resources:
         return None
     library = Path(slave.resources).parent / "binaries" / "linux64" / f"{type(slave).__name__}.so"
     if not library.is_file():
         return None
-    attach = _shim_attach(str(library))
-    if attach is None:
+    dl = _dl()
+    handle = dl.dlopen(os.fsencode(library), os.RTLD_NOW | os.RTLD_NOLOAD)  # only if loaded
+    if not handle:
         return None
-    mirror = Mirror(slave)
-    return mirror if attach(ctypes.addressof(mirror.block)) == 1 else None
-
-
-@functools.lru_cache(maxsize=16)
-def _shim_attach(library: str) -> Any:
-    """The shim's ``sbw_shim_attach`` (the shim is loaded already: ctypes gets the same handle,
-    once per library rather than once per instance); None without one."""
     try:
-        attach = ctypes.CDLL(library).sbw_shim_attach
-    except (OSError, AttributeError):
-        return None
-    attach.argtypes, attach.restype = [ctypes.c_void_p], ctypes.c_int
-    return attach
+        address = dl.dlsym(handle, b"sbw_shim_link")
+        if not address:
+            return None
+        mirror = None
+        if fast and os.environ.get(FAST_PATH_ENV, "") != "0":
+            try:
+                mirror = Mirror(slave)
+            except Exception as exc:  # noqa: BLE001 - no fast path then, never a failure
+                warn(exc)
+        shim_link = ShimLink(slave, mirror)
+        # PYFUNCTYPE: called holding the GIL (the shim takes references)
+        taken = ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.c_void_p)(address)(ctypes.addressof(shim_link.block))
+        return shim_link if taken == 1 else None
+    finally:
+        dl.dlclose(handle)
+
+
+@functools.cache
+def _dl() -> Any:
+    """The process's ``dlopen``, ``dlsym`` and ``dlclose`` (ctypes' own loading would keep a
+    handle of every library it opens for good)."""
+    dl = ctypes.CDLL(None)
+    dl.dlopen.argtypes, dl.dlopen.restype = [ctypes.c_char_p, ctypes.c_int], ctypes.c_void_p
+    dl.dlsym.argtypes, dl.dlsym.restype = [ctypes.c_void_p, ctypes.c_char_p], ctypes.c_void_p
+    dl.dlclose.argtypes, dl.dlclose.restype = [ctypes.c_void_p], ctypes.c_int
+    return dl
 
 
 def fetcher(names: Sequence[str]) -> Callable[[Any], tuple]:

@@ -5,8 +5,10 @@ by reading the wrapper's source (``PySlaveInstance.cpp`` of that release):
 
 - **References dropped on exceptions.** ``handle_py_exception`` drops one reference each to the
   instance, its class and its log queue, which it does not own; after a couple of failed calls
-  they are freed while in use and the host dies. :func:`balance_exception_references` gives them
-  back before the base class raises.
+  they are freed while in use and the host dies. The project's C shim holds a reference to each
+  and gives them back after every failed call, whatever raised (``fmu_src/fast_path.py`` links
+  the slave to it); without the shim (a host that loads pythonfmu's binary itself)
+  :func:`balance_exception_references` gives them back before the base class raises.
 - **Every Python exception is fmi2Fatal**, never fmi2Error (the project's C shim turns it into
   fmi2Error for a live instance); ``do_step`` returning False becomes fmi2Discard. The log queue
   is fetched once per instance (never rebind ``log_queue``) and flushed before an exception is
@@ -56,8 +58,9 @@ def _decref(obj: Any) -> None:
 
 def balance_exception_references(slave: Any) -> None:
     """Give the wrapper the references its exception handler is about to drop (call only from a
-    method the wrapper called, just before raising)."""
-    if ACTIVE and slave._sbw_wrapped:
+    method the wrapper called, just before raising). Behind the project's shim, which holds the
+    slave's references and gives them back itself after every failed call, this does nothing."""
+    if ACTIVE and slave._sbw_wrapped and not slave.__dict__.get("_sbw_shim_holds"):
         for obj in (slave, type(slave), slave.log_queue):
             _incref(obj)
 

@@ -35,7 +35,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 from fmu_src import fmu_state, model_description, pythonfmu_070
-from fmu_src.fast_path import Mirror, attach_mirror
+from fmu_src.fast_path import Mirror, link
 from fmu_src.values import FmuCallError, ValueAccess
 from fmu_src.variables import PLUMBING, Registration, VariableInfo, describe_exception
 
@@ -66,6 +66,7 @@ ALLOWED: dict[str, frozenset[str]] = {
 }
 _DO_STEP_ALLOWED = ALLOWED["fmi2DoStep"]
 _INF = math.inf
+_INT_MIN, _INT_MAX = -(1 << 31), (1 << 31) - 1  # an fmi2Integer (int32)
 
 class SavedState:
     """An FMU state in memory (``fmi2GetFMUstate``): the instance's attributes, deep-copied."""
@@ -97,10 +98,18 @@ def _fmi_call(where: str) -> Callable[[F], F]:
                 raise self._report(where, exc) from None
             except Exception as exc:  # noqa: BLE001 - a bug here must not take the host down
                 raise self._report(where, FmuCallError(describe_exception(exc))) from None
+            except BaseException as exc:  # KeyboardInterrupt, SystemExit: fails the call, raised on
+                self._report(where, _interrupted(exc))
+                raise
 
         return call  # type: ignore[return-value]
 
     return decorate
+
+
+def _interrupted(exc: BaseException) -> FmuCallError:
+    """What is logged for a call that a KeyboardInterrupt (or SystemExit) ended."""
+    return FmuCallError(f"interrupted by {type(exc).__name__}")
 
 
 class SbwSlave(Registration, ValueAccess, Fmi2Slave):
@@ -152,16 +161,22 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
         except Exception as exc:  # noqa: BLE001
             self._sbw_define_error = f"cannot copy the fresh state: {describe_exception(exc)}"
         self._sbw_mirror: Mirror | None = None
+        self._sbw_shim_holds = False
         if self._sbw_define_error is not None:
             self._sbw_state = ERROR
             self._sbw_error = f"this FMU could not be instantiated: {self._sbw_define_error}"
             self.log(f"{self.instance_name}: {self._sbw_define_error}", Fmi2Status.error)
-            return
         try:
-            self._sbw_mirror = attach_mirror(self)
-        except Exception as exc:  # noqa: BLE001 - no fast path then, never a failure
-            self.log(f"{self.instance_name}: no fast path for Real values: {describe_exception(exc)}",
-                     Fmi2Status.warning)
+            shim_link = link(self, self._no_fast_path, fast=self._sbw_define_error is None)
+        except Exception as exc:  # noqa: BLE001 - no link then, never a failure
+            shim_link = None
+            self._no_fast_path(exc)
+        if shim_link is not None:  # the shim holds our references, and serves the mirror
+            self._sbw_shim_holds, self._sbw_mirror = True, shim_link.mirror
+
+    def _no_fast_path(self, exc: Exception) -> None:
+        self.log(f"{self.instance_name}: no fast path for Real values: {describe_exception(exc)}",
+                 Fmi2Status.warning)
 
     # --- hooks for subclasses --------------------------------------------------------------
 
@@ -248,6 +263,9 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
             raise self._report("fmi2DoStep", exc) from None
         except Exception as exc:  # noqa: BLE001 - a bug here must not take the host down
             raise self._report("fmi2DoStep", FmuCallError(describe_exception(exc))) from None
+        except BaseException as exc:  # KeyboardInterrupt, SystemExit: fails the call, raised on
+            self._report("fmi2DoStep", _interrupted(exc))
+            raise
 
     @_fmi_call("fmi2Terminate")
     def terminate(self) -> None:
@@ -267,7 +285,12 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
 
     @_fmi_call("fmi2GetInteger")
     def get_integer(self, vrs: list[int]) -> list[int]:
-        return self._get(vrs, int)
+        values = self._get(vrs, int)
+        for vr, value in zip(vrs, values, strict=True):  # the wrapper would truncate it silently
+            if not _INT_MIN <= value <= _INT_MAX:
+                raise FmuCallError(f"{self._name(vr, int)!r} is {value}, outside the range of an "
+                                   f"fmi2Integer [{_INT_MIN}, {_INT_MAX}]")
+        return values
 
     @_fmi_call("fmi2GetBoolean")
     def get_boolean(self, vrs: list[int]) -> list[bool]:
@@ -275,7 +298,14 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
 
     @_fmi_call("fmi2GetString")
     def get_string(self, vrs: list[int]) -> list[str]:
-        return self._get(vrs, str)
+        values = self._get(vrs, str)
+        for vr, value in zip(vrs, values, strict=True):  # the wrapper encodes it unchecked: a crash
+            try:
+                value.encode("utf-8")
+            except UnicodeEncodeError as exc:
+                raise FmuCallError(f"{self._name(vr, str)!r} holds text that cannot be UTF-8 "
+                                   f"({exc.reason} at index {exc.start})") from None
+        return values
 
     @_fmi_call("fmi2SetReal")
     def set_real(self, vrs: list[int], values: list[float]) -> None:

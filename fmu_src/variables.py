@@ -33,7 +33,7 @@ PLUMBING = frozenset(
         "vars", "log_queue", "instance_name", "resources", "visible", "guid",
         "author", "license", "version", "copyright", "modelName", "description",
         "default_experiment", "_sbw_info", "_sbw_by_name", "_sbw_define_error", "_sbw_fresh",
-        "_sbw_wrapped", "_sbw_cache", "_sbw_mirror", "_sbw_guid",
+        "_sbw_wrapped", "_sbw_cache", "_sbw_mirror", "_sbw_guid", "_sbw_shim_holds",
     }
 )
 

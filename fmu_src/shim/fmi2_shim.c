@@ -19,17 +19,38 @@
  *   NULL instead of the host dying on an unresolved symbol.
  * - A NULL (or already freed) component, or NULL arrays for a non-empty value-reference list,
  *   get fmi2Error.
+ * - pythonfmu's exception handler (handle_py_exception, behind every fmi2Fatal) drops one
+ *   reference each to the Python instance, its class and its log queue, which it does not own;
+ *   left alone, the second or third failed call frees them while in use and the host dies. The
+ *   shim holds a reference of its own to each (given by the slave at construction, see "The
+ *   link" below), so the wrapper's drop never frees them, and gives the wrapper its reference
+ *   back after every fmi2Fatal: every error path, whatever raised (the slave's own checks, a
+ *   KeyboardInterrupt, a failure inside pythonfmu's C++ before Python was reached). A failed
+ *   fmi2Reset leaves pythonfmu's instance without a Python instance: the shim then refuses
+ *   every call but fmi2FreeInstance, and fmi2FreeInstance leaves pythonfmu's part alone (a
+ *   small leak, instead of the use-after-free its destructor would do).
+ * - fmi2SetString checks every string before it reaches pythonfmu: a NULL pointer, or bytes
+ *   that are not UTF-8 (pythonfmu's Py_BuildValue("s") fails on them and the call used to crash
+ *   the host on its third try), get fmi2Error and a message naming the variable; nothing is set.
  *
  * - A host without a Python interpreter of its own (a C program that dlopens this file, with
  *   libpython preloaded: see sim_harness/cosim/hostenv.py) can load, step and free the FMU and then
  *   exit normally. See "Interpreter lifetime" below.
  *
+ * The link. While pythonfmu constructs the Python slave (in fmi2Instantiate, and in fmi2Reset,
+ * which makes pythonfmu construct a new slave) the slave calls sbw_shim_link() with an SbwLink
+ * (fmu_src/fast_path.py): the objects to hold (see above), its variables' names by value
+ * reference (for the shim's messages) and, unless the fast path is off, its mirror. The slave
+ * finds this function in the shim that is already loaded (dlopen with RTLD_NOLOAD, dlsym, and
+ * dlclose at once), so it never adds a reference to the shim's file: the host's dlclose
+ * unloads it, and a host that extracts the FMU anew for every run does not accumulate copies.
+ * The shim holds a reference to the link object, which owns the names and the mirror's memory.
+ *
  * Fast path for Real and Boolean inputs and outputs. Every pythonfmu call costs microseconds
  * (a Python list per call, PyObject_CallMethod with a format string, the log buffer), most of a
  * small FMU's step. The Python slave (fmu_src/fast_path.py) therefore keeps a mirror of its
  * Real and Boolean inputs and outputs in plain memory (SbwMirror below) and hands it to the
- * shim while it is constructed: sbw_shim_attach(), which the slave calls through ctypes during
- * fmi2Instantiate (and during fmi2Reset, which makes pythonfmu construct a new slave). While
+ * shim in the link. While
  * the slave has set mirror->fast (after initialisation, until an error), fmi2GetReal and
  * fmi2GetBoolean of those inputs and outputs and fmi2SetReal and fmi2SetBoolean of those inputs
  * are served from the mirror without calling Python; a batch with any other reference goes to
@@ -123,8 +144,8 @@ typedef struct {
 } RealApi;
 
 /* The slave's mirror of its Real and Boolean inputs and outputs (ctypes.Structure MirrorBlock
- * in fmu_src/fast_path.py: the same layout). Owned by the Python slave, which outlives every use:
- * the shim forgets it before pythonfmu drops the slave (fmi2FreeInstance, fmi2Reset). */
+ * in fmu_src/fast_path.py: the same layout). Its memory belongs to the link object, which the
+ * shim holds a reference to as long as it may read the mirror. */
 #define MIRROR_MAGIC 0x4D574253u /* "SBWM" */
 #define MIRROR_VERSION 2u
 enum {
@@ -144,6 +165,21 @@ typedef struct {
     int32_t *boolean;      /* the value (0 or 1) of each mirrored Boolean, by value reference */
 } SbwMirror;
 
+/* What the slave hands the shim while it is constructed (ctypes.Structure LinkBlock in
+ * fmu_src/fast_path.py: the same layout). The objects are PyObject pointers. */
+#define LINK_MAGIC 0x4C574253u /* "SBWL" */
+#define LINK_VERSION 1u
+enum { GUARD_SLAVE, GUARD_CLASS, GUARD_QUEUE, GUARD_LINK, GUARDS };
+#define GUARDS_DROPPED 3 /* the first three: what pythonfmu's exception handler drops */
+typedef struct {
+    uint32_t magic;
+    uint32_t version;
+    void *objects[GUARDS];    /* the slave, its class, its log queue, the link object */
+    SbwMirror *mirror;        /* the fast path's mirror, or NULL */
+    uint32_t n_names;         /* names[0 .. n_names-1] */
+    const char *const *names; /* per value reference: the variable's name, or NULL */
+} SbwLink;
+
 typedef struct {
     unsigned magic;
     fmi2CallbackFunctions host;    /* the host's callbacks (a copy) */
@@ -151,11 +187,24 @@ typedef struct {
     fmi2Component real;            /* pythonfmu's component; NULL during its fmi2Instantiate */
     char *instance_name;
     SbwMirror *mirror;             /* the slave's mirror, or NULL (no fast path) */
+    void *guard[GUARDS];           /* references the shim holds (SbwLink.objects), or NULLs */
+    uint32_t n_names;
+    const char *const *names;      /* the link's names (owned by guard[GUARD_LINK]) */
+    int broken;                    /* pythonfmu's instance is unusable (a failed fmi2Reset) */
 } ShimInstance;
 
 /* The instance whose slave pythonfmu is constructing on this thread (fmi2Instantiate,
- * fmi2Reset): sbw_shim_attach() gives it the mirror. */
+ * fmi2Reset): sbw_shim_link() links it, once. */
 static __thread ShimInstance *attaching;
+
+/* libpython's reference counting and GIL functions, from the process (NULL without libpython:
+ * then no slave can link, and there is nothing to hold). Set by python_api(). */
+static struct {
+    void (*incref)(void *);
+    void (*decref)(void *);
+    int (*ensure)(void);
+    void (*release)(int);
+} py;
 
 static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
 static void *real_library; /* handle of <name>_pythonfmu.so, once loaded */
@@ -354,6 +403,69 @@ __attribute__((destructor)) static void unload_real_library(void) {
     real_library = NULL;
 }
 
+/* ---- the references the shim holds (see the top of this file) ------------------------------ */
+
+/* Resolve libpython's functions once; 0 if the process has no libpython. */
+static int python_api(void) {
+    static int resolved; /* 1: all found; -1: not */
+    int state = __atomic_load_n(&resolved, __ATOMIC_ACQUIRE);
+    if (state == 0) {
+        void *incref = dlsym(RTLD_DEFAULT, "Py_IncRef"), *decref = dlsym(RTLD_DEFAULT, "Py_DecRef");
+        void *ensure = dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
+        void *release = dlsym(RTLD_DEFAULT, "PyGILState_Release");
+        pthread_mutex_lock(&load_lock);
+        if (incref != NULL && decref != NULL && ensure != NULL && release != NULL) {
+            *(void **)&py.incref = incref, *(void **)&py.decref = decref;
+            *(void **)&py.ensure = ensure, *(void **)&py.release = release;
+            state = 1;
+        } else {
+            state = -1;
+        }
+        __atomic_store_n(&resolved, state, __ATOMIC_RELEASE);
+        pthread_mutex_unlock(&load_lock);
+    }
+    return state == 1;
+}
+
+/* Add (delta 1) or drop (delta -1) one reference to each of the first n objects of `objects`
+ * (NULLs skipped), under the GIL. */
+static void references(void *const objects[], int n, int delta) {
+    int any = 0;
+    for (int i = 0; i < n; i++) any |= objects[i] != NULL;
+    if (!any || !python_api()) return;
+    int gil = py.ensure();
+    for (int i = 0; i < n; i++)
+        if (objects[i] != NULL) (delta > 0 ? py.incref : py.decref)(objects[i]);
+    py.release(gil);
+}
+
+/* Drop the references the instance holds, and forget the link's pointers. */
+static void unlink_instance(ShimInstance *s) {
+    void *held[GUARDS];
+    memcpy(held, s->guard, sizeof held);
+    memset(s->guard, 0, sizeof s->guard);
+    s->mirror = NULL, s->names = NULL, s->n_names = 0;
+    references(held, GUARDS, -1);
+}
+
+/* A forwarded call's status for the host. pythonfmu returns fmi2Fatal exactly when its
+ * exception handler ran, which dropped a reference each to the slave, its class and its log
+ * queue: give them back (the shim's own reference kept them alive meanwhile). */
+static fmi2Status settle(ShimInstance *s, fmi2Status status) {
+    if (status == fmi2Fatal) references(s->guard, GUARDS_DROPPED, 1);
+    return downgrade(status);
+}
+
+/* "'name' (value reference N)", or "value reference N" without a name, into `text`. */
+static const char *variable(const ShimInstance *s, fmi2ValueReference vr, char *text,
+                            size_t size) {
+    if (vr < s->n_names && s->names[vr] != NULL)
+        snprintf(text, size, "'%s' (value reference %u)", s->names[vr], (unsigned)vr);
+    else
+        snprintf(text, size, "value reference %u", (unsigned)vr);
+    return text;
+}
+
 /* ---- forwarding -------------------------------------------------------------------------------- */
 
 static ShimInstance *live(fmi2Component c) {
@@ -361,19 +473,31 @@ static ShimInstance *live(fmi2Component c) {
     return s != NULL && s->magic == SHIM_MAGIC && s->real != NULL ? s : NULL;
 }
 
+/* A live instance whose pythonfmu part can take calls; NULL (after saying why, if it is a
+ * broken instance) if not. */
+static ShimInstance *usable(fmi2Component c, const char *function) {
+    ShimInstance *s = live(c);
+    if (s != NULL && s->broken) {
+        shim_log(s, fmi2Error, "%s: refused: an earlier fmi2Reset failed (pythonfmu could not "
+                 "construct a new instance); only fmi2FreeInstance is possible", function);
+        return NULL;
+    }
+    return s;
+}
+
 /* Forward to pythonfmu's `name` with the real component and the given arguments. */
 #define FORWARD(name, ...)                                                                     \
     do {                                                                                       \
-        ShimInstance *inst_ = live(c);                                                         \
+        ShimInstance *inst_ = usable(c, #name);                                                \
         if (inst_ == NULL) return fmi2Error;                                                   \
-        return downgrade(real.name(inst_->real, __VA_ARGS__));                                 \
+        return settle(inst_, real.name(inst_->real, __VA_ARGS__));                             \
     } while (0)
 
 #define FORWARD0(name)                                                                         \
     do {                                                                                       \
-        ShimInstance *inst_ = live(c);                                                         \
+        ShimInstance *inst_ = usable(c, #name);                                                \
         if (inst_ == NULL) return fmi2Error;                                                   \
-        return downgrade(real.name(inst_->real));                                              \
+        return settle(inst_, real.name(inst_->real));                                          \
     } while (0)
 
 /* Get/set of n values: NULL arrays for n > 0 are an error, not a crash. */
@@ -429,6 +553,7 @@ SHIM_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     if (s->real == NULL) goto fail;
     return s;
 fail:
+    unlink_instance(s); /* a slave that linked and then failed: pythonfmu holds nothing of it */
     s->magic = 0;
     free(s->instance_name);
     free(s);
@@ -438,8 +563,11 @@ fail:
 SHIM_EXPORT void fmi2FreeInstance(fmi2Component c) {
     ShimInstance *s = live(c);
     if (s == NULL) return;
-    s->mirror = NULL; /* pythonfmu drops the slave, and its mirror with it */
-    real.fmi2FreeInstance(s->real);
+    s->mirror = NULL;
+    if (!s->broken) {
+        real.fmi2FreeInstance(s->real); /* pythonfmu drops its references to the slave */
+        unlink_instance(s);             /* then the shim: the slave and its mirror go */
+    } /* else pythonfmu's part and what it points to stay allocated: see the top of this file */
     s->magic = 0;
     s->real = NULL;
     free(s->instance_name);
@@ -470,26 +598,49 @@ SHIM_EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
 SHIM_EXPORT fmi2Status fmi2Terminate(fmi2Component c) { FORWARD0(fmi2Terminate); }
 
 SHIM_EXPORT fmi2Status fmi2Reset(fmi2Component c) {
-    ShimInstance *s = live(c);
+    void *previous[GUARDS];
+    ShimInstance *s = usable(c, "fmi2Reset");
     if (s == NULL) return fmi2Error;
-    /* pythonfmu 0.7.0 constructs a new slave, which attaches its own mirror */
-    s->mirror = NULL;
+    /* pythonfmu 0.7.0 drops the slave and constructs a new one, which links anew; the old
+     * slave's references are dropped once that is done */
+    memcpy(previous, s->guard, sizeof previous);
+    memset(s->guard, 0, sizeof s->guard);
+    s->mirror = NULL, s->names = NULL, s->n_names = 0;
     attaching = s;
-    fmi2Status status = downgrade(real.fmi2Reset(s->real));
+    fmi2Status status = real.fmi2Reset(s->real);
     attaching = NULL;
-    return status;
+    if (status == fmi2Fatal) {
+        /* pythonfmu's instance now has no Python instance (and its handler dropped references
+         * it had given up already): keep every reference, refuse every call */
+        s->broken = 1;
+        return fmi2Error;
+    }
+    references(previous, GUARDS, -1);
+    return downgrade(status);
 }
 
-/* Called by the Python slave (through ctypes) while it is constructed: 1 if the mirror is
- * taken, 0 if not (no instance being constructed on this thread, or not a mirror). */
-SHIM_EXPORT int sbw_shim_attach(SbwMirror *mirror) {
+/* Called by the Python slave (through ctypes) while it is constructed: 1 if the link is taken
+ * (the shim holds its objects from now on), 0 if not (no instance being constructed on this
+ * thread, linked already, no libpython, or not a link). */
+SHIM_EXPORT int sbw_shim_link(const SbwLink *link) {
     ShimInstance *s = attaching;
-    if (s == NULL || mirror == NULL || mirror->magic != MIRROR_MAGIC ||
-        mirror->version != MIRROR_VERSION ||
-        (mirror->n > 0 &&
-         (mirror->real == NULL || mirror->kind == NULL || mirror->boolean == NULL)))
+    const SbwMirror *mirror;
+    if (s == NULL || link == NULL || link->magic != LINK_MAGIC || link->version != LINK_VERSION ||
+        (link->n_names > 0 && link->names == NULL) || !python_api())
         return 0;
-    s->mirror = mirror;
+    for (int i = 0; i < GUARDS; i++)
+        if (link->objects[i] == NULL) return 0;
+    mirror = link->mirror;
+    if (mirror != NULL &&
+        (mirror->magic != MIRROR_MAGIC || mirror->version != MIRROR_VERSION ||
+         (mirror->n > 0 &&
+          (mirror->real == NULL || mirror->kind == NULL || mirror->boolean == NULL))))
+        return 0;
+    memcpy(s->guard, link->objects, sizeof s->guard);
+    references(s->guard, GUARDS, 1);
+    s->mirror = link->mirror;
+    s->names = link->names, s->n_names = link->n_names;
+    attaching = NULL; /* once per construction */
     return 1;
 }
 
@@ -570,8 +721,59 @@ SHIM_EXPORT fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference 
     FORWARD_VALUES(fmi2SetBoolean);
 }
 
+/* The length of the UTF-8 sequence at p (1 to 4 bytes), or 0 if there is none: the strict
+ * rules of RFC 3629, those of Python's decoder (no overlong forms, no surrogates, nothing above
+ * U+10FFFF). */
+static int utf8_sequence(const unsigned char *p) {
+    unsigned char b = p[0];
+    int n;
+    unsigned char low = 0x80, high = 0xBF; /* the range of the second byte */
+    if (b < 0x80) return 1;
+    if (b >= 0xC2 && b <= 0xDF) n = 2;
+    else if (b >= 0xE0 && b <= 0xEF) n = 3, low = b == 0xE0 ? 0xA0 : 0x80, high = b == 0xED ? 0x9F : 0xBF;
+    else if (b >= 0xF0 && b <= 0xF4) n = 4, low = b == 0xF0 ? 0x90 : 0x80, high = b == 0xF4 ? 0x8F : 0xBF;
+    else return 0;
+    if (p[1] < low || p[1] > high) return 0;
+    for (int i = 2; i < n; i++)
+        if (p[i] < 0x80 || p[i] > 0xBF) return 0; /* the terminating NUL stops here too */
+    return n;
+}
+
+/* The offset of the first byte of `text` that does not start a UTF-8 sequence, or -1. */
+static long long utf8_error(const char *text) {
+    const unsigned char *p = (const unsigned char *)text;
+    for (size_t i = 0; p[i] != 0;) {
+        int n = utf8_sequence(p + i);
+        if (n == 0) return (long long)i;
+        i += (size_t)n;
+    }
+    return -1;
+}
+
 SHIM_EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[],
                                      size_t nvr, const fmi2String value[]) {
+    /* pythonfmu turns each string into a Python str with Py_BuildValue("s"): NULL would become
+     * None, bytes that are not UTF-8 a failure inside pythonfmu. Refuse both, all or nothing. */
+    ShimInstance *s = live(c);
+    char name[320];
+    if (s != NULL && vr != NULL && value != NULL) {
+        for (size_t i = 0; i < nvr; i++) {
+            long long at;
+            if (value[i] == NULL) {
+                shim_log(s, fmi2Error, "fmi2SetString: the value for %s is NULL, not a string; "
+                         "nothing was set", variable(s, vr[i], name, sizeof name));
+                return fmi2Error;
+            }
+            at = utf8_error(value[i]);
+            if (at >= 0) {
+                shim_log(s, fmi2Error, "fmi2SetString: the value for %s is not UTF-8 text "
+                         "(byte 0x%02x at offset %lld does not start a valid UTF-8 sequence); "
+                         "nothing was set", variable(s, vr[i], name, sizeof name),
+                         (unsigned)(unsigned char)value[i][at], at);
+                return fmi2Error;
+            }
+        }
+    }
     FORWARD_VALUES(fmi2SetString);
 }
 
