@@ -15,7 +15,7 @@ files (``/proc/self/maps``) read at 11 marks. Printed per FMU: the growth over t
 and per 1000 calls from the least-squares slope over the marks), the deleted-file mappings
 added, and ms per call; with ``--repeats`` the median of the repeats.
 
-The goal (issue 25): a project FMU grows at most as much as the trivial FMU plus 512 kB per
+The goal: a project FMU grows at most as much as the trivial FMU plus 512 kB per
 1000 calls, and keeps no copy of an extraction loaded (0 deleted-file mappings added). Before the
 fix the fast path's ``ctypes.CDLL`` of each extracted shim pinned every copy: about 330 kB and 11
 mappings of deleted files per call.
