@@ -55,8 +55,8 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 NATIVE_DIR = REPO_ROOT / "fmu_src" / "native"
 #: the FMI layer every native FMU shares
 LAYER_DIR = NATIVE_DIR / "fmi"
-LAYER_SOURCES = ("sbw_fmi2.c", "sbw_state.c", "sbw_repr.c")
-LAYER_HEADERS = ("sbw_fmu.h", "sbw_state.h", "sbw_repr.h")
+LAYER_SOURCES = ("sbw_fmi2.c", "sbw_state.c", "sbw_repr.c", "sbw_live.c")
+LAYER_HEADERS = ("sbw_fmu.h", "sbw_state.h", "sbw_repr.h", "sbw_live.h")
 #: the plant's C models, shared with their ctypes tests
 CSRC_DIR = REPO_ROOT / "vehicle_models" / "csrc"
 FMI2_TYPES = REPO_ROOT / "fmu_src" / "shim" / "fmi2_types.h"

@@ -8,6 +8,7 @@ the native FMUs (C99, no fused multiply-add, no fast-math, pow kept a call) and 
 from __future__ import annotations
 
 import ctypes
+import re
 import subprocess
 from collections.abc import Sequence
 from pathlib import Path
@@ -31,3 +32,13 @@ def build_library(out_dir: Path, sources: Sequence[Path | str], name: str = "nat
     if done.returncode != 0:
         raise RuntimeError(f"compiling {', '.join(p.name for p in paths)} failed:\n{done.stderr}")
     return ctypes.CDLL(str(out))
+
+
+#: the mutable globals a native FMU may hold: the registry of live instances and states and its lock
+REGISTRY = {"LIVE", "LIVE_LOCK"}
+
+
+def mutable_globals(objdump_table: str) -> set[str]:
+    """The objects in .data, .bss or common of an ``objdump -t`` listing."""
+    return {line.split()[-1] for line in objdump_table.splitlines()
+            if re.search(r"\sO\s+(\.data(?!\.rel\.ro)\S*|\.bss\S*|\*COM\*)\s", line)}

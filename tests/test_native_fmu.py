@@ -28,6 +28,7 @@ import pytest
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 from fmu_host import Host
+from native_c import REGISTRY, mutable_globals
 from session_systems import system_on
 
 from fmu_src.native_fmu import MODEL_IDENTIFIER, cross_check_inputs
@@ -160,14 +161,14 @@ def test_the_sources_compile_alone_and_hold_no_mutable_global(fmus, tmp_path) ->
     symbols = subprocess.run(["nm", *map(str, objects)], capture_output=True, text=True, check=True).stdout
     table = subprocess.run(["objdump", "-t", *map(str, objects)], capture_output=True, text=True, check=True).stdout
     # objects in .data, .bss or common are mutable globals; tables of pointers sit in .data.rel.ro
-    # (read-only once relocated), constants in .rodata
-    mutable = [line for line in table.splitlines()
-               if re.search(r"\sO\s+(\.data(?!\.rel\.ro)\S*|\.bss\S*|\*COM\*)\s", line)]
-    assert mutable == []
+    # (read-only once relocated), constants in .rodata; the one exception is the layer's registry
+    # of live handles and its lock (sbw_live.c)
+    assert mutable_globals(table) == REGISTRY
     assert re.search(r"\sO\s+\.data\.rel\.ro\S*\s+\S+\s+SBW_VARIABLES", table)  # the check sees tables
     defined = set(re.findall(r"^[0-9a-f]+ [A-Za-z] (\S+)$", symbols, re.M))
     undefined = set(re.findall(r"^\s+U (\S+)$", symbols, re.M)) - defined - {"_GLOBAL_OFFSET_TABLE_"}
-    libc_libm = {"calloc", "malloc", "free", "memcpy", "memmove", "memset", "memcmp", "memchr", "strlen",
+    libc_libm = {"pthread_mutex_lock", "pthread_mutex_unlock",  # the registry's lock (sbw_live.c)
+                 "calloc", "malloc", "free", "memcpy", "memmove", "memset", "memcmp", "memchr", "strlen",
                  "strcmp", "strcpy", "strcat", "strchr", "strpbrk", "snprintf", "vsnprintf", "strtod",
                  "localeconv", "atoi", "strtol", "exp", "log", "sqrt", "tanh", "pow", "copysign", "fabs",
                  "__stack_chk_fail", "__snprintf_chk", "__vsnprintf_chk", "__memcpy_chk", "__strcat_chk",

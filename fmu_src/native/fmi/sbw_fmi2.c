@@ -14,8 +14,10 @@
  * - a communication step must be > 0 and at most SBW_MAX_STEP_SIZE s and start at the end of
  *   the last one; a failed step, and a Real output that is not finite after one, fail the call
  *   with the Python FMU's message.
- * An instance is one calloc'd block, plus the model's cache if it has one (no global mutable
- * state); doStep allocates nothing. FMU states: sbw_state.c.
+ * An instance is one calloc'd block, plus the model's cache if it has one; doStep allocates
+ * nothing. The only global is the registry of live instances and states (sbw_live.c): every
+ * call finds its instance there before it reads it, so a host's double fmi2FreeInstance, or a
+ * call on a freed instance, touches no freed memory. FMU states: sbw_state.c.
  */
 #include <math.h>
 #include <stdarg.h>
@@ -25,6 +27,7 @@
 
 #include "fmi2_types.h"
 #include "sbw_fmu.h"
+#include "sbw_live.h"
 #include "sbw_state.h"
 #include "sbw_variables.h"
 
@@ -37,6 +40,7 @@
 #define INSTANCE_MAGIC 0x53424e49u /* "SBNI": tells a live instance from garbage */
 
 typedef struct {
+    sbw_live link; /* first: the instance's handle is its address in the registry */
     unsigned magic;
     char *name;
     fmi2CallbackLogger logger;
@@ -59,9 +63,11 @@ static const char *const STATE_NAMES[SBW_N_STATES] = {
                   (1u << SBW_TERMINATED) | (1u << SBW_ERROR))
 #define WRITABLE ((1u << SBW_INSTANTIATED) | (1u << SBW_INITIALIZATION) | (1u << SBW_STEP_COMPLETE))
 
+/* the instance of a handle, or NULL if it is not one of ours that is live (a freed one is found
+ * missing from the registry without reading its memory) */
 static sbw_instance *live(fmi2Component c) {
     sbw_instance *s = (sbw_instance *)c;
-    return s != NULL && s->magic == INSTANCE_MAGIC ? s : NULL;
+    return sbw_live_has(SBW_LIVE_INSTANCES, c) && s->magic == INSTANCE_MAGIC ? s : NULL;
 }
 
 /* The message is passed as the format with every '%' doubled: a host that formats it prints the
@@ -329,14 +335,17 @@ SBW_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuTy
     s->logging_on = loggingOn != fmi2False;
     model_defaults(s->m);
     sbw_snapshot_copy(s->fresh, s->m);
+    sbw_live_add(SBW_LIVE_INSTANCES, &s->link);
     return s;
 }
 
+/* A handle that is not a live instance (freed already, or never ours) is ignored: the call has
+ * no status to return and no logger to tell. */
 SBW_EXPORT void fmi2FreeInstance(fmi2Component c) {
     sbw_instance *s = live(c);
-    if (s == NULL) return;
+    if (s == NULL || !sbw_live_take(SBW_LIVE_INSTANCES, c)) return;
     release_cache(s);
-    s->magic = 0;
+    s->magic = 0; /* poisoned */
     free(s);
 }
 
@@ -600,6 +609,9 @@ SBW_EXPORT fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind 
 
 /* --- FMU states ---------------------------------------------------------------------------- */
 
+/* the refusal of a handle that is not a live state of this FMU */
+#define NOT_A_STATE "not a live FMU state of %s (freed already, never one, or another FMU's)"
+
 SBW_EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     sbw_snapshot *copy;
     ENTER("fmi2GetFMUstate", ALL_STATES);
@@ -617,7 +629,7 @@ SBW_EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     char why[600];
     ENTER("fmi2SetFMUstate", ALL_STATES);
     m = sbw_state_check(FMUstate);
-    if (m == NULL) return fail(s, "fmi2SetFMUstate", "not an FMU state of %s", SBW_MODEL_IDENTIFIER);
+    if (m == NULL) return fail(s, "fmi2SetFMUstate", NOT_A_STATE, SBW_MODEL_IDENTIFIER);
     /* the model's cache must be that of the state's parameters: kept if it is, else rebuilt by
      * init on a copy of the state (cache_of, which then holds those parameters) */
     if (m->initialized && SBW_MODEL.release != NULL &&
@@ -634,7 +646,7 @@ SBW_EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) 
     ENTER("fmi2FreeFMUstate", ALL_STATES);
     if (FMUstate == NULL || *FMUstate == NULL) return fmi2OK;
     if (sbw_state_check(*FMUstate) == NULL)
-        return fail(s, "fmi2FreeFMUstate", "not an FMU state of %s", SBW_MODEL_IDENTIFIER);
+        return fail(s, "fmi2FreeFMUstate", NOT_A_STATE, SBW_MODEL_IDENTIFIER);
     sbw_state_free(*FMUstate);
     *FMUstate = NULL;
     return fmi2OK;
@@ -645,7 +657,7 @@ SBW_EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate F
     ENTER("fmi2SerializedFMUstateSize", ALL_STATES);
     m = sbw_state_check(FMUstate);
     if (m == NULL || size == NULL)
-        return fail(s, "fmi2SerializedFMUstateSize", "not an FMU state of %s", SBW_MODEL_IDENTIFIER);
+        return fail(s, "fmi2SerializedFMUstateSize", NOT_A_STATE, SBW_MODEL_IDENTIFIER);
     *size = sbw_state_size(m);
     return fmi2OK;
 }
@@ -655,7 +667,7 @@ SBW_EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUsta
     const sbw_snapshot *m;
     ENTER("fmi2SerializeFMUstate", ALL_STATES);
     m = sbw_state_check(FMUstate);
-    if (m == NULL) return fail(s, "fmi2SerializeFMUstate", "not an FMU state of %s", SBW_MODEL_IDENTIFIER);
+    if (m == NULL) return fail(s, "fmi2SerializeFMUstate", NOT_A_STATE, SBW_MODEL_IDENTIFIER);
     if (serializedState == NULL || size < sbw_state_size(m))
         return fail(s, "fmi2SerializeFMUstate", "the buffer of %lu bytes is smaller than the state's %lu",
                     (unsigned long)size, (unsigned long)sbw_state_size(m));

@@ -64,18 +64,19 @@ sbw_snapshot *sbw_state_new(void) {
     if (s == NULL) return NULL;
     s->magic = HANDLE_MAGIC;
     s->model = &SBW_MODEL;
+    sbw_live_add(SBW_LIVE_STATES, &s->link);
     return s;
 }
 
 sbw_snapshot *sbw_state_check(void *handle) {
     sbw_snapshot *s = (sbw_snapshot *)handle;
-    return s != NULL && s->magic == HANDLE_MAGIC && s->model == &SBW_MODEL ? s : NULL;
+    return sbw_live_has(SBW_LIVE_STATES, handle) && s->magic == HANDLE_MAGIC && s->model == &SBW_MODEL ? s : NULL;
 }
 
 void sbw_state_free(void *handle) {
     sbw_snapshot *s = sbw_state_check(handle);
-    if (s == NULL) return;
-    s->magic = 0;
+    if (s == NULL || !sbw_live_take(SBW_LIVE_STATES, handle)) return;
+    s->magic = 0; /* poisoned */
     free(s);
 }
 

@@ -9,6 +9,7 @@
 #include <stddef.h>
 
 #include "sbw_fmu.h"
+#include "sbw_live.h"
 
 /* The states of FMI 2.0's co-simulation state chart the FMU can be in (never stepInProgress:
  * doStep returns after the step). The numbers are those of the serialized state. */
@@ -25,6 +26,7 @@ enum {
 /* What an FMU state holds: the instance's FMI status, then (at sbw_data) the model's data,
  * SBW_MODEL.size bytes. The instance keeps its own values in the same layout. */
 typedef struct {
+    sbw_live link;          /* first: a state's handle is its address in the registry of live states */
     unsigned magic;         /* HANDLE_MAGIC in a live state (sbw_state.c), 0 in an instance's copy */
     const sbw_model *model; /* the model it belongs to: a state of another FMU is refused */
     int state;              /* one of the SBW_* states above */
@@ -40,10 +42,12 @@ const void *sbw_const_data(const sbw_snapshot *s);
 /* copy the status and the data of src into dst (not the tag) */
 void sbw_snapshot_copy(sbw_snapshot *dst, const sbw_snapshot *src);
 
-/* a new state (zeroed), or NULL if out of memory */
+/* a new state (zeroed, registered live), or NULL if out of memory */
 sbw_snapshot *sbw_state_new(void);
-/* the state of a handle, or NULL if it is not a live state of this FMU */
+/* the state of a handle, or NULL if it is not a live state of this FMU (a freed one is found
+ * missing from the registry of live states without reading its memory) */
 sbw_snapshot *sbw_state_check(void *handle);
+/* free a live state; anything else is left alone */
 void sbw_state_free(void *handle);
 
 /* the serialized size of a state, and its bytes (at least that many) */
