@@ -136,13 +136,14 @@ def _load(dotted: str) -> Any:
 
 
 def _parameter_fields(spec: NativeFmu) -> dict[str, tuple[int, Mapping[str, Any]]]:
-    """Variable name -> (group, metadata) of every parameter of the spec's dataclasses."""
-    from sbw_common.params import parameter_fields
+    """Variable name -> (group, metadata) of every parameter of the spec's dataclasses, with the
+    FMUs' own lower bounds (fmu_src.variables.FMU_LOWER_BOUNDS), as the twin checks them."""
+    from fmu_src.variables import fmu_metadata
 
     out = {}
     for group, (cls, prefix) in enumerate(spec.parameter_sets):
-        for field in parameter_fields(_load(cls)):
-            out[prefix + field.name] = (group, field.metadata)
+        for field, meta in fmu_metadata(_load(cls)):
+            out[prefix + field.name] = (group, meta)
     return out
 
 

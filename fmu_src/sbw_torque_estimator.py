@@ -11,6 +11,7 @@ the FMU (``resources/sbw_estimator/data/``). It does not import the plant models
 from pythonfmu.default_experiment import DefaultExperiment
 
 from fmu_src.slave_base import SbwSlave
+from fmu_src.tables import MAX_BYTES, table_rules
 
 
 class SbwTorqueEstimator(SbwSlave):
@@ -23,6 +24,11 @@ class SbwTorqueEstimator(SbwSlave):
         "dynamics reconstruction and observer (torque_fusion_paper), and a front-axle grip estimate"
     )
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=2.0, step_size=1e-3)
+    max_string_bytes = MAX_BYTES  # the tables' capacity in the native twin
+
+    @property
+    def string_rules(self):  # the tables' grammar, the native twin's (a property: not in a state)
+        return table_rules()
 
     def define_variables(self) -> None:
         from sbw_estimator.params import EstimatorParameters

@@ -66,6 +66,22 @@ ALLOWED: dict[str, frozenset[str]] = {
 }
 _DO_STEP_ALLOWED = ALLOWED["fmi2DoStep"]
 _INF = math.inf
+_nextafter = math.nextafter
+#: The communication point of a step must be the end of the last one within an absolute
+#: TIME_TOLERANCE seconds, plus TIME_ULPS spacings of doubles at that time (the rounding of a
+#: host that counts t = t0 + k h, a few ulps: nothing where a double resolves a nanosecond, that
+#: is below 2**23 s, 97 days).
+TIME_TOLERANCE = 1e-9
+TIME_ULPS = 4.0
+#: A step must span at least this many spacings of doubles at its time, so that t + h advances
+#: by h to 0.4 %: a 1 ms step needs |t| < 2**35 s (1000 years), a 1 s step |t| < 2**45 s.
+STEP_ULPS = 256.0
+
+
+def time_spacing(t: float) -> float:
+    """The spacing of doubles at ``t`` (math.ulp for every finite t but the largest, where it is
+    inf: worded so that the native FMUs compute the same double with C's nextafter)."""
+    return math.nextafter(abs(t), _INF) - abs(t)
 
 class SavedState:
     """An FMU state in memory (``fmi2GetFMUstate``): the instance's attributes, deep-copied."""
@@ -189,6 +205,11 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
                          tolerance: float | None = None) -> None:
         if not math.isfinite(start_time):
             raise FmuCallError(f"start time {start_time!r} is not finite")
+        spacing = time_spacing(start_time)
+        if not self.max_step_size >= STEP_ULPS * spacing:
+            raise FmuCallError(f"start time {start_time!r} s is too far from t = 0: doubles there are {spacing!r} s "
+                               f"apart, and no step of at most {self.max_step_size!r} s (max_step_size) spans "
+                               f"{STEP_ULPS:g} of them")
         self._sbw_time = float(start_time)
 
     @_fmi_call("fmi2EnterInitializationMode")
@@ -223,14 +244,9 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
                 raise FmuCallError(f"communication step size {step_size!r} s must be > 0 and at most "
                                    f"{self.max_step_size!r} s (max_step_size, the bound on one step)")
             expected = self._sbw_time
-            if current_time != expected:
-                scale = abs(expected)
-                tolerance = 1e-9 * scale if scale > 1.0 else 1e-9  # 1e-9 * max(1, |expected|)
-                if not -tolerance <= current_time - expected <= tolerance:
-                    raise FmuCallError(
-                        f"communication point {current_time!r} does not match the end of the last "
-                        f"step {expected!r} (restore an FMU state to go back in time)"
-                    )
+            scale = abs(expected)  # (time_spacing inline: one call less per step)
+            if current_time != expected or not step_size >= STEP_ULPS * (_nextafter(scale, _INF) - scale):
+                self._check_time(current_time, expected, step_size)
             try:
                 self.step_model(current_time, step_size)
             except Exception as exc:  # noqa: BLE001
@@ -248,6 +264,22 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
             raise self._report("fmi2DoStep", exc) from None
         except Exception as exc:  # noqa: BLE001 - a bug here must not take the host down
             raise self._report("fmi2DoStep", FmuCallError(describe_exception(exc))) from None
+
+    @staticmethod
+    def _check_time(current_time: float, expected: float, step_size: float) -> None:
+        """The step advances the time by ``step_size`` (see STEP_ULPS) and starts at the end of
+        the last one (TIME_TOLERANCE), or FmuCallError."""
+        spacing = time_spacing(expected)
+        if not step_size >= STEP_ULPS * spacing:
+            raise FmuCallError(
+                f"communication step size {step_size!r} s cannot advance the time {expected!r} s: doubles "
+                f"there are {spacing!r} s apart and a step must span at least {STEP_ULPS:g} of them "
+                f"({STEP_ULPS * spacing!r} s); start nearer t = 0")
+        tolerance = TIME_TOLERANCE + TIME_ULPS * spacing
+        if not -tolerance <= current_time - expected <= tolerance:
+            raise FmuCallError(
+                f"communication point {current_time!r} does not match the end of the last step "
+                f"{expected!r} within {tolerance!r} s (restore an FMU state to go back in time)")
 
     @_fmi_call("fmi2Terminate")
     def terminate(self) -> None:

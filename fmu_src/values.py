@@ -110,6 +110,8 @@ class ValueAccess:
             converted = list(map(kind, values))
         except (TypeError, ValueError) as exc:
             raise FmuCallError(f"a value is not a {kind.__name__}: {exc}") from None
+        if kind is str:
+            self._check_lengths(names, converted)
         mirror = self._sbw_mirror
         if mirror is not None and mirror.on:  # the other inputs' latest values first
             mirror.pull(self)
@@ -117,6 +119,15 @@ class ValueAccess:
             setattr(self, name, value)
         if mirror is not None and mirror.on:
             mirror.push_inputs(self)
+
+    def _check_lengths(self, names: Sequence[str], values: Sequence[str]) -> None:
+        """Every string fits the native twin's capacity (``max_string_bytes``, in UTF-8), or
+        FmuCallError worded as the native FMU's."""
+        most = self.max_string_bytes
+        for name, value in zip(names, values, strict=True):
+            if len(value) > most // 4 and len(value.encode("utf-8", "surrogatepass")) > most:
+                raise FmuCallError(f"the string for {name!r} has {len(value.encode('utf-8', 'surrogatepass'))} "
+                                   f"bytes: allowed at most {most}")
 
     def _settable(self, vr: Any, kind: type) -> str:
         name = self._name(vr, kind)

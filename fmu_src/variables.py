@@ -38,12 +38,51 @@ PLUMBING = frozenset(
 )
 
 
+#: Lower bounds the FMUs declare tighter than their parameter dataclass does, per dataclass
+#: ("module.Class"): the smallest physically meaningful value, closed, where the dataclass's
+#: open bound at 0 lets a denormal such as 5e-324 through to a model that then fails every step
+#: ("not finite"). Only the estimator's are here: its package, sbw_estimator, stays as
+#: calibrated; the plant declares its own in vehicle_models. The native FMUs' tables take them
+#: from here too (fmu_src/native_fmu.py).
+FMU_LOWER_BOUNDS: dict[str, dict[str, float]] = {
+    "sbw_estimator.params.EstimatorParameters": {
+        "mass": 1.0,  # kg: a 1:10 model car
+        "yaw_inertia": 0.01,  # kg.m2: the same
+        "roll_frequency": 0.1,  # Hz: body roll of a road vehicle is 1-3 Hz
+        "observer_bandwidth": 0.1,  # rad/s: a 10 s observer time constant
+        "model_trail": 1e-4,  # m: a tenth of a millimetre of trail
+    },
+}
+
+
+def fmu_metadata(cls: Any) -> list[tuple[Any, dict[str, Any]]]:
+    """(field, metadata) of every :func:`sbw_common.params.quantity` field of ``cls`` (a
+    dataclass or an instance of one) with the FMU's lower bounds of :data:`FMU_LOWER_BOUNDS`."""
+    from sbw_common.params import parameter_fields
+
+    kind = cls if isinstance(cls, type) else type(cls)
+    bounds = FMU_LOWER_BOUNDS.get(f"{kind.__module__}.{kind.__qualname__}", {})
+    out = []
+    for field in parameter_fields(cls):
+        meta = dict(field.metadata)
+        if field.name in bounds:
+            meta.update(low=bounds[field.name], low_open=False)
+        out.append((field, meta))
+    return out
+
+
 class Registration:
     """The registration methods of :class:`~fmu_src.slave_base.SbwSlave` (a mixin: it needs
     pythonfmu's ``register_variable`` and the slave's ``_sbw_info`` and ``_sbw_by_name``)."""
 
     _sbw_info: dict[str, VariableInfo]
     _sbw_by_name: dict[str, Any]
+    #: The most bytes (UTF-8) of a String value, as the native twin's capacity without its NUL:
+    #: a longer string is refused by fmi2SetString.
+    max_string_bytes = 1023
+    #: Checks of String parameters beyond their type, by variable name: ``rule(name, value)``
+    #: raises ParameterError (run after the ranges, before the dataclass is built).
+    string_rules: dict[str, Any] = {}
 
     def add_parameter(self, name: str, default: Any, unit: str, description: str) -> None:
         """Register a fixed parameter, stored as attribute ``self.<name>``.
@@ -79,14 +118,18 @@ class Registration:
         Names are ``prefix + field``; default, unit and meaning come from the field; the allowed
         range is appended to the description.
         """
-        from sbw_common.params import allowed_range, parameter_fields
+        from sbw_common.params import allowed_range
 
-        for field in parameter_fields(cls):
+        for field, meta in fmu_metadata(cls):
             default = field.default
             if field.type in (float, "float") and type(default) is int:
                 default = float(default)
-            meta = field.metadata
-            doc = f"{meta['doc']} (allowed {allowed_range(meta)})"
+            if field.type in (str, "str") and meta.get("choices") is None:
+                rule = self.string_rules.get(prefix + field.name)
+                allowed = getattr(rule, "allowed", None) or f"a string of at most {self.max_string_bytes} bytes"
+            else:
+                allowed = allowed_range(meta)
+            doc = f"{meta['doc']} (allowed {allowed})"
             self.add_parameter(prefix + field.name, default, meta["unit"], doc)
 
     def collect(self, cls: type, prefix: str = "") -> Any:
@@ -94,9 +137,18 @@ class Registration:
 
         Raises ParameterError naming ``prefix + field`` and its allowed range.
         """
-        from sbw_common.params import from_mapping, parameter_fields
+        from sbw_common.params import check_value, from_mapping
 
-        values = {prefix + f.name: getattr(self, prefix + f.name) for f in parameter_fields(cls)}
+        fields = fmu_metadata(cls)
+        values = {prefix + f.name: getattr(self, prefix + f.name) for f, _ in fields}
+        # the FMU's own bounds and string rules, in the native twin's order: every range, then the
+        # strings (then the dataclass's own checks, which the values then pass up to its cross rules)
+        for f, meta in fields:
+            check_value(prefix + f.name, values[prefix + f.name], meta)
+        for f, _ in fields:
+            rule = self.string_rules.get(prefix + f.name)
+            if rule is not None:
+                rule(prefix + f.name, values[prefix + f.name])
         return from_mapping(cls, values, prefix)
 
     def _add(

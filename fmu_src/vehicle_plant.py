@@ -33,7 +33,8 @@ class VehiclePlant(SbwSlave):
         for cls in parameter_sets:
             self.add_parameters_from(cls)
         self.add_parameters_from(default_tire(), prefix="tire_")
-        self.add_parameter("tire_file", "", "-", "TIR file that replaces all tire_* coefficients (empty: use them)")
+        self.add_parameter("tire_file", "", "-", "TIR file that replaces all tire_* coefficients (empty: use them; "
+                           f"allowed a path of at most {self.max_string_bytes} bytes)")
 
     def initialize_model(self) -> None:
         from vehicle_models.plant import PlantSettings, VehiclePlantModel

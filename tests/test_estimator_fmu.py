@@ -284,11 +284,11 @@ def test_restored_state_reproduces_the_run_bit_for_bit(plant_fmus, unzipdirs) ->
 
 
 BAD_PARAMETERS = [
-    ("mass", -1.0, "(0.0, 100000.0] kg"),
+    ("mass", -1.0, "[1.0, 100000.0] kg"),  # the FMU's own lower bound (fmu_src.variables)
     ("rack_equivalent_mass", 0.0, "(0.0, 100000.0] kg"),
     ("steering_ratio", 0.0, "[1.0, 100.0]"),
-    ("observer_bandwidth", math.nan, "a finite number in (0.0, 10000.0] rad/s"),
-    ("yaw_inertia", math.nan, "a finite number in (0.0, 1000000.0] kg.m2"),
+    ("observer_bandwidth", math.nan, "a finite number in [0.1, 10000.0] rad/s"),
+    ("yaw_inertia", math.nan, "a finite number in [0.01, 1000000.0] kg.m2"),
     ("measurement_noise", 0.0, "(0.0, 1000000.0]"),
     ("min_speed", 0.0, "[0.1, 50.0] m/s"),
     ("keq_table", "0:60000; 10:60000", "'ay:k, ay:k, ...' with ay >= 0 m/s2 strictly increasing"),

@@ -3,7 +3,7 @@
 
 The answers come from the slave's attributes read by plain Python (``struct`` bytes of each
 value, ``math.isfinite`` name by name) and from the documented rules (a step size in
-(0, max_step_size], a communication point within 1e-9 * max(1, |t|) of the last step's end),
+(0, max_step_size], a communication point within 1e-9 s plus 4 ulps of the last step's end),
 not from the code under test. The FMUs behind the shim are covered by test_fmu_fast_path.py.
 """
 
@@ -161,7 +161,7 @@ def test_do_step_accepts_the_largest_step():
 def test_do_step_holds_the_communication_point_to_its_tolerance(expected, offset):
     slave, _ = started(Plant)
     slave._sbw_time = expected
-    tolerance = 1e-9 * max(1.0, abs(expected))
+    tolerance = 1e-9 + 4 * math.ulp(expected)  # absolute, plus the rounding of t0 + k h
     point = expected + offset * tolerance if math.isfinite(offset) else offset
     if math.isfinite(offset) and abs(offset) < 1.0:
         assert slave.do_step(point, 1e-3) is True

@@ -170,7 +170,7 @@ def test_the_sources_compile_alone_and_hold_no_mutable_global(fmus, tmp_path) ->
     libc_libm = {"pthread_mutex_lock", "pthread_mutex_unlock",  # the registry's lock (sbw_live.c)
                  "calloc", "malloc", "free", "memcpy", "memmove", "memset", "memcmp", "memchr", "strlen",
                  "strcmp", "strcpy", "strcat", "strchr", "strpbrk", "snprintf", "vsnprintf", "strtod",
-                 "localeconv", "atoi", "strtol", "exp", "log", "sqrt", "tanh", "pow", "copysign", "fabs",
+                 "localeconv", "atoi", "strtol", "exp", "log", "sqrt", "tanh", "pow", "copysign", "fabs", "nextafter",
                  "__stack_chk_fail", "__snprintf_chk", "__vsnprintf_chk", "__memcpy_chk", "__strcat_chk",
                  "__memmove_chk"}
     assert undefined <= libc_libm, undefined - libc_libm

@@ -239,7 +239,7 @@ def test_the_parameters_are_checked_in_the_twins_order_with_integers_and_choices
         rack = zf.read("sources/sbw_variables.c").decode()
     assert re.search(r'\{"motor_pole_pairs", SBW_INTEGER, SBW_PARAMETER, .*, 1, 0, 1, 0, 1\.0, 50\.0, NULL, 0, '
                      r'"\[1, 50\]", 0\}', rack)
-    assert re.search(r'\{"steering_arm", SBW_REAL, SBW_PARAMETER, .*"\(0\.0, 1\.0\] m", 2\}', rack)
+    assert re.search(r'\{"steering_arm", SBW_REAL, SBW_PARAMETER, .*"\[0\.001, 1\.0\] m", 2\}', rack)
     with zipfile.ZipFile(built["DriverNative"]) as zf:
         driver = zf.read("sources/sbw_variables.c").decode()
     assert 'CHOICES_7[] = {"dlc", "sine", "chirp", "steady_circle", "step", "csv"}' in driver

@@ -141,7 +141,7 @@ def test_restored_state_reproduces_the_run_bit_for_bit(plant_fmus, unzipped, nam
 
 
 BAD_PARAMETERS = [
-    ("VehiclePlant", "mass", -1.0, "(0.0, 100000.0]"),
+    ("VehiclePlant", "mass", -1.0, "[1.0, 100000.0]"),
     ("VehiclePlant", "steering_ratio", 0.0, "[1.0, 100.0]"),
     ("VehiclePlant", "mu", 0.0, "mu"),
     ("VehiclePlant", "mu", -0.3, "mu"),

@@ -72,7 +72,7 @@ class DriverParameters:
     csv_path: str = quantity("", "-", "CSV file with columns time, handwheel_angle (maneuver csv)")
     course_start: float = quantity(40.0, "m", "x where the ISO 3888-1 course begins", low=-1e4, high=1e4)
     preview_time: float = quantity(_D["preview_time"], "s", "look-ahead time of the path follower", low=0.0, high=5.0, low_open=True)
-    preview_min_distance: float = quantity(_D["preview_min_distance"], "m", "shortest look-ahead distance", low=0.0, high=100.0, low_open=True)
+    preview_min_distance: float = quantity(_D["preview_min_distance"], "m", "shortest look-ahead distance (at least 0.1 m: the path follower divides by it at standstill)", low=0.1, high=100.0)
     driver_lag: float = quantity(_D["driver_lag"], "s", "neuromuscular lag of the steering", low=0.0, high=2.0)
     driver_understeer_gradient: float = quantity(_D["driver_understeer_gradient"], "s2/m", "driver's internal understeer gradient", low=-1.0, high=1.0)
     driver_wheelbase: float = quantity(_VEH["cg_to_front_axle"] + _VEH["cg_to_rear_axle"], "m", "driver's internal wheelbase", low=0.0, high=20.0, low_open=True)

@@ -92,8 +92,8 @@ class RoadParameters:
     road_seed: int = quantity(0, "1", "seed of the road profile's random phases", low=0)
     road_length: float = quantity(1000.0, "m", "length of the periodic road profile",
                                   low=10.0, high=1e6)
-    road_spacing: float = quantity(0.05, "m", "grid spacing of the road profile",
-                                   low=0.0, high=1.0, low_open=True)
+    road_spacing: float = quantity(0.05, "m", "grid spacing of the road profile (at least 1 mm: finer "
+                                   "is below any tyre's contact patch)", low=1e-3, high=1.0)
     n_min: float = quantity(0.011, "1/m", "lowest spatial frequency of the profile",
                             low=0.0, high=10.0, low_open=True)
     n_max: float = quantity(2.83, "1/m", "highest spatial frequency of the profile",

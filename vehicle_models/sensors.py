@@ -62,11 +62,19 @@ def measure(true_value: float, noise_draw: float, std: float, bias: float = 0.0,
     return true_value * (1.0 + scale) + bias + std * noise_draw
 
 
+_QUANTUM_LIMIT = 4503599627370496.0  # 2**52
+
+
 def quantize(value: float, resolution: float) -> float:
-    """Round to the nearest multiple of ``resolution`` (no rounding if it is 0)."""
+    """Round to the nearest multiple of ``resolution`` (no rounding if it is 0, nor where a finite
+    value is 2**52 resolutions or more: a resolution below the double's own, such as a denormal,
+    leaves the value as it is instead of overflowing; a value that is not finite still raises)."""
     if resolution <= 0.0:
         return value
-    return resolution * math.floor(value / resolution + 0.5)
+    steps = value / resolution
+    if not -_QUANTUM_LIMIT < steps < _QUANTUM_LIMIT and math.isfinite(value):
+        return value
+    return resolution * math.floor(steps + 0.5)
 
 
 class GaussMarkov:

@@ -44,7 +44,7 @@ class SteeringLinkage:
     """
 
     steering_ratio: float = quantity(_D["steering_ratio"], "1", "overall steering ratio i_s (handwheel / road wheel)", low=1.0, high=100.0)
-    steering_arm: float = quantity(_D["steering_arm"], "m", "steering arm l_arm: rack displacement per road-wheel angle", low=0.0, high=1.0, low_open=True)
+    steering_arm: float = quantity(_D["steering_arm"], "m", "steering arm l_arm: rack displacement per road-wheel angle", low=1e-3, high=1.0)
 
     def __post_init__(self) -> None:
         validate(self)

@@ -82,10 +82,12 @@ class MagicFormulaTire:
     """
 
     # general
-    fnomin: float = _c(4000.0, "N", "nominal wheel load Fz0", 0.0, 1e6, low_open=True)
+    # (the lower bounds of fnomin and lfzo are the smallest meaningful values: a load sensitivity
+    # relative to a nominal load below 1 N overflows the formula)
+    fnomin: float = _c(4000.0, "N", "nominal wheel load Fz0", 1.0, 1e6)
     unloaded_radius: float = _c(0.313, "m", "unloaded tyre radius R0", 0.0, 5.0, low_open=True)
     # scaling factors
-    lfzo: float = _c(1.0, "1", "scale factor of the nominal load", 0.0, 10.0, low_open=True)
+    lfzo: float = _c(1.0, "1", "scale factor of the nominal load", 0.01, 10.0)
     lcy: float = _c(1.0, "1", "scale factor of the Fy shape factor", 0.0, 10.0, low_open=True)
     lmuy: float = _c(1.0, "1", "scale factor of the peak friction mu_y", 0.0, 10.0, low_open=True)
     ley: float = _c(1.0, "1", "scale factor of the Fy curvature", 0.0, 10.0)

@@ -119,15 +119,20 @@ BRAKE_SHARE_FRONT = 0.7
 
 @dataclass(frozen=True)
 class VehicleParameters:
-    """Chassis parameters (default: CommonRoad vehicle 2, see ``data/vehicle_cr2.toml``)."""
+    """Chassis parameters (default: CommonRoad vehicle 2, see ``data/vehicle_cr2.toml``).
 
-    mass: float = quantity(_D["mass"], "kg", "vehicle mass", low=0.0, high=1e5, low_open=True)
-    yaw_inertia: float = quantity(_D["yaw_inertia"], "kg.m2", "yaw moment of inertia", low=0.0, high=1e6, low_open=True)
+    A lower bound that is not 0 is the smallest physically meaningful value (a 1:10 model car's
+    mass and inertia, a track of 5 cm, a load-transfer lag of 1 ms): below it, a value such as a
+    denormal 5e-324 gives forces that are not finite at the first step, so it is refused with the
+    other parameters instead."""
+
+    mass: float = quantity(_D["mass"], "kg", "vehicle mass", low=1.0, high=1e5)
+    yaw_inertia: float = quantity(_D["yaw_inertia"], "kg.m2", "yaw moment of inertia", low=0.01, high=1e6)
     cg_to_front_axle: float = quantity(_D["cg_to_front_axle"], "m", "distance a from CG to front axle", low=0.0, high=10.0, low_open=True)
     cg_to_rear_axle: float = quantity(_D["cg_to_rear_axle"], "m", "distance b from CG to rear axle", low=0.0, high=10.0, low_open=True)
     cg_height: float = quantity(_D["cg_height"], "m", "CG height above ground", low=0.0, high=5.0)
-    track_front: float = quantity(_D["track_front"], "m", "front track width", low=0.0, high=5.0, low_open=True)
-    track_rear: float = quantity(_D["track_rear"], "m", "rear track width", low=0.0, high=5.0, low_open=True)
+    track_front: float = quantity(_D["track_front"], "m", "front track width", low=0.05, high=5.0)
+    track_rear: float = quantity(_D["track_rear"], "m", "rear track width", low=0.05, high=5.0)
     wheel_radius: float = quantity(_D["wheel_radius"], "m", "wheel rolling radius", low=0.0, high=2.0, low_open=True)
     roll_stiffness_front_share: float = quantity(_D["roll_stiffness_front_share"], "1", "front share of total roll stiffness (and of roll damping)", low=0.0, high=1.0)
     roll_stiffness: float = quantity(_D["roll_stiffness"], "N.m/rad", "total roll stiffness K_phi of the suspension (both axles)", low=0.0, high=1e7, low_open=True)
@@ -136,7 +141,7 @@ class VehicleParameters:
     roll_centre_height_front: float = quantity(_D["roll_centre_height_front"], "m", "roll-axis (roll-centre) height above ground at the front axle", low=-1.0, high=2.0)
     roll_centre_height_rear: float = quantity(_D["roll_centre_height_rear"], "m", "roll-axis (roll-centre) height above ground at the rear axle", low=-1.0, high=2.0)
     sprung_cg_height: float = quantity(_D["sprung_cg_height"], "m", "sprung-mass CG height above ground", low=0.0, high=5.0)
-    load_transfer_time_constant: float = quantity(_D["load_transfer_time_constant"], "s", "lag of the longitudinal load transfer behind acceleration (pitch)", low=0.0, high=2.0, low_open=True)
+    load_transfer_time_constant: float = quantity(_D["load_transfer_time_constant"], "s", "lag of the longitudinal load transfer behind acceleration (pitch)", low=1e-3, high=2.0)
     unsprung_mass_front: float = quantity(_D["unsprung_mass_front"], "kg", "unsprung mass per front wheel", low=0.0, high=1000.0, low_open=True)
     unsprung_mass_rear: float = quantity(_D["unsprung_mass_rear"], "kg", "unsprung mass per rear wheel", low=0.0, high=1000.0, low_open=True)
     sprung_mass_front: float = quantity(_D["sprung_mass_front"], "kg", "sprung mass per front corner (quarter car)", low=0.0, high=1e4, low_open=True)

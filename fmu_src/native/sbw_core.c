@@ -44,13 +44,14 @@ static double interpolate(const sbw_table *t, double x) {
 static int is_space(char c) { return c == ' ' || c == '\t' || c == '\n' || c == '\r' || c == '\v' || c == '\f'; }
 static int is_digit(char c) { return c >= '0' && c <= '9'; }
 
-/* A decimal number as Python's float() reads it (surrounding whitespace, a sign, digits with
- * single underscores between them, a fraction, an exponent); 0 and *out set, or -1. Names such
- * as "inf" and "nan" are refused here, as the tables refuse them after float(). strtod is
+/* A decimal number of the tables' grammar (fmu_src/tables.py, the Python FMU's): ASCII, as
+ * Python's float() reads it (surrounding blanks, a sign, digits with single underscores between
+ * them, a fraction, an exponent), of any length the string allows; 0 and *out set, or -1. Names
+ * such as "inf" and "nan" are refused here, as the tables refuse them after float(). strtod is
  * given the number with the C locale's decimal point replaced by the host's, so a host that
  * set a locale with a decimal comma reads the same value. */
 static int parse_number(const char *begin, const char *end, double *out) {
-    char buf[128], *stop;
+    char buf[SBW_MAX_STRING + 8], *stop;
     const char *point = localeconv()->decimal_point;
     size_t n = 0, plen = strlen(point);
     int digits = 0;
@@ -119,11 +120,16 @@ static int increasing(const double *v, int n) {
     return 1;
 }
 
+/* the tables' rules, worded as fmu_src/tables.py (KEQ_ALLOWED, GRIP_ALLOWED) words them */
+#define STR(x) #x
+#define TABLE_LIMITS(pairs, bytes) "at most " STR(pairs) " pairs and " STR(bytes) " bytes; numbers in ASCII decimal"
+#define LIMITS TABLE_LIMITS(64, 4095)
+typedef char sbw_limits_are_the_worded_ones[SBW_MAX_TABLE == 64 && SBW_MAX_STRING == 4096 ? 1 : -1];
 static const char KEQ_ALLOWED[] =
-    "'ay:k, ay:k, ...' with ay >= 0 m/s2 strictly increasing and k > 0 N/rad (at least one pair)";
+    "'ay:k, ay:k, ...' with ay >= 0 m/s2 strictly increasing and k > 0 N/rad (at least one pair, " LIMITS ")";
 static const char GRIP_ALLOWED[] =
     "'util:ratio, util:ratio, ...' with utilisation in [0, 1] strictly increasing and the trail "
-    "ratio in [0, 2] strictly decreasing (at least two pairs)";
+    "ratio in [0, 2] strictly decreasing (at least two pairs, " LIMITS ")";
 
 static int parse_keq(const char *text, sbw_table *t) {
     if (parse_pairs(text, t) || t->n < 1 || !increasing(t->x, t->n)) return -1;
@@ -148,9 +154,18 @@ static int parse_grip(const char *text, sbw_table *t) {
     return 0;
 }
 
+/* the refusal of a table, as fmu_src/tables.py words it: the first 200 bytes of the value, each
+ * byte outside printable ASCII as '?', and "..." if it is longer */
 static void refuse_text(char *why, unsigned long n, const char *name, const char *value, const char *allowed) {
-    snprintf(why, n, "parameter '%s' = '%.200s%s' is invalid: allowed %s", name, value,
-             strlen(value) > 200 ? "..." : "", allowed);
+    char shown[201];
+    size_t i = 0;
+    for (; value[i] != '\0' && i < 200; i++) {
+        unsigned char c = (unsigned char)value[i];
+        shown[i] = c >= 32 && c < 127 ? (char)c : '?';
+    }
+    shown[i] = '\0';
+    snprintf(why, n, "parameter '%s' = '%s%s' is invalid: allowed %s", name, shown, value[i] != '\0' ? "..." : "",
+             allowed);
 }
 
 int sbw_check_tables(const sbw_params *p, char *why, unsigned long n) {

@@ -98,13 +98,13 @@
 
 /* fields of vehicle_models.vehicle.VehicleParameters: KIND(name, has_low, low, low_open, has_high, high, high_open, allowed) */
 #define SBW_PARAMS_VEHICLE(REAL, INTEGER) \
-    REAL(mass, 1, 0.0, 1, 1, 100000.0, 0, "(0.0, 100000.0] kg") \
-    REAL(yaw_inertia, 1, 0.0, 1, 1, 1000000.0, 0, "(0.0, 1000000.0] kg.m2") \
+    REAL(mass, 1, 1.0, 0, 1, 100000.0, 0, "[1.0, 100000.0] kg") \
+    REAL(yaw_inertia, 1, 0.01, 0, 1, 1000000.0, 0, "[0.01, 1000000.0] kg.m2") \
     REAL(cg_to_front_axle, 1, 0.0, 1, 1, 10.0, 0, "(0.0, 10.0] m") \
     REAL(cg_to_rear_axle, 1, 0.0, 1, 1, 10.0, 0, "(0.0, 10.0] m") \
     REAL(cg_height, 1, 0.0, 0, 1, 5.0, 0, "[0.0, 5.0] m") \
-    REAL(track_front, 1, 0.0, 1, 1, 5.0, 0, "(0.0, 5.0] m") \
-    REAL(track_rear, 1, 0.0, 1, 1, 5.0, 0, "(0.0, 5.0] m") \
+    REAL(track_front, 1, 0.05, 0, 1, 5.0, 0, "[0.05, 5.0] m") \
+    REAL(track_rear, 1, 0.05, 0, 1, 5.0, 0, "[0.05, 5.0] m") \
     REAL(wheel_radius, 1, 0.0, 1, 1, 2.0, 0, "(0.0, 2.0] m") \
     REAL(roll_stiffness_front_share, 1, 0.0, 0, 1, 1.0, 0, "[0.0, 1.0]") \
     REAL(roll_stiffness, 1, 0.0, 1, 1, 10000000.0, 0, "(0.0, 10000000.0] N.m/rad") \
@@ -113,7 +113,7 @@
     REAL(roll_centre_height_front, 1, -1.0, 0, 1, 2.0, 0, "[-1.0, 2.0] m") \
     REAL(roll_centre_height_rear, 1, -1.0, 0, 1, 2.0, 0, "[-1.0, 2.0] m") \
     REAL(sprung_cg_height, 1, 0.0, 0, 1, 5.0, 0, "[0.0, 5.0] m") \
-    REAL(load_transfer_time_constant, 1, 0.0, 1, 1, 2.0, 0, "(0.0, 2.0] s") \
+    REAL(load_transfer_time_constant, 1, 0.001, 0, 1, 2.0, 0, "[0.001, 2.0] s") \
     REAL(unsprung_mass_front, 1, 0.0, 1, 1, 1000.0, 0, "(0.0, 1000.0] kg") \
     REAL(unsprung_mass_rear, 1, 0.0, 1, 1, 1000.0, 0, "(0.0, 1000.0] kg") \
     REAL(sprung_mass_front, 1, 0.0, 1, 1, 10000.0, 0, "(0.0, 10000.0] kg") \
@@ -132,7 +132,7 @@
 /* fields of vehicle_models.steering.SteeringLinkage: KIND(name, has_low, low, low_open, has_high, high, high_open, allowed) */
 #define SBW_PARAMS_LINKAGE(REAL, INTEGER) \
     REAL(steering_ratio, 1, 1.0, 0, 1, 100.0, 0, "[1.0, 100.0]") \
-    REAL(steering_arm, 1, 0.0, 1, 1, 1.0, 0, "(0.0, 1.0] m")
+    REAL(steering_arm, 1, 0.001, 0, 1, 1.0, 0, "[0.001, 1.0] m")
 
 /* fields of vehicle_models.steering.KingpinGeometry: KIND(name, has_low, low, low_open, has_high, high, high_open, allowed) */
 #define SBW_PARAMS_KINGPIN(REAL, INTEGER) \
@@ -147,7 +147,7 @@
     INTEGER(road_class, 1, 0.0, 0, 1, 5.0, 0, "one of 0, 1, 2, 3, 4, 5") \
     INTEGER(road_seed, 1, 0.0, 0, 0, 0.0, 0, "[0, inf)") \
     REAL(road_length, 1, 10.0, 0, 1, 1000000.0, 0, "[10.0, 1000000.0] m") \
-    REAL(road_spacing, 1, 0.0, 1, 1, 1.0, 0, "(0.0, 1.0] m") \
+    REAL(road_spacing, 1, 0.001, 0, 1, 1.0, 0, "[0.001, 1.0] m") \
     REAL(n_min, 1, 0.0, 1, 1, 10.0, 0, "(0.0, 10.0] 1/m") \
     REAL(n_max, 1, 0.0, 1, 1, 100.0, 0, "(0.0, 100.0] 1/m") \
     REAL(coherence_decay, 1, 0.0, 0, 1, 100.0, 0, "[0.0, 100.0]") \
@@ -170,9 +170,9 @@
 
 /* tire_* fields of vehicle_models.tire.MagicFormulaTire: KIND(name, has_low, low, low_open, has_high, high, high_open, allowed) */
 #define SBW_PARAMS_TIRE(REAL, INTEGER) \
-    REAL(tire_fnomin, 1, 0.0, 1, 1, 1000000.0, 0, "(0.0, 1000000.0] N") \
+    REAL(tire_fnomin, 1, 1.0, 0, 1, 1000000.0, 0, "[1.0, 1000000.0] N") \
     REAL(tire_unloaded_radius, 1, 0.0, 1, 1, 5.0, 0, "(0.0, 5.0] m") \
-    REAL(tire_lfzo, 1, 0.0, 1, 1, 10.0, 0, "(0.0, 10.0]") \
+    REAL(tire_lfzo, 1, 0.01, 0, 1, 10.0, 0, "[0.01, 10.0]") \
     REAL(tire_lcy, 1, 0.0, 1, 1, 10.0, 0, "(0.0, 10.0]") \
     REAL(tire_lmuy, 1, 0.0, 1, 1, 10.0, 0, "(0.0, 10.0]") \
     REAL(tire_ley, 1, 0.0, 0, 1, 10.0, 0, "[0.0, 10.0]") \
@@ -243,9 +243,9 @@
 
 /* the coefficients of MagicFormulaTire and read_tir: X(field, TIR key, has_default, default when the file omits it, has_low, low, low_open, has_high, high, high_open, allowed) */
 #define SBW_TIR_COEFFICIENTS(X) \
-    X(fnomin, "FNOMIN", 0, 0.0, 1, 0.0, 1, 1, 1000000.0, 0, "(0.0, 1000000.0] N") \
+    X(fnomin, "FNOMIN", 0, 0.0, 1, 1.0, 0, 1, 1000000.0, 0, "[1.0, 1000000.0] N") \
     X(unloaded_radius, "UNLOADED_RADIUS", 0, 0.0, 1, 0.0, 1, 1, 5.0, 0, "(0.0, 5.0] m") \
-    X(lfzo, "LFZO", 1, 1.0, 1, 0.0, 1, 1, 10.0, 0, "(0.0, 10.0]") \
+    X(lfzo, "LFZO", 1, 1.0, 1, 0.01, 0, 1, 10.0, 0, "[0.01, 10.0]") \
     X(lcy, "LCY", 1, 1.0, 1, 0.0, 1, 1, 10.0, 0, "(0.0, 10.0]") \
     X(lmuy, "LMUY", 1, 1.0, 1, 0.0, 1, 1, 10.0, 0, "(0.0, 10.0]") \
     X(ley, "LEY", 1, 1.0, 1, 0.0, 0, 1, 10.0, 0, "[0.0, 10.0]") \

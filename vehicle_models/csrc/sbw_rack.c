@@ -14,10 +14,14 @@
 
 /* ------------------------------------------------------------ vehicle_models.sensors */
 
-/* quantize: round to the nearest multiple of resolution (none if it is 0) */
+/* quantize: round to the nearest multiple of resolution (none if it is 0, nor where a finite
+ * value is 2^52 resolutions or more: a resolution below the double's own leaves it as it is) */
 static double quantize(double value, double resolution) {
+    double steps;
     if (resolution <= 0.0) return value;
-    return resolution * floor(value / resolution + 0.5);
+    steps = value / resolution;
+    if (!(-4503599627370496.0 < steps && steps < 4503599627370496.0) && isfinite(value)) return value;
+    return resolution * floor(steps + 0.5);
 }
 
 /* GaussMarkov.resample: change the sample step to h (the process keeps its value) */

@@ -11,8 +11,9 @@
  * - bad parameters fail fmi2ExitInitializationMode with a message naming the parameter and its
  *   allowed range (the table's ranges and choices, then the model's check, set by set); what a
  *   bad input does is the model's step's decision;
- * - a communication step must be > 0 and at most SBW_MAX_STEP_SIZE s and start at the end of
- *   the last one; a failed step, and a Real output that is not finite after one, fail the call
+ * - a communication step must be > 0 and at most SBW_MAX_STEP_SIZE s, span at least 256
+ *   spacings of doubles at its time, and start at the end of the last one within 1e-9 s plus 4
+ *   such spacings (see TIME_TOLERANCE); a start time where no step is long enough is refused; a failed step, and a Real output that is not finite after one, fail the call
  *   with the Python FMU's message.
  * An instance is one calloc'd block, plus the model's cache if it has one; doStep allocates
  * nothing. The only global is the registry of live instances and states (sbw_live.c): every
@@ -38,6 +39,13 @@
 #endif
 
 #define INSTANCE_MAGIC 0x53424e49u /* "SBNI": tells a live instance from garbage */
+
+/* The time checks of the Python FMUs (fmu_src/slave_base.py): a step's communication point is the
+ * end of the last one within TIME_TOLERANCE s plus TIME_ULPS spacings of doubles at that time,
+ * and the step spans at least STEP_ULPS of those spacings (else t + h does not advance by h). */
+#define TIME_TOLERANCE 1e-9
+#define TIME_ULPS 4.0
+#define STEP_ULPS 256.0
 
 typedef struct {
     sbw_live link; /* first: the instance's handle is its address in the registry */
@@ -366,9 +374,14 @@ SBW_EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolerance
     (void)tolerance;
     (void)stopTimeDefined;
     (void)stopTime;
-    char text[32];
+    char text[32], spacing_text[32], step_text[32];
+    double spacing = nextafter(fabs(startTime), HUGE_VAL) - fabs(startTime);
     if (!isfinite(startTime))
         return fail(s, "fmi2SetupExperiment", "start time %s is not finite", repr(startTime, text));
+    if (!(SBW_MAX_STEP_SIZE >= STEP_ULPS * spacing))
+        return fail(s, "fmi2SetupExperiment", "start time %s s is too far from t = 0: doubles there are %s s "
+                    "apart, and no step of at most %s s (max_step_size) spans 256 of them", repr(startTime, text),
+                    repr(spacing, spacing_text), repr(SBW_MAX_STEP_SIZE, step_text));
     s->m->time = startTime;
     return fmi2OK;
 }
@@ -515,10 +528,11 @@ SBW_EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr
 
 /* --- co-simulation ------------------------------------------------------------------------- */
 
+
 SBW_EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                                  fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
     const sbw_variable *bad;
-    double expected, tolerance;
+    double expected, spacing, tolerance;
     char a[32], b[32], why[600];
     ENTER("fmi2DoStep", 1u << SBW_STEP_COMPLETE);
     (void)noSetFMUStatePriorToCurrentPoint;
@@ -528,11 +542,21 @@ SBW_EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationP
                     "(max_step_size, the bound on one step)", repr(communicationStepSize, a),
                     repr(SBW_MAX_STEP_SIZE, b));
     expected = s->m->time;
-    tolerance = 1e-9 * (fabs(expected) > 1.0 ? fabs(expected) : 1.0);
-    if (!isfinite(currentCommunicationPoint) || fabs(currentCommunicationPoint - expected) > tolerance)
+    spacing = nextafter(fabs(expected), HUGE_VAL) - fabs(expected);
+    if (!(communicationStepSize >= STEP_ULPS * spacing)) {
+        char c[32];
+        return fail(s, "fmi2DoStep", "communication step size %s s cannot advance the time %s s: doubles there "
+                    "are %s s apart and a step must span at least 256 of them (%s s); start nearer t = 0",
+                    repr(communicationStepSize, a), repr(expected, b), repr(spacing, c),
+                    repr(STEP_ULPS * spacing, why));
+    }
+    tolerance = TIME_TOLERANCE + TIME_ULPS * spacing;
+    if (!(fabs(currentCommunicationPoint - expected) <= tolerance)) { /* NaN and inf included */
+        char c[32];
         return fail(s, "fmi2DoStep", "communication point %s does not match the end of the last step %s "
-                    "(restore an FMU state to go back in time)", repr(currentCommunicationPoint, a),
-                    repr(expected, b));
+                    "within %s s (restore an FMU state to go back in time)", repr(currentCommunicationPoint, a),
+                    repr(expected, b), repr(tolerance, c));
+    }
     if (SBW_MODEL.step(sbw_data(s->m), s->cache, currentCommunicationPoint, communicationStepSize, why, sizeof why))
         return fail(s, "fmi2DoStep", "step at t=%s failed: %s", repr(currentCommunicationPoint, a), why);
     if ((bad = not_finite_output(sbw_data(s->m))) != NULL)
