@@ -55,8 +55,8 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 NATIVE_DIR = REPO_ROOT / "fmu_src" / "native"
 #: the FMI layer every native FMU shares
 LAYER_DIR = NATIVE_DIR / "fmi"
-LAYER_SOURCES = ("sbw_fmi2.c", "sbw_state.c", "sbw_repr.c")
-LAYER_HEADERS = ("sbw_fmu.h", "sbw_state.h", "sbw_repr.h")
+LAYER_SOURCES = ("sbw_fmi2.c", "sbw_state.c", "sbw_repr.c", "sbw_live.c")
+LAYER_HEADERS = ("sbw_fmu.h", "sbw_state.h", "sbw_repr.h", "sbw_live.h")
 #: the plant's C models, shared with their ctypes tests
 CSRC_DIR = REPO_ROOT / "vehicle_models" / "csrc"
 FMI2_TYPES = REPO_ROOT / "fmu_src" / "shim" / "fmi2_types.h"
@@ -136,13 +136,14 @@ def _load(dotted: str) -> Any:
 
 
 def _parameter_fields(spec: NativeFmu) -> dict[str, tuple[int, Mapping[str, Any]]]:
-    """Variable name -> (group, metadata) of every parameter of the spec's dataclasses."""
-    from sbw_common.params import parameter_fields
+    """Variable name -> (group, metadata) of every parameter of the spec's dataclasses, with the
+    FMUs' own lower bounds (fmu_src.variables.FMU_LOWER_BOUNDS), as the twin checks them."""
+    from fmu_src.variables import fmu_metadata
 
     out = {}
     for group, (cls, prefix) in enumerate(spec.parameter_sets):
-        for field in parameter_fields(_load(cls)):
-            out[prefix + field.name] = (group, field.metadata)
+        for field, meta in fmu_metadata(_load(cls)):
+            out[prefix + field.name] = (group, meta)
     return out
 
 

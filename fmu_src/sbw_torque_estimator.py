@@ -12,6 +12,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 
 from fmu_src.slave_base import SbwSlave
 from fmu_src.state_schema import Fields, Flag, Maybe, Real
+from fmu_src.tables import MAX_BYTES, table_rules
 
 _RATE_FILTER = Fields("sbw_estimator.dr:_RateFilter", {"previous": Maybe(Real()), "smoothed": Real(), "rate": Real()})
 #: ForceFusion's fields a state may lack: they are set at its first active sample
@@ -64,6 +65,12 @@ class SbwTorqueEstimator(SbwSlave):
             "_gap": Flag(),
         }),
     }
+
+    max_string_bytes = MAX_BYTES  # the tables' capacity in the native twin
+
+    @property
+    def string_rules(self):  # the tables' grammar, the native twin's (a property: not in a state)
+        return table_rules()
 
     def define_variables(self) -> None:
         from sbw_estimator.params import EstimatorParameters

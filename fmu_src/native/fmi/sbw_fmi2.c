@@ -11,11 +11,14 @@
  * - bad parameters fail fmi2ExitInitializationMode with a message naming the parameter and its
  *   allowed range (the table's ranges and choices, then the model's check, set by set); what a
  *   bad input does is the model's step's decision;
- * - a communication step must be > 0 and at most SBW_MAX_STEP_SIZE s and start at the end of
- *   the last one; a failed step, and a Real output that is not finite after one, fail the call
+ * - a communication step must be > 0 and at most SBW_MAX_STEP_SIZE s, span at least 256
+ *   spacings of doubles at its time, and start at the end of the last one within 1e-9 s plus 4
+ *   such spacings (see TIME_TOLERANCE); a start time where no step is long enough is refused; a failed step, and a Real output that is not finite after one, fail the call
  *   with the Python FMU's message.
- * An instance is one calloc'd block, plus the model's cache if it has one (no global mutable
- * state); doStep allocates nothing. FMU states: sbw_state.c.
+ * An instance is one calloc'd block, plus the model's cache if it has one; doStep allocates
+ * nothing. The only global is the registry of live instances and states (sbw_live.c): every
+ * call finds its instance there before it reads it, so a host's double fmi2FreeInstance, or a
+ * call on a freed instance, touches no freed memory. FMU states: sbw_state.c.
  */
 #include <math.h>
 #include <stdarg.h>
@@ -25,6 +28,7 @@
 
 #include "fmi2_types.h"
 #include "sbw_fmu.h"
+#include "sbw_live.h"
 #include "sbw_state.h"
 #include "sbw_variables.h"
 
@@ -36,7 +40,15 @@
 
 #define INSTANCE_MAGIC 0x53424e49u /* "SBNI": tells a live instance from garbage */
 
+/* The time checks of the Python FMUs (fmu_src/slave_base.py): a step's communication point is the
+ * end of the last one within TIME_TOLERANCE s plus TIME_ULPS spacings of doubles at that time,
+ * and the step spans at least STEP_ULPS of those spacings (else t + h does not advance by h). */
+#define TIME_TOLERANCE 1e-9
+#define TIME_ULPS 4.0
+#define STEP_ULPS 256.0
+
 typedef struct {
+    sbw_live link; /* first: the instance's handle is its address in the registry */
     unsigned magic;
     char *name;
     fmi2CallbackLogger logger;
@@ -59,9 +71,11 @@ static const char *const STATE_NAMES[SBW_N_STATES] = {
                   (1u << SBW_TERMINATED) | (1u << SBW_ERROR))
 #define WRITABLE ((1u << SBW_INSTANTIATED) | (1u << SBW_INITIALIZATION) | (1u << SBW_STEP_COMPLETE))
 
+/* the instance of a handle, or NULL if it is not one of ours that is live (a freed one is found
+ * missing from the registry without reading its memory) */
 static sbw_instance *live(fmi2Component c) {
     sbw_instance *s = (sbw_instance *)c;
-    return s != NULL && s->magic == INSTANCE_MAGIC ? s : NULL;
+    return sbw_live_has(SBW_LIVE_INSTANCES, c) && s->magic == INSTANCE_MAGIC ? s : NULL;
 }
 
 /* The message is passed as the format with every '%' doubled: a host that formats it prints the
@@ -329,14 +343,17 @@ SBW_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuTy
     s->logging_on = loggingOn != fmi2False;
     model_defaults(s->m);
     sbw_snapshot_copy(s->fresh, s->m);
+    sbw_live_add(SBW_LIVE_INSTANCES, &s->link);
     return s;
 }
 
+/* A handle that is not a live instance (freed already, or never ours) is ignored: the call has
+ * no status to return and no logger to tell. */
 SBW_EXPORT void fmi2FreeInstance(fmi2Component c) {
     sbw_instance *s = live(c);
-    if (s == NULL) return;
+    if (s == NULL || !sbw_live_take(SBW_LIVE_INSTANCES, c)) return;
     release_cache(s);
-    s->magic = 0;
+    s->magic = 0; /* poisoned */
     free(s);
 }
 
@@ -357,9 +374,14 @@ SBW_EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolerance
     (void)tolerance;
     (void)stopTimeDefined;
     (void)stopTime;
-    char text[32];
+    char text[32], spacing_text[32], step_text[32];
+    double spacing = nextafter(fabs(startTime), HUGE_VAL) - fabs(startTime);
     if (!isfinite(startTime))
         return fail(s, "fmi2SetupExperiment", "start time %s is not finite", repr(startTime, text));
+    if (!(SBW_MAX_STEP_SIZE >= STEP_ULPS * spacing))
+        return fail(s, "fmi2SetupExperiment", "start time %s s is too far from t = 0: doubles there are %s s "
+                    "apart, and no step of at most %s s (max_step_size) spans 256 of them", repr(startTime, text),
+                    repr(spacing, spacing_text), repr(SBW_MAX_STEP_SIZE, step_text));
     s->m->time = startTime;
     return fmi2OK;
 }
@@ -506,10 +528,11 @@ SBW_EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr
 
 /* --- co-simulation ------------------------------------------------------------------------- */
 
+
 SBW_EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                                  fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
     const sbw_variable *bad;
-    double expected, tolerance;
+    double expected, spacing, tolerance;
     char a[32], b[32], why[600];
     ENTER("fmi2DoStep", 1u << SBW_STEP_COMPLETE);
     (void)noSetFMUStatePriorToCurrentPoint;
@@ -519,11 +542,21 @@ SBW_EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationP
                     "(max_step_size, the bound on one step)", repr(communicationStepSize, a),
                     repr(SBW_MAX_STEP_SIZE, b));
     expected = s->m->time;
-    tolerance = 1e-9 * (fabs(expected) > 1.0 ? fabs(expected) : 1.0);
-    if (!isfinite(currentCommunicationPoint) || fabs(currentCommunicationPoint - expected) > tolerance)
+    spacing = nextafter(fabs(expected), HUGE_VAL) - fabs(expected);
+    if (!(communicationStepSize >= STEP_ULPS * spacing)) {
+        char c[32];
+        return fail(s, "fmi2DoStep", "communication step size %s s cannot advance the time %s s: doubles there "
+                    "are %s s apart and a step must span at least 256 of them (%s s); start nearer t = 0",
+                    repr(communicationStepSize, a), repr(expected, b), repr(spacing, c),
+                    repr(STEP_ULPS * spacing, why));
+    }
+    tolerance = TIME_TOLERANCE + TIME_ULPS * spacing;
+    if (!(fabs(currentCommunicationPoint - expected) <= tolerance)) { /* NaN and inf included */
+        char c[32];
         return fail(s, "fmi2DoStep", "communication point %s does not match the end of the last step %s "
-                    "(restore an FMU state to go back in time)", repr(currentCommunicationPoint, a),
-                    repr(expected, b));
+                    "within %s s (restore an FMU state to go back in time)", repr(currentCommunicationPoint, a),
+                    repr(expected, b), repr(tolerance, c));
+    }
     if (SBW_MODEL.step(sbw_data(s->m), s->cache, currentCommunicationPoint, communicationStepSize, why, sizeof why))
         return fail(s, "fmi2DoStep", "step at t=%s failed: %s", repr(currentCommunicationPoint, a), why);
     if ((bad = not_finite_output(sbw_data(s->m))) != NULL)
@@ -600,6 +633,9 @@ SBW_EXPORT fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind 
 
 /* --- FMU states ---------------------------------------------------------------------------- */
 
+/* the refusal of a handle that is not a live state of this FMU */
+#define NOT_A_STATE "not a live FMU state of %s (freed already, never one, or another FMU's)"
+
 SBW_EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     sbw_snapshot *copy;
     ENTER("fmi2GetFMUstate", ALL_STATES);
@@ -617,7 +653,7 @@ SBW_EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     char why[600];
     ENTER("fmi2SetFMUstate", ALL_STATES);
     m = sbw_state_check(FMUstate);
-    if (m == NULL) return fail(s, "fmi2SetFMUstate", "not an FMU state of %s", SBW_MODEL_IDENTIFIER);
+    if (m == NULL) return fail(s, "fmi2SetFMUstate", NOT_A_STATE, SBW_MODEL_IDENTIFIER);
     /* the model's cache must be that of the state's parameters: kept if it is, else rebuilt by
      * init on a copy of the state (cache_of, which then holds those parameters) */
     if (m->initialized && SBW_MODEL.release != NULL &&
@@ -634,7 +670,7 @@ SBW_EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) 
     ENTER("fmi2FreeFMUstate", ALL_STATES);
     if (FMUstate == NULL || *FMUstate == NULL) return fmi2OK;
     if (sbw_state_check(*FMUstate) == NULL)
-        return fail(s, "fmi2FreeFMUstate", "not an FMU state of %s", SBW_MODEL_IDENTIFIER);
+        return fail(s, "fmi2FreeFMUstate", NOT_A_STATE, SBW_MODEL_IDENTIFIER);
     sbw_state_free(*FMUstate);
     *FMUstate = NULL;
     return fmi2OK;
@@ -645,7 +681,7 @@ SBW_EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate F
     ENTER("fmi2SerializedFMUstateSize", ALL_STATES);
     m = sbw_state_check(FMUstate);
     if (m == NULL || size == NULL)
-        return fail(s, "fmi2SerializedFMUstateSize", "not an FMU state of %s", SBW_MODEL_IDENTIFIER);
+        return fail(s, "fmi2SerializedFMUstateSize", NOT_A_STATE, SBW_MODEL_IDENTIFIER);
     *size = sbw_state_size(m);
     return fmi2OK;
 }
@@ -655,7 +691,7 @@ SBW_EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUsta
     const sbw_snapshot *m;
     ENTER("fmi2SerializeFMUstate", ALL_STATES);
     m = sbw_state_check(FMUstate);
-    if (m == NULL) return fail(s, "fmi2SerializeFMUstate", "not an FMU state of %s", SBW_MODEL_IDENTIFIER);
+    if (m == NULL) return fail(s, "fmi2SerializeFMUstate", NOT_A_STATE, SBW_MODEL_IDENTIFIER);
     if (serializedState == NULL || size < sbw_state_size(m))
         return fail(s, "fmi2SerializeFMUstate", "the buffer of %lu bytes is smaller than the state's %lu",
                     (unsigned long)size, (unsigned long)sbw_state_size(m));
