@@ -189,6 +189,10 @@ def check_run(components: Sequence[Any], record: Sequence[str] | None, start_tim
 
 _INTERVAL = re.compile(r"\(allowed ([\[(])([^\s,()\[\]]+), ([^\s,()\[\]]+)([\])])( \S+)?\)(?: \[[^\]\s]*\])?$")
 _CHOICES = re.compile(r"\(allowed one of (.+)\)(?: \[[^\]\s]*\])?$")
+#: a String's length, the one part of its allowed form checked before the run (a table's grammar
+#: is the FMU's to check): "(allowed a string of at most N bytes)", or "at most N bytes" within
+#: the allowed form of a String
+_STRING = re.compile(r"\(allowed (?:a string of |.*\W)at most (?:[0-9]+ [a-z]+ and )?([0-9]{1,9}) bytes\b")
 
 
 def _parse_min_max(text: Any, integer: bool) -> float | None:
@@ -241,6 +245,10 @@ def declared_ranges(v) -> list[tuple[str, Any]]:
                             and (x < hi if hi_open else x <= hi))
 
                 out.append((text, inside))
+        elif v.type == "String" and (m := _STRING.search(description)):
+            most = int(m.group(1))
+            out.append((f"a string of at most {most} bytes",
+                        lambda x, most=most: not isinstance(x, str) or len(x.encode("utf-8", "surrogatepass")) <= most))
         else:
             m = _CHOICES.search(description)
             if m:

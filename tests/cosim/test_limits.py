@@ -61,8 +61,8 @@ def test_simulate_refuses_before_instantiating(fmu_path, monkeypatch) -> None:
         simulate(comp, [], 1e308, 1e-12)  # (the grid's float overflow never reached)
 
 
-def real(name="p", **kw) -> ScalarVariable:
-    v = ScalarVariable(name=name, valueReference=1, type="Real", causality="parameter", variability="fixed", **kw)
+def real(name="p", type="Real", **kw) -> ScalarVariable:
+    v = ScalarVariable(name=name, valueReference=1, type=type, causality="parameter", variability="fixed", **kw)
     return v
 
 
@@ -93,9 +93,14 @@ def test_fmi_min_max_and_enumeration_items_are_the_ranges() -> None:
     ("class (allowed one of 0, 1, 2, 3, 4, 5)", 5, 6, "one of 0, 1, 2, 3, 4, 5"),
     ("manoeuvre (allowed one of 'dlc', 'sine')", "sine", "zigzag", "one of 'dlc', 'sine'"),
     ("a switch (allowed one of True, False)", False, None, None),
+    ("a path (allowed a string of at most 8 bytes)", "a/b.csv", "a/b/c.csv", "a string of at most 8 bytes"),
+    ("a path (allowed a string of at most 8 bytes)", "\u00e9\u00e9\u00e9\u00e9", "\u00e9\u00e9\u00e9\u00e9x",
+     "a string of at most 8 bytes"),  # bytes of UTF-8, not characters
+    ("a table (allowed 'x:y, ...' increasing (at most 9 pairs and 12 bytes; ASCII))", "1:2, 3:4", "1:2, 3:4, 5:6",
+     "a string of at most 12 bytes"),
 ])  # fmt: skip
 def test_the_allowed_range_this_projects_fmus_publish_in_descriptions(description, good, bad, allowed) -> None:
-    v = real(description=description)
+    v = real(description=description, type="String" if isinstance(good, str) else "Real")
     assert check_range(v, good) == good
     if bad is not None:
         with pytest.raises(ValueError) as info:
