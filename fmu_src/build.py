@@ -183,7 +183,9 @@ def build_fmu(script: Path, dest_dir: Path, project_files: Sequence[Path] = ()) 
             shutil.copy2(script, stage / "resources" / f"{impl}.py")
             staged.append(stage / "resources" / f"{impl}.py")
             entry = stage / script.name
-            entry.write_text(pythonfmu_070.entry_module_source(class_name, impl, class_name),
+            resources = stage / "resources"
+            bundled = tuple(sorted({Path(p.relative_to(resources).parts[0]).stem for p in staged}))
+            entry.write_text(pythonfmu_070.entry_module_source(class_name, impl, class_name, bundled),
                              encoding="utf-8")
             sys.path.insert(0, str(stage / "resources"))
             _forget_modules(script.stem, impl)

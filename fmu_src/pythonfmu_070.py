@@ -147,12 +147,47 @@ def entry_point(namespace: dict[str, Any], local: dict[str, Any], module: str, n
     local[ENTRY_NAME] = _LoaderMarker
 
 
-def entry_module_source(model: str, module: str, name: str) -> str:
-    """The source of the entry module of FMU ``model`` whose class is ``module.name``."""
+def entry_module_source(model: str, module: str, name: str, bundled: tuple[str, ...] = ()) -> str:
+    """The source of the entry module of FMU ``model`` whose class is ``module.name``.
+
+    ``bundled``: the top-level packages and modules in its ``resources/``. All pythonfmu FMUs of a
+    process share one copy of each module, imported from the first FMU that needed it; a host
+    that unpacks each FMU anew and deletes the folder after the run (``fmpy.simulate_fmu``) leaves
+    those modules pointing at files that are gone, and the next FMU that imports a submodule or
+    reads package data from them fails to instantiate. So the stub first forgets every bundled
+    package whose file is gone and that another FMU's extraction held (each FMU records its
+    ``resources/`` folder as its own), and this FMU's own copy is imported; the instances of the earlier FMU
+    are freed by then (their folder is deleted), and a live one keeps the modules it holds. The
+    same FMU extracted anew keeps the copy it imported, which has what it needs: a loop of one
+    FMU's runs imports its modules once. Compiled extension modules stay: they cannot be
+    unloaded, their code is in memory, and importing this FMU's copy would map one more library
+    per extraction.
+    """
     return (
         f'"""Entry module of {model}.fmu for pythonfmu\'s loader, written by fmu_src.build.\n\n'
         f"The model is {module}.{name}; this stub keeps the loader from leaking a class object\n"
         f'per instance (see fmu_src/pythonfmu_070.py)."""\n\n'
-        "from fmu_src.pythonfmu_070 import entry_point\n\n"
+        "def _forget_deleted(names, model):  # (the loader runs this with locals apart from globals)\n"
+        "    import sys\n"
+        "    from os.path import dirname, exists\n\n"
+        "    owners = sys.__dict__.setdefault('_sbw_fmu_resources', {})  # resources folder -> model\n"
+        "    owners[sys.path[0]] = model  # (the wrapper puts this FMU's resources/ first)\n"
+        "    for top in names:  # another FMU's package, its extraction since deleted: import this FMU's\n"
+        "        file = getattr(sys.modules.get(top), '__file__', None)\n"
+        "        if file is None or exists(file):\n"
+        "            continue\n"
+        "        folder = dirname(dirname(file)) if file.endswith('__init__.py') else dirname(file)\n"
+        "        if owners.get(folder) != model:\n"
+        "            for name, sub in list(sys.modules.items()):\n"
+        "                if (name == top or name.startswith(top + '.')) and not str(\n"
+        "                        getattr(sub, '__file__', '')).endswith(('.so', '.pyd')):\n"
+        "                    del sys.modules[name]  # (compiled modules stay: their code is loaded)\n"
+        "    held = {dirname(dirname(f)) if f.endswith('__init__.py') else dirname(f) for f in (\n"
+        "        getattr(sys.modules.get(top), '__file__', None) or '' for top in names)}\n"
+        "    for folder in [f for f in owners if f not in held and not exists(f)]:\n"
+        "        del owners[folder]  # (one entry per extraction otherwise)\n\n\n"
+        f"_forget_deleted({tuple(bundled)!r}, {model!r})\n"
+        "del _forget_deleted\n\n"
+        "from fmu_src.pythonfmu_070 import entry_point  # noqa: E402\n\n"
         f"entry_point(globals(), locals(), {module!r}, {name!r})\n"
     )

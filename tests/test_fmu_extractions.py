@@ -11,6 +11,7 @@ measures 1000 calls.
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -46,3 +47,25 @@ def test_a_new_extraction_per_run_leaves_no_copy_loaded(plant_fmus, plain_fmu) -
     assert ours["growth_bytes"] <= plain["growth_bytes"] + MARGIN, (
         f"{CALLS} simulate_fmu calls: SbwTorqueEstimator grew {ours['growth_bytes'] / 1024:.0f} kB, "
         f"the trivial FMU {plain['growth_bytes'] / 1024:.0f} kB")
+
+
+def test_one_process_runs_each_fmu_from_a_fresh_extraction_after_the_last_was_deleted(plant_fmus) -> None:
+    """All pythonfmu FMUs of a process share one copy of each module, imported from the first
+    extraction that needed it; fmpy.simulate_fmu deletes each extraction after its run. A second
+    FMU that imports a submodule or reads package data from there used to fail to instantiate
+    (the Driver, then the rack: its data file was gone). Each run here must equal the same FMU's
+    run alone in a fresh process."""
+    names = ("Driver", "SbwRackActuator", "VehiclePlant", "SbwTorqueEstimator", "Driver", "VehiclePlant")
+    code = ("import json, sys, fmpy\nout = []\nfor f in sys.argv[1:]:\n"
+            "    r = fmpy.simulate_fmu(f, stop_time=0.05, step_size=1e-3)\n"
+            "    out.append({n: r[n].tolist() for n in r.dtype.names})\nprint(json.dumps(out))\n")
+
+    def run(*fmus):
+        done = subprocess.run([sys.executable, "-c", code, *map(str, fmus)], capture_output=True, text=True,
+                              timeout=300)
+        assert done.returncode == 0, done.stderr[-3000:]
+        return json.loads(done.stdout.strip().splitlines()[-1])
+
+    together = run(*(plant_fmus[n] for n in names))
+    for name, got in zip(names, together, strict=True):
+        assert got == run(plant_fmus[name])[0], name
