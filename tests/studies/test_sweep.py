@@ -97,7 +97,7 @@ def table(path: Path) -> dict[str, list]:
      r"the highest draw of \{ integers = \[2, 9\] \}, 8: 8 is outside the range the FMU declares for it: "
      r"allowed one of 0, 1, 2, 3, 4, 5 \(vehicle.road_class is an Integer"),
     ('[random]\n"vehicle.mass" = { integers = [1000, 1e30] }\n', r"the highest draw .* is outside the range the "
-                                                                  r"FMU declares for it: allowed \(0.0, 100000.0\] kg"),
+                                                                  r"FMU declares for it: allowed \[1.0, 100000.0\] kg"),
     ('[random]\n"vehicle.sensor_seed" = { integers = [0.2, 0.5] }\n',
      r"bad.toml:6: \[random\] vehicle.sensor_seed = \{ integers = \[0.2, 0.5\] \}: no integer lies"),
     ('[random]\n"vehicle.mu" = { uniform = [0.0, 0.5] }\n',
@@ -360,7 +360,7 @@ def test_draws_beyond_the_variables_type_are_refused_before_the_planning(bench, 
     out = tmp_path / "out"
     for body, message in (('"vehicle.sensor_seed" = { integers = [0, 1e30] }', "is outside the 32-bit range of an "
                                                                                "FMI Integer: allowed an integer"),
-                          ('"vehicle.mass" = { integers = [1000, 1e30] }', "allowed (0.0, 100000.0] kg"),
+                          ('"vehicle.mass" = { integers = [1000, 1e30] }', "allowed [1.0, 100000.0] kg"),
                           ('"vehicle.mu" = { uniform = [0, 1] }', "allowed (0.0, 1.5]")):
         path = sweep_file(bench, "huge_draws", f"[grid]\n\"stop_time\" = [1.0]\n[random]\n{body}\n")
         assert main(["sweep", str(path), "--out", str(out), "--workers", "1"]) == 2

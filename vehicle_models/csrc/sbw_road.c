@@ -400,7 +400,7 @@ static int check_parameters(int road_class, double road_length, double road_spac
         return refuse_text(why, nwhy, "road_class", text, "one of 0, 1, 2, 3, 4, 5");
     }
     if (check_range(why, nwhy, "road_length", road_length, 10.0, 0, 1e6, "[10.0, 1000000.0] m")) return -1;
-    if (check_range(why, nwhy, "road_spacing", road_spacing, 0.0, 1, 1.0, "(0.0, 1.0] m")) return -1;
+    if (check_range(why, nwhy, "road_spacing", road_spacing, 0.001, 0, 1.0, "[0.001, 1.0] m")) return -1;
     if (check_range(why, nwhy, "n_min", n_min, 0.0, 1, 10.0, "(0.0, 10.0] 1/m")) return -1;
     if (check_range(why, nwhy, "n_max", n_max, 0.0, 1, 100.0, "(0.0, 100.0] 1/m")) return -1;
     if (check_range(why, nwhy, "coherence_decay", coherence_decay, 0.0, 0, 100.0, "[0.0, 100.0]")) return -1;
