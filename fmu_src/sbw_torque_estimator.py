@@ -5,14 +5,16 @@ paper's Kalman fusion) once per
 communication step on the inputs set before the step; the outputs after ``doStep(t, h)`` are
 the estimates from the samples at ``t`` (docs/fmu-reference.md). Parameters are the fields of
 :class:`sbw_estimator.params.EstimatorParameters`, with the calibrated defaults shipped in
-the FMU (``resources/sbw_estimator/data/``). It does not import the plant models.
+the FMU (``resources/sbw_estimator/data/``), and the array form of its two tables
+(``keq_table_points``, ``keq_table_lateral_accel_<i>``, ... : :mod:`fmu_src.tables`). It does
+not import the plant models.
 """
 
 from pythonfmu.default_experiment import DefaultExperiment
 
 from fmu_src.slave_base import SbwSlave
 from fmu_src.state_schema import Fields, Flag, Maybe, Real
-from fmu_src.tables import MAX_BYTES, table_rules
+from fmu_src.tables import MAX_BYTES, TablePoints, array_parameters, array_tables, table_rules
 
 _RATE_FILTER = Fields("sbw_estimator.dr:_RateFilter", {"previous": Maybe(Real()), "smoothed": Real(), "rate": Real()})
 #: ForceFusion's fields a state may lack: they are set at its first active sample
@@ -80,12 +82,19 @@ class SbwTorqueEstimator(SbwSlave):
         for name, start, unit, doc in _OUTPUTS:
             self.add_output(name, start, unit, doc)
         self.add_parameters_from(EstimatorParameters)
+        # the tables' array form (after every variable above: their value references stay)
+        self.add_parameters_from(TablePoints)
+        for name, unit, doc in array_parameters():
+            self.add_parameter(name, 0.0, unit, doc)
 
     def initialize_model(self) -> None:
         from sbw_estimator.estimator import FusionEstimator
         from sbw_estimator.params import EstimatorParameters
 
-        self.estimator = FusionEstimator(self.collect(EstimatorParameters))
+        # the tables held in arrays replace their Strings (the native twin's order of checks:
+        # the points' ranges, the arrays, then the estimator's parameters)
+        tables = array_tables(self.collect(TablePoints), lambda name: getattr(self, name))
+        self.estimator = FusionEstimator(self.collect(EstimatorParameters, replaced=tables))
         self._publish()
 
     def step_model(self, current_time: float, step_size: float) -> None:

@@ -4,7 +4,7 @@ each parameter, input and output beyond pythonfmu's record (:class:`VariableInfo
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -132,8 +132,9 @@ class Registration:
             doc = f"{meta['doc']} (allowed {allowed})"
             self.add_parameter(prefix + field.name, default, meta["unit"], doc)
 
-    def collect(self, cls: type, prefix: str = "") -> Any:
-        """Build ``cls`` from the current parameter values ``self.<prefix + field>``.
+    def collect(self, cls: type, prefix: str = "", replaced: Mapping[str, Any] | None = None) -> Any:
+        """Build ``cls`` from the current parameter values ``self.<prefix + field>``, or from
+        ``replaced[prefix + field]`` where it has one (a value the FMU derived otherwise).
 
         Raises ParameterError naming ``prefix + field`` and its allowed range.
         """
@@ -141,6 +142,7 @@ class Registration:
 
         fields = fmu_metadata(cls)
         values = {prefix + f.name: getattr(self, prefix + f.name) for f, _ in fields}
+        values.update(replaced or {})
         # the FMU's own bounds and string rules, in the native twin's order: every range, then the
         # strings (then the dataclass's own checks, which the values then pass up to its cross rules)
         for f, meta in fields:

@@ -168,14 +168,100 @@ static void refuse_text(char *why, unsigned long n, const char *name, const char
              allowed);
 }
 
+/* --- the tables as arrays of Real parameters (fmu_src/tables.py: TableArrays, array_table) --- */
+
+typedef char sbw_array_pairs_are_the_worded_ones[SBW_ARRAY_PAIRS == 32 ? 1 : -1];
+typedef struct {
+    const char *table, *points, *x, *y, *allowed;
+    int min_pairs, keq; /* keq: the keq table's rule, else the grip table's */
+} table_arrays;
+static const table_arrays KEQ_ARRAYS = {
+    "keq_table", "keq_table_points", "keq_table_lateral_accel", "keq_table_keq",
+    "pairs i = 1..keq_table_points of keq_table_lateral_accel_i : keq_table_keq_i with keq_table_lateral_accel_i "
+    ">= 0 m/s2 strictly increasing and keq_table_keq_i > 0 N/rad, finite (at least one pair, at most 32)",
+    1, 1};
+static const table_arrays GRIP_ARRAYS = {
+    "grip_table", "grip_table_points", "grip_table_utilization", "grip_table_trail_ratio",
+    "pairs i = 1..grip_table_points of grip_table_utilization_i : grip_table_trail_ratio_i with "
+    "grip_table_utilization_i in [0, 1] strictly increasing and grip_table_trail_ratio_i in [0, 2] strictly "
+    "decreasing, finite (at least two pairs, at most 32)",
+    2, 0};
+
+/* pairs 0..n-1 of xs, ys against the table's rule: 0, or -1 with the message (as array_table) */
+static int check_arrays(const table_arrays *a, int n, const double *xs, const double *ys, char *why,
+                        unsigned long size) {
+    char value[40];
+    if (n < a->min_pairs) {
+        snprintf(why, size, "parameter '%s' = %d is invalid: allowed 0 (the String %s holds the table) or %d to %d %s",
+                 a->points, n, a->table, a->min_pairs, SBW_ARRAY_PAIRS, a->allowed);
+        return -1;
+    }
+    for (int i = 0; i < n; i++) {
+        double x = xs[i], y = ys[i];
+        int x_ok, y_ok;
+        if (a->keq) {
+            x_ok = isfinite(x) && x >= 0.0 && (i == 0 || x > xs[i - 1]);
+            y_ok = isfinite(y) && y > 0.0;
+        } else {
+            x_ok = isfinite(x) && 0.0 <= x && x <= 1.0 && (i == 0 || x > xs[i - 1]);
+            y_ok = isfinite(y) && 0.0 <= y && y <= 2.0 && (i == 0 || y < ys[i - 1]);
+        }
+        if (!x_ok || !y_ok) {
+            snprintf(why, size, "parameter '%s_%d' = %s (pair %d of %s = %d) is invalid: allowed %s",
+                     x_ok ? a->y : a->x, i + 1, sbw_repr(x_ok ? y : x, value), i + 1, a->points, n, a->allowed);
+            return -1;
+        }
+    }
+    return 0;
+}
+
+int sbw_check_table_arrays(const sbw_params *p, char *why, unsigned long n) {
+    if (p->keq_table_points > 0 &&
+        check_arrays(&KEQ_ARRAYS, p->keq_table_points, p->keq_table_lateral_accel, p->keq_table_keq, why, n))
+        return -1;
+    if (p->grip_table_points > 0 &&
+        check_arrays(&GRIP_ARRAYS, p->grip_table_points, p->grip_table_utilization, p->grip_table_trail_ratio, why,
+                     n))
+        return -1;
+    return 0;
+}
+
+/* the keq table, from its arrays or its String (both checked) */
+static void keq_table(const sbw_params *p, sbw_table *t) {
+    if (p->keq_table_points <= 0) {
+        parse_keq(p->keq_table, t);
+        return;
+    }
+    t->n = p->keq_table_points;
+    for (int i = 0; i < t->n; i++) {
+        t->x[i] = p->keq_table_lateral_accel[i];
+        t->y[i] = p->keq_table_keq[i];
+    }
+}
+
+/* the grip table as parse_grip holds it (trail ratio increasing -> utilisation), from its
+ * arrays or its String (both checked) */
+static void grip_table(const sbw_params *p, sbw_table *t) {
+    int n = p->grip_table_points;
+    if (n <= 0) {
+        parse_grip(p->grip_table, t);
+        return;
+    }
+    t->n = n;
+    for (int i = 0; i < n; i++) {
+        t->x[i] = p->grip_table_trail_ratio[n - 1 - i];
+        t->y[i] = p->grip_table_utilization[n - 1 - i];
+    }
+}
+
 int sbw_check_tables(const sbw_params *p, char *why, unsigned long n) {
     sbw_table t;
     double w2h;
-    if (parse_keq(p->keq_table, &t)) {
+    if (p->keq_table_points <= 0 && parse_keq(p->keq_table, &t)) {
         refuse_text(why, n, "keq_table", p->keq_table, KEQ_ALLOWED);
         return -1;
     }
-    if (parse_grip(p->grip_table, &t)) {
+    if (p->grip_table_points <= 0 && parse_grip(p->grip_table, &t)) {
         refuse_text(why, n, "grip_table", p->grip_table, GRIP_ALLOWED);
         return -1;
     }
@@ -338,7 +424,7 @@ static void dr_reset(sbw_dr *r) {
 
 static void dr_init(sbw_dr *r, const sbw_params *p) {
     double wheelbase, top;
-    parse_keq(p->keq_table, &r->table); /* checked by sbw_check_tables */
+    keq_table(p, &r->table); /* checked by sbw_check_table_arrays and sbw_check_tables */
     logic_init(&r->logic, p, r->table.y[0]);
     r->torque_gain = p->total_trail / p->steering_ratio;
     wheelbase = p->cg_to_front_axle + p->cg_to_rear_axle;
@@ -513,7 +599,7 @@ static void force_init(sbw_force *f, const sbw_params *p) {
     f->inverse = f->roll_on ? 1.0 / (1.0 - h * f->w2g) : 1.0;
     f->trail0 = p->model_trail;
     f->L = p->observer_bandwidth;
-    parse_grip(p->grip_table, &f->grip); /* checked by sbw_check_tables */
+    grip_table(p, &f->grip); /* checked by sbw_check_table_arrays and sbw_check_tables */
     f->force_limit = p->front_force_limit;
     f->ratio = p->steering_ratio;
     f->dr_weight = p->dr_weight;

@@ -2,14 +2,16 @@
  * SbwTorqueEstimatorNative: the estimator of sbw_core.c as a model of the FMI layer
  * (fmu_src/native/fmi/sbw_fmu.h).
  *
- * - check: the two tables and the roll bound, after the fields' ranges (EstimatorParameters
- *   checks them in that order);
+ * - check: the tables' points' ranges and then the tables held in arrays (the Python FMU's
+ *   TablePoints and array_tables); then the two tables (those read from their Strings) and the
+ *   roll bound, after the fields' ranges (EstimatorParameters checks them in that order);
  * - init: FusionEstimator(p); no cache (the tables are parsed into the estimator's data);
  * - step: one sample; bad inputs (NaN, inf, out of the plausible range) set input_fault and hold
  *   the outputs (the estimator's own input policy, as the Python FMU's);
  * - restored: the factors cached for the last step size are recomputed at the next step.
- * The dynamic state a serialized state carries is STATE_FIELDS below (payload layout 2: since
- * the DO's friction velocity and the product fusion's newer states).
+ * The dynamic state a serialized state carries is STATE_FIELDS below (payload layout 3: since
+ * the tables' array form added variables; 2 had the DO's friction velocity and the product
+ * fusion's newer states). The tables are derived: init rebuilds them from the parameters.
  */
 #include <stddef.h>
 
@@ -40,8 +42,10 @@ static const sbw_field STATE_FIELDS[] = {
 #undef B
 
 static int check(const void *data, int group, char *why, size_t n) {
-    (void)group; /* one group: EstimatorParameters */
-    return sbw_check_tables(&((const sbw_estimator_model *)data)->p, why, (unsigned long)n);
+    const sbw_params *p = &((const sbw_estimator_model *)data)->p;
+    /* the twin's order: group 0, the tables' points (fmu_src/tables.py TablePoints), then their
+     * arrays; group 1, EstimatorParameters, then its tables (those not in arrays) and roll bound */
+    return group == 0 ? sbw_check_table_arrays(p, why, (unsigned long)n) : sbw_check_tables(p, why, (unsigned long)n);
 }
 
 static int init(void *data, void **cache, char *why, size_t n) {
@@ -68,7 +72,7 @@ const sbw_model SBW_MODEL = {
     sizeof(sbw_estimator_model),
     STATE_FIELDS,
     (int)(sizeof STATE_FIELDS / sizeof STATE_FIELDS[0]),
-    2u,
+    3u,
     check,
     init,
     step,
