@@ -92,13 +92,22 @@ def test_interface_is_the_table_of_fmu_interfaces(plant_fmus) -> None:
     assert {u.name for u in md.unitDefinitions} >= {v.unit for v in md.modelVariables if v.unit}
 
 
+#: the FMU's own parameters, the tables' array form (tests/test_table_arrays.py): Integer, then Real
+TABLE_POINTS = ("keq_table_points", "grip_table_points")
+TABLE_ARRAYS = tuple(f"{base}_{i}" for base in ("keq_table_lateral_accel", "keq_table_keq", "grip_table_utilization",
+                                                "grip_table_trail_ratio") for i in range(1, 33))
+
+
 def test_parameters_are_the_packages_fields(plant_fmus) -> None:
-    """One FMU parameter per EstimatorParameters field: same name, type and unit."""
+    """One FMU parameter per EstimatorParameters field: same name, type and unit; then the
+    tables' array form."""
     md = fmpy.read_model_description(str(plant_fmus[NAME]))
     parameters = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
     kinds = {float: "Real", int: "Integer", bool: "Boolean", str: "String"}
     fields = parameter_fields(EstimatorParameters)
-    assert sorted(parameters) == sorted(f.name for f in fields)
+    assert list(parameters) == [f.name for f in fields] + list(TABLE_POINTS + TABLE_ARRAYS)
+    assert all(parameters[n].type == "Integer" and parameters[n].start == "0" for n in TABLE_POINTS)
+    assert all(parameters[n].type == "Real" and parameters[n].start == "0.0" for n in TABLE_ARRAYS)
     for f in fields:
         v = parameters[f.name]
         assert v.type == kinds[type(f.default)], f.name
@@ -112,7 +121,7 @@ def test_declared_parameter_starts_are_the_defaults_exactly(plant_fmus) -> None:
     md = fmpy.read_model_description(str(plant_fmus[NAME]))
     declared = {v.name: float(v.start) for v in md.modelVariables if v.causality == "parameter" and v.type == "Real"}
     defaults = {f.name: f.default for f in parameter_fields(EstimatorParameters) if isinstance(f.default, float)}
-    assert declared == defaults
+    assert declared == {**defaults, **dict.fromkeys(TABLE_ARRAYS, 0.0)}
 
 
 # --- behaviour every FMU owes its host ------------------------------------------------------

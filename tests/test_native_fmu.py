@@ -100,11 +100,16 @@ def test_the_parameter_defaults_are_the_shipped_calibration(fmus) -> None:
 
     md = fmpy.read_model_description(str(fmus[NATIVE]))
     defaults = dataclasses.asdict(EstimatorParameters())
+    # and the tables' array form (tests/test_table_arrays.py), 0 by default: the Strings hold the tables
+    defaults.update(dict.fromkeys(("keq_table_points", "grip_table_points"), 0))
+    defaults.update(dict.fromkeys((f"{base}_{i}" for base in ("keq_table_lateral_accel", "keq_table_keq",
+                                   "grip_table_utilization", "grip_table_trail_ratio") for i in range(1, 33)), 0.0))
     params = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
     assert set(params) == set(defaults)
     for name, v in params.items():
         expected = defaults[name]
-        start = {"Real": float, "Boolean": lambda s: s in ("true", "1", True), "String": str}[v.type](v.start)
+        start = {"Real": float, "Boolean": lambda s: s in ("true", "1", True), "String": str,
+                 "Integer": int}[v.type](v.start)
         assert start == expected, name
 
 
@@ -422,7 +427,7 @@ def _layout(md) -> list[tuple[str, str]]:
     """(name, kind) of the payload after the layout version, as fmi/sbw_state.c documents it (the
     estimator's fields: STATE_FIELDS of sbw_estimator_fmu.c)."""
     fields = [("fmi_state", "u8"), ("initialized", "u8"), ("time", "f64"), ("error", "str")]
-    kinds = {"Real": "f64", "Boolean": "u8", "String": "str"}
+    kinds = {"Real": "f64", "Boolean": "u8", "String": "str", "Integer": "i32"}
     fields += [(v.name, kinds[v.type]) for v in md.modelVariables]
     text = (REPO / "fmu_src" / "native" / "sbw_estimator_fmu.c").read_text(encoding="utf-8")
     table = text[text.index("STATE_FIELDS[] = {"):text.index("};", text.index("STATE_FIELDS[] = {"))]
@@ -438,13 +443,15 @@ def _parse(data: bytes, md) -> tuple[dict[str, object], dict[str, int]]:
     assert len(payload) == n_payload and zlib.crc32(payload) == crc
     assert data[32:32 + n_model].decode() == NATIVE and data[32 + n_model:32 + n_model + n_guid].decode() == md.guid
     (layout,), at, values, offsets = struct.unpack_from("<I", payload), 4, {}, {}
-    assert layout == 2  # (2: the DO's friction velocity and the product fusion's new states)
+    assert layout == 3  # (3: the tables' array form; 2: the DO's friction velocity and the fusion's new states)
     for name, kind in _layout(md):
         offsets[name] = at
         if kind == "f64":
             (values[name],), at = struct.unpack_from("<d", payload, at), at + 8
         elif kind == "u8":
             values[name], at = payload[at], at + 1
+        elif kind == "i32":
+            (values[name],), at = struct.unpack_from("<i", payload, at), at + 4
         else:
             (n,), at = struct.unpack_from("<I", payload, at), at + 4
             values[name], at = payload[at:at + n].decode(), at + n
@@ -482,6 +489,9 @@ def test_the_serialized_state_is_its_documented_layout_and_forgeries_are_refused
             "a negative mass": (at["mass"], struct.pack("<d", -1.0),
                                 "its parameters do not build the model: parameter 'mass' = -1.0 is invalid"),
             "an FMI state 9": (4, b"\x09", "FMI state 9 is not one of 0..5"),
+            "a grip table of one pair in the arrays": (
+                at["grip_table_points"], struct.pack("<i", 1),
+                "its parameters do not build the model: parameter 'grip_table_points' = 1 is invalid"),
         }
         for case, (where, value, words) in forged.items():
             host.logs.clear()

@@ -6,7 +6,7 @@ as a String bit for bit, and must be refused exactly where the String form's rul
 (sbw_estimator.params.parse_keq_table, parse_grip_table) refuse the same numbers. The messages
 are written out here as the interface promises them (the variable, the pair, the allowed form).
 The value references of the variables that existed before are the stored list
-tests/reference/estimator_variables.csv (both twins as built before the array form). Every FMU
+tests/interface/estimator_variables.csv (both twins as built before the array form). Every FMU
 call runs in a child process (tests/table_arrays_host.py), so a crash is a failed test.
 """
 
@@ -240,7 +240,7 @@ def test_a_state_restores_the_arrays_and_rebuilds_the_tables_from_them(plant_fmu
 
 
 def test_the_variables_that_existed_keep_their_value_references(plant_fmus) -> None:
-    with open(HERE / "reference" / "estimator_variables.csv", newline="") as fh:
+    with open(HERE / "interface" / "estimator_variables.csv", newline="") as fh:
         before = [(r["name"], int(r["value_reference"]), r["type"], r["causality"]) for r in csv.DictReader(fh)]
     new = ["keq_table_points", "grip_table_points"] + [
         f"{base}_{i}" for base in ("keq_table_lateral_accel", "keq_table_keq", "grip_table_utilization",
