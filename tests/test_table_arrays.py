@@ -108,7 +108,7 @@ def test_the_installed_tables_in_arrays_give_the_outputs_of_their_strings_bit_fo
 
 def test_pairs_beyond_the_points_are_ignored(plant_fmus) -> None:
     (kx, ky), (gx, gy) = installed()
-    filled = {"keq_table": "0:90000, 3:80000"}
+    filled = {"keq_table": "not a table", "grip_table": "1:1"}  # not read either: the arrays hold both
     for names, n in ((KEQ, len(kx)), (GRIP, len(gx))):
         for i in range(n + 1, 33):  # what the rule would refuse, and NaN
             filled[f"{names[1]}_{i}"] = "nan" if i % 2 else -1.0
