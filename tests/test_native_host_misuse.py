@@ -12,17 +12,14 @@ reference is the sanitizers' report (none), the FMI status of each call and its 
 from __future__ import annotations
 
 import shutil
-import subprocess
 import sys
-import zipfile
 from pathlib import Path
 
 import fmpy
 import pytest
+from native_c import run_sanitized, sanitized_host
 
-REPO = Path(__file__).resolve().parents[1]
 NATIVE = ("SbwTorqueEstimatorNative", "DriverNative", "SbwRackActuatorNative", "VehiclePlantNative")
-SANITIZERS = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer")
 
 pytestmark = [
     pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not installed"),
@@ -94,18 +91,10 @@ def fmus(plant_fmus) -> dict[str, Path]:
 
 @pytest.mark.parametrize("name", NATIVE)
 def test_a_double_free_and_a_stale_state_are_refused_without_touching_freed_memory(fmus, name, tmp_path) -> None:
-    with zipfile.ZipFile(fmus[name]) as zf:
-        zf.extractall(tmp_path, [n for n in zf.namelist() if n.startswith("sources/")])
-    sources = tmp_path / "sources"
     host = tmp_path / "misuse_host.c"
     host.write_text(MISUSE_HOST, encoding="utf-8")
-    exe = tmp_path / "misuse_host"
-    subprocess.run(["gcc", "-std=gnu99", "-g", "-O1", *SANITIZERS, "-I", str(sources), "-o", str(exe), str(host),
-                    *map(str, sorted(sources.glob("*.c"))), "-lm"], check=True, capture_output=True, timeout=300)
-    guid = fmpy.read_model_description(str(fmus[name])).guid
-    done = subprocess.run([str(exe), guid], capture_output=True, text=True, timeout=60,
-                          env={"PATH": "/usr/bin:/bin", "ASAN_OPTIONS": "detect_leaks=0:abort_on_error=0",
-                               "UBSAN_OPTIONS": "print_stacktrace=1"})
+    exe = sanitized_host(fmus[name], host, tmp_path)
+    done = run_sanitized(exe, [fmpy.read_model_description(str(fmus[name])).guid])
     assert "Sanitizer" not in done.stderr, done.stderr[-3000:]
     assert done.returncode == 0, done.stdout + done.stderr
     status = dict(line.split() for line in done.stdout.splitlines() if not line.startswith("log ") and " " in line)
