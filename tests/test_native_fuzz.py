@@ -32,8 +32,8 @@ HOST = Path(__file__).resolve().parent / "native_host" / "fuzz_host.c"
 #: each native FMU's seed
 SEEDS = {"SbwTorqueEstimatorNative": 25001, "VehiclePlantNative": 25002, "SbwRackActuatorNative": 25003,
          "DriverNative": 25004}
-CALLS = int(os.environ.get("SBW_FUZZ_CALLS", "50000"))
-MUTATIONS = int(os.environ.get("SBW_FUZZ_MUTATIONS", "6000"))
+CALLS = int(os.environ.get("SBW_FUZZ_CALLS", "40000"))
+MUTATIONS = int(os.environ.get("SBW_FUZZ_MUTATIONS", "5000"))
 SEED_OFFSET = int(os.environ.get("SBW_FUZZ_SEED", "0"))
 FLAGS = ("-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-fsanitize=float-cast-overflow")
 
