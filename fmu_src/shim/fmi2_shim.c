@@ -466,11 +466,85 @@ static const char *variable(const ShimInstance *s, fmi2ValueReference vr, char *
     return text;
 }
 
+/* ---- live handles ------------------------------------------------------------------------------ */
+
+/* The instances this library made and the FMU states each holds, by address, so that a handle
+ * the host freed already (a second fmi2FreeInstance, a freed FMU state set or freed again) is
+ * refused before any of its memory is read: pythonfmu would read it or free it twice, and the
+ * host would die. An address malloc hands out again counts as the new handle. */
+typedef struct {
+    const void *handle;
+    const ShimInstance *owner; /* NULL for an instance; the instance for its FMU states */
+} LiveHandle;
+
+static pthread_mutex_t live_lock = PTHREAD_MUTEX_INITIALIZER;
+static LiveHandle *live_handles;
+static size_t n_live, live_capacity;
+
+/* Record a handle; 0 if memory ran out. */
+static int live_add(const void *handle, const ShimInstance *owner) {
+    int ok = 1;
+    pthread_mutex_lock(&live_lock);
+    if (n_live == live_capacity) {
+        size_t capacity = live_capacity > 0 ? 2 * live_capacity : 16;
+        LiveHandle *grown = realloc(live_handles, capacity * sizeof *grown);
+        if (grown == NULL) {
+            ok = 0;
+        } else {
+            live_handles = grown;
+            live_capacity = capacity;
+        }
+    }
+    if (ok) {
+        live_handles[n_live].handle = handle;
+        live_handles[n_live].owner = owner;
+        n_live++;
+    }
+    pthread_mutex_unlock(&live_lock);
+    return ok;
+}
+
+/* Whether `handle` is live with this owner; with `forget`, it is no longer (1 if it was). */
+static int live_find(const void *handle, const ShimInstance *owner, int forget) {
+    int found = 0;
+    pthread_mutex_lock(&live_lock);
+    for (size_t i = 0; i < n_live; i++) {
+        if (live_handles[i].handle == handle && live_handles[i].owner == owner) {
+            found = 1;
+            if (forget) live_handles[i] = live_handles[--n_live];
+            break;
+        }
+    }
+    pthread_mutex_unlock(&live_lock);
+    return found;
+}
+
+/* Forget the FMU states of a freed instance (pythonfmu's PyStates of it stay allocated). */
+static void live_forget_owned(const ShimInstance *owner) {
+    pthread_mutex_lock(&live_lock);
+    for (size_t i = 0; i < n_live;) {
+        if (live_handles[i].owner == owner)
+            live_handles[i] = live_handles[--n_live];
+        else
+            i++;
+    }
+    pthread_mutex_unlock(&live_lock);
+}
+
+/* An FMU state of the instance `s`, or NULL after logging why not. */
+static fmi2FMUstate live_state(ShimInstance *s, fmi2FMUstate state, const char *function) {
+    if (live_find(state, s, 0)) return state;
+    shim_log(s, fmi2Error, "%s: not a live FMU state of this instance (freed already, never one, "
+             "or another instance's)", function);
+    return NULL;
+}
+
 /* ---- forwarding -------------------------------------------------------------------------------- */
 
 static ShimInstance *live(fmi2Component c) {
     ShimInstance *s = c;
-    return s != NULL && s->magic == SHIM_MAGIC && s->real != NULL ? s : NULL;
+    if (s == NULL || !live_find(s, NULL, 0)) return NULL; /* freed already, or never ours */
+    return s->magic == SHIM_MAGIC && s->real != NULL ? s : NULL;
 }
 
 /* A live instance whose pythonfmu part can take calls; NULL (after saying why, if it is a
@@ -551,6 +625,11 @@ SHIM_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
                                    &s->wrapped, visible, loggingOn);
     attaching = NULL;
     if (s->real == NULL) goto fail;
+    if (!live_add(s, NULL)) {
+        shim_log(s, fmi2Error, "fmi2Instantiate: out of memory");
+        real.fmi2FreeInstance(s->real);
+        goto fail;
+    }
     return s;
 fail:
     unlink_instance(s); /* a slave that linked and then failed: pythonfmu holds nothing of it */
@@ -562,7 +641,9 @@ fail:
 
 SHIM_EXPORT void fmi2FreeInstance(fmi2Component c) {
     ShimInstance *s = live(c);
-    if (s == NULL) return;
+    if (s == NULL) return; /* a second free, or not an instance: nothing is touched */
+    live_find(s, NULL, 1);
+    live_forget_owned(s);
     s->mirror = NULL;
     if (!s->broken) {
         real.fmi2FreeInstance(s->real); /* pythonfmu drops its references to the slave */
@@ -778,31 +859,55 @@ SHIM_EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference v
 }
 
 SHIM_EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    if (FMUstate == NULL) return fmi2Error;
-    FORWARD(fmi2GetFMUstate, FMUstate);
+    ShimInstance *s = usable(c, "fmi2GetFMUstate");
+    fmi2Status status;
+    if (s == NULL || FMUstate == NULL) return fmi2Error;
+    if (*FMUstate != NULL && live_find(*FMUstate, s, 1)) {
+        /* an earlier state to be overwritten: pythonfmu would make a new one and leak it */
+        fmi2FMUstate old = *FMUstate;
+        real.fmi2FreeFMUstate(s->real, &old);
+    }
+    *FMUstate = NULL; /* (a freed or foreign one: a new state, as for NULL) */
+    status = settle(s, real.fmi2GetFMUstate(s->real, FMUstate));
+    if (status <= fmi2Warning && *FMUstate != NULL && !live_add(*FMUstate, s)) {
+        real.fmi2FreeFMUstate(s->real, FMUstate);
+        *FMUstate = NULL;
+        shim_log(s, fmi2Error, "fmi2GetFMUstate: out of memory");
+        return fmi2Error;
+    }
+    return status;
 }
 
 SHIM_EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
-    if (FMUstate == NULL) return fmi2Error;
-    FORWARD(fmi2SetFMUstate, FMUstate);
+    ShimInstance *s = usable(c, "fmi2SetFMUstate");
+    if (s == NULL || FMUstate == NULL) return fmi2Error;
+    if (live_state(s, FMUstate, "fmi2SetFMUstate") == NULL) return fmi2Error;
+    return settle(s, real.fmi2SetFMUstate(s->real, FMUstate));
 }
 
 SHIM_EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    if (FMUstate == NULL) return fmi2Error;
-    if (*FMUstate == NULL) return live(c) != NULL ? fmi2OK : fmi2Error; /* nothing to free */
-    FORWARD(fmi2FreeFMUstate, FMUstate);
+    ShimInstance *s = usable(c, "fmi2FreeFMUstate");
+    if (s == NULL || FMUstate == NULL) return fmi2Error;
+    if (*FMUstate == NULL) return fmi2OK; /* nothing to free */
+    if (live_state(s, *FMUstate, "fmi2FreeFMUstate") == NULL) return fmi2Error;
+    live_find(*FMUstate, s, 1);
+    return settle(s, real.fmi2FreeFMUstate(s->real, FMUstate));
 }
 
 SHIM_EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate,
                                                   size_t *size) {
-    if (FMUstate == NULL || size == NULL) return fmi2Error;
-    FORWARD(fmi2SerializedFMUstateSize, FMUstate, size);
+    ShimInstance *s = usable(c, "fmi2SerializedFMUstateSize");
+    if (s == NULL || FMUstate == NULL || size == NULL) return fmi2Error;
+    if (live_state(s, FMUstate, "fmi2SerializedFMUstateSize") == NULL) return fmi2Error;
+    return settle(s, real.fmi2SerializedFMUstateSize(s->real, FMUstate, size));
 }
 
 SHIM_EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
                                              fmi2Byte serializedState[], size_t size) {
-    if (FMUstate == NULL || (size > 0 && serializedState == NULL)) return fmi2Error;
-    FORWARD(fmi2SerializeFMUstate, FMUstate, serializedState, size);
+    ShimInstance *s = usable(c, "fmi2SerializeFMUstate");
+    if (s == NULL || FMUstate == NULL || (size > 0 && serializedState == NULL)) return fmi2Error;
+    if (live_state(s, FMUstate, "fmi2SerializeFMUstate") == NULL) return fmi2Error;
+    return settle(s, real.fmi2SerializeFMUstate(s->real, FMUstate, serializedState, size));
 }
 
 /* ---- serialized FMU states ------------------------------------------------------------------
@@ -887,14 +992,24 @@ SHIM_EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
                                                fmi2FMUstate *FMUstate) {
     char why[512];
     const char *problem;
-    ShimInstance *s = live(c);
+    ShimInstance *s = usable(c, "fmi2DeSerializeFMUstate");
     if (s == NULL || FMUstate == NULL || (size > 0 && serializedState == NULL)) return fmi2Error;
     problem = state_problem((const unsigned char *)serializedState, size, why, sizeof why);
     if (problem != NULL) {
         shim_log(s, fmi2Error, "fmi2DeSerializeFMUstate: refused %zu bytes: %s", size, problem);
         return fmi2Error;
     }
-    FORWARD(fmi2DeSerializeFMUstate, serializedState, size, FMUstate);
+    {
+        fmi2Status status =
+            settle(s, real.fmi2DeSerializeFMUstate(s->real, serializedState, size, FMUstate));
+        if (status <= fmi2Warning && *FMUstate != NULL && !live_add(*FMUstate, s)) {
+            real.fmi2FreeFMUstate(s->real, FMUstate);
+            *FMUstate = NULL;
+            shim_log(s, fmi2Error, "fmi2DeSerializeFMUstate: out of memory");
+            return fmi2Error;
+        }
+        return status;
+    }
 }
 
 SHIM_EXPORT fmi2Status fmi2GetDirectionalDerivative(fmi2Component c,
