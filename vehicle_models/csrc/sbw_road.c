@@ -24,7 +24,27 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "sbw_plant_constants.h"
 #include "sbw_rng.h"
+
+/* RoadParameters' declared ranges, as sbw_plant_constants.h (generated from the Python) has them */
+typedef struct {
+    const char *name;
+    int has_low;
+    double low;
+    int low_open;
+    int has_high;
+    double high;
+    int high_open;
+    const char *allowed;
+} RoadBound;
+
+#define ROAD_BOUND_REAL(name, has_low, low, low_open, has_high, high, high_open, allowed)               \
+    {#name, has_low, low, low_open, has_high, high, high_open, allowed},
+#define ROAD_BOUND_INTEGER(name, has_low, low, low_open, has_high, high, high_open, allowed)
+static const RoadBound ROAD_BOUNDS[] = {SBW_PARAMS_ROAD(ROAD_BOUND_REAL, ROAD_BOUND_INTEGER)};
+#undef ROAD_BOUND_REAL
+#undef ROAD_BOUND_INTEGER
 
 #define SBW_PI 3.141592653589793 /* numpy.pi */
 #define N0 0.1                   /* vehicle_models.road.N0, cycle/m */
@@ -108,6 +128,17 @@ static int check_range(char *why, size_t nwhy, const char *name, double value, d
     }
     if (value < lo || (lo_open && value == lo) || value > hi) return refuse(why, nwhy, name, value, allowed);
     return 0;
+}
+
+/* `value` of RoadParameters' Real field `name` in its declared range (each of those checked here
+ * has both bounds and a closed upper one); 0, or -1 with the message */
+static int check_road(char *why, size_t nwhy, const char *name, double value) {
+    for (size_t i = 0; i < sizeof ROAD_BOUNDS / sizeof ROAD_BOUNDS[0]; i++) {
+        const RoadBound *b = &ROAD_BOUNDS[i];
+        if (strcmp(b->name, name) == 0 && b->has_low && b->has_high && !b->high_open)
+            return check_range(why, nwhy, name, value, b->low, b->low_open, b->high, b->allowed);
+    }
+    return refuse(why, nwhy, name, value, "a declared road parameter (internal error)");
 }
 
 /* Python's round(x) of a non-negative finite x: to the nearest integer, halves to even */
@@ -399,11 +430,11 @@ static int check_parameters(int road_class, double road_length, double road_spac
         snprintf(text, sizeof text, "%d", road_class);
         return refuse_text(why, nwhy, "road_class", text, "one of 0, 1, 2, 3, 4, 5");
     }
-    if (check_range(why, nwhy, "road_length", road_length, 10.0, 0, 1e6, "[10.0, 1000000.0] m")) return -1;
-    if (check_range(why, nwhy, "road_spacing", road_spacing, 0.001, 0, 1.0, "[0.001, 1.0] m")) return -1;
-    if (check_range(why, nwhy, "n_min", n_min, 0.0, 1, 10.0, "(0.0, 10.0] 1/m")) return -1;
-    if (check_range(why, nwhy, "n_max", n_max, 0.0, 1, 100.0, "(0.0, 100.0] 1/m")) return -1;
-    if (check_range(why, nwhy, "coherence_decay", coherence_decay, 0.0, 0, 100.0, "[0.0, 100.0]")) return -1;
+    if (check_road(why, nwhy, "road_length", road_length)) return -1;
+    if (check_road(why, nwhy, "road_spacing", road_spacing)) return -1;
+    if (check_road(why, nwhy, "n_min", n_min)) return -1;
+    if (check_road(why, nwhy, "n_max", n_max)) return -1;
+    if (check_road(why, nwhy, "coherence_decay", coherence_decay)) return -1;
     ratio = road_length / road_spacing;
     ratio = ratio <= (double)MAX_POINTS + 1.0 ? round_half_even(ratio) : ratio;
     if (!(ratio >= (double)MIN_POINTS && ratio <= (double)MAX_POINTS)) {
