@@ -141,10 +141,6 @@ def largest_difference(ours: dict[str, Any], reference: dict[str, Any]) -> float
     return worst
 
 
-#: the estimator's inputs in the order of FusionEstimator.step
-INPUT_ORDER = ("steer_angle", "vehicle_speed", "yaw_rate", "lateral_accel", "motor_current", "rack_position")
-
-
 def run_dr(columns: dict[str, Any], p: Any, step: float | None = None) -> Any:
     """The estimator's ``torque_dr`` replayed offline, N.m: what
     ``sbw_estimator.calibration.run_estimator(columns, p, step)["torque_dr"]`` gives, bit for bit,
@@ -156,6 +152,8 @@ def run_dr(columns: dict[str, Any], p: Any, step: float | None = None) -> Any:
     from sbw_estimator.calibration import SIGNALS
     from sbw_estimator.estimator import FusionEstimator
 
+    from .replay import INPUTS
+
     t = np.asarray(columns["time"], dtype=float)
     n = t.size
     dts = np.diff(t, prepend=t[0]).tolist() if step is None else [float(step)] * n
@@ -164,7 +162,7 @@ def run_dr(columns: dict[str, Any], p: Any, step: float | None = None) -> Any:
     torque = est.out.torque_dr
     out = [torque] if n else []
     gap = False
-    inputs = (np.asarray(columns[SIGNALS[k]], dtype=float).tolist() for k in INPUT_ORDER)
+    inputs = (np.asarray(columns[SIGNALS[k]], dtype=float).tolist() for k in INPUTS)
     samples = zip(dts, *inputs, strict=True)
     next(samples, None)
     for dt, d, u, r, ay, cur, x in samples:
