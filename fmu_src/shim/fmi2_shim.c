@@ -531,9 +531,11 @@ static void live_forget_owned(const ShimInstance *owner) {
     pthread_mutex_unlock(&live_lock);
 }
 
-/* An FMU state of the instance `s`, or NULL after logging why not. */
-static fmi2FMUstate live_state(ShimInstance *s, fmi2FMUstate state, const char *function) {
-    if (live_find(state, s, 0)) return state;
+/* An FMU state of the instance `s` (with `forget`, no longer one), or NULL after logging why
+ * not. */
+static fmi2FMUstate live_state(ShimInstance *s, fmi2FMUstate state, const char *function,
+                               int forget) {
+    if (live_find(state, s, forget)) return state;
     shim_log(s, fmi2Error, "%s: not a live FMU state of this instance (freed already, never one, "
              "or another instance's)", function);
     return NULL;
@@ -881,7 +883,7 @@ SHIM_EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) 
 SHIM_EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     ShimInstance *s = usable(c, "fmi2SetFMUstate");
     if (s == NULL || FMUstate == NULL) return fmi2Error;
-    if (live_state(s, FMUstate, "fmi2SetFMUstate") == NULL) return fmi2Error;
+    if (live_state(s, FMUstate, "fmi2SetFMUstate", 0) == NULL) return fmi2Error;
     return settle(s, real.fmi2SetFMUstate(s->real, FMUstate));
 }
 
@@ -889,8 +891,7 @@ SHIM_EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
     ShimInstance *s = usable(c, "fmi2FreeFMUstate");
     if (s == NULL || FMUstate == NULL) return fmi2Error;
     if (*FMUstate == NULL) return fmi2OK; /* nothing to free */
-    if (live_state(s, *FMUstate, "fmi2FreeFMUstate") == NULL) return fmi2Error;
-    live_find(*FMUstate, s, 1);
+    if (live_state(s, *FMUstate, "fmi2FreeFMUstate", 1) == NULL) return fmi2Error;
     return settle(s, real.fmi2FreeFMUstate(s->real, FMUstate));
 }
 
@@ -898,7 +899,7 @@ SHIM_EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate 
                                                   size_t *size) {
     ShimInstance *s = usable(c, "fmi2SerializedFMUstateSize");
     if (s == NULL || FMUstate == NULL || size == NULL) return fmi2Error;
-    if (live_state(s, FMUstate, "fmi2SerializedFMUstateSize") == NULL) return fmi2Error;
+    if (live_state(s, FMUstate, "fmi2SerializedFMUstateSize", 0) == NULL) return fmi2Error;
     return settle(s, real.fmi2SerializedFMUstateSize(s->real, FMUstate, size));
 }
 
@@ -906,7 +907,7 @@ SHIM_EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUst
                                              fmi2Byte serializedState[], size_t size) {
     ShimInstance *s = usable(c, "fmi2SerializeFMUstate");
     if (s == NULL || FMUstate == NULL || (size > 0 && serializedState == NULL)) return fmi2Error;
-    if (live_state(s, FMUstate, "fmi2SerializeFMUstate") == NULL) return fmi2Error;
+    if (live_state(s, FMUstate, "fmi2SerializeFMUstate", 0) == NULL) return fmi2Error;
     return settle(s, real.fmi2SerializeFMUstate(s->real, FMUstate, serializedState, size));
 }
 
