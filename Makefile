@@ -15,7 +15,7 @@ all: test
 
 venv: $(INSTALLED)
 
-$(INSTALLED): pyproject.toml setup.py vehicle_models/_kernels.c vehicle_models/_kernels_api.h $(wildcard vehicle_models/csrc/*) \
+$(INSTALLED): pyproject.toml setup.py vehicle_models/_kernels.c vehicle_models/_kernels_api.h vehicle_models/_pylist.h $(wildcard vehicle_models/csrc/*) \
               sim_harness/cosim/_stepper.c sim_harness/studies/_oracle.c $(wildcard sim_harness/studies/csrc/*)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip

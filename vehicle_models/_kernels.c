@@ -27,6 +27,7 @@
 #include <string.h>
 
 #include "_kernels_api.h"
+#include "_pylist.h"
 #include "sbw_rack.h"
 #include "sbw_vehicle_kernel.h"
 
@@ -78,25 +79,11 @@ static double *read_table(PyObject *seq, Py_ssize_t n, const char *what) {
     return table;
 }
 
-static PyObject *list_from(const double *values, Py_ssize_t n) {
-    PyObject *list = PyList_New(n);
-    if (list == NULL) return NULL;
-    for (Py_ssize_t i = 0; i < n; i++) {
-        PyObject *item = PyFloat_FromDouble(values[i]);
-        if (item == NULL) {
-            Py_DECREF(list);
-            return NULL;
-        }
-        PyList_SET_ITEM(list, i, item);
-    }
-    return list;
-}
-
 /* (list of a, list of b) */
 static PyObject *lists_pair(const double *a, Py_ssize_t na, const double *b, Py_ssize_t nb) {
-    PyObject *first = list_from(a, na);
+    PyObject *first = sbw_list_of_doubles(a, na);
     if (first == NULL) return NULL;
-    PyObject *second = list_from(b, nb);
+    PyObject *second = sbw_list_of_doubles(b, nb);
     if (second == NULL) {
         Py_DECREF(first);
         return NULL;
@@ -242,7 +229,7 @@ static PyObject *Kernel_derivatives(Kernel *self, PyObject *const *args, Py_ssiz
     if (read_point(args, nargs, "derivatives(x, delta, accel_cmd)", x, &delta, &accel) < 0)
         return NULL;
     sbw_vehicle_derivatives(&self->k, x, delta, accel, dx, NULL);
-    return list_from(dx, N_STATES);
+    return sbw_list_of_doubles(dx, N_STATES);
 }
 
 static PyObject *Kernel_derivatives_out(Kernel *self, PyObject *const *args, Py_ssize_t nargs) {
@@ -277,7 +264,7 @@ static PyObject *Kernel_integrate(Kernel *self, PyObject *const *args, Py_ssize_
     double x[N_STATES], delta, accel;
     if (integrate_args(self, args, nargs, "integrate(x, h, n, delta, accel_cmd)", x, &delta, &accel) < 0)
         return NULL;
-    return list_from(x, N_STATES);
+    return sbw_list_of_doubles(x, N_STATES);
 }
 
 static PyObject *Kernel_advance(Kernel *self, PyObject *const *args, Py_ssize_t nargs) {

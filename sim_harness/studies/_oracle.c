@@ -12,6 +12,7 @@
 #include <stddef.h>
 
 #include "_kernels_api.h"
+#include "_pylist.h"
 #include "sbw_oracle.h"
 
 typedef struct {
@@ -277,26 +278,12 @@ static PyObject *Oracle_reset(Oracle *self, PyObject *Py_UNUSED(ignored)) {
     Py_RETURN_NONE;
 }
 
-static PyObject *list_of(const double *values, Py_ssize_t n) {
-    PyObject *list = PyList_New(n);
-    if (list == NULL) return NULL;
-    for (Py_ssize_t i = 0; i < n; i++) {
-        PyObject *item = PyFloat_FromDouble(values[i]);
-        if (item == NULL) {
-            Py_DECREF(list);
-            return NULL;
-        }
-        PyList_SET_ITEM(list, i, item);
-    }
-    return list;
-}
-
 static PyObject *Oracle_state(Oracle *self, PyObject *Py_UNUSED(ignored)) {
     if (check_ready(self) < 0) return NULL;
     const sbw_oracle *o = &self->oracle;
-    PyObject *x = list_of(o->x, SBW_ORACLE_NX);
-    PyObject *P = list_of(o->P, SBW_ORACLE_NX * SBW_ORACLE_NX);
-    PyObject *road = list_of(o->road, SBW_ORACLE_NPLANT);
+    PyObject *x = sbw_list_of_doubles(o->x, SBW_ORACLE_NX);
+    PyObject *P = sbw_list_of_doubles(o->P, SBW_ORACLE_NX * SBW_ORACLE_NX);
+    PyObject *road = sbw_list_of_doubles(o->road, SBW_ORACLE_NPLANT);
     PyObject *low = o->has_low_speed ? PyFloat_FromDouble(o->low_speed_force) : Py_NewRef(Py_None);
     PyObject *result = NULL;
     if (x != NULL && P != NULL && road != NULL && low != NULL)
