@@ -47,18 +47,20 @@ from .params import EstimatorParameters, format_keq_table
 TUNING_START = {"process_noise_v": 0.05, "process_noise_r": 0.005, "measurement_noise": 0.25,
                 "friction_velocity": 0.001, "friction_velocity_time_constant": 0.02,
                 "model_time_constant": 0.01, "accel_time_constant": 0.0015, "dr_relaxation_length": 0.4,
-                "dr_consistency_ratio": 1.5, "dr_consistency_time": 0.1, "roughness_threshold": 0.19,
-                "roughness_width": 0.005, "fusion_crossover": 0.001, "doubt_crossover": 0.5,
-                "innovation_time_constant": 0.7, "stiction_factor": 0.2, "stiction_velocity": 0.04,
-                "gain_process_noise": 0.003, "trail_memory": 2000.0, "offset_memory": 3.0, "gain_significance": 0.8}
+                "dr_consistency_ratio": 1.5, "dr_linear_consistency_ratio": 3.0, "dr_consistency_time": 0.1,
+                "roughness_threshold": 0.19, "roughness_width": 0.005, "fusion_crossover": 0.001,
+                "doubt_crossover": 0.5, "innovation_time_constant": 0.7, "stiction_factor": 0.2,
+                "stiction_velocity": 0.04, "gain_process_noise": 0.003, "gain_limit_process_noise": 0.3,
+                "trail_memory": 2000.0, "offset_memory": 3.0, "gain_significance": 0.8}
 #: the DO's tuned parameters (with L from a golden-section search first)
 DO_TUNED = ("observer_bandwidth", "friction_velocity", "friction_velocity_time_constant")
 #: the product fusion's model branch, tuned first on its own error (no DO)
 MODEL_TUNED = ("model_time_constant", "accel_time_constant", "dr_relaxation_length", "dr_consistency_ratio",
-               "dr_consistency_time", "roughness_threshold", "roughness_width")
+               "dr_linear_consistency_ratio", "dr_consistency_time", "roughness_threshold", "roughness_width")
 #: then, with the model branch fixed, how the fusion uses the DO
 FUSION_TUNED = ("fusion_crossover", "doubt_crossover", "innovation_time_constant", "stiction_factor",
-                "stiction_velocity", "gain_process_noise", "trail_memory", "offset_memory", "gain_significance")
+                "stiction_velocity", "gain_process_noise", "gain_limit_process_noise", "trail_memory",
+                "offset_memory", "gain_significance")
 #: every tuned parameter of the product's fusion
 FORCE_TUNED = MODEL_TUNED + FUSION_TUNED
 

@@ -21,11 +21,17 @@ DR's linear-tire torque (:attr:`sbw_estimator.dr.Reconstruction.torque_linear`) 
 the tire's relaxation: it is delayed by a first-order lag of time constant ``sigma / u``
 (``dr_relaxation_length``), ``m_d``. The model torque is
 
-    M = m_f + w (m_d - m_f),    w = dr_weight (1 - min(1, |ln g| / ln dr_consistency_ratio)) s_r,
+    M = m_f + w (m_d - m_f),    w = dr_weight (1 - min(1, |ln g| / ln g_tol(u))) s_r,
+    ln g_tol(u) = ln dr_consistency_ratio + (ln dr_linear_consistency_ratio - ln dr_consistency_ratio)
+                  max(0, 1 - u / DR_LINEAR_UTILIZATION),
 
 ``g`` the regression of ``m_d`` on ``m_f`` over ``dr_consistency_time`` (regularised by the torque of
-:data:`CONSISTENCY_FORCE`), ``s_r`` 1 on a smooth road falling to 0 as the RMS of ``m_f`` minus the
+:data:`CONSISTENCY_FORCE`), ``u`` the estimated front-axle utilisation of the previous sample (the
+grip output, below), ``s_r`` 1 on a smooth road falling to 0 as the RMS of ``m_f`` minus the
 lag-matched ``m_d`` above about 20 Hz rises from ``roughness_threshold`` by ``roughness_width``.
+In the linear range the two models may disagree by the car's load (which the force model's
+``m a_y`` carries whole and DR's lateral equation half) without DR being wrong; near the limit a
+disagreement is DR's linear tire leaving its range.
 
 Corrections from the DO
 -----------------------
@@ -34,7 +40,8 @@ friction velocity ``v_s`` (the rack at rest: its friction unknown). Through the 
 ``phi_M = L / (s + L) M``:
 
 - the model gain ``k``: a scalar Kalman filter on ``T_do = k phi_M``, random walk
-  ``gain_process_noise``, return to 1 over ``trail_memory``, measurement variance
+  ``gain_process_noise + gain_limit_process_noise u^4`` (the trail is constant in the linear range
+  and falls fast near the limit), return to 1 over ``trail_memory``, measurement variance
   ``DO_NOISE_VARIANCE / rho``; applied beyond ``gain_significance`` standard deviations,
   ``k_a = 1 + soft(k - 1, z sqrt(P))``;
 - the offset: ``c_m``, the mean of ``T_do - k_a phi_M`` over ``offset_memory`` (weighted by rho), applied
@@ -46,7 +53,7 @@ friction velocity ``v_s`` (the rack at rest: its friction unknown). Through the 
   (q advanced exactly for its input held over the sample; at DC ``T_f = T_do``) with the crossover
 
       w_c = (fusion_crossover + (doubt_crossover - fusion_crossover) doubt) rho,   at most L / 2,
-      doubt = max(x^2, min(1, |ln g| / ln dr_consistency_ratio), 1 - s_r),
+      doubt = max(x^2, min(1, |ln g| / ln g_tol(u)), 1 - s_r),
 
   ``x`` the low-passed innovation ``e`` (``innovation_time_constant``, weighted by rho) beyond
   :data:`INNOVATION_FLOOR` as a share of :data:`INNOVATION_SCALE` minus it, clipped to [0, 1].
@@ -67,7 +74,9 @@ only there: where ``trail_ratio`` reads a utilisation of at least ``GRIP_INFORMA
 elsewhere it relaxes towards ``front_force_limit`` with ``GRIP_RELAX_TIME``. These three constants
 were chosen, not tuned: 0.7 is where the table's ratio has fallen by 5 %, well outside the ratio
 estimate's scatter; 0.3 s adapts within a lane change; 5 s forgets a patch of ice within a few of
-them. The plant's truth is ``front_grip_utilization_true``.
+them. The limit estimate advances at the end of each sample, and that sample's utilisation is the
+one the next sample's DR tolerance and gain noise read. The plant's truth is
+``front_grip_utilization_true``.
 
 Start-up and gaps: the filters start at the present sample, so that ``T_f = T_m`` (the model's
 torque, not the DO's) at the first sample. Below ``min_speed`` the branch stands down and ``T_f``
@@ -90,6 +99,13 @@ GRIP_ADAPT_TIME = 0.3
 """s, time constant of the limit estimate where the trail tells it."""
 GRIP_RELAX_TIME = 5.0
 """s, time constant of its return to ``front_force_limit`` elsewhere."""
+DR_LINEAR_UTILIZATION = 0.5
+"""The estimated front-axle utilisation (1) from which DR's consistency tolerance is
+``dr_consistency_ratio``; below it the tolerance's logarithm rises linearly to that of
+``dr_linear_consistency_ratio`` at 0. In the circle test the trail ratio is within 0.5 % of 1 up to
+a utilisation of 0.53: below it the linear tire of DR holds, and a disagreement with the force model
+there is the force model's as likely as DR's (the car's load, which the force model carries whole
+and DR half)."""
 CONSISTENCY_FORCE = 300.0
 """N, the front force below which DR's ratio to the force model reads 1 (a regularisation of the
 ratio in straight running, where both are noise)."""
@@ -152,6 +168,7 @@ class ForceFusion:
         # the model branch's blend of the force model with the relaxed DR
         self._dr_weight = p.dr_weight
         self._log_ratio = math.log(p.dr_consistency_ratio)
+        self._log_linear = math.log(p.dr_linear_consistency_ratio)
         regularisation = CONSISTENCY_FORCE * p.model_trail / p.steering_ratio
         self._consistency_floor = regularisation * regularisation
         self._rough_low = p.roughness_threshold
@@ -172,6 +189,7 @@ class ForceFusion:
         self.a1 = self.a2 = self.r1 = self.r2 = 0.0
         self.roll = self.roll_rate = 0.0
         self.force_max = self.force_limit
+        self.grip_utilization = 0.0
         self.phi = self.gxx = self.gxy = 0.0
         self.grip_trail = self.trail0
         self.relaxed = self.cxx = self.cxy = 0.0
@@ -205,6 +223,7 @@ class ForceFusion:
         self._brough = math.exp(-dt / ROUGHNESS_TIME)
         self._ak = math.exp(-dt / p.trail_memory)
         self._qk = p.gain_process_noise * dt
+        self._qlim = p.gain_limit_process_noise * dt
         self._be = 1.0 - math.exp(-dt / p.innovation_time_constant)
         self._bo = 1.0 - math.exp(-dt / p.offset_memory)
         prior = p.trail_prior_force / p.steering_ratio
@@ -274,7 +293,8 @@ class ForceFusion:
         self.phi_model = phi_m = bl * self.phi_model + (1.0 - bl) * model
         ak = self._ak
         gain = 1.0 + ak * (self.gain - 1.0)
-        var = ak * ak * self.gain_variance + self._qk
+        u2 = self.grip_utilization * self.grip_utilization
+        var = ak * ak * self.gain_variance + self._qk + self._qlim * (u2 * u2)
         s = phi_m * phi_m * var + DO_NOISE_VARIANCE / omega
         k = var * phi_m / s
         gain += k * (torque_do - gain * phi_m)
@@ -296,6 +316,7 @@ class ForceFusion:
         share = wc / self.L
         bc = math.exp(-wc * dt)
         self.q = q = bc * self.q + (1.0 - bc) * ((1.0 - share) * torque_do - tm)
+        self._limit()
         return tm + share * torque_do + q
 
     def _force(self, a2: float, rate: float, dt: float) -> float:
@@ -315,7 +336,10 @@ class ForceFusion:
         by the share :attr:`dr_share` (N.m)."""
         floor = self._consistency_floor
         ratio = (cxy + floor) / (cxx + floor)
-        self.consistency = deviation = abs(math.log(ratio)) / self._log_ratio if ratio > 0.0 else 1.0
+        # the tolerance: dr_consistency_ratio near the limit, wider in the linear range
+        linear = 1.0 - self.grip_utilization / DR_LINEAR_UTILIZATION
+        tolerance = self._log_ratio + ((self._log_linear - self._log_ratio) * linear if linear > 0.0 else 0.0)
+        self.consistency = deviation = abs(math.log(ratio)) / tolerance if ratio > 0.0 else 1.0
         rough = math.sqrt(self.roughness_power)
         low, high = self._rough_low, self._rough_high
         self.smooth = smooth = 1.0 if rough <= low else (0.0 if rough >= high else (high - rough) / (high - low))
@@ -370,6 +394,7 @@ class ForceFusion:
         wc = self._schedule(0.0, omega)
         self.q = -(wc / self.L) * torque_do
         self.started = True
+        self._limit()
         return tm
 
     @property
@@ -378,8 +403,13 @@ class ForceFusion:
         return self.grip_trail / self.trail0
 
     def utilization(self) -> float:
-        """Advance the front axle's limit estimate by the last sample and return the estimated
-        utilisation ``|F_yf| / F_max`` (1, at most 1); see the module docstring."""
+        """The estimated utilisation of the last sample, ``|F_yf| / F_max`` (1, at most 1); see the
+        module docstring."""
+        return self.grip_utilization
+
+    def _limit(self) -> None:
+        """Advance the front axle's limit estimate by this sample and set :attr:`grip_utilization`
+        (which the next sample's DR tolerance and gain noise read)."""
         from_table = self.grip(self.grip_trail / self.trail0)
         limit = self.force_limit
         if from_table >= GRIP_INFORMATIVE:
@@ -388,4 +418,4 @@ class ForceFusion:
         else:
             self.force_max += (limit - self.force_max) * self._relax
         share = abs(self.force_torque) * self._ratio / self.force_max
-        return share if share < 1.0 else 1.0
+        self.grip_utilization = share if share < 1.0 else 1.0
