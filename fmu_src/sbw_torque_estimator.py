@@ -17,6 +17,9 @@ from fmu_src.state_schema import Fields, Flag, Maybe, Real
 from fmu_src.tables import MAX_BYTES, TablePoints, array_parameters, array_tables, table_rules
 
 _RATE_FILTER = Fields("sbw_estimator.dr:_RateFilter", {"previous": Maybe(Real()), "smoothed": Real(), "rate": Real()})
+#: EstimatorParameters' fields added after the tables' array form: registered after the arrays, in
+#: this order, so that every variable's value reference stays what it was
+ADDED_PARAMETERS = ("dr_linear_consistency_ratio", "gain_limit_process_noise")
 #: ForceFusion's fields a state may lack: they are set at its first active sample
 _FORCE_DIAGNOSTICS = ("reliability", "specific_force", "consistency", "smooth")
 
@@ -56,7 +59,8 @@ class SbwTorqueEstimator(SbwSlave):
                                  "offset_mean", "offset", "innovation", "crossover", "doubt", "q", "force_torque",
                                  "model", "model_torque", *_FORCE_DIAGNOSTICS), Real()),
                 # sums of squares and a variance: never negative
-                **dict.fromkeys(("gxx", "cxx", "roughness_power", "gain_variance", "force_max"), Real(0.0)),
+                **dict.fromkeys(("gxx", "cxx", "roughness_power", "gain_variance", "force_max", "grip_utilization"),
+                                Real(0.0)),
             }, optional=_FORCE_DIAGNOSTICS),
             "out": Fields("sbw_estimator.estimator:Outputs", {
                 **dict.fromkeys(("torque_dr", "torque_do", "torque_fusion", "torque_fusion_paper",
@@ -81,11 +85,13 @@ class SbwTorqueEstimator(SbwSlave):
             self.add_input(name, 0.0, unit, doc)
         for name, start, unit, doc in _OUTPUTS:
             self.add_output(name, start, unit, doc)
-        self.add_parameters_from(EstimatorParameters)
+        self.add_parameters_from(EstimatorParameters, skip=ADDED_PARAMETERS)
         # the tables' array form (after every variable above: their value references stay)
         self.add_parameters_from(TablePoints)
         for name, unit, doc in array_parameters():
             self.add_parameter(name, 0.0, unit, doc)
+        # the parameters added since, after those (the same reason)
+        self.add_parameters_from(EstimatorParameters, only=ADDED_PARAMETERS)
 
     def initialize_model(self) -> None:
         from sbw_estimator.estimator import FusionEstimator

@@ -112,15 +112,21 @@ class Registration:
         """
         self._add(name, start, unit, description, "output", tuple(depends_on))
 
-    def add_parameters_from(self, cls: type, prefix: str = "") -> None:
-        """Register one parameter per :func:`sbw_common.params.quantity` field of ``cls``.
+    def add_parameters_from(self, cls: type, prefix: str = "", *, skip: tuple[str, ...] = (),
+                            only: tuple[str, ...] | None = None) -> None:
+        """Register one parameter per :func:`sbw_common.params.quantity` field of ``cls`` (in the
+        fields' order; none of ``skip``; with ``only``, those fields in its order).
 
         Names are ``prefix + field``; default, unit and meaning come from the field; the allowed
         range is appended to the description.
         """
         from sbw_common.params import allowed_range
 
-        for field, meta in fmu_metadata(cls):
+        fields = [(f, m) for f, m in fmu_metadata(cls) if f.name not in skip]
+        if only is not None:
+            by_name = {f.name: (f, m) for f, m in fields}
+            fields = [by_name[name] for name in only]
+        for field, meta in fields:
             default = field.default
             if field.type in (float, "float") and type(default) is int:
                 default = float(default)

@@ -29,6 +29,7 @@ from sbw_common.params import ParameterError
 from sbw_estimator.estimator import FusionEstimator
 from sbw_estimator.force_fusion import (
     CONSISTENCY_FORCE,
+    DO_NOISE_VARIANCE,
     INNOVATION_FLOOR,
     INNOVATION_SCALE,
     ROUGHNESS_TIME,
@@ -175,22 +176,29 @@ def test_dr_is_relaxed_by_sigma_over_u() -> None:
     assert f.relaxed == pytest.approx(2.0 * (1.0 - math.exp(-n * DT * SPEED / 0.4)), rel=1e-12)
 
 
+@pytest.mark.parametrize("utilization", [0.2, 0.8])
 @pytest.mark.parametrize("ratio", [1.0, 1.2, 0.8, 1.8])
-def test_drs_share_falls_with_its_ratio_to_the_force_model(ratio: float) -> None:
+def test_drs_share_falls_with_its_ratio_to_the_force_model(ratio: float, utilization: float) -> None:
     """With DR at ``ratio`` times the force model (a steady turn, past the regression's window and
-    the relaxation), DR's share is dr_weight (1 - |ln g| / ln dr_consistency_ratio), g the
-    regularised regression, and the model torque the blend."""
-    p = neutral(dr_weight=0.8, dr_consistency_ratio=1.5, dr_consistency_time=0.05)
-    f = ForceFusion(p)
+    the relaxation), DR's share is dr_weight (1 - |ln g| / ln g_tol), g the regularised regression,
+    and the model torque the blend. The tolerance is dr_consistency_ratio from a utilisation of 0.5;
+    below, its logarithm is interpolated to that of dr_linear_consistency_ratio at 0 (the
+    utilisation set here through front_force_limit: the grip trail held at t_0 reads no limit)."""
     a_y, n = 3.0, 3000
+    p = neutral(dr_weight=0.8, dr_consistency_ratio=1.5, dr_linear_consistency_ratio=2.5, dr_consistency_time=0.05)
+    front_force = force_gain(p) * a_y * p.steering_ratio / p.model_trail
+    p = dataclasses.replace(p, front_force_limit=front_force / utilization)
+    f = ForceFusion(p)
     mf = force_gain(p) * a_y
     run(f, [0.0] * n, [a_y] * n, [0.0] * n, torque_dr=np.full(n, ratio * mf))
+    assert f.utilization() == pytest.approx(utilization, rel=1e-9)
     floor = (CONSISTENCY_FORCE * p.model_trail / p.steering_ratio) ** 2
     g = (ratio * mf * mf + floor) / (mf * mf + floor)
-    share = 0.8 * max(0.0, 1.0 - abs(math.log(g)) / math.log(1.5))
+    tolerance = math.log(1.5) + (math.log(2.5) - math.log(1.5)) * max(0.0, 1.0 - utilization / 0.5)
+    share = 0.8 * max(0.0, 1.0 - abs(math.log(g)) / tolerance)
     assert f.dr_share == pytest.approx(share, rel=1e-6, abs=1e-9)
     assert f.model == pytest.approx(mf + share * (ratio * mf - mf), rel=1e-6)
-    assert (f.dr_share == 0.0) == (ratio == 1.8)
+    assert (f.dr_share == 0.0) == (ratio == 1.8 and utilization == 0.8)
 
 
 def test_a_rough_road_is_the_force_models_high_frequencies_that_dr_has_not() -> None:
@@ -246,6 +254,31 @@ def test_the_gain_follows_the_ratio_the_do_sees_beyond_its_significance(rho: flo
     expected = 1.0 + (excess - band if excess > band else (excess + band if excess < -band else 0.0))
     assert f.applied_gain == expected
     assert (f.applied_gain == 1.0) == (rho == 1.0)
+
+
+@pytest.mark.parametrize("utilization", [0.01, 0.3, 0.9])
+def test_the_gains_random_walk_grows_with_the_utilisation_to_the_fourth_power(utilization: float) -> None:
+    """In a steady turn the gain's variance reaches the steady state of a scalar Kalman filter with
+    a constant regressor phi, process noise q = (gain_process_noise + gain_limit_process_noise u^4) dt,
+    measurement variance R and the return to 1 a = exp(-dt / trail_memory): the prior variance M
+    solves phi^2 M^2 + (R (1 - a^2) - q phi^2) M - q R = 0 and the posterior is (M - q) / a^2 (the
+    utilisation u set through front_force_limit)."""
+    a_y = 3.0
+    p = neutral(gain_process_noise=0.01, gain_limit_process_noise=1.0, trail_memory=1e5, model_time_constant=1e-6,
+                accel_time_constant=1e-6)
+    front_force = force_gain(p) * a_y * p.steering_ratio / p.model_trail
+    p = dataclasses.replace(p, front_force_limit=front_force / utilization)
+    f = ForceFusion(p)
+    n = 20000
+    model = force_gain(p) * a_y
+    run(f, np.zeros(n), np.full(n, a_y), np.full(n, model))
+    u = f.utilization()
+    assert u == pytest.approx(utilization, rel=1e-9)
+    phi2, r, a2 = f.phi_model ** 2, DO_NOISE_VARIANCE, math.exp(-2.0 * DT / 1e5)
+    q = (0.01 + 1.0 * u ** 4) * DT
+    b = r * (1.0 - a2) - q * phi2
+    prior = (-b + math.sqrt(b * b + 4.0 * phi2 * q * r)) / (2.0 * phi2)
+    assert f.gain_variance == pytest.approx((prior - q) / a2, rel=1e-9)
 
 
 @pytest.mark.parametrize("offset", [0.1, 0.6, -0.8])

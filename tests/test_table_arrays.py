@@ -245,6 +245,8 @@ def test_the_variables_that_existed_keep_their_value_references(plant_fmus) -> N
     new = ["keq_table_points", "grip_table_points"] + [
         f"{base}_{i}" for base in ("keq_table_lateral_accel", "keq_table_keq", "grip_table_utilization",
                                    "grip_table_trail_ratio") for i in range(1, 33)]
+    # the fusion's parameters added since, after the arrays
+    new += ["dr_linear_consistency_ratio", "gain_limit_process_noise"]
     for name in TWINS:
         md = fmpy.read_model_description(str(plant_fmus[name]))
         now = [(v.name, v.valueReference, v.type, v.causality) for v in md.modelVariables]

@@ -16,6 +16,7 @@
 #define GRIP_INFORMATIVE 0.7
 #define GRIP_ADAPT_TIME 0.3
 #define GRIP_RELAX_TIME 5.0
+#define DR_LINEAR_UTILIZATION 0.5
 #define CONSISTENCY_FORCE 300.0
 #define ROUGHNESS_LAG 0.01
 #define ROUGHNESS_HIGH_PASS 0.005
@@ -561,11 +562,14 @@ static double kalman_step(sbw_kalman *f, double steer_prev, double speed, double
 
 /* --- the product's fusion (force_fusion.py) -------------------------------------------- */
 
+static void force_limit(sbw_force *f);
+
 static void force_reset(sbw_force *f) {
     f->started = f->restart = f->restart_rough = 0;
     f->a1 = f->a2 = f->r1 = f->r2 = 0.0;
     f->roll = f->roll_rate = 0.0;
     f->force_max = f->force_limit;
+    f->grip_utilization = 0.0;
     f->phi = f->gxx = f->gxy = 0.0;
     f->grip_trail = f->trail0;
     f->relaxed = f->cxx = f->cxy = 0.0;
@@ -604,6 +608,7 @@ static void force_init(sbw_force *f, const sbw_params *p) {
     f->ratio = p->steering_ratio;
     f->dr_weight = p->dr_weight;
     f->log_ratio = log(p->dr_consistency_ratio);
+    f->log_linear = log(p->dr_linear_consistency_ratio);
     regularisation = CONSISTENCY_FORCE * p->model_trail / p->steering_ratio;
     f->consistency_floor = regularisation * regularisation;
     f->rough_low = p->roughness_threshold;
@@ -614,7 +619,7 @@ static void force_init(sbw_force *f, const sbw_params *p) {
     f->wc0 = p->fusion_crossover;
     f->wdoubt = p->doubt_crossover;
     f->dt = -1.0;
-    f->bm = f->ba = f->bl = f->bg = f->blag = f->bhp = f->brough = f->ak = f->qk = f->be = f->bo = 0.0;
+    f->bm = f->ba = f->bl = f->bg = f->blag = f->bhp = f->brough = f->ak = f->qk = f->qlim = f->be = f->bo = 0.0;
     f->adapt = f->relax = f->glam = f->gprior = 0.0;
     f->specific_force = f->consistency = f->smooth = f->reliability = 0.0;
     force_reset(f);
@@ -632,6 +637,7 @@ static void force_coefficients(sbw_force *f, const sbw_params *p, double dt) {
     f->brough = exp(-dt / ROUGHNESS_TIME);
     f->ak = exp(-dt / p->trail_memory);
     f->qk = p->gain_process_noise * dt;
+    f->qlim = p->gain_limit_process_noise * dt;
     f->be = 1.0 - exp(-dt / p->innovation_time_constant);
     f->bo = 1.0 - exp(-dt / p->offset_memory);
     f->adapt = 1.0 - exp(-dt / GRIP_ADAPT_TIME);
@@ -658,8 +664,10 @@ static double force_force(sbw_force *f, double a2, double rate, double dt) {
 /* ForceFusion._blend */
 static double force_blend(sbw_force *f, double mf, double md, double cxy, double cxx) {
     double floor = f->consistency_floor, ratio = (cxy + floor) / (cxx + floor), deviation, rough, low, high, smooth;
-    double share;
-    f->consistency = deviation = ratio > 0.0 ? fabs(log(ratio)) / f->log_ratio : 1.0;
+    double share, linear = 1.0 - f->grip_utilization / DR_LINEAR_UTILIZATION, tolerance;
+    /* the tolerance: dr_consistency_ratio near the limit, wider in the linear range */
+    tolerance = f->log_ratio + (linear > 0.0 ? (f->log_linear - f->log_ratio) * linear : 0.0);
+    f->consistency = deviation = ratio > 0.0 ? fabs(log(ratio)) / tolerance : 1.0;
     rough = sqrt(f->roughness_power);
     low = f->rough_low;
     high = f->rough_high;
@@ -718,6 +726,7 @@ static double force_start(sbw_force *f, const sbw_params *p, double yaw_rate, do
     wc = force_schedule(f, 0.0, omega);
     f->q = -(wc / f->L) * torque_do;
     f->started = 1;
+    force_limit(f);
     return tm;
 }
 
@@ -726,7 +735,7 @@ static double clamp_trail(double v, double t0) { return v < 0.0 ? 0.0 : (v > 2.0
 static double force_step(sbw_force *f, const sbw_params *p, double yaw_rate, double lateral_accel,
                          double torque_do, double dt, double speed, double torque_dr, double rack_speed) {
     double a2, rate, force, bl, phi, glam, gxx, gxy, t0, grip, mf, b, md, bg, cxy, cxx, model, omega;
-    double phi_m, ak, gain, var, s, k, excess, band, applied, residual, mean, dead, offset, e, tm, wc, share, bc;
+    double phi_m, ak, u2, gain, var, s, k, excess, band, applied, residual, mean, dead, offset, e, tm, wc, share, bc;
     if (dt != f->dt) force_coefficients(f, p, dt);
     if (!f->started) return force_start(f, p, yaw_rate, lateral_accel, torque_do, torque_dr, rack_speed);
     if (f->restart) {
@@ -777,7 +786,8 @@ static double force_step(sbw_force *f, const sbw_params *p, double yaw_rate, dou
     f->phi_model = phi_m = bl * f->phi_model + (1.0 - bl) * model;
     ak = f->ak;
     gain = 1.0 + ak * (f->gain - 1.0);
-    var = ak * ak * f->gain_variance + f->qk;
+    u2 = f->grip_utilization * f->grip_utilization;
+    var = ak * ak * f->gain_variance + f->qk + f->qlim * (u2 * u2);
     s = phi_m * phi_m * var + DO_NOISE_VARIANCE / omega;
     k = var * phi_m / s;
     gain += k * (torque_do - gain * phi_m);
@@ -797,10 +807,12 @@ static double force_step(sbw_force *f, const sbw_params *p, double yaw_rate, dou
     share = wc / f->L;
     bc = exp(-wc * dt);
     f->q = bc * f->q + (1.0 - bc) * ((1.0 - share) * torque_do - tm);
+    force_limit(f);
     return tm + share * torque_do + f->q;
 }
 
-static double force_utilization(sbw_force *f) {
+/* ForceFusion._limit: the limit estimate advanced by this sample, and its utilisation */
+static void force_limit(sbw_force *f) {
     double from_table = interpolate(&f->grip, f->grip_trail / f->trail0), limit = f->force_limit, share;
     if (from_table >= GRIP_INFORMATIVE) {
         double target = py_min(fabs(f->phi) * f->ratio / from_table, limit);
@@ -809,7 +821,7 @@ static double force_utilization(sbw_force *f) {
         f->force_max += (limit - f->force_max) * f->relax;
     }
     share = fabs(f->force_torque) * f->ratio / f->force_max;
-    return share < 1.0 ? share : 1.0;
+    f->grip_utilization = share < 1.0 ? share : 1.0;
 }
 
 /* --- the estimator (estimator.py) ------------------------------------------------------ */
@@ -882,7 +894,7 @@ void sbw_estimator_step(sbw_estimator *e, const sbw_params *p, double dt, const 
                                         in->vehicle_speed, rec.torque_linear, fabs(e->dob.friction_velocity_estimate));
         out->torque_model = e->force.model_torque;
         out->trail_ratio = e->force.grip_trail / e->force.trail0;
-        out->front_grip_utilization = force_utilization(&e->force);
+        out->front_grip_utilization = e->force.grip_utilization;
         out->saturation_active = e->dr.logic.saturated;
         out->model_active = 1;
         out->keq = rec.keq;

@@ -41,10 +41,11 @@ typedef struct {
     double observer_bandwidth, velocity_time_constant;
     double process_noise_v, process_noise_r, measurement_noise;
     double model_trail, model_time_constant, accel_time_constant, trail_memory, gain_process_noise;
+    double gain_limit_process_noise;
     double gain_significance, offset_memory, current_offset, grip_memory;
     double trail_prior_force, fusion_crossover, doubt_crossover, innovation_time_constant;
     double stiction_factor, stiction_velocity;
-    double dr_relaxation_length, dr_weight, dr_consistency_ratio, dr_consistency_time;
+    double dr_relaxation_length, dr_weight, dr_consistency_ratio, dr_linear_consistency_ratio, dr_consistency_time;
     double roughness_threshold, roughness_width, front_force_limit;
     char grip_table[SBW_MAX_STRING];
     double min_speed;
@@ -116,13 +117,13 @@ typedef struct {
     double ay_gain, r_gain, w2g, w2, c1, imu_x, phi_gain, rate_gain, inverse;
     int roll_on;
     double trail0, L, force_limit, ratio;
-    double dr_weight, log_ratio, consistency_floor, rough_low, rough_high, z, dead, wc0, wdoubt;
+    double dr_weight, log_ratio, log_linear, consistency_floor, rough_low, rough_high, z, dead, wc0, wdoubt;
     sbw_table grip; /* trail ratio (increasing) -> utilisation */
     /* coefficients of the last dt */
-    double dt, bm, ba, bl, bg, blag, bhp, brough, ak, qk, be, bo, adapt, relax, glam, gprior;
+    double dt, bm, ba, bl, bg, blag, bhp, brough, ak, qk, qlim, be, bo, adapt, relax, glam, gprior;
     /* state */
     int started, restart, restart_rough;
-    double a1, a2, r1, r2, roll, roll_rate, force_max;
+    double a1, a2, r1, r2, roll, roll_rate, force_max, grip_utilization;
     double phi, gxx, gxy, grip_trail;
     double relaxed, cxx, cxy, lag1, lag2, hp1, hp2, roughness_power;
     double phi_model, gain, gain_variance, applied_gain, offset_mean, offset, innovation, q;

@@ -9,9 +9,10 @@
  * - step: one sample; bad inputs (NaN, inf, out of the plausible range) set input_fault and hold
  *   the outputs (the estimator's own input policy, as the Python FMU's);
  * - restored: the factors cached for the last step size are recomputed at the next step.
- * The dynamic state a serialized state carries is STATE_FIELDS below (payload layout 3: since
- * the tables' array form added variables; 2 had the DO's friction velocity and the product
- * fusion's newer states). The tables are derived: init rebuilds them from the parameters.
+ * The dynamic state a serialized state carries is STATE_FIELDS below (payload layout 4: since
+ * the product fusion's utilisation is a state; 3 since the tables' array form added variables;
+ * 2 had the DO's friction velocity and the product fusion's newer states). The tables are
+ * derived: init rebuilds them from the parameters.
  */
 #include <stddef.h>
 
@@ -30,7 +31,8 @@ static const sbw_field STATE_FIELDS[] = {
     B(dr.logic.jerk.has_previous), D(dr.logic.jerk.previous), D(dr.logic.jerk.smoothed), D(dr.logic.jerk.rate),
     D(kalman.x1), D(kalman.x2), D(kalman.p11), D(kalman.p12), D(kalman.p22), D(kalman.k1), D(kalman.k2),
     B(force.started), B(force.restart), B(force.restart_rough), D(force.a1), D(force.a2), D(force.r1),
-    D(force.r2), D(force.roll), D(force.roll_rate), D(force.force_max), D(force.phi), D(force.gxx), D(force.gxy),
+    D(force.r2), D(force.roll), D(force.roll_rate), D(force.force_max), D(force.grip_utilization), D(force.phi),
+    D(force.gxx), D(force.gxy),
     D(force.grip_trail), D(force.relaxed), D(force.cxx), D(force.cxy), D(force.lag1), D(force.lag2),
     D(force.hp1), D(force.hp2), D(force.roughness_power), D(force.phi_model), D(force.gain),
     D(force.gain_variance), D(force.applied_gain), D(force.offset_mean), D(force.offset), D(force.innovation),
@@ -72,7 +74,7 @@ const sbw_model SBW_MODEL = {
     sizeof(sbw_estimator_model),
     STATE_FIELDS,
     (int)(sizeof STATE_FIELDS / sizeof STATE_FIELDS[0]),
-    3u,
+    4u,
     check,
     init,
     step,
