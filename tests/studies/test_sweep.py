@@ -413,12 +413,13 @@ def test_the_runs_are_counted_from_the_grid_and_a_million_are_refused_before_exp
     started after 26 s): the runs are counted from the grid sizes, none expanded, and more than
     the limit (10,000 unless --max-runs allows more) are refused with nothing written."""
     import sim_harness.studies.sweep as sweep_module
+    import sim_harness.studies.sweep.runner as sweep_runner
     from sim_harness.cli import main
 
     values = ", ".join(f"{0.1 + i * 1e-3:.3f}" for i in range(1000))
     path = sweep_file(bench, "million", f'[grid]\n"vehicle.mu" = [{values}]\n'
                                         f'"vehicle.sensor_seed" = [{", ".join(map(str, range(1000)))}]\n')
-    monkeypatch.setattr(sweep_module, "expand", lambda *a, **k: pytest.fail("runs expanded before the check"))
+    monkeypatch.setattr(sweep_runner, "expand", lambda *a, **k: pytest.fail("runs expanded before the check"))
     assert sweep_module.count_runs(load_sweep(path)) == 1_000_000
     with pytest.raises(SweepError) as info:
         run_sweep(path, tmp_path / "out", workers=1, **QUIET)
