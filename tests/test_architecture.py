@@ -55,3 +55,25 @@ def test_the_architecture_page_lists_the_imports_the_code_has() -> None:
 
 def test_the_engine_imports_nothing_of_the_project() -> None:
     assert import_graph()["sim_harness.cosim"] == set()
+
+
+SWEEP = REPO / "sim_harness" / "studies" / "sweep"
+
+
+def test_the_sweep_packages_modules_are_the_architecture_pages_list_in_order() -> None:
+    """docs/architecture.md lists the sweep package's modules, a job each; each imports only the
+    modules listed before it (imports under ``if TYPE_CHECKING:``, for annotations, aside) and
+    stays under 300 lines."""
+    text = (REPO / "docs" / "architecture.md").read_text(encoding="utf-8")
+    block = text.split("<!-- sweep:start -->", 1)[1].split("<!-- sweep:end -->", 1)[0]
+    listed = [name.removesuffix(".py") for name in re.findall(r"^- `(\w+\.py)`", block, re.M)]
+    assert sorted(listed) == sorted(p.stem for p in SWEEP.glob("*.py") if p.stem != "__init__")
+    for i, name in enumerate(listed):
+        path = SWEEP / f"{name}.py"
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        typing_only = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If)
+                       and ast.unparse(node.test) == "TYPE_CHECKING" for n in ast.walk(node)}
+        siblings = {node.module.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)
+                    and node.level == 1 and node.module and id(node) not in typing_only}
+        assert siblings <= set(listed[:i]), f"{name}.py imports {sorted(siblings - set(listed[:i]))}, listed after it"
+        assert len(path.read_text(encoding="utf-8").splitlines()) < 300, f"{name}.py is over 300 lines"

@@ -73,6 +73,11 @@ def table(path: Path) -> dict[str, list]:
     ('[random]\n"vehicle.mu" = { beta = [1, 2] }\n', r"\[random\] vehicle.mu must be one of"),
     ('[random]\n"vehicle.mu" = { uniform = [0.8, 0.2] }\n', "low < high"),
     ('[random]\ndraws = 0\n', "draws must be an integer >= 1"),
+    # a section that is not a table (a Python error before)
+    ('grid = 5\n', r"bad.toml: 'grid' must be a table of 'component.variable' = \[values\], found 5$"),
+    ('random = [1]\n', r"'random' must be a table of draws = N and 'component.variable' = "
+                       r"\{ distribution = \[a, b\] \}, found \[1\]$"),
+    ('same = "x"\n', r"'same' must be a table of 'component.variable' = 'another.parameter', found 'x'$"),
     ('[grid]\n"vehicle.mu" = [0.5]\n[random]\n"vehicle.mu" = { uniform = [0.1, 0.2] }\n', "more than one of"),
     # the values' types, against the FMUs' variables: refused at load, not in every run
     ('[grid]\n"vehicle.mu" = [0.5, "0.8"]\n', r"\[grid\] vehicle.mu = '0.8': '0.8' is not a number: allowed a number "

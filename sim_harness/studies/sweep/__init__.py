@@ -74,8 +74,9 @@ from __future__ import annotations
 from ..scenario import ScenarioError
 from .expansion import DEFAULT_MAX_RUNS, Run, check_size, count_runs, expand, fingerprint, hash_fmu_guids, sample_runs
 from .runner import SweepInterruptedError, SweepResult, _completed, local_cluster, run_sweep
-from .schema import DISTRIBUTIONS, Sweep, SweepError, load_sweep
+from .schema import DISTRIBUTIONS, Sweep, SweepError
 from .table import metrics_table, write_metrics
+from .variables import load_sweep
 from .worker import run_one
 
 __all__ = ["DEFAULT_MAX_RUNS", "DISTRIBUTIONS", "Run", "Sweep", "SweepError", "SweepInterruptedError", "SweepResult",

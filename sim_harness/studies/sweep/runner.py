@@ -19,8 +19,9 @@ from typing import Any
 from ...cosim.errors import EXIT_INTERRUPTED, HarnessError
 from ...cosim.limits import Limits, current
 from .expansion import DEFAULT_MAX_RUNS, Run, check_size, expand, fingerprint, sample_runs, shape
-from .schema import Sweep, SweepError, load_sweep
+from .schema import Sweep, SweepError
 from .table import write_metrics
+from .variables import load_sweep
 from .worker import run_one, write_record
 
 

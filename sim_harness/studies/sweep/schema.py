@@ -1,9 +1,9 @@
 """The sweep file's schema: its keys and sections, the type and allowed values of each, declared
 once (:data:`KEYS`, :data:`SECTIONS`, :data:`DISTRIBUTIONS`) and checked in the order declared, the
 first problem raised as a :class:`SweepError` that names the file (and the line, :func:`where`),
-the key, the value found and what is allowed. :func:`load_sweep` reads a file into a
-:class:`Sweep`; the swept values are then checked against the FMUs' variables
-(:mod:`.variables`).
+the key, the value found and what is allowed. :func:`read_sweep` reads a file into a
+:class:`Sweep`; :func:`.variables.load_sweep` then checks the swept values against the FMUs'
+variables.
 """
 
 from __future__ import annotations
@@ -222,10 +222,10 @@ SECTIONS = (
 _ALLOWED_KEYS = {key.name for key in KEYS} | {section.name for section in SECTIONS}
 
 
-def load_sweep(path: str | Path) -> Sweep:
-    """Read and check a sweep file. Raises :class:`SweepError` (or the scenario's ScenarioError)."""
-    from .variables import check_types
-
+def read_sweep(path: str | Path) -> tuple[Sweep, str]:
+    """The sweep file ``path`` read and checked against this schema, and its text (for the lines
+    of later messages); :func:`.variables.load_sweep` then checks its values against the FMUs.
+    Raises :class:`SweepError` (or the scenario's ScenarioError)."""
     path = Path(path)
     text, raw = read_toml(path, SweepError, f"{path}: no such sweep file")
     unknown = sorted(set(raw) - _ALLOWED_KEYS)
@@ -238,5 +238,4 @@ def load_sweep(path: str | Path) -> Sweep:
     if twice:
         raise SweepError(f"{path}: {', '.join(twice)} swept in more than one of "
                          + ", ".join(f"[{section.name}]" for section in SECTIONS))
-    check_types(path, text, values["scenario"], grid, random, same)
-    return Sweep(path=path, grid=grid, random=random, same=same, draws=own["draws"], **values)
+    return Sweep(path=path, grid=grid, random=random, same=same, draws=own["draws"], **values), text

@@ -1,7 +1,8 @@
 """The swept values against the FMUs' variables: every swept name is a parameter (or input) of
 the scenario's FMUs and every value (grid, draws, [same] sources) is of its type and, for the
-draws, in its declared range. Refused when the sweep file is read (:func:`check_types`), with the
-file, the key and the value, rather than in every run or after the planning.
+draws, in its declared range. Refused when the sweep file is read (:func:`load_sweep`: the
+schema's checks, then :func:`check_types`), with the file, the key and the value, rather than in
+every run or after the planning.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ..scenario import Scenario
-from .schema import SCENARIO_KEYS, SweepError, where
+from .schema import SCENARIO_KEYS, Sweep, SweepError, read_sweep, where
 
 _ALLOWED = {"Real": "a number", "Integer": "an integer", "Enumeration": "an integer", "Boolean": "true or false",
             "String": "a string"}
@@ -177,3 +178,12 @@ def check_types(path: Path, text: str, scenario: Scenario, grid: dict[str, list[
             check.value("same", key, found, scenario.overrides[source])
         else:
             raise SweepError(f"{path}: [same] {key} = {source!r}: {source} is neither swept nor set by the scenario")
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Read and check a sweep file: its keys and sections (:func:`.schema.read_sweep`), then its
+    values against the FMUs' variables (:func:`check_types`). Raises :class:`SweepError` (or the
+    scenario's ScenarioError)."""
+    sweep, text = read_sweep(path)
+    check_types(sweep.path, text, sweep.scenario, sweep.grid, sweep.random, sweep.same)
+    return sweep

@@ -15,7 +15,8 @@ from typing import Any
 from ...cosim.limits import Limits, allowing, current
 from ...cosim.results import atomic_write
 from .expansion import Run, signals
-from .schema import SCENARIO_KEYS, Sweep, load_sweep
+from .schema import SCENARIO_KEYS, Sweep
+from .variables import load_sweep
 
 
 def run_one(sweep_file: str, run: Run, out_dir: str, limits: Limits | None = None) -> dict[str, Any]:
