@@ -73,6 +73,11 @@ def table(path: Path) -> dict[str, list]:
     ('[random]\n"vehicle.mu" = { beta = [1, 2] }\n', r"\[random\] vehicle.mu must be one of"),
     ('[random]\n"vehicle.mu" = { uniform = [0.8, 0.2] }\n', "low < high"),
     ('[random]\ndraws = 0\n', "draws must be an integer >= 1"),
+    # a section that is not a table (a Python error before)
+    ('grid = 5\n', r"bad.toml: 'grid' must be a table of 'component.variable' = \[values\], found 5$"),
+    ('random = [1]\n', r"'random' must be a table of draws = N and 'component.variable' = "
+                       r"\{ distribution = \[a, b\] \}, found \[1\]$"),
+    ('same = "x"\n', r"'same' must be a table of 'component.variable' = 'another.parameter', found 'x'$"),
     ('[grid]\n"vehicle.mu" = [0.5]\n[random]\n"vehicle.mu" = { uniform = [0.1, 0.2] }\n', "more than one of"),
     # the values' types, against the FMUs' variables: refused at load, not in every run
     ('[grid]\n"vehicle.mu" = [0.5, "0.8"]\n', r"\[grid\] vehicle.mu = '0.8': '0.8' is not a number: allowed a number "
@@ -413,12 +418,13 @@ def test_the_runs_are_counted_from_the_grid_and_a_million_are_refused_before_exp
     started after 26 s): the runs are counted from the grid sizes, none expanded, and more than
     the limit (10,000 unless --max-runs allows more) are refused with nothing written."""
     import sim_harness.studies.sweep as sweep_module
+    import sim_harness.studies.sweep.runner as sweep_runner
     from sim_harness.cli import main
 
     values = ", ".join(f"{0.1 + i * 1e-3:.3f}" for i in range(1000))
     path = sweep_file(bench, "million", f'[grid]\n"vehicle.mu" = [{values}]\n'
                                         f'"vehicle.sensor_seed" = [{", ".join(map(str, range(1000)))}]\n')
-    monkeypatch.setattr(sweep_module, "expand", lambda *a, **k: pytest.fail("runs expanded before the check"))
+    monkeypatch.setattr(sweep_runner, "expand", lambda *a, **k: pytest.fail("runs expanded before the check"))
     assert sweep_module.count_runs(load_sweep(path)) == 1_000_000
     with pytest.raises(SweepError) as info:
         run_sweep(path, tmp_path / "out", workers=1, **QUIET)
