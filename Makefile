@@ -26,7 +26,7 @@ fmus: $(FMU_STAMP)
 
 $(FMU_STAMP): $(INSTALLED) $(FMU_INPUTS)
 	bash tools/ensure_win64_toolchain.sh
-	$(BIN)/python -m fmu_src.build --dest $(FMU_DIR)
+	$(BIN)/sbw-fusion build --dest $(FMU_DIR)
 	touch $@
 
 test: $(FMU_STAMP)

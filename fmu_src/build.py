@@ -1,6 +1,6 @@
 """Build the bench's FMUs with pythonfmu, bundling the project packages they import.
 
-``python -m fmu_src.build [--dest DIR]`` builds ``VehiclePlant.fmu``, ``SbwRackActuator.fmu``,
+``sbw-fusion build [--dest DIR]`` builds ``VehiclePlant.fmu``, ``SbwRackActuator.fmu``,
 ``Driver.fmu`` and ``SbwTorqueEstimator.fmu`` into ``build/fmus/`` (scripts that do not exist yet
 are skipped with a message), then the native FMUs (``SbwTorqueEstimatorNative.fmu``, the
 estimator in C, ...), each with its Python twin's interface (:mod:`fmu_src.native_fmu`).
@@ -31,7 +31,6 @@ fmi2SetFMUstate). The same pass declares the model's ``max_step_size`` in the mo
 
 from __future__ import annotations
 
-import argparse
 import ast
 import importlib
 import os
@@ -386,22 +385,3 @@ def build_all(dest_dir: Path = Path("build/fmus")) -> list[Path]:
         print(f"built {fmu}")
     built.extend(native)
     return built
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command line: ``python -m fmu_src.build [--dest DIR]``."""
-    parser = argparse.ArgumentParser(
-        prog="python -m fmu_src.build", description="Build the bench's FMUs into a folder."
-    )
-    parser.add_argument("--dest", type=Path, default=Path("build/fmus"), help="output folder")
-    args = parser.parse_args(argv)
-    try:
-        build_all(args.dest)
-    except FmuBuildError as exc:
-        print(exc, file=sys.stderr)
-        return 1
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

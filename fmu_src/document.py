@@ -1,15 +1,13 @@
 """Markdown tables of every FMU variable, from the built FMUs' modelDescription.
 
-``python -m fmu_src.document [--fmus build/fmus] [--check FILE | --write FILE]``
-prints the tables, checks that a Markdown file holds them unchanged, or rewrites its block
-between the markers ``<!-- fmu-tables:begin -->`` and ``<!-- fmu-tables:end -->``. The file is
-``docs/fmu-reference.md``: ``python -m fmu_src.document --write docs/fmu-reference.md``.
+``sbw-fusion fmu-tables [--fmus build/fmus] [--check FILE | --write FILE]`` prints the tables,
+checks that a Markdown file holds them unchanged, or rewrites its block between the markers
+``<!-- fmu-tables:begin -->`` and ``<!-- fmu-tables:end -->``. The file is
+``docs/fmu-reference.md``: ``sbw-fusion fmu-tables --write docs/fmu-reference.md``.
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
 import fmpy
@@ -43,38 +41,11 @@ def variable_tables(fmu_dir: str | Path, names=FMUS) -> str:
     return "\n".join(parts).rstrip() + "\n"
 
 
-def _split(text: str) -> tuple[str, str, str]:
+def split_block(text: str) -> tuple[str, str, str]:
+    """``text`` as (before the tables' block, the block, after it); ValueError without one."""
     try:
         head, rest = text.split(BEGIN, 1)
         body, tail = rest.split(END, 1)
     except ValueError:
         raise ValueError(f"no {BEGIN} ... {END} block") from None
     return head, body, tail
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--fmus", default="build/fmus")
-    group = parser.add_mutually_exclusive_group()
-    group.add_argument("--check", metavar="FILE")
-    group.add_argument("--write", metavar="FILE")
-    args = parser.parse_args(argv)
-    tables = variable_tables(args.fmus)
-    if args.check or args.write:
-        path = Path(args.check or args.write)
-        head, body, tail = _split(path.read_text())
-        if args.check:
-            if body.strip() != tables.strip():
-                print(f"{path}: FMU variable tables are stale; run python -m fmu_src.document --write {path}")
-                return 1
-            return 0
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(f"{head}{BEGIN}\n{tables}{END}{tail}")
-        tmp.replace(path)
-        return 0
-    sys.stdout.write(tables)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,6 +1,6 @@
 """Build the bench's native FMUs: C99 models on one FMI 2.0 layer, no Python at run time.
 
-``python -m fmu_src.native_fmu [--dest DIR]`` (``make fmus`` runs it after the pythonfmu FMUs)
+``sbw-fusion build --native [ID ...] [--dest DIR]`` (``make fmus`` builds them after the pythonfmu FMUs)
 builds every FMU of :data:`NATIVE_FMUS` whose Python twin is in ``DIR``. Each is described by a
 :class:`NativeFmu` spec: the model's C sources (its equations and its adapter to the layer, see
 ``fmu_src/native/fmi/sbw_fmu.h``), the C data struct its variables live in, its Python twin and
@@ -34,7 +34,6 @@ The GUID is a hash of the interface and the sources, so an unchanged FMU keeps i
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import hashlib
@@ -592,22 +591,3 @@ def build_native_fmus(dest_dir: Path = Path("build/fmus"), platforms: Sequence[s
             continue
         built.append(build_native_fmu(dest_dir, platforms=platforms, spec=spec))
     return built
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fmu_src.native_fmu",
-                                     description="Build the native FMUs from their C sources.")
-    parser.add_argument("--dest", type=Path, default=Path("build/fmus"), help="output folder (with the twins' FMUs)")
-    parser.add_argument("--only", nargs="*", metavar="ID", help=f"model identifiers (of {', '.join(NATIVE_FMUS)})")
-    args = parser.parse_args(argv)
-    try:
-        for fmu in build_native_fmus(args.dest, only=args.only):
-            print(f"built {fmu}")
-    except NativeBuildError as exc:
-        print(exc, file=sys.stderr)
-        return 1
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

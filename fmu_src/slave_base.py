@@ -41,10 +41,10 @@ from pythonfmu.enums import Fmi2Status
 from fmu_src import fmu_state, model_description, pythonfmu_070
 from fmu_src.fast_path import Mirror, link
 from fmu_src.state_schema import INT32, Flag, Integer, Maybe, Real, Spec, Text
-from fmu_src.values import FmuCallError, ValueAccess
+from fmu_src.values import SlaveCallError, ValueAccess
 from fmu_src.variables import PLUMBING, Registration, VariableInfo, describe_exception
 
-__all__ = ["ALLOWED", "PLUMBING", "STATES", "FmuCallError", "SbwSlave", "VariableInfo",
+__all__ = ["ALLOWED", "PLUMBING", "STATES", "SbwSlave", "SlaveCallError", "VariableInfo",
            "describe_exception"]
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -110,7 +110,7 @@ class BrokenState:
         self.reason = reason
 
 
-class StateRefusedError(FmuCallError):
+class StateRefusedError(SlaveCallError):
     """An FMU state that does not fit the instance: fmi2SetFMUstate fails and leaves the instance
     as it was, its FMI state included (as the native FMU's refused serialized state does)."""
 
@@ -135,14 +135,14 @@ def _fmi_call(where: str) -> Callable[[F], F]:
         def call(self: SbwSlave, *args: Any) -> Any:
             try:
                 if self._sbw_state not in allowed:
-                    raise FmuCallError(self._refusal(where))
+                    raise SlaveCallError(self._refusal(where))
                 return method(self, *args)
             except StateRefusedError as exc:
                 raise self._report(where, exc, enter_error=False) from None
-            except FmuCallError as exc:
+            except SlaveCallError as exc:
                 raise self._report(where, exc) from None
             except Exception as exc:  # noqa: BLE001 - a bug here must not take the host down
-                raise self._report(where, FmuCallError(describe_exception(exc))) from None
+                raise self._report(where, SlaveCallError(describe_exception(exc))) from None
             except BaseException as exc:  # KeyboardInterrupt, SystemExit: fails the call, raised on
                 self._report(where, _interrupted(exc))
                 raise
@@ -152,9 +152,9 @@ def _fmi_call(where: str) -> Callable[[F], F]:
     return decorate
 
 
-def _interrupted(exc: BaseException) -> FmuCallError:
+def _interrupted(exc: BaseException) -> SlaveCallError:
     """What is logged for a call that a KeyboardInterrupt (or SystemExit) ended."""
-    return FmuCallError(f"interrupted by {type(exc).__name__}")
+    return SlaveCallError(f"interrupted by {type(exc).__name__}")
 
 
 class SbwSlave(Registration, ValueAccess, Fmi2Slave):
@@ -250,10 +250,10 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
     def setup_experiment(self, start_time: float, stop_time: float | None = None,
                          tolerance: float | None = None) -> None:
         if not math.isfinite(start_time):
-            raise FmuCallError(f"start time {start_time!r} is not finite")
+            raise SlaveCallError(f"start time {start_time!r} is not finite")
         spacing = time_spacing(start_time)
         if not self.max_step_size >= STEP_ULPS * spacing:
-            raise FmuCallError(f"start time {start_time!r} s is too far from t = 0: doubles there are {spacing!r} s "
+            raise SlaveCallError(f"start time {start_time!r} s is too far from t = 0: doubles there are {spacing!r} s "
                                f"apart, and no step of at most {self.max_step_size!r} s (max_step_size) spans "
                                f"{STEP_ULPS:g} of them")
         self._sbw_time = float(start_time)
@@ -267,7 +267,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
         try:
             self.initialize_model()
         except Exception as exc:  # noqa: BLE001
-            raise FmuCallError(f"initialization failed: {describe_exception(exc)}") from None
+            raise SlaveCallError(f"initialization failed: {describe_exception(exc)}") from None
         self._check_outputs()
         self._sbw_initialized = True
         self._sbw_state = STEP_COMPLETE
@@ -278,7 +278,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
     def do_step(self, current_time: float, step_size: float) -> bool:
         try:
             if self._sbw_state not in _DO_STEP_ALLOWED:
-                raise FmuCallError(self._refusal("fmi2DoStep"))
+                raise SlaveCallError(self._refusal("fmi2DoStep"))
             mirror = self._sbw_mirror
             fast = mirror is not None and mirror.on
             if fast:
@@ -287,7 +287,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
             # A NaN fails every comparison, so these checks also refuse a NaN (or an infinite)
             # step size and communication point.
             if not 0.0 < step_size <= self.max_step_size or step_size == _INF:
-                raise FmuCallError(f"communication step size {step_size!r} s must be > 0 and at most "
+                raise SlaveCallError(f"communication step size {step_size!r} s must be > 0 and at most "
                                    f"{self.max_step_size!r} s (max_step_size, the bound on one step)")
             expected = self._sbw_time
             scale = abs(expected)  # (time_spacing inline: one call less per step)
@@ -297,7 +297,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
                 self.step_model(current_time, step_size)
             except Exception as exc:  # noqa: BLE001
                 message = f"step at t={current_time!r} failed: {describe_exception(exc)}"
-                raise FmuCallError(message) from None
+                raise SlaveCallError(message) from None
             # the outputs checked (finite) and, with the fast path on, shared in one pass
             if fast:
                 push_outputs = mirror.push_outputs
@@ -306,10 +306,10 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
                 self._check_outputs(current_time)
             self._sbw_time = current_time + step_size
             return True
-        except FmuCallError as exc:
+        except SlaveCallError as exc:
             raise self._report("fmi2DoStep", exc) from None
         except Exception as exc:  # noqa: BLE001 - a bug here must not take the host down
-            raise self._report("fmi2DoStep", FmuCallError(describe_exception(exc))) from None
+            raise self._report("fmi2DoStep", SlaveCallError(describe_exception(exc))) from None
         except BaseException as exc:  # KeyboardInterrupt, SystemExit: fails the call, raised on
             self._report("fmi2DoStep", _interrupted(exc))
             raise
@@ -317,16 +317,16 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
     @staticmethod
     def _check_time(current_time: float, expected: float, step_size: float) -> None:
         """The step advances the time by ``step_size`` (see STEP_ULPS) and starts at the end of
-        the last one (TIME_TOLERANCE), or FmuCallError."""
+        the last one (TIME_TOLERANCE), or SlaveCallError."""
         spacing = time_spacing(expected)
         if not step_size >= STEP_ULPS * spacing:
-            raise FmuCallError(
+            raise SlaveCallError(
                 f"communication step size {step_size!r} s cannot advance the time {expected!r} s: doubles "
                 f"there are {spacing!r} s apart and a step must span at least {STEP_ULPS:g} of them "
                 f"({STEP_ULPS * spacing!r} s); start nearer t = 0")
         tolerance = TIME_TOLERANCE + TIME_ULPS * spacing
         if not -tolerance <= current_time - expected <= tolerance:
-            raise FmuCallError(
+            raise SlaveCallError(
                 f"communication point {current_time!r} does not match the end of the last step "
                 f"{expected!r} within {tolerance!r} s (restore an FMU state to go back in time)")
 
@@ -351,7 +351,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
         values = self._get(vrs, int)
         for vr, value in zip(vrs, values, strict=True):  # the wrapper would truncate it silently
             if not INT32[0] <= value <= INT32[1]:
-                raise FmuCallError(f"{self._name(vr, int)!r} is {value}, outside the range of an "
+                raise SlaveCallError(f"{self._name(vr, int)!r} is {value}, outside the range of an "
                                    f"fmi2Integer [{INT32[0]}, {INT32[1]}]")
         return values
 
@@ -366,7 +366,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
             try:
                 value.encode("utf-8")
             except UnicodeEncodeError as exc:
-                raise FmuCallError(f"{self._name(vr, str)!r} holds text that cannot be UTF-8 "
+                raise SlaveCallError(f"{self._name(vr, str)!r} holds text that cannot be UTF-8 "
                                    f"({exc.reason} at index {exc.start})") from None
         return values
 
@@ -420,7 +420,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
         try:
             return SavedState(self._snapshot(), type(self).__name__, self._guid(), self._sbw_info)
         except Exception as exc:  # noqa: BLE001
-            raise FmuCallError(f"cannot copy the state: {describe_exception(exc)}") from None
+            raise SlaveCallError(f"cannot copy the state: {describe_exception(exc)}") from None
 
     @_fmi_call("fmi2SetFMUstate")
     def _set_fmu_state(self, state: Any) -> None:
@@ -553,7 +553,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
             text += f"; the instance failed earlier ({self._sbw_error}): reset it or restore a state"
         return text
 
-    def _report(self, where: str, error: FmuCallError, enter_error: bool = True) -> FmuCallError:
+    def _report(self, where: str, error: SlaveCallError, enter_error: bool = True) -> SlaveCallError:
         """Log a failed call at fmi2Error, enter the state error (unless not ``enter_error``: a
         refusal that changed nothing), and prepare the wrapper."""
         text = f"{self.instance_name}: {where}: {error}"
@@ -563,7 +563,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
             self._mirror_on()  # off: every later call takes the checked path
         self.log(text, Fmi2Status.error)
         pythonfmu_070.balance_exception_references(self)
-        return FmuCallError(text)
+        return SlaveCallError(text)
 
     def _mirror_pull(self) -> None:
         """The inputs the shim has set into the attributes (if the fast path is on)."""
@@ -583,7 +583,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
         mirror.switch(on)
 
     def _check_outputs(self, step_time: float | None = None) -> None:
-        """Every Real output is a finite number, or FmuCallError naming the first that is not
+        """Every Real output is a finite number, or SlaveCallError naming the first that is not
         (``step_time``: the step it came from, for the message)."""
         try:
             if all(map(math.isfinite, self._lookups()["fetch_outputs"](self))):
@@ -598,7 +598,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
             except TypeError:
                 finite = False
             if not finite:
-                raise FmuCallError(f"output {name!r} is {value!r}{when}")
+                raise SlaveCallError(f"output {name!r} is {value!r}{when}")
 
     # --- model description -----------------------------------------------------------------
 

@@ -17,8 +17,10 @@ _BATCH_CACHE_SIZE = 256
 """Most lists of value references a slave remembers as checked (per type, get and set)."""
 
 
-class FmuCallError(RuntimeError):
-    """A failed FMI call; raised through the wrapper, which reports it to the host."""
+class SlaveCallError(RuntimeError):
+    """An FMI call the slave fails (inside the FMU): raised through pythonfmu's wrapper, which
+    reports fmi2Error to the host. (The host's side of a failed call is the harness's
+    :class:`sim_harness.cosim.instances.InstanceCallError`.)"""
 
 
 def _unsigned(vr: Any) -> Any:
@@ -51,11 +53,11 @@ class ValueAccess:
         except (KeyError, TypeError):
             var = self.vars.get(vr) if isinstance(vr, int) else None
             if var is None:
-                raise FmuCallError(f"unknown value reference {_unsigned(vr)!r} "
+                raise SlaveCallError(f"unknown value reference {_unsigned(vr)!r} "
                                    f"(valid: 0..{len(self.vars) - 1})") from None
             info = self._sbw_info[var.name]
             if info.kind is not kind:
-                raise FmuCallError(f"value reference {vr} ({var.name!r}) is a "
+                raise SlaveCallError(f"value reference {vr} ({var.name!r}) is a "
                                    f"{info.kind.__name__}, not a {kind.__name__}") from None
             if type(vr) is int:
                 names[vr, kind] = var.name
@@ -83,7 +85,7 @@ class ValueAccess:
             try:
                 values.append(kind(getattr(self, name)))
             except Exception as exc:  # noqa: BLE001
-                raise FmuCallError(f"cannot read {name!r}: {describe_exception(exc)}") from None
+                raise SlaveCallError(f"cannot read {name!r}: {describe_exception(exc)}") from None
         if key is not None and all(type(vr) is int for vr in vrs):
             if len(gets) >= _BATCH_CACHE_SIZE:
                 gets.clear()
@@ -93,7 +95,7 @@ class ValueAccess:
     def _set(self, vrs: Sequence[int], values: Sequence[Any], kind: type) -> None:
         """Set all the values, or none: every reference and value is checked first."""
         if len(vrs) != len(values):
-            raise FmuCallError(f"{len(vrs)} references but {len(values)} values")
+            raise SlaveCallError(f"{len(vrs)} references but {len(values)} values")
         sets = self._lookups()["set"]
         try:  # a list of references already checked in this phase (parameters become fixed)
             key = (kind, self._sbw_initialized, *vrs)
@@ -109,7 +111,7 @@ class ValueAccess:
         try:
             converted = list(map(kind, values))
         except (TypeError, ValueError) as exc:
-            raise FmuCallError(f"a value is not a {kind.__name__}: {exc}") from None
+            raise SlaveCallError(f"a value is not a {kind.__name__}: {exc}") from None
         if kind is str:
             self._check_lengths(names, converted)
         mirror = self._sbw_mirror
@@ -122,19 +124,19 @@ class ValueAccess:
 
     def _check_lengths(self, names: Sequence[str], values: Sequence[str]) -> None:
         """Every string fits the native twin's capacity (``max_string_bytes``, in UTF-8), or
-        FmuCallError worded as the native FMU's."""
+        SlaveCallError worded as the native FMU's."""
         most = self.max_string_bytes
         for name, value in zip(names, values, strict=True):
             if len(value) > most // 4 and len(value.encode("utf-8", "surrogatepass")) > most:
-                raise FmuCallError(f"the string for {name!r} has {len(value.encode('utf-8', 'surrogatepass'))} "
+                raise SlaveCallError(f"the string for {name!r} has {len(value.encode('utf-8', 'surrogatepass'))} "
                                    f"bytes: allowed at most {most}")
 
     def _settable(self, vr: Any, kind: type) -> str:
         name = self._name(vr, kind)
         causality = self._sbw_info[name].causality
         if causality == "output":
-            raise FmuCallError(f"{name!r} is an output and cannot be set")
+            raise SlaveCallError(f"{name!r} is an output and cannot be set")
         if causality == "parameter" and self._sbw_state not in ("instantiated", "initializationMode"):
-            raise FmuCallError(f"parameter {name!r} is fixed after initialization "
+            raise SlaveCallError(f"parameter {name!r} is fixed after initialization "
                                f"(this instance is in the state {self._sbw_state})")
         return name

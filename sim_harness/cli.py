@@ -2,7 +2,7 @@
 
 Commands::
 
-    sbw-fusion build [--dest build/fmus]
+    sbw-fusion build [--dest build/fmus] [--native [ID ...]]
     sbw-fusion validate [FMU_OR_FOLDER ...]                 (default: build/fmus)
     sbw-fusion simulate SYSTEM.ssd|.ssp|.fmu --output FILE.csv|.parquet
                         [--stop-time T] [--step H] [--output-interval DT]
@@ -19,12 +19,18 @@ Commands::
     sbw-fusion replay LOG.csv|.parquet|.mf4 --map MAP.toml --out DIR [--fmu FMU]
     sbw-fusion pack SYSTEM.ssd OUT.ssp [--force] [--allow-outside-fmus]
     sbw-fusion host-env [--shell sh|fish]
+    sbw-fusion drivability SCENARIO.toml [COMP.VAR=VALUE ...]
+    sbw-fusion paper-docs [--readme docs/results.md] [--summary README.md] RUN_DIR
+    sbw-fusion fmu-tables [--fmus build/fmus] [--check FILE | --write FILE]
+    sbw-fusion plant-constants [--check]
 
-Exit status: 0 success; 1 a run stopped early (its rows are written, marked incomplete);
+Exit status: 0 success; 1 a run stopped early (its rows are written, marked incomplete), or an
+internal error (a bug, not bad input: printed with its traceback and marked as such);
 2 bad input (the message names the file, the element and what is allowed); 130 interrupted
 (Ctrl-C; a sweep keeps its finished runs and resumes); 143 terminated (SIGTERM). On either
 signal the FMU call under way finishes first; nothing half-written is kept and no lock is left.
-``check``: 0 every acceptance criterion holds, 1 one fails (or its run does), 2 bad input. A
+``check``: 0 every acceptance criterion holds, 1 one fails (or its run does), 2 bad input.
+``fmu-tables --check`` and ``plant-constants --check``: 1 the file is not current. A
 system loads FMUs and parameter files (.ssv) only from inside its .ssp, or its .ssd's folder and
 below (and build/fmus): ``--allow-outside-fmus``
 (simulate, run, paper, sweep, pack) lifts that. Outputs (simulate, run, paper, sweep, pack) are checked before
@@ -46,7 +52,14 @@ import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 
-from .cosim.errors import EXIT_BAD_INPUT, EXIT_INCOMPLETE, EXIT_INTERRUPTED, HarnessError
+from .cosim.errors import (
+    EXIT_BAD_INPUT,
+    EXIT_INCOMPLETE,
+    EXIT_INTERNAL_ERROR,
+    EXIT_INTERRUPTED,
+    HarnessError,
+    InputError,
+)
 
 
 def _value(text: str):
@@ -62,7 +75,7 @@ def _parse_sets(items: Sequence[str]) -> dict:
     for item in items:
         key, eq, text = item.partition("=")
         if not eq or "." not in key:
-            raise ValueError(f"--set {item!r}: write component.variable=VALUE")
+            raise InputError(f"--set {item!r}: write component.variable=VALUE")
         out[key.strip()] = _value(text.strip())
     return out
 
@@ -134,9 +147,22 @@ def _limits(args):
 
 
 def _cmd_build(args) -> int:
-    from fmu_src.build import build_all
+    if args.native is None:
+        from fmu_src.build import build_all
 
-    build_all(Path(args.dest))
+        build_all(Path(args.dest))
+        return 0
+    from fmu_src.build import FmuBuildError
+    from fmu_src.native_fmu import NATIVE_FMUS, NativeBuildError, build_native_fmus
+
+    unknown = [name for name in args.native if name not in NATIVE_FMUS]
+    if unknown:
+        raise InputError(f"--native {unknown[0]}: no such native FMU; allowed {', '.join(NATIVE_FMUS)}")
+    try:
+        for fmu in build_native_fmus(Path(args.dest), only=args.native or None):
+            print(f"built {fmu}")
+    except NativeBuildError as exc:  # as `sbw-fusion build` reports it
+        raise FmuBuildError(str(exc)) from None
     return 0
 
 
@@ -206,7 +232,7 @@ def _cmd_simulate(args) -> int:
 
     out = Path(args.output)
     if out.suffix.lower() not in FORMATS:
-        raise ValueError(f"--output {out}: extension '{out.suffix}' is not supported; allowed {', '.join(FORMATS)}")
+        raise InputError(f"--output {out}: extension '{out.suffix}' is not supported; allowed {', '.join(FORMATS)}")
     load = fmu_system if Path(args.system).suffix.lower() == ".fmu" else load_system  # a bare FMU: one component
     with load(args.system) as system:
         result = simulate_system(system, args.stop_time, args.step, record=args.record or None,
@@ -252,7 +278,7 @@ def _cmd_paper(args) -> int:
     from .studies.paper import run_paper
 
     if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers {args.workers}: allowed an integer >= 1")
+        raise InputError(f"--workers {args.workers}: allowed an integer >= 1")
     result = run_paper(Path(args.out), workers=args.workers, oracle=not args.no_oracle, force=args.force,
                        system=args.system)
     print(f"wrote {Path(args.out) / 'report.md'} and {Path(args.out) / 'metrics.csv'}")
@@ -266,9 +292,9 @@ def _cmd_check(args) -> int:
     from .studies.check import render, run_check, write_junit
 
     if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers {args.workers}: allowed an integer >= 1")
+        raise InputError(f"--workers {args.workers}: allowed an integer >= 1")
     if args.junit is not None and Path(args.junit).is_dir():
-        raise ValueError(f"--junit {args.junit}: a folder; allowed a file path")
+        raise InputError(f"--junit {args.junit}: a folder; allowed a file path")
     result = run_check(args.targets, Path(args.out), workers=args.workers, update_reference=args.update_reference)
     print(render(result), end="")
     if args.junit is not None:
@@ -304,14 +330,14 @@ def _cmd_sweep(args) -> int:
     from .studies.sweep import DEFAULT_MAX_RUNS, run_sweep
 
     if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers {args.workers}: allowed an integer >= 1")
+        raise InputError(f"--workers {args.workers}: allowed an integer >= 1")
     if args.workers is not None and args.scheduler is not None:
-        raise ValueError("--workers and --scheduler: give one (an existing cluster has its own workers)")
+        raise InputError("--workers and --scheduler: give one (an existing cluster has its own workers)")
     max_runs = DEFAULT_MAX_RUNS if args.max_runs is None else args.max_runs
     if max_runs < 1:
-        raise ValueError(f"--max-runs {max_runs}: allowed an integer >= 1")
+        raise InputError(f"--max-runs {max_runs}: allowed an integer >= 1")
     if args.sample is not None and args.sample < 1:
-        raise ValueError(f"--sample {args.sample}: allowed an integer >= 1")
+        raise InputError(f"--sample {args.sample}: allowed an integer >= 1")
     result = run_sweep(args.sweep, Path(args.out), workers=args.workers, scheduler=args.scheduler,
                        max_runs=max_runs, sample=args.sample)
     for rec in result.failed:
@@ -343,6 +369,77 @@ def _cmd_host_env(args) -> int:
     return 0
 
 
+def _cmd_drivability(args) -> int:
+    import json
+
+    from .studies.drivability import check, parse_value
+
+    for item in args.set:
+        if "=" not in item:
+            raise InputError(f"{item!r}: write component.variable=VALUE")
+    extra = {k: parse_value(v) for k, v in (item.split("=", 1) for item in args.set)}
+    print(json.dumps({"scenario": args.scenario, "set": extra, **check(args.scenario, **extra)}))
+    return 0
+
+
+def _cmd_paper_docs(args) -> int:
+    from .studies.paper_report import ResultsBlockError, write_readme, write_summary
+
+    if not (args.readme or args.summary):
+        raise InputError("give --readme FILE, --summary FILE or both")
+    run_dir = Path(args.run_dir)
+    try:
+        if args.readme:
+            write_readme(Path(args.readme), run_dir)
+            print(f"wrote {args.readme}")
+        if args.summary:
+            write_summary(Path(args.summary), run_dir)
+            print(f"wrote {args.summary}")
+    except (OSError, ResultsBlockError) as exc:  # no run there, or a file without its block
+        raise ResultsBlockError(f"{exc} (run `sbw-fusion paper --out {args.run_dir}` first)") from None
+    return 0
+
+
+def _cmd_fmu_tables(args) -> int:
+    from fmu_src.document import BEGIN, END, split_block, variable_tables
+
+    from .cosim.results import atomic_write
+
+    tables = variable_tables(args.fmus)
+    if not (args.check or args.write):
+        sys.stdout.write(tables)
+        return 0
+    path = Path(args.check or args.write)
+    text = path.read_text(encoding="utf-8")
+    try:
+        head, body, tail = split_block(text)
+    except ValueError as exc:  # the file has no block for the tables
+        raise InputError(str(exc)) from None
+    if args.check:
+        if body.strip() != tables.strip():
+            print(f"{path}: FMU variable tables are stale; run sbw-fusion fmu-tables --write {path}")
+            return 1
+        return 0
+    atomic_write(path, lambda tmp: tmp.write_text(f"{head}{BEGIN}\n{tables}{END}{tail}", encoding="utf-8"))
+    return 0
+
+
+def _cmd_plant_constants(args) -> int:
+    from vehicle_models.csrc_gen import HEADER, generate
+
+    text = generate()
+    current = HEADER.read_text(encoding="utf-8") if HEADER.exists() else ""
+    if args.check:
+        if current != text:
+            print(f"{HEADER} is not current: run sbw-fusion plant-constants", file=sys.stderr)
+            return 1
+        return 0
+    if current != text:
+        HEADER.write_text(text, encoding="utf-8")
+        print(f"wrote {HEADER}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sbw-fusion", description=__doc__.splitlines()[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -351,6 +448,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("build", help="build the FMUs")
     p.add_argument("--dest", default="build/fmus", help="output folder (default build/fmus)")
+    p.add_argument("--native", nargs="*", default=None, metavar="ID",
+                   help="build only the native FMUs, from their Python twins already in --dest: those named "
+                   "(model identifiers, e.g. SbwTorqueEstimatorNative), or every one")
     p.set_defaults(func=_cmd_build)
 
     p = sub.add_parser("validate", help="validate FMUs with fmpy's validator")
@@ -445,6 +545,37 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("host-env", help="print the environment a host without Python needs for our FMUs")
     p.add_argument("--shell", default="sh", choices=("sh", "fish"))
     p.set_defaults(func=_cmd_host_env)
+
+    p = sub.add_parser("drivability", help="is a scenario's manoeuvre drivable? its plant alone (no estimator): "
+                       "course deviation, yaw, rear slip, peak a_y, torque and speed, as JSON")
+    p.add_argument("scenario", help="scenario .toml file")
+    p.add_argument("set", nargs="*", default=[], metavar="COMP.VAR=VALUE",
+                   help="parameters to change (a number or a bare string)")
+    p.set_defaults(func=_cmd_drivability)
+
+    p = sub.add_parser("paper-docs", help="copy a paper run's tables into docs/results.md (--readme) and its "
+                       "headline figures into the README (--summary)")
+    p.add_argument("--readme", default=None, metavar="FILE",
+                   help="the file with the paper-results markers: docs/results.md")
+    p.add_argument("--summary", default=None, metavar="FILE", help="the file with the paper-summary markers: README.md")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a folder written by `sbw-fusion paper` (for --summary "
+                   "alone, also a file with the paper-results block, such as docs/results.md)")
+    p.set_defaults(func=_cmd_paper_docs)
+
+    p = sub.add_parser("fmu-tables", help="print the Markdown tables of every FMU variable (the built FMUs'), or "
+                       "check or rewrite a page's block of them (docs/fmu-reference.md)")
+    p.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (default build/fmus)")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--check", default=None, metavar="FILE", help="exit 1 if FILE's block is not the tables")
+    group.add_argument("--write", default=None, metavar="FILE",
+                       help="rewrite FILE's block between the markers <!-- fmu-tables:begin --> and "
+                       "<!-- fmu-tables:end -->")
+    p.set_defaults(func=_cmd_fmu_tables)
+
+    p = sub.add_parser("plant-constants", help="rewrite vehicle_models/csrc/sbw_plant_constants.h (the numbers "
+                       "and layouts the plant's C code takes from Python) if it is not current")
+    p.add_argument("--check", action="store_true", help="only check that it is current (exit 1 if not)")
+    p.set_defaults(func=_cmd_plant_constants)
     return parser
 
 
@@ -459,12 +590,15 @@ def _interrupted(who: str) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status (see the module docstring)."""
+    """Run the command line; returns the exit status (see the module docstring). The project's
+    own errors are reported here; any other exception is a bug and is raised (the command line,
+    :func:`run_command_line`, prints it as one)."""
     from .cosim import interrupts
 
     with interrupts.handling():  # SIGINT and SIGTERM: acted on between FMU calls, exit 130 and 143
         try:
             from fmu_src.build import FmuBuildError
+            from sbw_common.params import ParameterError
 
             from .cosim.errors import exit_status
 
@@ -479,9 +613,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return args.func(args)
         except KeyboardInterrupt:
             return _interrupted(f"sbw-fusion {args.command}")
-        except (FmuBuildError, FileNotFoundError, KeyError, ValueError, HarnessError) as exc:
-            # the harness's own errors carry their exit status; a missing file, a bad key or value
-            # and a failed FMU build found by the libraries are bad input too
+        except (HarnessError, ParameterError, FmuBuildError, FileNotFoundError) as exc:
+            # the project's own errors: the harness's carry their exit status; a parameter out of
+            # its range (the models' check), a failed FMU build and a missing file are bad input
             text = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
             status = exit_status(exc)
             if status == EXIT_INTERRUPTED:  # Ctrl-C is no error; a SIGTERM has its own status
@@ -497,11 +631,28 @@ def main(argv: Sequence[str] | None = None) -> int:
                     os.environ["SBW_ALLOW_OUTSIDE_FMUS"] = allow_outside
 
 
+def run_command_line(argv: Sequence[str] | None = None) -> int:
+    """:func:`main`, with a bug said as one: an exception that is none of the project's own errors
+    (a ``KeyError`` or ``ValueError`` included) prints its traceback and a last line
+    ``sbw-fusion COMMAND: internal error ...``, and the exit status is 1."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        return main(argv)
+    except Exception as exc:  # noqa: BLE001 - main reported the project's own errors: this is a bug
+        import traceback
+
+        command = next((a for a in argv if not a.startswith("-")), None)
+        traceback.print_exception(exc, file=sys.stderr)
+        print(f"sbw-fusion{f' {command}' if command else ''}: internal error (a bug in sbw-fusion, not bad input; "
+              f"please report it with the traceback above): {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_INTERNAL_ERROR
+
+
 def console_main() -> None:
     """Entry point: leaves through :func:`sim_harness.cosim.process.exit_now` (FMUs were hosted)."""
     from .cosim.process import run_then_exit
 
-    run_then_exit(main, usage_status=2, crash_status=3)
+    run_then_exit(run_command_line, usage_status=2, crash_status=3)
 
 
 if __name__ == "__main__":

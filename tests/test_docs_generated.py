@@ -2,11 +2,9 @@
 
 The generated blocks and the commands that write them:
 
-- docs/fmu-reference.md, the FMU variable tables: ``python -m fmu_src.document --write docs/fmu-reference.md``;
-- docs/results.md, the paper's reproduction:
-  ``python -m sim_harness.studies.paper_report --readme docs/results.md results/paper``;
-- README.md, its summary of that block:
-  ``python -m sim_harness.studies.paper_report --summary README.md results/paper``;
+- docs/fmu-reference.md, the FMU variable tables: ``sbw-fusion fmu-tables --write docs/fmu-reference.md``;
+- docs/results.md, the paper's reproduction: ``sbw-fusion paper-docs --readme docs/results.md results/paper``;
+- README.md, its summary of that block: ``sbw-fusion paper-docs --summary README.md results/paper``;
 - docs/performance.md, the ``make bench`` table: ``benchmarks/run_all.py`` (``--docs-only``: from
   ``benchmarks/results/latest.json``).
 
@@ -37,7 +35,7 @@ def test_fmu_reference_lists_every_fmu_variable_with_its_unit(plant_fmus) -> Non
     tables = block(DOCS / "fmu-reference.md", BEGIN, END)
     fmu_dir = next(iter(plant_fmus.values())).parent
     assert tables.strip() == variable_tables(fmu_dir).strip(), (
-        "stale: run python -m fmu_src.document --write docs/fmu-reference.md"
+        "stale: run sbw-fusion fmu-tables --write docs/fmu-reference.md"
     )
 
 
@@ -56,7 +54,7 @@ def test_readme_summary_is_rendered_from_the_results_page() -> None:
     summary = block(README, SUMMARY_START, SUMMARY_END)
     expected = headline(block(DOCS / "results.md", README_START, README_END))
     assert summary.strip() == expected.strip(), (
-        "stale: run python -m sim_harness.studies.paper_report --summary README.md docs/results.md"
+        "stale: run sbw-fusion paper-docs --summary README.md docs/results.md"
     )
 
 
@@ -80,11 +78,12 @@ def test_headline_reads_the_tables_of_the_block() -> None:
 
 
 def test_summary_command_writes_the_readme_block(tmp_path) -> None:
-    from sim_harness.studies.paper_report import README_END, README_START, SUMMARY_END, SUMMARY_START, headline, main
+    from sim_harness.cli import main
+    from sim_harness.studies.paper_report import README_END, README_START, SUMMARY_END, SUMMARY_START, headline
 
     readme = tmp_path / "README.md"
     readme.write_text(f"# x\n\n{SUMMARY_START}\nold\n{SUMMARY_END}\n\nrest\n", encoding="utf-8")
-    assert main(["--summary", str(readme), str(DOCS / "results.md")]) == 0
+    assert main(["paper-docs", "--summary", str(readme), str(DOCS / "results.md")]) == 0
     expected = headline(block(DOCS / "results.md", README_START, README_END))
     assert block(readme, SUMMARY_START, SUMMARY_END).strip() == expected.strip()
     assert readme.read_text(encoding="utf-8").endswith("\n\nrest\n")

@@ -344,7 +344,7 @@ def test_batched_get_and_set_keep_every_check_on_a_repeated_batch():
     """get_real/set_real remember a checked list of references (the master repeats its batches
     every step): a repeated batch still reads current values, still names a value that is not a
     number, and still refuses a parameter after initialisation and a wrong type."""
-    from fmu_src.slave_base import FmuCallError
+    from fmu_src.slave_base import SlaveCallError
 
     module = load_model_module()
     slave = module.FirstOrder(instance_name="batch")
@@ -359,17 +359,17 @@ def test_batched_get_and_set_keep_every_check_on_a_repeated_batch():
         slave.do_step(slave._sbw_time, H)
         assert slave.get_real([vr["y"], vr["p11"], vr["y"]]) == [slave.y, slave.p11, slave.y]
         assert slave.get_integer([vr["step_count"]]) == [slave.step_count]
-    with pytest.raises(FmuCallError, match="parameter 'gain' is fixed after initialization"):
+    with pytest.raises(SlaveCallError, match="parameter 'gain' is fixed after initialization"):
         slave.set_real([vr["gain"], vr["u"]], [4.0, 0.5])  # the same batch, remembered before init
     assert (slave.gain, slave.u) == (3.0, 0.5)  # all or nothing: u was not set either
     slave._sbw_state = "stepComplete"  # (each failure puts it in the state error; go on here)
     slave.set_real([vr["u"]], [0.25])
     slave.set_real([vr["u"]], [0.75])
     assert slave.u == 0.75
-    with pytest.raises(FmuCallError, match="is a int, not a float"):
+    with pytest.raises(SlaveCallError, match="is a int, not a float"):
         slave.get_real([vr["step_count"]])  # remembered as an Integer batch, not a Real one
     slave.y = None  # a model bug: the remembered batch must still name the variable
-    with pytest.raises(FmuCallError, match="cannot read 'y'"):
+    with pytest.raises(SlaveCallError, match="cannot read 'y'"):
         slave.get_real([vr["y"], vr["p11"], vr["y"]])
 
 

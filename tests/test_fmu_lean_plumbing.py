@@ -17,7 +17,7 @@ import pytest
 
 from fmu_src.fast_path import Mirror
 from fmu_src.slave_base import SbwSlave
-from fmu_src.values import FmuCallError
+from fmu_src.values import SlaveCallError
 from fmu_src.vehicle_plant import VehiclePlant
 
 
@@ -96,7 +96,7 @@ def test_a_non_finite_output_anywhere_is_caught_and_named(position, bad):
     name = real_outputs(slave)[position]
     setattr(slave, name, bad)
     assert mirror.push_outputs(slave) is False
-    with pytest.raises(FmuCallError, match=f"output '{name}' is {bad!r}"):
+    with pytest.raises(SlaveCallError, match=f"output '{name}' is {bad!r}"):
         slave._check_outputs()
 
 
@@ -113,7 +113,7 @@ def test_an_output_that_is_not_a_number_fails_the_push(bad):
     slave, mirror = started(Plant)
     slave.yaw = bad
     assert mirror.push_outputs(slave) is False
-    with pytest.raises(FmuCallError, match=re.escape(f"output 'yaw' is {bad!r}")):
+    with pytest.raises(SlaveCallError, match=re.escape(f"output 'yaw' is {bad!r}")):
         slave._check_outputs()
 
 
@@ -146,7 +146,7 @@ def test_a_property_cannot_be_mirrored():
 @pytest.mark.parametrize("size", [0.0, -1e-3, math.nan, math.inf, -math.inf, 1.0 + 1e-12])
 def test_do_step_refuses_a_step_size_outside_its_range(size):
     slave, _ = started(Plant)
-    with pytest.raises(FmuCallError, match="communication step size .* must be > 0 and at most 1.0 s"):
+    with pytest.raises(SlaveCallError, match="communication step size .* must be > 0 and at most 1.0 s"):
         slave.do_step(0.0, size)
     assert slave._sbw_state == "error"
 
@@ -167,13 +167,13 @@ def test_do_step_holds_the_communication_point_to_its_tolerance(expected, offset
         assert slave.do_step(point, 1e-3) is True
         assert slave._sbw_time == point + 1e-3
     else:
-        with pytest.raises(FmuCallError, match="does not match the end of the last step"):
+        with pytest.raises(SlaveCallError, match="does not match the end of the last step"):
             slave.do_step(point, 1e-3)
 
 
 def test_do_step_keeps_the_state_chart():
     slave = Plant(instance_name="chart")
-    with pytest.raises(FmuCallError, match="fmi2DoStep: not allowed in the state instantiated"):
+    with pytest.raises(SlaveCallError, match="fmi2DoStep: not allowed in the state instantiated"):
         slave.do_step(0.0, 1e-3)
-    with pytest.raises(FmuCallError, match="not allowed in the state error .* reset it"):
+    with pytest.raises(SlaveCallError, match="not allowed in the state error .* reset it"):
         slave.do_step(0.0, 1e-3)

@@ -306,7 +306,7 @@ def test_the_c_plant_follows_the_python_on_an_uneven_road(lib, case, record_prop
 
 def test_the_generated_header_is_current():
     assert csrc_gen.HEADER.read_text(encoding="utf-8") == csrc_gen.generate(), (
-        "vehicle_models/csrc/sbw_plant_constants.h is stale: run python -m vehicle_models.csrc_gen")
+        "vehicle_models/csrc/sbw_plant_constants.h is stale: run sbw-fusion plant-constants")
 
 
 def test_the_magic_formula_unpacks_the_constants_in_the_declared_order():

@@ -18,15 +18,17 @@ The header is committed (pip's isolated build of the extension cannot import num
 modules need); ``tests/test_native_vehicle.py`` checks that it is current. After changing a
 declaration, rewrite it with::
 
-    python -m vehicle_models.csrc_gen
+    sbw-fusion plant-constants
+
+(The header's own comment still names ``python -m vehicle_models.csrc_gen``: that text is part
+of the native plant FMU's sources, and so of its GUID and of the calibration's inputs key; it
+changes with the next recalibration.)
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
-import sys
 from pathlib import Path
 
 HEADER = Path(__file__).resolve().parent / "csrc" / "sbw_plant_constants.h"
@@ -175,24 +177,3 @@ def generate() -> str:
                     "read_tir: X([UNITS] key, the accepted values, lower case, separated by |)")
     out += ["#endif /* SBW_PLANT_CONSTANTS_H */", ""]
     return "\n".join(out)
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m vehicle_models.csrc_gen", description=__doc__.split("\n")[0])
-    parser.add_argument("--check", action="store_true", help="only check that the header is current (exit 1 if not)")
-    args = parser.parse_args(argv)
-    text = generate()
-    current = HEADER.read_text(encoding="utf-8") if HEADER.exists() else ""
-    if args.check:
-        if current != text:
-            print(f"{HEADER} is not current: run python -m vehicle_models.csrc_gen", file=sys.stderr)
-            return 1
-        return 0
-    if current != text:
-        HEADER.write_text(text, encoding="utf-8")
-        print(f"wrote {HEADER}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

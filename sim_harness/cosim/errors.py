@@ -11,6 +11,9 @@ from __future__ import annotations
 #: incomplete); bad input (nothing run, nothing written); interrupted (Ctrl-C); terminated
 #: (SIGTERM). The last two are the shell's 128 + the signal.
 EXIT_OK, EXIT_INCOMPLETE, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
+#: An internal error (an exception that is none of the project's own: a bug, not bad input)
+#: ends the command as a failed run does: it did not do its work.
+EXIT_INTERNAL_ERROR = EXIT_INCOMPLETE
 
 
 class HarnessError(Exception):

@@ -17,8 +17,9 @@ from .fmus import make_callbacks
 from .system import CTYPES, FUNC, STATUS
 
 
-class FmuCallError(FMICallException, RunError):
-    """An FMU call of instance ``instance`` returned ``status`` > fmi2Warning."""
+class InstanceCallError(FMICallException, RunError):
+    """An FMU call of instance ``instance`` returned ``status`` > fmi2Warning (the host's side;
+    inside a Python FMU, the failure is :class:`fmu_src.values.SlaveCallError`)."""
 
     def __init__(self, instance: Instance, function: str, status: int) -> None:
         super().__init__(function, status)
@@ -59,12 +60,12 @@ class Buffer:
     def get(self) -> None:
         status = self.get_fn(*self.args)
         if status > 1:
-            raise FmuCallError(self.inst, f"fmi2Get{FUNC[self.typ]}", status)
+            raise InstanceCallError(self.inst, f"fmi2Get{FUNC[self.typ]}", status)
 
     def set(self) -> None:
         status = self.set_fn(*self.args)
         if status > 1:
-            raise FmuCallError(self.inst, f"fmi2Set{FUNC[self.typ]}", status)
+            raise InstanceCallError(self.inst, f"fmi2Set{FUNC[self.typ]}", status)
 
 
 class Instance:
@@ -102,7 +103,7 @@ class Instance:
         try:
             getattr(self.fmu, method)(*args, **kwargs)
         except FMICallException as exc:
-            raise FmuCallError(self, exc.function, exc.status) from None
+            raise InstanceCallError(self, exc.function, exc.status) from None
 
     def set(self, v, value: Any) -> None:
         vr = [v.valueReference]

@@ -264,8 +264,8 @@ def declared_ranges(v) -> list[tuple[str, Any]]:
 
 def check_range(v, value: Any) -> Any:
     """``value`` (already of ``v``'s type, :func:`sim_harness.cosim.system.coerce`) if it is in
-    every range the FMU declares for ``v``; else ValueError naming the value and the range."""
+    every range the FMU declares for ``v``; else InputError (a ValueError) naming the value and the range."""
     for allowed, ok in declared_ranges(v):
         if not ok(value):
-            raise ValueError(f"{value!r} is outside the range the FMU declares for it: allowed {allowed}")
+            raise InputError(f"{value!r} is outside the range the FMU declares for it: allowed {allowed}")
     return value

@@ -76,6 +76,7 @@ import numpy as np
 
 from . import interrupts
 from .archive import UnsafeArchiveError
+from .errors import InputError
 from .fmus import extracted, file_sha256, make_callbacks, max_step_size, read_fmu_description, variable_unit
 from .instances import POOL, Instance
 from .limits import check_run
@@ -87,12 +88,12 @@ from .system import ALGORITHMS, Component, Connection, SystemDefinitionError, ch
 def _grid(start_time: float, stop_time: float, step_size: float, output_interval: float | None) -> tuple[int, int]:
     for name, value in (("start_time", start_time), ("stop_time", stop_time), ("step_size", step_size)):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ValueError(f"{name} = {value!r}: allowed a finite number of seconds")
+            raise InputError(f"{name} = {value!r}: allowed a finite number of seconds")
     if not step_size > 0.0:
-        raise ValueError(f"step_size = {step_size!r} s: allowed (0, inf) s")
+        raise InputError(f"step_size = {step_size!r} s: allowed (0, inf) s")
     n_steps = int(round((stop_time - start_time) / step_size))
     if n_steps < 1 or abs(start_time + n_steps * step_size - stop_time) > 1e-9 * max(1.0, abs(stop_time)):
-        raise ValueError(
+        raise InputError(
             f"stop_time - start_time = {stop_time - start_time!r} s is not a positive multiple of "
             f"step_size = {step_size!r} s"
         )
@@ -100,7 +101,7 @@ def _grid(start_time: float, stop_time: float, step_size: float, output_interval
         return n_steps, 1
     every = int(round(output_interval / step_size)) if output_interval > 0 else 0
     if every < 1 or abs(every * step_size - output_interval) > 1e-9 * output_interval:
-        raise ValueError(f"output_interval = {output_interval!r} s: allowed a positive multiple of "
+        raise InputError(f"output_interval = {output_interval!r} s: allowed a positive multiple of "
                          f"step_size = {step_size!r} s")
     return n_steps, every
 
@@ -180,11 +181,11 @@ def simulate(
     UnsafeArchiveError
         An FMU archive whose extraction finds what its central directory hid (an entry larger or
         other than it declares): bad input, not a failed run, so no result is returned.
-    ValueError
-        An invalid time grid or algorithm.
+    InputError
+        An invalid time grid or algorithm (a ValueError too).
     """
     if algorithm not in ALGORITHMS:
-        raise ValueError(f"algorithm = {algorithm!r}: allowed {', '.join(ALGORITHMS)}")
+        raise InputError(f"algorithm = {algorithm!r}: allowed {', '.join(ALGORITHMS)}")
     check_run(components, record, start_time, stop_time, step_size, output_interval, where)  # size
     n_steps, every = _grid(start_time, stop_time, step_size, output_interval)
     plan = check_system(components, connections, record, where)
@@ -288,7 +289,7 @@ def simulate_system(
     if stop_time is None:
         stop_time = system.stop_time
         if stop_time is None:
-            raise ValueError(f"{system.path}: no stop time given and no DefaultExperiment stopTime in the system")
+            raise InputError(f"{system.path}: no stop time given and no DefaultExperiment stopTime in the system")
     if step_size is None:
         steps = []
         for c in components:
@@ -296,7 +297,7 @@ def simulate_system(
             if md is not None and md.defaultExperiment is not None and md.defaultExperiment.stepSize:
                 steps.append(float(md.defaultExperiment.stepSize))
         if not steps:
-            raise ValueError(f"{system.path}: no step size given and no FMU declares a default step")
+            raise InputError(f"{system.path}: no step size given and no FMU declares a default step")
         step_size = min(steps)
     return simulate(components, system.connections, stop_time, step_size, record, start_time=start,
                     output_interval=output_interval, algorithm=algorithm, where=str(system.path),

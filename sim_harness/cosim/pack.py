@@ -111,9 +111,9 @@ class _Names:
         self.taken: set[str] = set()
 
     def take(self, name: str) -> str:
-        """Reserve the entry ``name`` (a caller's file); ValueError if it is taken."""
+        """Reserve the entry ``name`` (a caller's file); PackError if it is taken."""
         if name.casefold() in self.taken:
-            raise ValueError(f"archive entry {name} is given twice")
+            raise PackError(f"archive entry {name} is given twice")
         self.taken.add(name.casefold())
         return name
 

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from .errors import InputError
+
 META_KEY = b"sbw_fusion.run"
 FORMATS = (".csv", ".parquet")
 
@@ -107,13 +109,13 @@ def write_result(result, path: str | Path) -> Path:
 
     Raises
     ------
-    ValueError
-        For an extension other than ``.csv`` or ``.parquet``.
+    InputError
+        For an extension other than ``.csv`` or ``.parquet`` (a ValueError too).
     """
     path = Path(path)
     fmt = path.suffix.lower()
     if fmt not in FORMATS:
-        raise ValueError(f"output file {path}: extension '{path.suffix}' is not supported; "
+        raise InputError(f"output file {path}: extension '{path.suffix}' is not supported; "
                          f"allowed {', '.join(FORMATS)}")
     path.parent.mkdir(parents=True, exist_ok=True)
     names = list(result.columns)
@@ -165,9 +167,20 @@ def result_metadata(path: str | Path) -> dict[str, Any] | None:
 
 
 def read_result(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """``(columns, metadata)`` of a result file written by :func:`write_result`."""
+    """``(columns, metadata)`` of a result file written by :func:`write_result`; InputError for
+    a file of another extension or one that cannot be read as such a result (damaged, or not one)."""
     path = Path(path)
     fmt = path.suffix.lower()
+    if fmt not in FORMATS:
+        raise InputError(f"result file {path}: extension '{path.suffix}' is not supported; "
+                         f"allowed {', '.join(FORMATS)}")
+    try:
+        return _read_result(path, fmt)
+    except ValueError as exc:  # pyarrow's ArrowInvalid, numpy's and json's errors: the file, not the code
+        raise InputError(str(exc)) from exc
+
+
+def _read_result(path: Path, fmt: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     if fmt == ".parquet":
         import pyarrow.parquet as pq
 
@@ -175,12 +188,9 @@ def read_result(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]
         raw = (table.schema.metadata or {}).get(META_KEY)
         meta = json.loads(raw) if raw else {}
         return {n: table.column(n).to_numpy() for n in table.column_names}, meta
-    if fmt == ".csv":
-        lines = path.read_text(encoding="utf-8").splitlines()
-        names = lines[0].split(",") if lines else []
-        data = np.loadtxt(lines[1:], delimiter=",", ndmin=2) if len(lines) > 1 else np.empty((0, len(names)))
-        mp = meta_path(path)
-        meta = json.loads(mp.read_text(encoding="utf-8")) if mp.is_file() else {}
-        return {n: data[:, j] for j, n in enumerate(names)}, meta
-    raise ValueError(f"result file {path}: extension '{path.suffix}' is not supported; "
-                     f"allowed {', '.join(FORMATS)}")
+    lines = path.read_text(encoding="utf-8").splitlines()  # .csv
+    names = lines[0].split(",") if lines else []
+    data = np.loadtxt(lines[1:], delimiter=",", ndmin=2) if len(lines) > 1 else np.empty((0, len(names)))
+    mp = meta_path(path)
+    meta = json.loads(mp.read_text(encoding="utf-8")) if mp.is_file() else {}
+    return {n: data[:, j] for j, n in enumerate(names)}, meta

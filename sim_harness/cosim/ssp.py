@@ -365,7 +365,7 @@ def _read_ssd(ssd_file: Path, label: str, check_fmus: bool, trusted: tuple[Path,
 
 def _parse_value(typ: str, text: str | None) -> Any:
     if text is None:
-        raise ValueError("no value attribute")
+        raise InputError("no value attribute")
     if typ == "Real":
         return float(text)
     if typ in ("Integer", "Enumeration"):
@@ -375,7 +375,7 @@ def _parse_value(typ: str, text: str | None) -> Any:
             return True
         if text in ("false", "0"):
             return False
-        raise ValueError(f"'{text}' is not a Boolean (true/false)")
+        raise InputError(f"'{text}' is not a Boolean (true/false)")
     return text
 
 

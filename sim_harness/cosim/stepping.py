@@ -33,7 +33,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
 
 from . import interrupts
-from .instances import FmuCallError, buffers
+from .instances import InstanceCallError, buffers
 from .results import RunResult
 from .system import FUNC, Plan
 
@@ -414,10 +414,10 @@ def run_plan(components, instances, plan: Plan, t0, h, n_steps, every, algorithm
                     fn, c = op.args
                     if (status := fn(c, t_k, h, 1)) > 1:
                         if status != 2 or not _asks_to_stop(op.inst):
-                            raise FmuCallError(op.inst, op.function, status)
+                            raise InstanceCallError(op.inst, op.function, status)
                         stops.append(op.unit)
                 elif (status := op.args[0](*op.args[1:])) > 1:
-                    raise FmuCallError(op.inst, op.function, status)
+                    raise InstanceCallError(op.inst, op.function, status)
             t_next = t0 + (k + 1) * h
             t_stop, first = min((_last_successful_time(order[j], t_k, t_next), j) for j in stops)
             sample(t_stop)
@@ -442,7 +442,7 @@ def run_plan(components, instances, plan: Plan, t0, h, n_steps, every, algorithm
                 if op.kind == Op.DO_STEP and status == 2 and _asks_to_stop(op.inst):
                     finish_stopped_step(k, i)
                     break
-                raise FmuCallError(op.inst, op.function, status)
+                raise InstanceCallError(op.inst, op.function, status)
             interrupts.check()
             if deadline is not None and time.perf_counter() > deadline:
                 raise _TimeoutError
@@ -451,7 +451,7 @@ def run_plan(components, instances, plan: Plan, t0, h, n_steps, every, algorithm
     except FMICallException as exc:
         last = [m for m in log if m.startswith(("[ERROR]", "[FATAL]", "[DISCARD]"))]
         at = f"in the step from t = {t:.9g} s" if phase == "stepping" else "during initialisation"
-        who = f"{exc.instance.name}: " if isinstance(exc, FmuCallError) else ""
+        who = f"{exc.instance.name}: " if isinstance(exc, InstanceCallError) else ""
         error = f"{at}: {who}{exc}" + "".join(f" -- {m}" for m in last[-3:])
     for rows_of_batch, _, idx, rows in history:
         if row > 1:

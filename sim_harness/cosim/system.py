@@ -67,31 +67,31 @@ class Plan:
 
 
 def coerce(v, value: Any) -> Any:
-    """``value`` as the Python type of variable ``v``; ValueError naming the allowed values."""
+    """``value`` as the Python type of variable ``v``; InputError (a ValueError) naming the allowed values."""
     t = v.type
     if t == "Real":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{value!r} is not a number")
+            raise InputError(f"{value!r} is not a number")
         value = float(value)
         if math.isnan(value):
-            raise ValueError("NaN is not a value")
+            raise InputError("NaN is not a value")
         return value
     if t in ("Integer", "Enumeration"):
         if isinstance(value, bool) or not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())):
-            raise ValueError(f"{value!r} is not an integer")
+            raise InputError(f"{value!r} is not an integer")
         value = int(value)
         if not -(2**31) <= value < 2**31:
-            raise ValueError(f"{value} is outside the 32-bit range of an FMI Integer")
+            raise InputError(f"{value} is outside the 32-bit range of an FMI Integer")
         return value
     if t == "Boolean":
         if not isinstance(value, (bool, int)) or value not in (0, 1):
-            raise ValueError(f"{value!r} is not a Boolean (true/false)")
+            raise InputError(f"{value!r} is not a Boolean (true/false)")
         return bool(value)
     if t == "String":
         if not isinstance(value, str):
-            raise ValueError(f"{value!r} is not a string")
+            raise InputError(f"{value!r} is not a string")
         return value
-    raise ValueError(f"type {t} cannot be set")
+    raise InputError(f"type {t} cannot be set")
 
 
 def link_problems(source: tuple[str, str | None, str | None],

@@ -2,13 +2,13 @@
 and vehicle, no estimator), so that a scenario's speed and friction are chosen from the plant's
 motion, never from estimator results.
 
-``python -m sim_harness.studies.drivability SCENARIO.toml [component.variable=value ...]`` prints, for a
-double lane change, the largest deviation from the ISO 3888-1 course's centre line (m), and for
-every manoeuvre the largest |yaw| (rad), the largest rear slip angle (rad), the peak |a_y| as a
-share of mu g, the peak true feedback torque (N.m) and the lowest speed as a share of the target
-speed (1). A lane change's stop time is set to pass the course's end by 1 s. The scenario
-robustness block (``scenarios/evaluation/``) quotes these figures; "drivable" there means a
-deviation below 1 m, |yaw| below 0.3 rad and a rear slip angle below 0.12 rad.
+``sbw-fusion drivability SCENARIO.toml [component.variable=value ...]`` prints, for a double lane
+change, the largest deviation from the ISO 3888-1 course's centre line (m), and for every
+manoeuvre the largest |yaw| (rad), the largest rear slip angle (rad), the peak |a_y| as a share of
+mu g, the peak true feedback torque (N.m) and the lowest speed as a share of the target speed (1).
+A lane change's stop time is set to pass the course's end by 1 s. The scenario robustness block
+(``scenarios/evaluation/``) quotes these figures; "drivable" there means a deviation below 1 m,
+|yaw| below 0.3 rad and a rear slip angle below 0.12 rad.
 
 The course is computed here (a copy of ``vehicle_models.driver.dlc_path``), not imported: the FMUs
 bring their own copy of ``vehicle_models``, and a module of the source tree imported first would
@@ -18,11 +18,10 @@ be the one they run.
 from __future__ import annotations
 
 import dataclasses
-import json
-import sys
 from pathlib import Path
 from typing import Any
 
+from ..cosim.errors import RunError
 from .scenario import load_scenario, simulate_scenario
 
 PLANT = Path(__file__).resolve().parents[2] / "systems" / "sbw_plant.ssd"
@@ -60,7 +59,7 @@ def check(path: str | Path, **extra: Any) -> dict[str, Any]:
     s = dataclasses.replace(s, system=PLANT, parameters=params, stop_time=stop)
     result = simulate_scenario(s, _RECORD)
     if not result.complete:
-        raise RuntimeError(f"{path}: the plant-only run stopped early: {result.error}")
+        raise RunError(f"{path}: the plant-only run stopped early: {result.error}")
     c = result.columns
     out: dict[str, Any] = {}
     if dlc:
@@ -78,25 +77,11 @@ def check(path: str | Path, **extra: Any) -> dict[str, Any]:
     return out
 
 
-def _value(text: str) -> Any:
+def parse_value(text: str) -> Any:
+    """A parameter value given on the command line: an int, else a float, else the text."""
     for kind in (int, float):
         try:
             return kind(text)
         except ValueError:
             pass
     return text
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = sys.argv[1:] if argv is None else argv
-    if not args or any("=" not in a for a in args[1:]):
-        print("usage: python -m sim_harness.studies.drivability SCENARIO.toml [component.variable=value ...]",
-              file=sys.stderr)
-        return 2
-    extra = {k: _value(v) for k, v in (a.split("=", 1) for a in args[1:])}
-    print(json.dumps({"scenario": args[0], "set": extra, **check(args[0], **extra)}))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

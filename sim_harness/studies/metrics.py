@@ -12,7 +12,8 @@ numpy on 1-D arrays: ``t`` in s, ``est`` and ``truth`` in N·m. Only the samples
 - :func:`reduction_percent`: ``100 (e_other - e_fusion) / e_other``.
 - :func:`evaluate`: one row of all of these per estimate.
 
-Bad input raises ValueError naming the argument and the allowed range.
+Bad input raises SamplesError (an InputError, and so a ValueError) naming the argument and the
+allowed range.
 """
 
 from __future__ import annotations
@@ -22,10 +23,15 @@ from typing import Any
 
 import numpy as np
 
-from ..cosim.errors import HarnessError
+from ..cosim.errors import HarnessError, InputError
 
 #: relative deviation of a sample interval from the mean interval still counted as uniform
 UNIFORM_RTOL = 1e-6
+
+
+class SamplesError(InputError):
+    """Samples or settings a metric is not defined for (the message names which and what is
+    allowed): bad input, e.g. a log's reference channel with a NaN or a settling time past the end."""
 
 
 class LagUndefinedError(HarnessError, ValueError):
@@ -38,12 +44,12 @@ def _samples(name: str, values: Any, n: int | None = None) -> np.ndarray:
     """``values`` as a finite 1-D float array (of length ``n`` if given)."""
     a = np.asarray(values, dtype=float)
     if a.ndim != 1:
-        raise ValueError(f"{name}: allowed a 1-D array of samples, got shape {a.shape}")
+        raise SamplesError(f"{name}: allowed a 1-D array of samples, got shape {a.shape}")
     if n is not None and a.size != n:
-        raise ValueError(f"{name} has {a.size} samples: allowed the same length as t ({n})")
+        raise SamplesError(f"{name} has {a.size} samples: allowed the same length as t ({n})")
     bad = np.flatnonzero(~np.isfinite(a))
     if bad.size:
-        raise ValueError(f"{name}[{bad[0]}] = {a[bad[0]]}: allowed finite values ({bad.size} non-finite samples)")
+        raise SamplesError(f"{name}[{bad[0]}] = {a[bad[0]]}: allowed finite values ({bad.size} non-finite samples)")
     return a
 
 
@@ -51,17 +57,18 @@ def _window(t: Any, est: Any, truth: Any, settle: float) -> tuple[np.ndarray, np
     """The samples of ``t``, ``est``, ``truth`` with ``t - t[0] >= settle``, after checking them."""
     t = _samples("t", t)
     if t.size < 2:
-        raise ValueError(f"t has {t.size} samples: allowed at least 2")
+        raise SamplesError(f"t has {t.size} samples: allowed at least 2")
     if np.any(np.diff(t) <= 0.0):
-        raise ValueError("t: allowed strictly increasing times, s")
+        raise SamplesError("t: allowed strictly increasing times, s")
     truth = _samples("truth", truth, t.size)
     est = _samples("est", est, t.size)
     span = t[-1] - t[0]
     if not np.isfinite(settle) or not 0.0 <= settle < span:
-        raise ValueError(f"settle = {settle!r} s: allowed [0, {span:g}) s (the time from the first to the last sample)")
+        raise SamplesError(
+            f"settle = {settle!r} s: allowed [0, {span:g}) s (the time from the first to the last sample)")
     keep = t - t[0] >= settle
     if np.count_nonzero(keep) < 2:
-        raise ValueError(f"settle = {settle!r} s leaves {np.count_nonzero(keep)} sample(s): allowed a window of "
+        raise SamplesError(f"settle = {settle!r} s leaves {np.count_nonzero(keep)} sample(s): allowed a window of "
                          f"at least 2 samples, i.e. settle in [0, {t[-2] - t[0]:g}] s")
     return t[keep], est[keep], truth[keep]
 
@@ -103,12 +110,12 @@ def amplitude_error(t: Any, est: Any, truth: Any, settle: float = 0.0) -> float:
 
 
 def _sample_interval(t: np.ndarray) -> float:
-    """The interval of uniformly sampled ``t``, s; ValueError if the sampling is not uniform."""
+    """The interval of uniformly sampled ``t``, s; SamplesError if the sampling is not uniform."""
     steps = np.diff(t)
     dt = (t[-1] - t[0]) / (t.size - 1)
     worst = int(np.argmax(np.abs(steps - dt)))
     if abs(steps[worst] - dt) > UNIFORM_RTOL * dt:
-        raise ValueError(f"t: allowed uniform sampling (intervals within {UNIFORM_RTOL:g} of {dt:g} s), but "
+        raise SamplesError(f"t: allowed uniform sampling (intervals within {UNIFORM_RTOL:g} of {dt:g} s), but "
                          f"t[{worst + 1}] - t[{worst}] = {steps[worst]:g} s; resample first")
     return float(dt)
 
@@ -162,7 +169,7 @@ def lag(t: Any, est: Any, truth: Any, settle: float = 0.0, max_lag: float = 0.5)
     Parameters
     ----------
     t
-        Sample times, s: uniformly spaced (ValueError otherwise).
+        Sample times, s: uniformly spaced (SamplesError otherwise).
     est, truth
         Estimate and truth at ``t``, N·m.
     settle
@@ -178,18 +185,20 @@ def lag(t: Any, est: Any, truth: Any, settle: float = 0.0, max_lag: float = 0.5)
 
     Raises
     ------
-    ValueError
+    SamplesError
         Bad samples or ``settle``; non-uniform sampling; ``max_lag`` shorter than one sample
-        interval or longer than half the window; an estimate or truth constant over the window;
-        the correlation peak at the edge of the searched range (widen ``max_lag``).
+        interval or longer than half the window.
+    LagUndefinedError
+        An estimate or truth constant over the window; the correlation peak at the edge of the
+        searched range (widen ``max_lag``).
     """
     t_w, e, g = _window(t, est, truth, settle)
     dt = _sample_interval(t_w)
     if not np.isfinite(max_lag) or max_lag < dt:
-        raise ValueError(f"max_lag = {max_lag!r} s: allowed [{dt:g}, inf) s (at least one sample interval)")
+        raise SamplesError(f"max_lag = {max_lag!r} s: allowed [{dt:g}, inf) s (at least one sample interval)")
     k_max = int(np.floor(max_lag / dt * (1.0 + 1e-12)))
     if 2 * k_max >= e.size:
-        raise ValueError(f"max_lag = {max_lag!r} s: allowed up to half the window after settle "
+        raise SamplesError(f"max_lag = {max_lag!r} s: allowed up to half the window after settle "
                          f"({(e.size - 1) * dt / 2:g} s)")
     for name, x in (("est", e), ("truth", g)):
         if np.ptp(x) == 0.0:
@@ -217,9 +226,9 @@ def lag_percent_of_period(lag_s: float, frequency_hz: float) -> float:
         Frequency of the sine, Hz, in (0, inf).
     """
     if not np.isfinite(lag_s):
-        raise ValueError(f"lag_s = {lag_s!r} s: allowed a finite number of seconds")
+        raise SamplesError(f"lag_s = {lag_s!r} s: allowed a finite number of seconds")
     if not np.isfinite(frequency_hz) or not frequency_hz > 0.0:
-        raise ValueError(f"frequency_hz = {frequency_hz!r} Hz: allowed (0, inf) Hz")
+        raise SamplesError(f"frequency_hz = {frequency_hz!r} Hz: allowed (0, inf) Hz")
     return 100.0 * lag_s * frequency_hz
 
 
@@ -234,9 +243,9 @@ def reduction_percent(e_other: float, e_fusion: float) -> float:
         The fusion estimator's error in the same unit, in [0, inf).
     """
     if not np.isfinite(e_other) or not e_other > 0.0:
-        raise ValueError(f"e_other = {e_other!r}: allowed (0, inf)")
+        raise SamplesError(f"e_other = {e_other!r}: allowed (0, inf)")
     if not np.isfinite(e_fusion) or e_fusion < 0.0:
-        raise ValueError(f"e_fusion = {e_fusion!r}: allowed [0, inf)")
+        raise SamplesError(f"e_fusion = {e_fusion!r}: allowed [0, inf)")
     return 100.0 * (e_other - e_fusion) / e_other
 
 
@@ -270,10 +279,10 @@ def evaluate(t: Any, truth: Any, estimates: Mapping[str, Any], settle: float,
         ``amplitude_error`` (N·m).
     """
     if not estimates:
-        raise ValueError("estimates is empty: allowed a mapping of at least one method name to samples")
+        raise SamplesError("estimates is empty: allowed a mapping of at least one method name to samples")
     if frequency is not None:
         if not np.isfinite(frequency) or not frequency > 0.0:
-            raise ValueError(f"frequency = {frequency!r} Hz: allowed (0, inf) Hz or None")
+            raise SamplesError(f"frequency = {frequency!r} Hz: allowed (0, inf) Hz or None")
         t_w, _, _ = _window(t, truth, truth, settle)
         max_lag = min(max_lag, 0.5 / frequency - _sample_interval(t_w))
     rows = []
@@ -291,6 +300,6 @@ def evaluate(t: Any, truth: Any, estimates: Mapping[str, Any], settle: float,
                 "lag_percent": None if frequency is None or lag_s is None else lag_percent_of_period(lag_s, frequency),
                 "amplitude_error": amplitude_error(t, est, truth, settle),
             })
-        except ValueError as exc:
-            raise ValueError(f"estimate {method!r}: {exc}") from None
+        except SamplesError as exc:
+            raise SamplesError(f"estimate {method!r}: {exc}") from None
     return rows

@@ -276,13 +276,13 @@ class PaperResult:
 
 
 def build_fmus(dest: Path, log) -> None:
-    """``python -m fmu_src.build --dest DEST`` in a child process (as ``make fmus`` does): a build
-    after FMUs were loaded in this process would see pythonfmu's state from the loaded ones."""
+    """``sbw-fusion build --dest DEST`` in a child process (as ``make fmus`` does): a build after
+    FMUs were loaded in this process would see pythonfmu's state from the loaded ones."""
     import subprocess
     import sys
 
     log(f"paper: building the FMUs into {dest}")
-    done = subprocess.run([sys.executable, "-m", "fmu_src.build", "--dest", str(dest)], cwd=REPO,
+    done = subprocess.run([sys.executable, "-m", "sim_harness.cli", "build", "--dest", str(dest)], cwd=REPO,
                           capture_output=True, text=True)
     if done.returncode != 0:
         raise RuntimeError(f"building the FMUs into {dest} failed:\n{done.stdout[-2000:]}{done.stderr[-2000:]}")

@@ -12,12 +12,12 @@ fusion on every evaluation scenario (the paper's eight and the robustness block)
 from __future__ import annotations
 
 import re
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..cosim.errors import InputError
 from ..cosim.results import atomic_write, read_result
 from .paper import PAPER_SCENARIOS
 from .report import _save, _table
@@ -587,6 +587,13 @@ SUMMARY_START, SUMMARY_END = "<!-- paper-summary:start -->", "<!-- paper-summary
 RESULTS_DOC = "docs/results.md"
 #: the methods the summary averages, as the Table 2 analogue names them
 SUMMARY_METHODS = ("DR", "DO", "fusion_paper", "fusion", "oracle")
+#: the command that copies a run's block into docs/results.md (``sbw-fusion paper-docs``), as the block names it
+README_COMMAND = "sbw-fusion paper-docs --readme"
+
+
+class ResultsBlockError(InputError):
+    """A file without the paper-results (or paper-summary) markers, or a paper-results block
+    without the tables the README's summary reads."""
 
 
 def readme_summary(report: str, wall_time_s: float) -> str:
@@ -596,13 +603,13 @@ def readme_summary(report: str, wall_time_s: float) -> str:
     body = re.sub(r"^(#+) ", lambda mo: "#" + mo.group(1) + " ", body, flags=re.MULTILINE)
     return (f"Latest run: `sbw-fusion paper --out results/paper` ({wall_time_s:.0f} s wall time on this "
             "2-core machine, FMUs built, calibration current), copied here by "
-            f"`python -m sim_harness.studies.paper_report --readme {RESULTS_DOC} results/paper`.\n\n"
+            f"`{README_COMMAND} {RESULTS_DOC} results/paper`.\n\n"
             + body.rstrip() + "\n")
 
 
 def _block(text: str, start: str, end: str, where: object) -> tuple[str, str, str]:
     if start not in text or end not in text:
-        raise ValueError(f"{where}: no {start} ... {end} block")
+        raise ResultsBlockError(f"{where}: no {start} ... {end} block")
     head, rest = text.split(start, 1)
     body, tail = rest.split(end, 1)
     return head, body, tail
@@ -620,7 +627,7 @@ def _markdown_table(text: str, first_header: str) -> list[dict[str, str]]:
                     break
                 rows.append(dict(zip(header, (c.strip() for c in row.strip("|").split("|")), strict=True)))
             return rows
-    raise ValueError(f"no table with the header '| {first_header} |'")
+    raise ResultsBlockError(f"no table with the header '| {first_header} |'")
 
 
 def headline(block: str, link: str = RESULTS_DOC) -> str:
@@ -628,11 +635,13 @@ def headline(block: str, link: str = RESULTS_DOC) -> str:
     the mean RMSE and mean maximum error over the Table 2 analogue's scenarios, the claims that
     hold, and the wall time, each read from the block itself."""
     wall = re.search(r"\((\d+) s wall time", block)
+    if "Table 2 analogue" not in block:
+        raise ResultsBlockError("the paper-results block has no Table 2 analogue or no claims")
     table2 = block[block.index("Table 2 analogue"):]
     rows = _markdown_table(table2, "scenario")
     claims = _markdown_table(block, "scenario")
     if not rows or not claims:
-        raise ValueError("the paper-results block has no Table 2 analogue or no claims")
+        raise ResultsBlockError("the paper-results block has no Table 2 analogue or no claims")
 
     def mean(method: str, what: str) -> str:
         values = [float(r[f"{method} {what} (N.m)"]) for r in rows if r[f"{method} {what} (N.m)"] != "-"]
@@ -668,7 +677,8 @@ def write_readme(readme: Path, run_dir: Path) -> None:
     text = readme.read_text(encoding="utf-8")
     head, _, tail = _block(text, README_START, README_END, readme)
     summary = (run_dir / "summary.md").read_text(encoding="utf-8")
-    summary = re.sub(r"(paper_report --readme )\S+", lambda mo: mo.group(1) + readme.as_posix(), summary, count=1)
+    summary = re.sub(f"({re.escape(README_COMMAND)} )\\S+", lambda mo: mo.group(1) + readme.as_posix(), summary,
+                     count=1)
     new = f"{head}{README_START}\n{summary}{README_END}{tail}"
     atomic_write(readme, lambda tmp: tmp.write_text(new, encoding="utf-8"))
 
@@ -681,33 +691,3 @@ def write_summary(readme: Path, source: Path) -> None:
     new = f"{head}{SUMMARY_START}\n{headline(_results_block(source))}{SUMMARY_END}{tail}"
     atomic_write(readme, lambda tmp: tmp.write_text(new, encoding="utf-8"))
 
-
-def main(argv: list[str] | None = None) -> int:
-    import argparse
-
-    parser = argparse.ArgumentParser(
-        prog="python -m sim_harness.studies.paper_report",
-        description="copy a paper run's tables into docs/results.md (--readme) and its headline figures "
-                    "into the README (--summary)")
-    parser.add_argument("--readme", type=Path, help="the file with the paper-results markers: docs/results.md")
-    parser.add_argument("--summary", type=Path, help="the file with the paper-summary markers: README.md")
-    parser.add_argument("run_dir", type=Path, help="a folder written by sbw-fusion paper (for --summary alone, "
-                        "also a file with the paper-results block, such as docs/results.md)")
-    args = parser.parse_args(argv)
-    if not (args.readme or args.summary):
-        parser.error("give --readme FILE, --summary FILE or both")
-    try:
-        if args.readme:
-            write_readme(args.readme, args.run_dir)
-            print(f"wrote {args.readme}")
-        if args.summary:
-            write_summary(args.summary, args.run_dir)
-            print(f"wrote {args.summary}")
-    except (OSError, ValueError) as exc:
-        print(f"error: {exc} (run `sbw-fusion paper --out {args.run_dir}` first)", file=sys.stderr)
-        return 2
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

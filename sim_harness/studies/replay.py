@@ -129,6 +129,15 @@ def read_log(path: str | Path, channels: list[str]) -> dict[str, tuple[np.ndarra
     suffix = path.suffix.lower()
     if suffix not in LOG_SUFFIXES:
         raise ReplayError(f"log {path}: unknown format {suffix!r}; allowed: {', '.join(LOG_SUFFIXES)}")
+    try:
+        return _read_log(path, suffix, channels)
+    except ReplayError:
+        raise
+    except ValueError as exc:  # the readers' own (not UTF-8, ragged rows, not Parquet): the log, not the code
+        raise ReplayError(str(exc)) from exc
+
+
+def _read_log(path: Path, suffix: str, channels: list[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     if suffix in (".mf4", ".mdf"):
         from asammdf import MDF

@@ -38,5 +38,5 @@ def test_exit_statuses() -> None:
     assert exit_status(RunError("x")) == EXIT_INCOMPLETE == 1
     assert exit_status(KeyboardInterrupt()) == 130
     assert exit_status(Interrupted(signal.SIGINT)) == 130 and exit_status(Interrupted(signal.SIGTERM)) == 143
-    assert exit_status(RuntimeError("a bug")) is None  # not ours: a traceback, exit 3
+    assert exit_status(RuntimeError("a bug")) is None  # not ours: a bug, its traceback, exit 1 (internal error)
     assert isinstance(InputError("x"), ValueError)  # callers that catch ValueError still do
