@@ -153,3 +153,36 @@ def test_fmu_state_through_the_shim_is_bit_identical(model):
     inst.fmu.freeFMUstate(copy_of_state)
     inst.fmu.freeFMUstate(state)
     inst.free()
+
+
+# --- a Python host's exit ------------------------------------------------------------------
+
+#: A child that hosts the bench's four pythonfmu FMUs through fmpy (scipy and filterpy imported,
+#: as the estimator imports them), then leaves as any Python program does: through ``exit()``,
+#: Python's finalisation and the C exit handlers, not ``os._exit``.
+EXIT_HOST = """
+import sys
+import filterpy.kalman, scipy.stats
+from sim_harness.cosim.master import simulate_system
+from sim_harness.cosim.ssp import load_system
+with load_system(sys.argv[1]) as system:
+    result = simulate_system(system, 0.05, 0.001)
+print("rows", len(result.columns["time"]), result.complete)
+"""
+
+
+def test_a_python_host_of_the_fmus_exits_normally(plant_fmus, tmp_path):
+    """pythonfmu 0.7.0's binary freed its state in exit() and then used it (a use-after-free that
+    aborted ``make demo`` at exit, "corrupted double-linked list"), and a Python finalised inside
+    exit() crashed in scipy's _uarray. The shim releases that state from an exit handler while it
+    is alive (see the top of fmi2_shim.c), so a host leaves normally: the test session itself
+    does (tests/conftest.py no longer leaves through os._exit). Several runs: a heap corruption
+    shows or not depending on the heap's layout."""
+    from session_systems import system_on
+
+    ssd = system_on("sbw_hil_python.ssd", plant_fmus, tmp_path)
+    for _ in range(3):
+        done = subprocess.run([sys.executable, "-X", "faulthandler", "-c", EXIT_HOST, str(ssd)],
+                              capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr[-3000:]
+        assert done.stdout.split() == ["rows", "51", "True"] and "corrupted" not in done.stderr
