@@ -29,8 +29,8 @@ class FmuCallError(FMICallException, RunError):
 # The FMI functions the master calls every step, declared with plain pointers: ctypes converts a
 # c_void_p argument much faster than an array passed for a POINTER(c_double), and the arguments
 # are built once per batch.
-_GET_SET = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)
-_DO_STEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+GET_SET = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p)
+DO_STEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
 
 
 def _raw(fmu, name: str, prototype):
@@ -51,8 +51,8 @@ class Buffer:
         self.array = np.ctypeslib.as_array(self.values)
         self.args = (inst.component_arg, ctypes.c_void_p(ctypes.addressof(self.vr)), ctypes.c_size_t(self.n),
                      ctypes.c_void_p(ctypes.addressof(self.values)))
-        self.get_fn = _raw(inst.fmu, "fmi2Get" + FUNC[typ], _GET_SET)
-        self.set_fn = _raw(inst.fmu, "fmi2Set" + FUNC[typ], _GET_SET)
+        self.get_fn = _raw(inst.fmu, "fmi2Get" + FUNC[typ], GET_SET)
+        self.set_fn = _raw(inst.fmu, "fmi2Set" + FUNC[typ], GET_SET)
         self.typ = typ
         self.inst = inst
 
@@ -95,7 +95,7 @@ class Instance:
         self.fmu.instantiate(callbacks=self.callbacks, loggingOn=True)
         self.instantiated = True
         self.component_arg = ctypes.c_void_p(self.fmu.component)
-        self.do_step = _raw(self.fmu, "fmi2DoStep", _DO_STEP)
+        self.do_step = _raw(self.fmu, "fmi2DoStep", DO_STEP)
 
     def call(self, method: str, *args, **kwargs) -> None:
         """An fmpy call (``setupExperiment``, ...); a failure is tagged with this instance."""

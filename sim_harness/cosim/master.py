@@ -76,11 +76,12 @@ import numpy as np
 
 from . import interrupts
 from .archive import UnsafeArchiveError
+from .execution import execute
 from .fmus import extracted, file_sha256, make_callbacks, max_step_size, read_fmu_description, variable_unit
 from .instances import POOL, Instance
 from .limits import check_run
+from .plan import Grid
 from .results import RunResult
-from .stepping import run_plan
 from .system import ALGORITHMS, Component, Connection, SystemDefinitionError, check_system
 
 
@@ -236,8 +237,8 @@ def simulate(
             interrupts.check()
             if error is None:
                 deadline = None if timeout is None else wall + float(timeout)
-                result = run_plan(components, instances, plan, start_time, step_size, n_steps, every, algorithm,
-                                  log, deadline)
+                result = execute(components, instances, plan, Grid(start_time, step_size, n_steps, every), algorithm,
+                                 log, deadline)
             else:
                 result = RunResult(columns={"time": np.empty(0)} | {r: np.empty(0) for r, _, _ in plan.records},
                                    complete=False, log=log, error=error)
