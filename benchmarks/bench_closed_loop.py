@@ -18,9 +18,9 @@ to run, is skipped with its reason. For each system:
   of the stepping alone: (simulated - a tenth of it) / (the difference of the two runs' medians);
   the same for the master's Python loop (``SBW_MASTER_LOOP=python``), interleaved, for comparison;
 - per FMU, the median cost per step of ``fmi2DoStep`` and of the harness's batched
-  ``fmi2Get*``/``fmi2Set*`` calls on it (timed by wrapping the FMI functions the master binds:
-  the wrapping itself adds a little to every call, and the wrapped functions make the master use
-  its Python loop), and the rest (the Python loop, recording).
+  ``fmi2Get*``/``fmi2Set*`` calls on it (timed by wrapping the functions the master's Python
+  stepper calls, so with that stepper: the wrapping itself adds a little to every call), and the
+  rest (the Python loop, recording).
 
 The floors: the trivial FMU (the plain pythonfmu FMU, one input, one output:
 ``benchmarks/fmus/plain_passthrough.py``) and the SbwSlave pass-through (the estimator's
@@ -58,10 +58,10 @@ def shown(path: Path) -> str:
 def main(argv: list[str] | None = None) -> int:
     from bench_estimator_fmu import build_pass_through_fmu, build_plain_fmu
 
-    from sim_harness.cosim import instances
+    from sim_harness.cosim import stepping
     from sim_harness.cosim.master import Component, simulate, simulate_system
     from sim_harness.cosim.ssp import load_system
-    from sim_harness.cosim.stepping import LOOP_ENV
+    from sim_harness.cosim.stepping import LOOP_ENV, Op
     from sim_harness.studies.scenario import load_scenario
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
                            "SbwSlave pass-through (6 in, 8 out)")}
 
     costs: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
-    instance_init, buffer_init = instances.Instance.__init__, instances.Buffer.__init__
+    python_function = stepping.PythonStepper.function
 
     def timed(function, name: str, what: str):
         """``function`` (an FMI function the master calls), adding its time to ``costs``."""
@@ -98,14 +98,11 @@ def main(argv: list[str] | None = None) -> int:
 
         return call
 
-    def timed_instance_init(self, *args, **kwargs):
-        instance_init(self, *args, **kwargs)
-        self.do_step = timed(self.do_step, self.name, "doStep")
-
-    def timed_buffer_init(self, inst, typ, refs):
-        buffer_init(self, inst, typ, refs)
-        self.get_fn = timed(self.get_fn, inst.name, "get")
-        self.set_fn = timed(self.set_fn, inst.name, "set")
+    def timed_function(self, i, fn):
+        """The function of the step program's operation ``i``, timed per FMU and kind of call."""
+        program = self.program
+        what = {Op.DO_STEP: "doStep", Op.GET: "get", Op.SET: "set"}[program.ops[i].kind]
+        return timed(python_function(self, i, fn), program.instances[i].name, what)
 
     scenario = load_scenario(ROOT / "scenarios" / "evaluation" / "dlc_mu08.toml")
     n_steps = round(args.seconds / scenario.step_size)
@@ -153,8 +150,9 @@ def main(argv: list[str] | None = None) -> int:
                     for seconds in (args.seconds, short):
                         walls[label][loop, seconds].append(run(system, seconds))
         os.environ.pop(LOOP_ENV, None)
-        # the master binds the FMI functions when it builds its instances and buffers: wrap them there
-        instances.Instance.__init__, instances.Buffer.__init__ = timed_instance_init, timed_buffer_init
+        # the Python stepper takes the functions it calls from the step program: wrap them there
+        stepping.PythonStepper.function = timed_function
+        os.environ[LOOP_ENV] = "python"
         try:
             for repeat in range(args.repeats):
                 for label, system in alternating(repeat):
@@ -165,7 +163,8 @@ def main(argv: list[str] | None = None) -> int:
                         "rest": total / n_steps - sum(sum(c.values()) for c in per.values())}
                     breakdown[label].append(per)
         finally:
-            instances.Instance.__init__, instances.Buffer.__init__ = instance_init, buffer_init
+            stepping.PythonStepper.function = python_function
+            os.environ.pop(LOOP_ENV, None)
 
     floor_us: dict[str, float] = {}
     for key, (fmu, output, _) in floors.items():

@@ -1,5 +1,5 @@
 """Systems whose FMUs are all native (C, no Python at run time), for the master's tests
-(tests/cosim/test_step_program.py) and benchmark (benchmarks/bench_master.py):
+(tests/cosim/test_steppers.py) and benchmark (benchmarks/bench_master.py):
 SbwTorqueEstimatorNative.fmu and the plain C test blocks of tests/cfmu/blocks.c, with the units
 the estimator's connectors need (cfmu_builder.with_units).
 

@@ -55,3 +55,15 @@ def test_the_architecture_page_lists_the_imports_the_code_has() -> None:
 
 def test_the_engine_imports_nothing_of_the_project() -> None:
     assert import_graph()["sim_harness.cosim"] == set()
+
+
+def test_the_run_loop_modules_import_only_those_listed_before_them() -> None:
+    text = (REPO / "docs" / "architecture.md").read_text(encoding="utf-8")
+    block = text.split("<!-- run-loop:start -->", 1)[1].split("<!-- run-loop:end -->", 1)[0]
+    listed = [name.removesuffix(".py") for name in re.findall(r"^- `(\w+)\.py`", block, re.M)]
+    assert listed == ["plan", "recorder", "stepping", "algorithms", "execution"]
+    for i, name in enumerate(listed):
+        path = REPO / "sim_harness" / "cosim" / f"{name}.py"
+        imported = {node.module for node in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
+                    if isinstance(node, ast.ImportFrom) and node.level == 1 and node.module}
+        assert imported & set(listed) <= set(listed[:i]), (name, sorted(imported & set(listed[i:])))

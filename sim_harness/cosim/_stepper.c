@@ -1,30 +1,31 @@
 /*
- * _stepper.c - the master's stepping loop compiled: an interpreter of the step program that
- * sim_harness/cosim/stepping.py builds once per run (step_program) and that its Python
- * interpreter (python_runner) runs the same way.
+ * _stepper.c - the compiled stepper: it executes the step program, the array of operations an
+ * algorithm of sim_harness/cosim/algorithms.py builds once per run from the plan
+ * (sim_harness/cosim/stepping.py, StepProgram). The Python stepper (stepping.PythonStepper)
+ * executes the same array; tests/cosim/test_steppers.py drives both from one table.
  *
  * The program is a list of operations, in the order they are made in every communication step:
  * copy one connected value from an output buffer into an input buffer, one fmi2Set* or fmi2Get*
  * of a batch of value references, one fmi2DoStep, and the sample (each recorded batch copied
- * whole into its row of a history array, and the time). What Gauss-Seidel and Jacobi mean (which
- * FMU steps first, when the connections transfer, where the sample comes) is in the order of the
- * list, decided in Python; this file only makes the operations. An operation marked `sampled`
- * (the recording's own gets, and the sample itself) is made only in a step that ends with a
- * sample: every `every` steps and after the last step of the run (k + 1 == k_last, which need
- * not be a multiple of `every`). The time of step k is t0 + k h and that of its sample
+ * whole into its row of a history array of the recorder, and the time). What Gauss-Seidel and
+ * Jacobi mean (which FMU steps first, when the connections transfer, where the sample comes) is in
+ * the order of the list, decided in Python; this file only makes the operations. An operation
+ * marked `sampled` (the recording's own gets, and the sample itself) is made only in a step that
+ * ends with a sample: every `every` steps and after the last step of the run (k + 1 == k_last,
+ * which need not be a multiple of `every`). The time of step k is t0 + k h and that of its sample
  * t0 + (k + 1) h, as in the Python.
  *
  * The FMI functions are called through the function pointers of the loaded FMU libraries (fmpy
- * loads them; stepping.py takes their addresses), on the FMUs' own value-reference and value
- * arrays: no Python object is touched per step. The GIL is released while the loop runs (an FMU
- * that needs it, a pythonfmu FMU or a logger callback, takes it itself, as it does when fmpy calls
- * it through ctypes).
+ * loads them; the plan takes their addresses), on the plan's value-reference and value arrays: no
+ * Python object is touched per step. The GIL is released while the loop runs (an FMU that needs
+ * it, a pythonfmu FMU or a logger callback, takes it itself, as it does when fmpy calls it through
+ * ctypes).
  *
  * A call that returns more than fmi2Warning stops the loop at once and is reported by the index
  * of its operation and its status (so fmi2Discard, 2, is told from fmi2Error, 3, and fmi2Fatal,
  * 4); the Python side knows from the operation which FMU and function it was, and raises the
- * error the Python interpreter would have, or, for an fmi2DoStep that returned fmi2Discard from
- * an FMU asking to end the simulation, finishes the step as the Python interpreter does.
+ * error the Python stepper would have, or, for an fmi2DoStep that returned fmi2Discard from an
+ * FMU asking to end the simulation, finishes the step (sim_harness/cosim/execution.py).
  * INTERFACE is the version of run's arguments, of the structures and of the results (stepping.py
  * checks it).
  */
@@ -36,7 +37,7 @@
 typedef int (*GetSetFn)(void *component, const unsigned int *vr, size_t n, void *values);
 typedef int (*DoStepFn)(void *component, double t, double h, int no_set_prior_state);
 
-/* the kinds of operation; the same numbers as sim_harness/cosim/stepping.py's Op */
+/* the kinds of operation; the same numbers as sim_harness/cosim/stepping.py's Op (tests/cosim/test_stepper_codes.py) */
 enum { OP_COPY = 0, OP_SET = 1, OP_DO_STEP = 2, OP_GET = 3, OP_SAMPLE = 4 };
 
 typedef struct {
@@ -177,7 +178,7 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_stepper",
-    "The co-simulation master's step program, run compiled (see sim_harness/cosim/stepping.py).", -1, methods,
+    "The co-simulation master's step program, executed compiled (see sim_harness/cosim/stepping.py).", -1, methods,
     NULL, NULL, NULL, NULL,
 };
 

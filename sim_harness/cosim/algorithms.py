@@ -6,7 +6,8 @@ from four verbs on an FMU ``j`` of the plan: ``take_inputs(j)`` (its connections
 fmi2Set* per type), ``step(j)`` (fmi2DoStep), ``give_outputs(j)`` (one fmi2Get* per type), and
 ``sample()`` (the recording). Both steppers execute that program, so the order is decided here
 only. A new algorithm is a subclass with its :meth:`Algorithm.schedule`, listed in
-:data:`BY_NAME` (and its name in ``system.ALGORITHMS``, which the inputs are checked against).
+:data:`BY_NAME`, and its name in ``system.ALGORITHMS`` (what the inputs are checked against, before
+any FMU is loaded; tests/cosim/test_steppers.py checks that the two agree).
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from typing import ClassVar
 from .plan import ExecutionPlan, Grid
 from .recorder import Recorder
 from .stepping import StepProgram
-from .system import ALGORITHMS
 
 
 class Algorithm:
@@ -76,4 +76,3 @@ class Jacobi(Algorithm):
 
 #: the algorithms by their names (``simulate(algorithm=...)``, ``--algorithm``)
 BY_NAME: dict[str, type[Algorithm]] = {cls.name: cls for cls in (GaussSeidel, Jacobi)}
-assert tuple(BY_NAME) == ALGORITHMS, "every algorithm is named in system.ALGORITHMS, in the same order"

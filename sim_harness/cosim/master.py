@@ -19,13 +19,13 @@ Then each FMU is extracted and instantiated once. Every communication point is
 
 After ``fmi2ExitInitializationMode`` every connection is transferred once, so the first step
 starts from consistent initial values. Values are exchanged with one batched ``fmi2Get*`` /
-``fmi2Set*`` call per FMU and type, into buffers allocated once. The calls of one step, in the
-algorithm's order, are a step program built once per run (``stepping.step_program``); it runs
-compiled (``sim_harness/cosim/_stepper.c``, built at install: the FMUs' functions called through
-their C addresses, no Python between them) when it is built and every FMI function is a C
-function; otherwise, or with ``SBW_MASTER_LOOP=python``, in Python; both record the same values
-(``tests/cosim/test_step_program.py``, ``tests/cosim/test_master_stepper.py``,
-``tests/cosim/test_master_edge.py``).
+``fmi2Set*`` call per FMU and type, into buffers allocated once (the run's plan, :mod:`.plan`).
+The calls of one step, in the algorithm's order (:mod:`.algorithms`), are a step program built
+once per run (:mod:`.stepping`); the compiled stepper (``sim_harness/cosim/_stepper.c``, built at
+install: the FMUs' functions called through their C addresses, no Python between them) executes
+it when it is built; otherwise, or with ``SBW_MASTER_LOOP=python``, the Python stepper executes
+the same program; both record the same values (``tests/cosim/test_steppers.py``,
+``tests/cosim/test_master_edge.py``). :mod:`.execution` runs it all, :mod:`.recorder` records.
 
 Samples. The record holds the start ``t0`` (after the transfers above), every
 ``output_interval`` after it (``t0 + k output_interval``) and always the stop time itself as

@@ -38,6 +38,7 @@ class Recorder:
         # per sample); the recorded columns are picked out at the end
         self._histories = [(np.empty((rows, take.batch.array.size), take.batch.array.dtype), take)
                            for take in plan.sample_takes]
+        self._batches = [(history, take.batch.array) for history, take in self._histories]
 
     def simulation_initialized(self, t0: float) -> None:
         """The first sample, at ``t0``, after the initialisation's transfers (which change
@@ -46,21 +47,20 @@ class Recorder:
             b.get()
         for take in self._first_takes:
             self.data[take.rows, self.row] = take.batch.array[take.index]
-        self._sampled(t0)
+        self.times[self.row] = t0
+        self.row += 1
 
     def step_complete(self, t: float) -> bool:
         """A sample at ``t``: each recorded batch (got by the step's calls) into its row. False,
         and nothing recorded, if the rows are full."""
-        if self.row >= len(self.times):
+        row = self.row
+        if row >= len(self.times):
             return False
-        for history, take in self._histories:
-            history[self.row] = take.batch.array
-        self._sampled(t)
+        for history, values in self._batches:
+            history[row] = values
+        self.times[row] = t
+        self.row = row + 1
         return True
-
-    def _sampled(self, t: float) -> None:
-        self.times[self.row] = t
-        self.row += 1
 
     def histories(self) -> list[tuple[np.ndarray, Any]]:
         """``(history, batch values)`` of every recorded batch, for the compiled stepper, which

@@ -66,6 +66,10 @@ class _CProgram(ctypes.Structure):
                 ("n_records", ctypes.c_size_t), ("times", ctypes.c_void_p), ("rows", ctypes.c_int64)]
 
 
+#: the unsigned integer of each size a copy moves (8: Real; 4: Integer, Boolean)
+_WORDS = {8: ctypes.c_uint64, 4: ctypes.c_uint32}
+
+
 def _address(fn) -> int:
     address = ctypes.cast(fn, ctypes.c_void_p).value
     assert address, "an FMI function without its address"
@@ -151,14 +155,15 @@ class PythonStepper:
     def _decoded(self, i: int) -> tuple:
         """``(kind, sampled, function, *arguments)`` of operation ``i``, ready to call."""
         op = self.program.ops[i]
-        if op.kind == Op.COPY:
-            return op.kind, op.sampled, ctypes.memmove, op.a, op.b, op.n, None
+        if op.kind == Op.COPY:  # the value's bytes as an unsigned integer of their size: copied exactly
+            word = _WORDS[op.n]
+            return op.kind, op.sampled, None, word.from_address(op.a), word.from_address(op.b), None, None
         if op.kind == Op.DO_STEP:
             return op.kind, op.sampled, self.function(i, DO_STEP(op.do_step)), ctypes.c_void_p(op.component), \
                 None, None, None
         if op.kind in (Op.SET, Op.GET):
             return op.kind, op.sampled, self.function(i, GET_SET(op.get_set)), ctypes.c_void_p(op.component), \
-                ctypes.c_void_p(op.a), op.n, ctypes.c_void_p(op.b)
+                ctypes.c_void_p(op.a), ctypes.c_size_t(op.n), ctypes.c_void_p(op.b)
         return op.kind, op.sampled, None, None, None, None, None
 
     def function(self, i: int, fn: Callable) -> Callable:
@@ -179,7 +184,7 @@ class PythonStepper:
                 if sampled and not due:
                     continue
                 if kind == copy:
-                    fn(a, b, c)
+                    a.value = b.value
                     continue
                 if kind == sample_op:
                     if not sample(t0 + (k + 1) * h):
@@ -203,7 +208,7 @@ class PythonStepper:
             if kind == Op.SAMPLE:
                 break
             if kind == Op.COPY:
-                fn(a, b, c)
+                a.value = b.value
                 continue
             status = fn(a, t, h, 1) if kind == Op.DO_STEP else fn(a, b, c, d)
             if status > 1:

@@ -2,9 +2,9 @@
 tests/cfmu_builder.py, see tests/cosim/test_edge_blocks.py): an FMU that ends the simulation
 (terminate, Stair-like: fmi2Discard with fmi2Terminated), the last sample of an output interval
 that does not divide the run (counter), and Jacobi sampling with direct feedthrough against
-libcosim (feedthrough). Every run is made with the compiled loop and with the Python one
-(``SBW_MASTER_LOOP``), which must agree exactly. The semantics are those of
-sim_harness/cosim/master.py's docstring.
+libcosim (feedthrough). Every run is made with the compiled stepper and with the Python one
+(``SBW_MASTER_LOOP``; tests/cosim/test_steppers.py compares the two bit for bit). The semantics
+are those of sim_harness/cosim/master.py's docstring.
 """
 
 from __future__ import annotations
@@ -17,26 +17,9 @@ import numpy as np
 import pytest
 from cfmu_builder import BUILDABLE
 
-from sim_harness.cosim import stepping
 from sim_harness.cosim.master import Component, Connection, simulate, simulate_system
 
 pytestmark = BUILDABLE
-
-
-def both_loops(monkeypatch, run):
-    out = {}
-    for name in ("python", "compiled"):
-        monkeypatch.setenv(stepping.LOOP_ENV, name)
-        out[name] = run()
-    return out["python"], out["compiled"]
-
-
-def assert_same_runs(a, b) -> None:
-    assert (a.complete, a.error) == (b.complete, b.error)
-    assert list(a.columns) == list(b.columns)
-    for name in a.columns:
-        assert a.columns[name].tolist() == b.columns[name].tolist(), name
-    assert a.metadata.get("stopped") == b.metadata.get("stopped")
 
 
 # --- 1. an FMU that ends the simulation ---------------------------------------------------
@@ -94,17 +77,6 @@ def test_a_discard_without_terminated_is_still_a_failure(fmus, loop):
     assert "in the step from t = 8.8 s: stair: fmi2DoStep failed with status 2 (discard)" in result.error
     assert "the step is discarded" in result.error  # the FMU's [DISCARD] message
     assert result.columns["time"][-1] == pytest.approx(8.8) and result.metadata.get("stopped") is None
-
-
-def test_both_loops_stop_alike(fmus, monkeypatch):
-    def run():
-        components = [Component("ramp", fmus["ramp"]),
-                      Component("stair", fmus["terminate"], {"period": 0.3, "counter_max": 4})]
-        return simulate(components, [], 3.0, 0.2, None, output_interval=0.4)
-
-    python, compiled = both_loops(monkeypatch, run)
-    assert_same_runs(python, compiled)
-    assert compiled.complete and compiled.columns["time"].tolist()[-2:] == pytest.approx([0.8, 0.9], abs=1e-15)
 
 
 # --- 4. the last sample ---------------------------------------------------------------------
