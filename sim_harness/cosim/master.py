@@ -190,7 +190,25 @@ def simulate(
     n_steps, every = _grid(start_time, stop_time, step_size, output_interval)
     plan = check_system(components, connections, record, where)
     check_max_steps(components, step_size, where)
-    meta: dict[str, Any] = {
+    meta = _metadata(components, connections, plan, where, algorithm, (start_time, stop_time, step_size, every))
+    meta.update(metadata or {})
+    log: list[str] = [f"[NOTE] master: {r} ({typ}) is not recorded: the default recording takes Real, Integer, "
+                      f"Enumeration and Boolean outputs" for r, typ in plan.not_recorded.items()]
+    wall = time.perf_counter()
+    sha256s = {name: entry["sha256"] for name, entry in meta["components"].items()}
+    result = _instantiate_and_run(components, plan, sha256s, Grid(start_time, step_size, n_steps, every), algorithm,
+                                  log, wall, timeout)
+    meta.update(complete=result.complete, error=result.error, stopped=result.metadata.get("stopped"),
+                log=list(log), rows=len(result.columns["time"]), wall_time_s=time.perf_counter() - wall)
+    result.metadata = meta
+    return result
+
+
+def _metadata(components: Sequence[Component], connections: Sequence[Connection], plan, where: str, algorithm: str,
+              grid: tuple[float, float, float, int]) -> dict[str, Any]:
+    """The run's metadata known before it starts (see :func:`simulate`)."""
+    start_time, stop_time, step_size, every = grid
+    return {
         "system": where or None,
         "algorithm": algorithm,
         "start_time": start_time,
@@ -215,11 +233,13 @@ def simulate(
         "versions": package_versions(),
         "not_recorded": dict(plan.not_recorded),
     }
-    meta.update(metadata or {})
-    log: list[str] = [f"[NOTE] master: {r} ({typ}) is not recorded: the default recording takes Real, Integer, "
-                      f"Enumeration and Boolean outputs" for r, typ in plan.not_recorded.items()]
+
+
+def _instantiate_and_run(components: Sequence[Component], plan, sha256s: dict[str, str], grid: Grid, algorithm: str,
+                         log: list[str], wall: float, timeout: float | None) -> RunResult:
+    """Each FMU instantiated (or taken from the pool), the run, and the instances given back;
+    a failure to instantiate is a failed run with no rows."""
     instances: dict[str, Instance] = {}
-    wall = time.perf_counter()
     # Ctrl-C and SIGTERM wait for the FMU call under way (interrupts: raised inside a pythonfmu
     # FMU's code they crash the host); acted on between two calls, after the instances are freed
     with interrupts.deferred():
@@ -228,7 +248,7 @@ def simulate(
             try:
                 for comp in components:
                     interrupts.check()
-                    sha = meta["components"][comp.name]["sha256"]
+                    sha = sha256s[comp.name]
                     instances[comp.name] = POOL.take(comp, plan.mds[comp.name], extracted(comp.fmu, sha), sha, log)
             except UnsafeArchiveError:  # bad input found only while extracting (a lying central directory)
                 raise
@@ -237,18 +257,12 @@ def simulate(
             interrupts.check()
             if error is None:
                 deadline = None if timeout is None else wall + float(timeout)
-                result = execute(components, instances, plan, Grid(start_time, step_size, n_steps, every), algorithm,
-                                 log, deadline)
-            else:
-                result = RunResult(columns={"time": np.empty(0)} | {r: np.empty(0) for r, _, _ in plan.records},
-                                   complete=False, log=log, error=error)
+                return execute(components, instances, plan, grid, algorithm, log, deadline)
+            return RunResult(columns={"time": np.empty(0)} | {r: np.empty(0) for r, _, _ in plan.records},
+                             complete=False, log=log, error=error)
         finally:
             for name, inst in instances.items():
-                POOL.give_back(inst, meta["components"][name]["sha256"])
-    meta.update(complete=result.complete, error=result.error, stopped=result.metadata.get("stopped"),
-                log=list(log), rows=len(result.columns["time"]), wall_time_s=time.perf_counter() - wall)
-    result.metadata = meta
-    return result
+                POOL.give_back(inst, sha256s[name])
 
 
 def simulate_system(

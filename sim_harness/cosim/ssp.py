@@ -247,6 +247,11 @@ def _schema():
     return etree.XMLSchema(file=str(xsd))
 
 
+def _where(label: str, el) -> str:
+    """Where element ``el`` of the file ``label`` is: ``label:line``."""
+    return f"{label}:{el.sourceline}"
+
+
 def _read_ssd(ssd_file: Path, label: str, check_fmus: bool, trusted: tuple[Path, ...] | None, *,
               archive: bool = False) -> System:
     """``trusted``: None lets FMU sources point anywhere; else the folders a bare ``.ssd``'s
@@ -254,10 +259,6 @@ def _read_ssd(ssd_file: Path, label: str, check_fmus: bool, trusted: tuple[Path,
     from lxml import etree
 
     problems: list[str] = []
-
-    def where(el) -> str:
-        return f"{label}:{el.sourceline}"
-
     try:
         tree = etree.parse(str(ssd_file))
     except etree.XMLSyntaxError as exc:
@@ -274,79 +275,10 @@ def _read_ssd(ssd_file: Path, label: str, check_fmus: bool, trusted: tuple[Path,
                       ("ssd:Elements/ssd:SignalDictionaryReference", "signal dictionary references"),
                       ("ssd:SignalDictionaries", "signal dictionaries")):
         for el in system_el.findall(tag, NS):
-            problems.append(f"{where(el)}: {what} are not supported")
+            problems.append(f"{_where(label, el)}: {what} are not supported")
 
-    components: list[ComponentSpec] = []
-    seen: set[str] = set()
-    outside: set[str] = set()  # components whose FMU is refused: not read at all
-    for el in system_el.findall("ssd:Elements/ssd:Component", NS):
-        name = el.get("name")
-        ctype = el.get("type", "application/x-fmu-sharedlibrary")
-        if name in seen:
-            problems.append(f"{where(el)}: component name '{name}' is used twice")
-            continue
-        seen.add(name)
-        if ctype != "application/x-fmu-sharedlibrary":
-            problems.append(f"{where(el)}: component '{name}' has type '{ctype}': only FMUs "
-                            "(application/x-fmu-sharedlibrary) are supported")
-            continue
-        connectors: dict[str, Connector] = {}
-        for c in el.findall("ssd:Connectors/ssd:Connector", NS):
-            cname = c.get("name")
-            ctyp, unit = None, None
-            for t in TYPES:
-                te = c.find(f"ssc:{t}", NS)
-                if te is not None:
-                    ctyp, unit = t, te.get("unit")
-            if cname in connectors:
-                problems.append(f"{where(c)}: component '{name}': connector '{cname}' is declared twice")
-            connectors[cname] = Connector(cname, c.get("kind"), ctyp, unit, c.sourceline)
-        parameters = _read_bindings(el, name, base, label, problems, trusted, archive)
-        source = el.get("source")
-        if trusted is not None:
-            problem = source_problem(source, base, trusted, archive=archive)
-            if problem:
-                problems.append(f"{where(el)}: component '{name}': FMU source '{source}' {problem}")
-                outside.add(name)
-        components.append(ComponentSpec(name, (base / source).resolve(), connectors, parameters, el.sourceline))
-
-    by_name = {c.name: c for c in components}
-    connections: list[Connection] = []
-    driven: dict[tuple[str, str], int] = {}
-    for el in system_el.findall("ssd:Connections/ssd:Connection", NS):
-        start, sc = el.get("startElement"), el.get("startConnector")
-        end, ec = el.get("endElement"), el.get("endConnector")
-        text = f"connection {start}.{sc} -> {end}.{ec}"
-        if start is None or end is None:
-            problems.append(f"{where(el)}: {text}: connections to the system's own connectors "
-                            "are not supported")
-            continue
-        if len(el):
-            problems.append(f"{where(el)}: {text}: transformations on connections are not supported")
-        ok = True
-        ends = []
-        for elem, conn in ((start, sc), (end, ec)):
-            comp = by_name.get(elem)
-            if comp is None:
-                problems.append(f"{where(el)}: {text}: unknown component '{elem}' (have "
-                                f"{', '.join(by_name) or 'none'})")
-                ok = False
-            elif conn not in comp.connectors:
-                problems.append(f"{where(el)}: {text}: component '{elem}' has no connector '{conn}'")
-                ok = False
-            else:
-                ends.append(comp.connectors[conn])
-        if not ok:
-            continue
-        src, dst = ends
-        problems.extend(f"{where(el)}: {text}: {p}" for p in link_problems(
-            (src.kind, src.type, src.unit), (dst.kind, dst.type, dst.unit)))
-        key = (end, ec)
-        if key in driven:
-            problems.append(f"{where(el)}: {text}: input {end}.{ec} is already connected "
-                            f"(line {driven[key]})")
-        driven[key] = el.sourceline
-        connections.append(Connection(start, sc, end, ec))
+    components, outside = _read_components(system_el, label, base, trusted, archive, problems)
+    connections = _read_connections(system_el, label, {c.name: c for c in components}, problems)
 
     start_time = stop_time = None
     exp = root.find("ssd:DefaultExperiment", NS)
@@ -361,6 +293,88 @@ def _read_ssd(ssd_file: Path, label: str, check_fmus: bool, trusted: tuple[Path,
     if problems:
         raise SystemDefinitionError(problems)
     return System(system_el.get("name"), ssd_file, components, connections, start_time, stop_time)
+
+
+def _read_components(system_el, label: str, base: Path, trusted: tuple[Path, ...] | None, archive: bool,
+                     problems: list[str]) -> tuple[list[ComponentSpec], set[str]]:
+    """The system's components with their connectors and parameter bindings, and the names of
+    those whose FMU source is refused (``trusted``, as :func:`_read_ssd`); problems appended."""
+    components: list[ComponentSpec] = []
+    seen: set[str] = set()
+    outside: set[str] = set()  # components whose FMU is refused: not read at all
+    for el in system_el.findall("ssd:Elements/ssd:Component", NS):
+        name = el.get("name")
+        ctype = el.get("type", "application/x-fmu-sharedlibrary")
+        if name in seen:
+            problems.append(f"{_where(label, el)}: component name '{name}' is used twice")
+            continue
+        seen.add(name)
+        if ctype != "application/x-fmu-sharedlibrary":
+            problems.append(f"{_where(label, el)}: component '{name}' has type '{ctype}': only FMUs "
+                            "(application/x-fmu-sharedlibrary) are supported")
+            continue
+        connectors: dict[str, Connector] = {}
+        for c in el.findall("ssd:Connectors/ssd:Connector", NS):
+            cname = c.get("name")
+            ctyp, unit = None, None
+            for t in TYPES:
+                te = c.find(f"ssc:{t}", NS)
+                if te is not None:
+                    ctyp, unit = t, te.get("unit")
+            if cname in connectors:
+                problems.append(f"{_where(label, c)}: component '{name}': connector '{cname}' is declared twice")
+            connectors[cname] = Connector(cname, c.get("kind"), ctyp, unit, c.sourceline)
+        parameters = _read_bindings(el, name, base, label, problems, trusted, archive)
+        source = el.get("source")
+        if trusted is not None:
+            problem = source_problem(source, base, trusted, archive=archive)
+            if problem:
+                problems.append(f"{_where(label, el)}: component '{name}': FMU source '{source}' {problem}")
+                outside.add(name)
+        components.append(ComponentSpec(name, (base / source).resolve(), connectors, parameters, el.sourceline))
+    return components, outside
+
+
+def _read_connections(system_el, label: str, by_name: dict[str, ComponentSpec],
+                      problems: list[str]) -> list[Connection]:
+    """The system's connections between the connectors of ``by_name``; problems appended."""
+    connections: list[Connection] = []
+    driven: dict[tuple[str, str], int] = {}
+    for el in system_el.findall("ssd:Connections/ssd:Connection", NS):
+        start, sc = el.get("startElement"), el.get("startConnector")
+        end, ec = el.get("endElement"), el.get("endConnector")
+        text = f"connection {start}.{sc} -> {end}.{ec}"
+        if start is None or end is None:
+            problems.append(f"{_where(label, el)}: {text}: connections to the system's own connectors "
+                            "are not supported")
+            continue
+        if len(el):
+            problems.append(f"{_where(label, el)}: {text}: transformations on connections are not supported")
+        ok = True
+        ends = []
+        for elem, conn in ((start, sc), (end, ec)):
+            comp = by_name.get(elem)
+            if comp is None:
+                problems.append(f"{_where(label, el)}: {text}: unknown component '{elem}' (have "
+                                f"{', '.join(by_name) or 'none'})")
+                ok = False
+            elif conn not in comp.connectors:
+                problems.append(f"{_where(label, el)}: {text}: component '{elem}' has no connector '{conn}'")
+                ok = False
+            else:
+                ends.append(comp.connectors[conn])
+        if not ok:
+            continue
+        src, dst = ends
+        problems.extend(f"{_where(label, el)}: {text}: {p}" for p in link_problems(
+            (src.kind, src.type, src.unit), (dst.kind, dst.type, dst.unit)))
+        key = (end, ec)
+        if key in driven:
+            problems.append(f"{_where(label, el)}: {text}: input {end}.{ec} is already connected "
+                            f"(line {driven[key]})")
+        driven[key] = el.sourceline
+        connections.append(Connection(start, sc, end, ec))
+    return connections
 
 
 def _parse_value(typ: str, text: str | None) -> Any:

@@ -154,6 +154,16 @@ def check_system(components: Sequence[Component], connections: Sequence[Connecti
             problems.append(f"{head}{what}: component '{comp}' ({mds[comp].modelName}) has no variable '{var}'")
         return v
 
+    links = _links(connections, lookup, head, problems)
+    parameters = _parameters(components, lookup, head, problems)
+    records, not_recorded = _records(components, record, mds, lookup, head, problems)
+    if problems:
+        raise SystemDefinitionError(problems)
+    return Plan(mds, links, records, parameters, not_recorded)
+
+
+def _links(connections: Sequence[Connection], lookup, head: str, problems: list[str]) -> list[tuple]:
+    """The connections resolved to ``(source, variable, target, variable)``; problems appended."""
     links = []
     driven: dict[tuple[str, str], Connection] = {}
     for c in connections:
@@ -170,7 +180,12 @@ def check_system(components: Sequence[Component], connections: Sequence[Connecti
         problems.extend(f"{head}{what}: {p}" for p in link_problems(
             (sv.causality, sv.type, variable_unit(sv)), (tv.causality, tv.type, variable_unit(tv))))
         links.append((c.source, sv, c.target, tv))
+    return links
 
+
+def _parameters(components: Sequence[Component], lookup, head: str,
+                problems: list[str]) -> dict[str, dict[str, tuple[Any, Any]]]:
+    """Per component, its parameters resolved to ``(variable, checked value)``; problems appended."""
     parameters: dict[str, dict[str, tuple[Any, Any]]] = {}
     for comp in components:
         parameters[comp.name] = {}
@@ -186,7 +201,13 @@ def check_system(components: Sequence[Component], connections: Sequence[Connecti
                 parameters[comp.name][name] = (v, check_range(v, coerce(v, value)))
             except ValueError as exc:
                 problems.append(f"{head}parameter {comp.name}.{name} ({v.type}): {exc}")
+    return parameters
 
+
+def _records(components: Sequence[Component], record: Sequence[str] | None, mds: dict[str, Any], lookup,
+             head: str, problems: list[str]) -> tuple[list[tuple[str, str, Any]], dict[str, str]]:
+    """The recorded signals resolved to ``(column, component, variable)`` (``record`` None: every
+    output that can be recorded), and the outputs left out; problems appended."""
     records = []
     not_recorded: dict[str, str] = {}
     if record is None:
@@ -208,6 +229,4 @@ def check_system(components: Sequence[Component], connections: Sequence[Connecti
             problems.append(f"{head}record '{r}': type {v.type} cannot be recorded (Real, Integer, Boolean)")
             continue
         records.append((r, comp_name, v))
-    if problems:
-        raise SystemDefinitionError(problems)
-    return Plan(mds, links, records, parameters, not_recorded)
+    return records, not_recorded
