@@ -77,3 +77,13 @@ def test_the_sweep_packages_modules_are_the_architecture_pages_list_in_order() -
                     and node.level == 1 and node.module and id(node) not in typing_only}
         assert siblings <= set(listed[:i]), f"{name}.py imports {sorted(siblings - set(listed[:i]))}, listed after it"
         assert len(path.read_text(encoding="utf-8").splitlines()) < 300, f"{name}.py is over 300 lines"
+def test_the_run_loop_modules_import_only_those_listed_before_them() -> None:
+    text = (REPO / "docs" / "architecture.md").read_text(encoding="utf-8")
+    block = text.split("<!-- run-loop:start -->", 1)[1].split("<!-- run-loop:end -->", 1)[0]
+    listed = [name.removesuffix(".py") for name in re.findall(r"^- `(\w+)\.py`", block, re.M)]
+    assert listed == ["plan", "recorder", "stepping", "algorithms", "execution"]
+    for i, name in enumerate(listed):
+        path = REPO / "sim_harness" / "cosim" / f"{name}.py"
+        imported = {node.module for node in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
+                    if isinstance(node, ast.ImportFrom) and node.level == 1 and node.module}
+        assert imported & set(listed) <= set(listed[:i]), (name, sorted(imported & set(listed[i:])))
