@@ -375,10 +375,11 @@ def test_the_uneven_road_explanation_holds_on_this_run(paper_run, metrics) -> No
 
 
 #: (scenario, metric) where the product's fusion is behind the better of DR and the DO: the
-#: acceptance (lowest RMSE and maximum error everywhere) is not met there; the test below checks why
-KNOWN_PRODUCT_LOSSES = {
-    ("step_4ms2_120kmh", "max"): "a tie with DR at the step's onset, where the model lags and DR leads",
-}
+#: acceptance (lowest RMSE and maximum error everywhere) is not met there. None since DR's share
+#: follows the utilisation: the last one, the maximum error at the onset of step_4ms2_120kmh (a tie
+#: with DR, the model lagging the truth's rise), went with it. A new one needs its cause checked on
+#: the signals, in a test beside this one.
+KNOWN_PRODUCT_LOSSES: dict[tuple[str, str], str] = {}
 
 
 def test_the_product_fusion_has_the_lowest_rmse_and_maximum_error_everywhere(metrics) -> None:
@@ -415,32 +416,6 @@ def test_the_shipped_acceptance_criteria_hold_on_this_run(metrics) -> None:
         ranked = {c.metric for c in criteria if c.kind == "lowest"}
         assert ranked == {m for m in ("rmse", "max_error")
                           if (name, "rmse" if m == "rmse" else "max") not in KNOWN_PRODUCT_LOSSES}, name
-
-
-def test_the_product_fusions_loss_on_the_fast_step_is_its_onset(paper_run, metrics) -> None:
-    """KNOWN_PRODUCT_LOSSES, checked on the signals: the fusion's largest error falls within 0.1 s of
-    the steering's onset, with the sign of a lag (the estimate behind the truth's rise), while DR's
-    error there has the sign of a lead; the two maxima are equal within 1 %; and the fusion's RMSE is
-    below DR's and the DO's."""
-    import numpy as np
-
-    from sim_harness.cosim.results import read_result
-
-    name = "step_4ms2_120kmh"
-    c, _ = read_result(paper_run / "runs" / name / "result.parquet")
-    t = np.asarray(c["time"])
-    truth = np.asarray(c["vehicle.feedback_torque_true"])
-    fusion, dr = (np.asarray(c[f"estimator.torque_{k}"]) - truth for k in ("fusion", "dr"))
-    keep = t > 0.5
-    onset = t[np.argmax(np.abs(np.asarray(c["rack.steer_angle"])) > 1e-3)]
-    at = int(np.argmax(np.abs(fusion) * keep))
-    assert 0.0 <= t[at] - onset < 0.1
-    rising = np.sign(truth[at + 20] - truth[at - 20])
-    assert np.sign(fusion[at]) == -rising  # behind the truth
-    near = (t >= onset) & (t < onset + 0.1)
-    assert np.mean(np.sign(dr[near]) == rising) > 0.5  # ahead of it
-    assert metrics[name, "fusion"]["max_error"] == pytest.approx(metrics[name, "dr"]["max_error"], rel=0.01)
-    assert metrics[name, "fusion"]["rmse"] < min(metrics[name, "dr"]["rmse"], metrics[name, "do"]["rmse"])
 
 
 def test_the_explanations_hold_on_this_run(paper_run, metrics) -> None:
