@@ -205,14 +205,18 @@ def test_plausible_ranges_are_the_documented_ones() -> None:
 
 def check_recovery(reference, e: FusionEstimator, start: int) -> None:
     """Valid samples from `start` on: from start + 0.2 s on, within 2 % of the signal's peak or 0.05 N.m of the
-    clean run; torque_fusion from start + 0.2 s + 1 / (zeta w_n) on, the decay time of the body-roll model
-    its accelerometer compensation runs (0.35 s: its roll state missed the gap's samples)."""
+    clean run; torque_fusion from start + 0.2 s + 1 / (zeta w_n) + 3 dr_consistency_time on: the decay time of
+    the body-roll model its accelerometer compensation runs (0.35 s: its roll state missed the gap's samples),
+    then three memories of DR's consistency regression, which the restarted smoothing of a_y and r
+    perturbs (after a 100-sample gap DR's share swung from 0.87 to 0 and back within 0.5 s, and the
+    output was back within tolerance 0.6 s after the gap)."""
     p, signals, _, outs, _ = reference
     tolerance = {name: max(0.02 * max(abs(o[name]) for o in outs), 0.05) for name in TORQUES}
     back = start + round(0.2 / DT)
     roll_decay = 1.0 / (p.roll_damping_ratio * 2.0 * math.pi * p.roll_frequency)
-    back_fusion = back + round(roll_decay / DT)
-    for i in range(start, back_fusion + 300):
+    back_fusion = back + round((roll_decay + 3.0 * p.dr_consistency_time) / DT)
+    assert back_fusion + 200 <= len(outs)
+    for i in range(start, min(back_fusion + 300, len(outs))):
         out = e.step(DT, *sample(signals, i))
         assert not out.input_fault
         for name in TORQUES:

@@ -100,12 +100,16 @@ TABLE_ARRAYS = tuple(f"{base}_{i}" for base in ("keq_table_lateral_accel", "keq_
 
 def test_parameters_are_the_packages_fields(plant_fmus) -> None:
     """One FMU parameter per EstimatorParameters field: same name, type and unit; then the
-    tables' array form."""
+    tables' array form; then the fields added since (ADDED_PARAMETERS), so that every value
+    reference before them stays."""
+    from fmu_src.sbw_torque_estimator import ADDED_PARAMETERS
+
     md = fmpy.read_model_description(str(plant_fmus[NAME]))
     parameters = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
     kinds = {float: "Real", int: "Integer", bool: "Boolean", str: "String"}
     fields = parameter_fields(EstimatorParameters)
-    assert list(parameters) == [f.name for f in fields] + list(TABLE_POINTS + TABLE_ARRAYS)
+    first = [f.name for f in fields if f.name not in ADDED_PARAMETERS]
+    assert list(parameters) == first + list(TABLE_POINTS + TABLE_ARRAYS) + list(ADDED_PARAMETERS)
     assert all(parameters[n].type == "Integer" and parameters[n].start == "0" for n in TABLE_POINTS)
     assert all(parameters[n].type == "Real" and parameters[n].start == "0.0" for n in TABLE_ARRAYS)
     for f in fields:

@@ -443,7 +443,8 @@ def _parse(data: bytes, md) -> tuple[dict[str, object], dict[str, int]]:
     assert len(payload) == n_payload and zlib.crc32(payload) == crc
     assert data[32:32 + n_model].decode() == NATIVE and data[32 + n_model:32 + n_model + n_guid].decode() == md.guid
     (layout,), at, values, offsets = struct.unpack_from("<I", payload), 4, {}, {}
-    assert layout == 3  # (3: the tables' array form; 2: the DO's friction velocity and the fusion's new states)
+    assert layout == 4  # (4: the fusion's utilisation; 3: the tables' array form; 2: the DO's friction velocity and
+    # the fusion's new states)
     for name, kind in _layout(md):
         offsets[name] = at
         if kind == "f64":
