@@ -33,7 +33,7 @@ test: $(FMU_STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
-# the paper's evaluation on the bench: results/paper/{report.md,metrics.csv,*.png,runs/}
+# the paper's evaluation on the bench: results/paper/{report.md,report.json,metrics.csv,*.png,runs/}
 demo: $(FMU_STAMP)
 	@start=$$(date +%s%N); \
 	$(BIN)/sbw-fusion paper --out results/paper; status=$$?; \

@@ -556,10 +556,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("paper-docs", help="copy a paper run's tables into docs/results.md (--readme) and its "
                        "headline figures into the README (--summary)")
     p.add_argument("--readme", default=None, metavar="FILE",
-                   help="the file with the paper-results markers: docs/results.md")
+                   help="the file with the paper-results markers: docs/results.md (the run's report.json "
+                   "goes beside it: docs/results.json)")
     p.add_argument("--summary", default=None, metavar="FILE", help="the file with the paper-summary markers: README.md")
     p.add_argument("run_dir", metavar="RUN_DIR", help="a folder written by `sbw-fusion paper` (for --summary "
-                   "alone, also a file with the paper-results block, such as docs/results.md)")
+                   "alone, also a file with the paper-results block that --readme wrote, such as docs/results.md)")
     p.set_defaults(func=_cmd_paper_docs)
 
     p = sub.add_parser("fmu-tables", help="print the Markdown tables of every FMU variable (the built FMUs'), or "

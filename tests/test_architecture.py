@@ -60,23 +60,50 @@ def test_the_engine_imports_nothing_of_the_project() -> None:
 SWEEP = REPO / "sim_harness" / "studies" / "sweep"
 
 
-def test_the_sweep_packages_modules_are_the_architecture_pages_list_in_order() -> None:
-    """docs/architecture.md lists the sweep package's modules, a job each; each imports only the
-    modules listed before it (imports under ``if TYPE_CHECKING:``, for annotations, aside) and
-    stays under 300 lines."""
+def _listed_in_order(marker: str, package: Path, max_lines: int) -> None:
+    """The modules of ``package`` are those docs/architecture.md lists between its ``marker``
+    comments; each imports only the modules listed before it (imports under ``if TYPE_CHECKING:``,
+    for annotations, aside) and stays under ``max_lines`` lines."""
     text = (REPO / "docs" / "architecture.md").read_text(encoding="utf-8")
-    block = text.split("<!-- sweep:start -->", 1)[1].split("<!-- sweep:end -->", 1)[0]
+    block = text.split(f"<!-- {marker}:start -->", 1)[1].split(f"<!-- {marker}:end -->", 1)[0]
     listed = [name.removesuffix(".py") for name in re.findall(r"^- `(\w+\.py)`", block, re.M)]
-    assert sorted(listed) == sorted(p.stem for p in SWEEP.glob("*.py") if p.stem != "__init__")
+    assert sorted(listed) == sorted(p.stem for p in package.glob("*.py") if p.stem != "__init__")
     for i, name in enumerate(listed):
-        path = SWEEP / f"{name}.py"
+        path = package / f"{name}.py"
         tree = ast.parse(path.read_text(encoding="utf-8"))
         typing_only = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If)
                        and ast.unparse(node.test) == "TYPE_CHECKING" for n in ast.walk(node)}
         siblings = {node.module.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)
                     and node.level == 1 and node.module and id(node) not in typing_only}
         assert siblings <= set(listed[:i]), f"{name}.py imports {sorted(siblings - set(listed[:i]))}, listed after it"
-        assert len(path.read_text(encoding="utf-8").splitlines()) < 300, f"{name}.py is over 300 lines"
+        assert len(path.read_text(encoding="utf-8").splitlines()) < max_lines, f"{name}.py is over {max_lines} lines"
+
+
+def test_the_sweep_packages_modules_are_the_architecture_pages_list_in_order() -> None:
+    """docs/architecture.md lists the sweep package's modules, a job each; each imports only the
+    modules listed before it and stays under 300 lines."""
+    _listed_in_order("sweep", SWEEP, 300)
+
+
+PAPER_REPORT = REPO / "sim_harness" / "studies" / "paper_report"
+
+
+def test_the_paper_reports_modules_are_the_architecture_pages_list_in_order() -> None:
+    """The paper's report: the structure, its parts and renderers, a module each (listed in
+    docs/architecture.md, each importing only those before it, under 400 lines), no function over
+    80 lines, and none imports ``re`` (nothing is read back out of the Markdown; the docs' markers
+    are found with ``str.split``)."""
+    _listed_in_order("paper-report", PAPER_REPORT, 400)
+    for path in PAPER_REPORT.glob("*.py"):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                assert node.end_lineno - node.lineno < 80, f"{path.name}: {node.name} is over 80 lines"
+            if isinstance(node, ast.Import | ast.ImportFrom):
+                names = [a.name for a in node.names] + ([node.module] if isinstance(node, ast.ImportFrom) else [])
+                assert "re" not in names, f"{path.name} imports re"
+
+
 def test_the_run_loop_modules_import_only_those_listed_before_them() -> None:
     text = (REPO / "docs" / "architecture.md").read_text(encoding="utf-8")
     block = text.split("<!-- run-loop:start -->", 1)[1].split("<!-- run-loop:end -->", 1)[0]

@@ -99,6 +99,7 @@ def test_the_projects_own_checks_raise_input_errors(tmp_path) -> None:
     from sim_harness.cosim.system import coerce
     from sim_harness.studies.metrics import SamplesError, rmse
     from sim_harness.studies.paper_report import ResultsBlockError, headline
+    from sim_harness.studies.paper_report.model import PaperReport, RunSummary
     from sim_harness.studies.replay import ReplayError, read_log
 
     with pytest.raises(InputError, match=r"^step_size = 0\.0 s: allowed \(0, inf\) s$"):
@@ -113,7 +114,7 @@ def test_the_projects_own_checks_raise_input_errors(tmp_path) -> None:
         rmse([0.0, 1.0, 2.0], [0.0, math.nan, 0.0], np.zeros(3))
     assert issubclass(SamplesError, InputError) and issubclass(ResultsBlockError, InputError)
     with pytest.raises(ResultsBlockError, match="no Table 2 analogue"):
-        headline("no tables here")
+        headline(PaperReport(RunSummary("x", 1.0)))  # a paper run without tables
     damaged = tmp_path / "result.parquet"
     damaged.write_text("not parquet", encoding="utf-8")
     with pytest.raises(InputError, match="Parquet magic bytes not found"):  # pyarrow's own message

@@ -61,7 +61,8 @@ def test_paper_docs_copies_a_run_into_the_results_page_and_the_readme(tmp_path, 
     run = tmp_path / "run"
     run.mkdir()
     block = (REPO / "docs" / "results.md").read_text(encoding="utf-8").split(README_START, 1)[1].split(README_END)[0]
-    (run / "summary.md").write_text(block.lstrip("\n"), encoding="utf-8")
+    # a paper run's report.json: the structure docs/results.md's block was rendered from
+    (run / "report.json").write_bytes((REPO / "docs" / "results.json").read_bytes())
     results = tmp_path / "results.md"
     results.write_text(f"# R\n\n{README_START}\nold\n{README_END}\nafter\n", encoding="utf-8")
     readme = tmp_path / "README.md"
@@ -73,6 +74,12 @@ def test_paper_docs_copies_a_run_into_the_results_page_and_the_readme(tmp_path, 
     assert written.replace(results.as_posix(), "docs/results.md", 1) == f"# R\n\n{README_START}\n" \
         f"{block.lstrip(chr(10))}{README_END}\nafter\n"
     assert "| RMSE (N.m) |" in readme.read_text(encoding="utf-8")
+    # the structure went beside the page; the README's summary of the page is that of the run
+    assert json.loads((tmp_path / "results.json").read_text(encoding="utf-8"))["report"] == \
+        json.loads((run / "report.json").read_text(encoding="utf-8"))["report"]
+    summary = readme.read_text(encoding="utf-8")
+    assert cli.main(["paper-docs", "--summary", str(readme), str(results)]) == 0
+    assert readme.read_text(encoding="utf-8") == summary
 
     assert cli.main(["paper-docs", str(run)]) == 2
     assert "sbw-fusion paper-docs: error: give --readme FILE, --summary FILE or both" in capsys.readouterr().err
@@ -81,6 +88,52 @@ def test_paper_docs_copies_a_run_into_the_results_page_and_the_readme(tmp_path, 
     assert "No such file or directory" in err and f"(run `sbw-fusion paper --out {tmp_path / 'none'}` first)" in err
     assert cli.main(["paper-docs", "--summary", str(readme), str(REPO / "pyproject.toml")]) == 2
     assert f"pyproject.toml: no {README_START} ... {README_END} block (run " in capsys.readouterr().err
+
+
+def test_paper_docs_refuses_a_report_it_cannot_read_and_a_page_its_structure_does_not_match(tmp_path, capsys) -> None:
+    """A report.json that is not JSON, not a paper report or of another shape is refused with what is
+    wrong (the field and what is allowed); so is a page whose block is not the one the structure beside
+    it was rendered to, a page with none beside it, and a --readme page named .json; nothing is written."""
+    run = tmp_path / "run"
+    run.mkdir()
+    results = tmp_path / "results.md"
+    results.write_text(f"# R\n\n{README_START}\nold\n{README_END}\n", encoding="utf-8")
+    good = json.loads((REPO / "docs" / "results.json").read_text(encoding="utf-8"))
+    bad_field = json.loads(json.dumps(good))
+    bad_field["report"]["claims"]["by_fusion"]["fusion"][0]["holds"] = "yes"
+    missing_key = json.loads(json.dumps(good))
+    del missing_key["report"]["grip"]["missing"]
+    cases = [("{not json", "report.json: not JSON ("),
+             (json.dumps({"format": "x"}), "report.json: not a report of `sbw-fusion paper` (allowed: format "
+                                           "'sbw-fusion paper report', version 1)"),
+             (json.dumps(bad_field), "report.json: report.claims.by_fusion.fusion[0].holds: allowed bool, found 'yes'"),
+             (json.dumps(missing_key), "report.json: report.grip: allowed the keys rows, missing, found rows")]
+    for text, message in cases:
+        (run / "report.json").write_text(text, encoding="utf-8")
+        assert cli.main(["paper-docs", "--readme", str(results), str(run)]) == 2
+        assert message in capsys.readouterr().err
+    assert results.read_text(encoding="utf-8").endswith("\nold\n" + README_END + "\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results.md", "run"]
+
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\n{SUMMARY_START}\nold\n{SUMMARY_END}\n", encoding="utf-8")
+    assert cli.main(["paper-docs", "--summary", str(readme), str(results)]) == 2
+    assert f"results.md: no results.json beside it (`sbw-fusion paper-docs --readme {results} RUN_DIR` writes " \
+           "both)" in capsys.readouterr().err
+    (run / "report.json").write_text(json.dumps(good), encoding="utf-8")
+    assert cli.main(["paper-docs", "--readme", str(results), str(run)]) == 0
+    results.write_text(results.read_text(encoding="utf-8").replace("| holds |", "| **fails** |", 1), encoding="utf-8")
+    assert cli.main(["paper-docs", "--summary", str(readme), str(results)]) == 2
+    assert "results.md: its paper-results block is not the one results.json was rendered to (write both again: " \
+           f"`sbw-fusion paper-docs --readme {results} RUN_DIR`)" in capsys.readouterr().err
+    assert readme.read_text(encoding="utf-8") == f"# x\n\n{SUMMARY_START}\nold\n{SUMMARY_END}\n"
+
+    page = tmp_path / "page.json"
+    page.write_text(f"{README_START}\n{README_END}\n", encoding="utf-8")
+    assert cli.main(["paper-docs", "--readme", str(page), str(run)]) == 2
+    assert "page.json: allowed a page not named .json (the structure goes beside it, in a .json of the same " \
+           "name)" in capsys.readouterr().err
+    assert page.read_text(encoding="utf-8") == f"{README_START}\n{README_END}\n"
 
 
 def test_plant_constants_header_is_current() -> None:

@@ -3,7 +3,8 @@
 The generated blocks and the commands that write them:
 
 - docs/fmu-reference.md, the FMU variable tables: ``sbw-fusion fmu-tables --write docs/fmu-reference.md``;
-- docs/results.md, the paper's reproduction: ``sbw-fusion paper-docs --readme docs/results.md results/paper``;
+- docs/results.md, the paper's reproduction, and docs/results.json, the structure it is rendered
+  from: ``sbw-fusion paper-docs --readme docs/results.md results/paper``;
 - README.md, its summary of that block: ``sbw-fusion paper-docs --summary README.md results/paper``;
 - docs/performance.md, the ``make bench`` table: ``benchmarks/run_all.py`` (``--docs-only``: from
   ``benchmarks/results/latest.json``).
@@ -48,29 +49,47 @@ def test_results_page_shows_the_latest_paper_results() -> None:
     assert "--readme docs/results.md" in results
 
 
+def test_results_page_is_rendered_from_the_structure_beside_it() -> None:
+    """docs/results.json is the paper run's report.json that docs/results.md's block was rendered
+    from: the block is its rendering, byte for byte, and the hash it keeps is the block's."""
+    import hashlib
+
+    from sim_harness.studies.paper_report import README_END, README_START, read_report, render_block
+
+    report, extra = read_report(DOCS / "results.json")
+    results = block(DOCS / "results.md", README_START, README_END)
+    assert results == "\n" + render_block(report, "docs/results.md"), (
+        "stale: run sbw-fusion paper-docs --readme docs/results.md results/paper"
+    )
+    assert extra["block_sha256"] == hashlib.sha256(results.encode("utf-8")).hexdigest()
+
+
 def test_readme_summary_is_rendered_from_the_results_page() -> None:
-    from sim_harness.studies.paper_report import README_END, README_START, SUMMARY_END, SUMMARY_START, headline
+    from sim_harness.studies.paper_report import SUMMARY_END, SUMMARY_START, headline, read_report
 
     summary = block(README, SUMMARY_START, SUMMARY_END)
-    expected = headline(block(DOCS / "results.md", README_START, README_END))
+    expected = headline(read_report(DOCS / "results.json")[0])
     assert summary.strip() == expected.strip(), (
         "stale: run sbw-fusion paper-docs --summary README.md docs/results.md"
     )
 
 
-def test_headline_reads_the_tables_of_the_block() -> None:
+def test_headline_reads_the_tables_of_the_structure() -> None:
+    """Per method the mean of the Table 2 analogue's values as it prints them (three decimals;
+    a method without values: -), the claims that hold on each fusion, the wall time."""
     from sim_harness.studies.paper_report import headline
+    from sim_harness.studies.paper_report.model import Claim, Claims, PaperReport, RunSummary, Table2, Table2Row
 
-    fake = ("Latest run: x (12 s wall time on this 2-core machine).\n\n"
-            "| scenario | claim | paper | fusion_paper verdict | m | fusion verdict | m |\n"
-            "|---|---|---|---|---|---|---|\n"
-            "| a | c | p | holds | - | holds | - |\n| a | c | p | **fails** | - | holds | - |\n\n"
-            "### Table 2 analogue: RMSE\n\n| scenario | "
-            + " | ".join(f"{k} {w} (N.m)" for w in ("RMSE", "max") for k in ("DR", "DO", "fusion_paper", "fusion",
-                                                                             "oracle"))
-            + " |\n|" + "---|" * 11 + "\n| s1 | 1 | 2 | 3 | 4 | - | 10 | 20 | 30 | 40 | - |\n"
-            "| s2 | 3 | 4 | 5 | 6 | - | 30 | 40 | 50 | 60 | - |\n\nafter\n")
-    text = headline(fake)
+    def row(name: str, rmse: list, peak: list) -> Table2Row:
+        methods = ("dr", "do", "fusion_paper", "fusion", "oracle")
+        return Table2Row(name, dict(zip(methods, rmse, strict=True)), dict(zip(methods, peak, strict=True)), ())
+
+    claims = {"fusion_paper": [Claim("lowest_rmse", "a", True, ()), Claim("lowest_max", "a", False, ())],
+              "fusion": [Claim("lowest_rmse", "a", True, ()), Claim("lowest_max", "a", True, ())]}
+    report = PaperReport(RunSummary("x", 12.4), Claims(claims),
+                         Table2([row("s1", [1.0, 2.0, 3.0, 4.0, None], [10.0, 20.0, 30.0, 40.0, None]),
+                                 row("s2", [3.0, 4.0, 5.0, 6.0004, None], [30.0, 40.0, 50.0, 60.0, None])]))
+    text = headline(report)
     assert "12 s wall time" in text and "paper's 2 scenarios" in text
     assert "| RMSE (N.m) | 2.000 | 3.000 | 4.000 | 5.000 | - |" in text
     assert "| maximum error (N.m) | 20.000 | 30.000 | 40.000 | 50.000 | - |" in text
@@ -79,12 +98,12 @@ def test_headline_reads_the_tables_of_the_block() -> None:
 
 def test_summary_command_writes_the_readme_block(tmp_path) -> None:
     from sim_harness.cli import main
-    from sim_harness.studies.paper_report import README_END, README_START, SUMMARY_END, SUMMARY_START, headline
+    from sim_harness.studies.paper_report import SUMMARY_END, SUMMARY_START, headline, read_report
 
     readme = tmp_path / "README.md"
     readme.write_text(f"# x\n\n{SUMMARY_START}\nold\n{SUMMARY_END}\n\nrest\n", encoding="utf-8")
     assert main(["paper-docs", "--summary", str(readme), str(DOCS / "results.md")]) == 0
-    expected = headline(block(DOCS / "results.md", README_START, README_END))
+    expected = headline(read_report(DOCS / "results.json")[0])
     assert block(readme, SUMMARY_START, SUMMARY_END).strip() == expected.strip()
     assert readme.read_text(encoding="utf-8").endswith("\n\nrest\n")
 
