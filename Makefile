@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 INSTALLED := $(VENV)/.installed
 FMU_DIR := build/fmus
 FMU_STAMP := $(FMU_DIR)/.built
-FMU_INPUTS := $(wildcard fmu_src/*.py fmu_src/shim/* fmu_src/native/* fmu_src/native/*/* vehicle_models/*.py vehicle_models/*.c vehicle_models/csrc/* vehicle_models/data/* sbw_estimator/*.py sbw_estimator/data/* sbw_common/*.py)
+FMU_INPUTS := $(wildcard fmu_src/*.py fmu_src/*/*.py fmu_src/runtime/shim/* fmu_src/native/* fmu_src/native/*/* vehicle_models/*.py vehicle_models/*.c vehicle_models/csrc/* vehicle_models/data/* sbw_estimator/*.py sbw_estimator/data/* sbw_common/*.py)
 
 .PHONY: all venv fmus test demo bench sweeps check lint clean
 

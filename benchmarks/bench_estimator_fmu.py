@@ -9,11 +9,11 @@ stepped with 1 ms steps:
 - ``SbwTorqueEstimatorNative.fmu``, the estimator's C99 port, from ``build/fmus/`` (or
   ``--native``); its rows are skipped, with a message, while it is not built;
 - ``SbwTorqueEstimator.fmu``, the product (pythonfmu), built afresh from
-  ``fmu_src/sbw_torque_estimator.py`` (``fmu_src.build.build_fmu``);
+  ``fmu_src/models/sbw_torque_estimator.py`` (``fmu_src.builder.python_fmus.build_fmu``);
 - ``PlainPassThrough.fmu``, the trivial FMU: a plain ``pythonfmu.Fmi2Slave`` with one Real input
   and one Real output (``y = u``), no project base class, built by pythonfmu's own ``FmuBuilder``
   (no project shim) from ``benchmarks/fmus/plain_passthrough.py``: the floor of a pythonfmu doStep;
-- ``PassThrough.fmu``, the SbwSlave pass-through: an :class:`~fmu_src.slave_base.SbwSlave` with
+- ``PassThrough.fmu``, the SbwSlave pass-through: an :class:`~fmu_src.runtime.slave_base.SbwSlave` with
   the estimator's six inputs and eight outputs whose step only copies inputs to outputs (built as
   the product is, shim included), so that it and the product differ by the model and nothing else.
 
@@ -85,7 +85,7 @@ import fmpy  # noqa: E402
 import numpy as np  # noqa: E402
 from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2ValueReference  # noqa: E402
 
-from fmu_src.build import FMU_SRC, build_fmu  # noqa: E402
+from fmu_src.builder.python_fmus import FMU_SRC, build_fmu  # noqa: E402
 from sbw_estimator.estimator import FusionEstimator  # noqa: E402
 from sim_harness.cosim.master import make_callbacks  # noqa: E402
 from sim_harness.cosim.process import run_then_exit  # noqa: E402
@@ -127,7 +127,7 @@ PASS_THROUGH = '''
 
 from pythonfmu.default_experiment import DefaultExperiment
 
-from fmu_src.slave_base import SbwSlave
+from fmu_src.runtime.slave_base import SbwSlave
 
 
 class PassThrough(SbwSlave):

@@ -104,7 +104,7 @@ def build(dest: Path, names: list[str]) -> dict[str, Path]:
     """The trivial FMU and the project FMUs ``names``, built from this tree into ``dest``."""
     from bench_estimator_fmu import build_plain_fmu
 
-    from fmu_src.build import build_all
+    from fmu_src.builder.python_fmus import build_all
 
     fmus = {"PlainPassThrough": build_plain_fmu(dest / "plain")}
     built = {p.stem: p for p in build_all(dest / "project")}

@@ -63,7 +63,7 @@ from fmpy.fmi2 import FMU2Slave  # noqa: E402
 # first FMU run would import them from its temporary extraction folder, which the master
 # deletes after the run, and a later FMU then fails to find their data files and submodules.
 # So import the project's copies (the FMUs' sources) first, as the test suite does.
-import fmu_src.slave_base  # noqa: E402, F401
+import fmu_src.runtime.slave_base  # noqa: E402, F401
 import vehicle_models  # noqa: E402, F401
 from sim_harness.cosim.libcosim import run_libcosim  # noqa: E402
 from sim_harness.cosim.master import Component, simulate, simulate_system  # noqa: E402

@@ -5,7 +5,7 @@ against the trivial FMU in the C timing loop, and where the plumbing's time goes
 
 Three FMUs, built afresh from this tree into a temporary folder before any FMU is loaded:
 
-- ``VehiclePlant.fmu``, from ``fmu_src/vehicle_plant.py`` as ``make fmus`` builds it (shim included);
+- ``VehiclePlant.fmu``, from ``fmu_src/models/vehicle_plant.py`` as ``make fmus`` builds it (shim included);
 - ``VehiclePlantPlumbing.fmu``, the same class with a ``step_model`` that does nothing (its 33
   outputs keep their initial values): every part of a doStep but the model's own step, i.e. the
   plumbing alone (pythonfmu's wrapper, the shim, the base class's checks, state chart, input
@@ -53,7 +53,7 @@ for folder in (str(HERE), str(ROOT)):
 import numpy as np  # noqa: E402
 from bench_estimator_fmu import H, SteppedFmu, build_plain_fmu, clock_pair_ns, compile_loop  # noqa: E402
 
-from fmu_src.build import FMU_SRC, build_fmu  # noqa: E402
+from fmu_src.builder.python_fmus import FMU_SRC, build_fmu  # noqa: E402
 from sim_harness.cosim.process import run_then_exit  # noqa: E402
 
 GOAL_NS = 1500.0  # plumbing doStep - trivial doStep, at most
@@ -61,7 +61,7 @@ GOAL_NS = 1500.0  # plumbing doStep - trivial doStep, at most
 PLUMBING_ONLY = '''
 """Benchmark: VehiclePlant with a step that does nothing, i.e. its FMI plumbing alone."""
 
-from fmu_src.vehicle_plant import VehiclePlant
+from fmu_src.models.vehicle_plant import VehiclePlant
 
 
 class VehiclePlantPlumbing(VehiclePlant):

@@ -148,12 +148,13 @@ def _limits(args):
 
 def _cmd_build(args) -> int:
     if args.native is None:
-        from fmu_src.build import build_all
+        from fmu_src.builder.python_fmus import build_all
 
         build_all(Path(args.dest))
         return 0
-    from fmu_src.build import FmuBuildError
-    from fmu_src.native_fmu import NATIVE_FMUS, NativeBuildError, build_native_fmus
+    from fmu_src.builder.native_fmus import build_native_fmus
+    from fmu_src.builder.python_fmus import FmuBuildError
+    from fmu_src.native.specs import NATIVE_FMUS, NativeBuildError
 
     unknown = [name for name in args.native if name not in NATIVE_FMUS]
     if unknown:
@@ -401,7 +402,7 @@ def _cmd_paper_docs(args) -> int:
 
 
 def _cmd_fmu_tables(args) -> int:
-    from fmu_src.document import BEGIN, END, split_block, variable_tables
+    from fmu_src.builder.document import BEGIN, END, split_block, variable_tables
 
     from .cosim.results import atomic_write
 
@@ -597,7 +598,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     with interrupts.handling():  # SIGINT and SIGTERM: acted on between FMU calls, exit 130 and 143
         try:
-            from fmu_src.build import FmuBuildError
+            from fmu_src.builder.python_fmus import FmuBuildError
             from sbw_common.params import ParameterError
 
             from .cosim.errors import exit_status

@@ -49,7 +49,7 @@ BUILDABLE = [
     pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the C blocks are built for linux64 only"),
 ]
 SOURCE = CFMU_DIR / "blocks.c"
-FMI2_HEADER_DIR = Path(__file__).resolve().parents[1] / "fmu_src" / "shim"  # fmi2_types.h
+FMI2_HEADER_DIR = Path(__file__).resolve().parents[1] / "fmu_src" / "runtime" / "shim"  # fmi2_types.h
 
 #: unit name -> its exponents of the SI base units (of those the blocks need: m, s)
 UNITS = {"1": {}, "s": {"s": 1}, "1/s": {"s": -1}, "m": {"m": 1}, "m/s": {"m": 1, "s": -1},

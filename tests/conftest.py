@@ -7,7 +7,7 @@ from pathlib import Path
 import fmpy
 import pytest
 
-from fmu_src.build import build_all, build_fmu
+from fmu_src.builder.python_fmus import build_all, build_fmu
 
 
 @pytest.fixture(scope="session")

@@ -11,7 +11,7 @@ whether the instance survived, and the messages logged. A crash kills this proce
 case; the parent sees the last ``start`` line without its result.
 
 pythonfmu 0.7.0's wrapper dropped a reference on every failed call (see
-fmu_src/pythonfmu_070.py): the second or third failure freed the slave while it was in use.
+fmu_src/runtime/pythonfmu_070.py): the second or third failure freed the slave while it was in use.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ def status_of(call: Callable[[], object]) -> int:
 
 def slave_of(host: Host, name: str) -> object:
     """The Python slave behind the host's instance ``name`` (fmpy runs it in this interpreter)."""
-    from fmu_src.slave_base import SbwSlave
+    from fmu_src.runtime.slave_base import SbwSlave
 
     found = [o for o in gc.get_objects() if isinstance(o, SbwSlave) and o.instance_name == name]
     assert len(found) == 1, found

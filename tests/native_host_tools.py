@@ -25,7 +25,7 @@ import numpy as np
 TESTS = Path(__file__).resolve().parent
 REPO = TESTS.parent
 HOST_SOURCE = TESTS / "native_host" / "fmu_host.c"
-FMI2_HEADER_DIR = REPO / "fmu_src" / "shim"  # fmi2_types.h
+FMI2_HEADER_DIR = REPO / "fmu_src" / "runtime" / "shim"  # fmi2_types.h
 REFERENCE_DIR = TESTS / "reference"
 EVALUATION_DIR = REPO / "scenarios" / "evaluation"
 MINGW_GCC = "x86_64-w64-mingw32-gcc"

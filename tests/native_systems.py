@@ -24,8 +24,8 @@ def build(folder: Path, estimator: Path | None = None) -> dict[str, Path]:
     fmu_src with its Python FMU's interface) and the blocks, by their role in the systems."""
     folder.mkdir(parents=True, exist_ok=True)
     if estimator is None:
-        from fmu_src.build import FMU_SRC, build_fmu
-        from fmu_src.native_fmu import build_native_fmu
+        from fmu_src.builder.native_fmus import build_native_fmu
+        from fmu_src.builder.python_fmus import FMU_SRC, build_fmu
 
         python_fmu = build_fmu(FMU_SRC / "sbw_torque_estimator.py", folder / "python")
         estimator = build_native_fmu(folder, python_fmu, platforms=("linux64",))

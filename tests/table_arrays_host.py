@@ -8,7 +8,7 @@ outputs after every step as ``float.hex`` (so that equal means bit-identical). A
 - ``set``: parameter values set before initialization, by name (a Real may be ``"nan"``,
   ``"inf"``, ``"-inf"``);
 - ``steps``: how many steps of 1 ms to run after initialization, on the seeded synthetic
-  excitation of the FMU's cross-check files (fmu_src.native_fmu.cross_check_inputs) with every
+  excitation of the FMU's cross-check files (fmu_src.native.cross_check.cross_check_inputs) with every
   input but the speed times ``gain`` (default 1: a gain of 4 reaches |a_y| = 7 m/s2 at 0.6 s);
 - ``state_at`` (optional): after that many steps, serialize the state, then restore it into a
   fresh instance initialized with its defaults and run the remaining steps there; ``read`` then
@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fmu_host import Host  # noqa: E402
 
-from fmu_src.native_fmu import ESTIMATOR_INPUTS, cross_check_inputs  # noqa: E402
+from fmu_src.native.cross_check import ESTIMATOR_INPUTS, cross_check_inputs  # noqa: E402
 
 H = 1e-3
 

@@ -22,12 +22,13 @@ def _unit(dotted: str) -> str | None:
     return parts[0]
 
 
-def import_graph() -> dict[str, set[str]]:
+def import_graph(unit=_unit, packages=PACKAGES) -> dict[str, set[str]]:
+    """Unit -> the units it imports, for every module of ``packages`` (``unit``: a module's unit)."""
     edges: dict[str, set[str]] = defaultdict(set)
-    for package in PACKAGES:
+    for package in packages:
         for path in (REPO / package).rglob("*.py"):
             module = ".".join(path.relative_to(REPO).with_suffix("").parts)
-            source = _unit(module)
+            source = unit(module)
             edges[source]  # every unit is listed, with or without imports
             for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
                 if isinstance(node, ast.Import):
@@ -38,23 +39,75 @@ def import_graph() -> dict[str, set[str]]:
                 else:
                     continue
                 for name in names:
-                    target = _unit(name)
+                    target = unit(name)
                     if target is not None and target != source:
                         edges[source].add(target)
     return edges
 
 
-def test_the_architecture_page_lists_the_imports_the_code_has() -> None:
+def listed_arrows(name: str) -> dict[str, set[str]]:
+    """The arrows docs/architecture.md lists between ``<!-- name:start -->`` and its end."""
     text = (REPO / "docs" / "architecture.md").read_text(encoding="utf-8")
-    block = text.split("<!-- arrows:start -->", 1)[1].split("<!-- arrows:end -->", 1)[0]
+    block = text.split(f"<!-- {name}:start -->", 1)[1].split(f"<!-- {name}:end -->", 1)[0]
     listed = {}
     for source, targets in re.findall(r"^- (\S+) -> (.+)$", block, re.M):
         listed[source] = set() if targets.strip() == "(none)" else {t.strip() for t in targets.split(",")}
-    assert listed == dict(import_graph())
+    return listed
+
+
+def test_the_architecture_page_lists_the_imports_the_code_has() -> None:
+    assert listed_arrows("arrows") == dict(import_graph())
 
 
 def test_the_engine_imports_nothing_of_the_project() -> None:
     assert import_graph()["sim_harness.cosim"] == set()
+
+
+FMU_SRC_FOLDERS = ("runtime", "models", "native", "builder")
+
+
+def _fmu_src_unit(dotted: str) -> str | None:
+    """A module's unit inside fmu_src (a folder of fmu_src, or ``fmu_src`` for its __init__), or
+    the project's package it is in, for a module outside fmu_src."""
+    parts = dotted.split(".")
+    if parts[0] != "fmu_src":
+        return _unit(dotted)
+    return f"fmu_src.{parts[1]}" if len(parts) > 1 and parts[1] in FMU_SRC_FOLDERS else "fmu_src"
+
+
+def fmu_src_graph() -> dict[str, set[str]]:
+    """The imports of fmu_src's folders: unit -> the units (of fmu_src, or the project's
+    packages) it imports."""
+    return import_graph(_fmu_src_unit, ("fmu_src",))
+
+
+def test_fmu_src_imports_absolutely() -> None:
+    """The build bundles what a model imports by reading its absolute imports."""
+    for path in (REPO / "fmu_src").rglob("*.py"):
+        relative = [node.lineno for node in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
+                    if isinstance(node, ast.ImportFrom) and node.level]
+        assert not relative, f"{path.relative_to(REPO)}: relative imports at lines {relative}"
+
+
+def test_the_architecture_page_lists_the_imports_of_fmu_srcs_folders() -> None:
+    assert listed_arrows("fmu-src") == dict(fmu_src_graph())
+
+
+def test_fmu_srcs_folders_import_only_downwards() -> None:
+    """The runtime knows no model and no physics (its parameter ranges come from sbw_common);
+    the FMU classes and the native FMUs build on the runtime only; the builder may use them all."""
+    graph = fmu_src_graph()
+    inside = {unit for unit in graph if unit.startswith("fmu_src")}
+    allowed = {
+        "fmu_src": set(),
+        "fmu_src.runtime": {"sbw_common"},
+        "fmu_src.models": {"fmu_src.runtime", "sbw_common", "sbw_estimator", "vehicle_models"},
+        "fmu_src.native": {"fmu_src.runtime", "sbw_common", "sbw_estimator", "vehicle_models"},
+        "fmu_src.builder": inside | {"sbw_common", "sbw_estimator", "vehicle_models"},
+    }
+    assert set(graph) == set(allowed)
+    for unit, targets in graph.items():
+        assert targets <= allowed[unit] - {unit}, f"{unit} imports {sorted(targets - allowed[unit])}"
 
 
 SWEEP = REPO / "sim_harness" / "studies" / "sweep"

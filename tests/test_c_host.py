@@ -1,7 +1,7 @@
 """The FMUs in a host without Python of its own: a C program that dlopens the FMU binary.
 
 Such a host (Simulink on Linux, for one) gets libpython through ``LD_PRELOAD`` and the rest of
-:func:`sim_harness.cosim.hostenv.host_environment`; the C shim (fmu_src/shim/fmi2_shim.c) then owns
+:func:`sim_harness.cosim.hostenv.host_environment`; the C shim (fmu_src/runtime/shim/fmi2_shim.c) then owns
 the interpreter. Before that, the process died at exit (SIGABRT from the heap pythonfmu's
 ELF destructor corrupts, or SIGSEGV when Py_FinalizeEx ran inside exit() after scipy's
 _uarray had run its static destructors): here every run must end with exit code 0.
@@ -24,8 +24,8 @@ import pytest
 from first_order_host import H, analytic_y
 from test_estimator_fmu import EXCITATION as ESTIMATOR_INPUTS
 
-import fmu_src.build as build
-from fmu_src.build import build_fmu
+import fmu_src.builder.python_fmus as build
+from fmu_src.builder.python_fmus import build_fmu
 from sbw_estimator.estimator import FusionEstimator
 from sim_harness.cosim import hostenv
 from sim_harness.cosim.hostenv import (
@@ -451,7 +451,7 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from pythonfmu.default_experiment import DefaultExperiment
 
-from fmu_src.slave_base import SbwSlave
+from fmu_src.runtime.slave_base import SbwSlave
 
 
 class KalmanProbe(SbwSlave):

@@ -215,7 +215,7 @@ def test_an_output_name_over_the_limit_is_refused_before_any_work(plant_ssd, tmp
 def test_a_step_longer_than_the_fmus_accept_is_refused_before_any_work(plant_ssd, plant_fmus, tmp_path):
     """The bench's FMUs accept steps of at most 1 s (docs/fmu-reference.md: a bound of 1 s on one
     communication step); they declare it in their modelDescription."""
-    from fmu_src import build
+    from fmu_src.builder import python_fmus as build
     from sim_harness.cosim import fmus
 
     assert (build.MAX_STEP_TOOL, build.MAX_STEP_ELEMENT) == (fmus.MAX_STEP_TOOL, fmus.MAX_STEP_ELEMENT)  # one format
@@ -233,7 +233,8 @@ def test_a_step_longer_than_the_fmus_accept_is_refused_before_any_work(plant_ssd
 def test_declaring_the_longest_step_keeps_every_guid(plant_fmus):
     """The annotation is added after the GUID is made: the native twin's GUID, a hash of its
     Python twin's interface, leaves it out (the calibration's inputs key names the GUIDs)."""
-    from fmu_src.native_fmu import NATIVE_FMUS, native_guid
+    from fmu_src.builder.native_fmus import native_guid
+    from fmu_src.native.specs import NATIVE_FMUS
 
     for spec in NATIVE_FMUS.values():
         with zipfile.ZipFile(plant_fmus[spec.twin]) as zf:

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from test_cli import ENTRY
 
-from fmu_src.build import build_fmu
+from fmu_src.builder.python_fmus import build_fmu
 from sim_harness.cosim.results import result_metadata
 
 MODEL = Path(__file__).parent / "fmu_models" / "self_signal.py"

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from fmu_src.document import BEGIN, END, variable_tables
+from fmu_src.builder.document import BEGIN, END, variable_tables
 from sim_harness import cli
 from sim_harness.studies.paper_report import README_END, README_START, SUMMARY_END, SUMMARY_START
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from fmu_src.document import BEGIN, END, variable_tables
+from fmu_src.builder.document import BEGIN, END, variable_tables
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"

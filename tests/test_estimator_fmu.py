@@ -297,7 +297,7 @@ def test_restored_state_reproduces_the_run_bit_for_bit(plant_fmus, unzipdirs) ->
 
 
 BAD_PARAMETERS = [
-    ("mass", -1.0, "[1.0, 100000.0] kg"),  # the FMU's own lower bound (fmu_src.variables)
+    ("mass", -1.0, "[1.0, 100000.0] kg"),  # the FMU's own lower bound (fmu_src.runtime.variables)
     ("rack_equivalent_mass", 0.0, "(0.0, 100000.0] kg"),
     ("steering_ratio", 0.0, "[1.0, 100.0]"),
     ("observer_bandwidth", math.nan, "a finite number in [0.1, 10000.0] rad/s"),

@@ -1,4 +1,4 @@
-"""Tests of the FMU base class (fmu_src.slave_base) and the build step, on a tiny test model.
+"""Tests of the FMU base class (fmu_src.runtime.slave_base) and the build step, on a tiny test model.
 
 The test model (tests/fmu_models/first_order.py) is a first-order lag y' = (gain u - y) / tau
 stepped exactly, so y(t) = gain u (1 - exp(-t / tau)) from y(0) = 0 is an answer that does not
@@ -22,9 +22,9 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 from pythonfmu import Fmi2Slave
 
-from fmu_src.build import build_fmu
-from fmu_src.slave_base import SbwSlave
-from fmu_src.units import unit_exponents
+from fmu_src.builder.python_fmus import build_fmu
+from fmu_src.runtime.slave_base import SbwSlave
+from fmu_src.runtime.units import unit_exponents
 
 
 def load_model_module():
@@ -344,7 +344,7 @@ def test_batched_get_and_set_keep_every_check_on_a_repeated_batch():
     """get_real/set_real remember a checked list of references (the master repeats its batches
     every step): a repeated batch still reads current values, still names a value that is not a
     number, and still refuses a parameter after initialisation and a wrong type."""
-    from fmu_src.slave_base import SlaveCallError
+    from fmu_src.runtime.slave_base import SlaveCallError
 
     module = load_model_module()
     slave = module.FirstOrder(instance_name="batch")

@@ -139,7 +139,7 @@ import gc, os, sys
 sys.path.insert(0, {str(Path(__file__).parent)!r})
 import fmpy
 from fmu_host import Host
-from fmu_src.slave_base import SbwSlave
+from fmu_src.runtime.slave_base import SbwSlave
 path = {str(plant_fmus["Driver"])!r}
 hosts = [Host(path, fmpy.extract(path), name=f"i{{k}}") for k in range(2)]  # two extractions
 slaves = [o for o in gc.get_objects() if isinstance(o, SbwSlave)]

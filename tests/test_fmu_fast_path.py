@@ -1,4 +1,4 @@
-"""The shim's fast path for Real inputs and outputs (fmu_src/shim/fmi2_shim.c, fmu_src.fast_path).
+"""The shim's fast path for Real inputs and outputs (fmu_src/runtime/shim/fmi2_shim.c, fmu_src.runtime.fast_path).
 
 After initialisation, fmi2GetReal of Real inputs and outputs and fmi2SetReal of Real inputs are
 served by the shim from memory the Python slave shares with it, without a call into Python.
@@ -17,7 +17,7 @@ import pytest
 from first_order_host import GAIN, TAU, H, Instance, analytic_y
 from fmpy.fmi1 import FMICallException
 
-from fmu_src import fast_path, slave_base
+from fmu_src.runtime import fast_path, slave_base
 
 
 def slave_of(name: str, besides=None):

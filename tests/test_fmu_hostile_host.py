@@ -82,7 +82,7 @@ class _RunsCode:
 
 
 def header(model: str, guid: str, payload: bytes, version: int = 1) -> bytes:
-    """The documented header of a serialized state (fmu_src/fmu_state.py), written here anew."""
+    """The documented header of a serialized state (fmu_src/runtime/fmu_state.py), written here anew."""
     return (b"SBWSTATE" + struct.pack("<IIIQI", version, len(model), len(guid), len(payload),
                                       zlib.crc32(payload)) + model.encode() + guid.encode() + payload)
 
@@ -115,7 +115,7 @@ def test_a_crafted_pickle_state_runs_no_code(plant_fmus, unzipped, name, tmp_pat
 
 def test_the_python_side_never_unpickles_either(plant_fmus, tmp_path) -> None:
     """A host that loads pythonfmu's own binary (no shim) hands the bytes to the class itself."""
-    from fmu_src.slave_base import BrokenState, SbwSlave
+    from fmu_src.runtime.slave_base import BrokenState, SbwSlave
 
     crafted = header("SbwSlave", "x", b"\x00" * 8 + pickle.dumps(_RunsCode(tmp_path / "m")))
     for data in (pickle.dumps(_RunsCode(tmp_path / "m")), crafted):

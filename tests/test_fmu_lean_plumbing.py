@@ -1,5 +1,5 @@
 """The lean per-step plumbing of the Python FMUs: the mirror's generated ``pull`` and
-``push_outputs`` (fmu_src.fast_path) and the checks of ``SbwSlave.do_step``, in this process.
+``push_outputs`` (fmu_src.runtime.fast_path) and the checks of ``SbwSlave.do_step``, in this process.
 
 The answers come from the slave's attributes read by plain Python (``struct`` bytes of each
 value, ``math.isfinite`` name by name) and from the documented rules (a step size in
@@ -15,10 +15,10 @@ import struct
 
 import pytest
 
-from fmu_src.fast_path import Mirror
-from fmu_src.slave_base import SbwSlave
-from fmu_src.values import SlaveCallError
-from fmu_src.vehicle_plant import VehiclePlant
+from fmu_src.models.vehicle_plant import VehiclePlant
+from fmu_src.runtime.fast_path import Mirror
+from fmu_src.runtime.slave_base import SbwSlave
+from fmu_src.runtime.values import SlaveCallError
 
 
 class Plant(VehiclePlant):

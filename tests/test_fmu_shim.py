@@ -1,4 +1,4 @@
-"""Tests of the C shim (fmu_src/shim/fmi2_shim.c) that fmu_src.build makes the FMU's binary.
+"""Tests of the C shim (fmu_src/runtime/shim/fmi2_shim.c) that fmu_src.builder.python_fmus makes the FMU's binary.
 
 The shim forwards the FMI 2.0 API to pythonfmu's binary (renamed ``<id>_pythonfmu.so`` in the
 FMU); it turns fmi2Fatal from a live instance into fmi2Error, gives every log message a
@@ -21,8 +21,8 @@ from first_order_host import FMI2_ERROR, FMI2_FATAL, H, Instance, analytic_y
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
-import fmu_src.build as build
-from fmu_src.build import FmuBuildError
+import fmu_src.builder.python_fmus as build
+from fmu_src.builder.python_fmus import FmuBuildError
 
 SHIM_DIR = Path(build.__file__).parent / "shim"
 PYTHONFMU_BINARIES = Path(__import__("pythonfmu").__file__).parent / "resources" / "binaries"

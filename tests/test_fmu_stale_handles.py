@@ -1,6 +1,6 @@
 """A host that frees an FMU state or an instance twice, or uses one it freed, gets fmi2Error from
 a Python FMU, not a dead process. The C shim keeps the live instances and FMU states by address
-(fmu_src/shim/fmi2_shim.c) and refuses any other handle before its memory is read; without it a
+(fmu_src/runtime/shim/fmi2_shim.c) and refuses any other handle before its memory is read; without it a
 second fmi2FreeFMUstate made pythonfmu free its state twice (a segfault, every time). Each case
 runs in a child process, so a crash is a failed test."""
 

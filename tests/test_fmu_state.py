@@ -1,5 +1,5 @@
-"""The serialized FMU state format (fmu_src/fmu_state.py), against its documented layout, and the
-declared dynamic state (fmu_src/state_schema.py): what a state may hold, checked as a whole."""
+"""The serialized FMU state format (fmu_src/runtime/fmu_state.py), against its documented layout, and the
+declared dynamic state (fmu_src/runtime/state_schema.py): what a state may hold, checked as a whole."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import zlib
 import numpy as np
 import pytest
 
-from fmu_src import fmu_state
-from fmu_src.fmu_state import StateFormatError
-from fmu_src.state_schema import NORMAL_DRAWS, Array, Fields, Flag, Generator, Integer, Items, Maybe, Real, Text
+from fmu_src.runtime import fmu_state
+from fmu_src.runtime.fmu_state import StateFormatError
+from fmu_src.runtime.state_schema import NORMAL_DRAWS, Array, Fields, Flag, Generator, Integer, Items, Maybe, Real, Text
 
 
 class Filter:

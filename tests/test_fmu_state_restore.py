@@ -146,7 +146,7 @@ def test_the_declared_state_is_all_that_changes_as_the_model_runs(name, tmp_path
     changes as it runs would differ."""
     import importlib
 
-    from fmu_src.variables import PLUMBING
+    from fmu_src.runtime.variables import PLUMBING
 
     model, _, variant = name.partition("-")
     module = {"VehiclePlant": "vehicle_plant", "SbwRackActuator": "sbw_rack_actuator", "Driver": "driver",

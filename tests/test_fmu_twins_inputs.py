@@ -150,7 +150,7 @@ def test_the_plant_twins_take_path_strings_of_the_same_bytes(plant_fmus, unzippe
 def test_the_limits_are_stated_in_the_variable_descriptions_and_the_c(plant_fmus) -> None:
     from pathlib import Path
 
-    from fmu_src.tables import MAX_BYTES, MAX_PAIRS
+    from fmu_src.models.tables import MAX_BYTES, MAX_PAIRS
 
     header = (Path(__file__).resolve().parents[1] / "fmu_src" / "native" / "sbw_core.h").read_text()
     assert int(re.search(r"#define SBW_MAX_TABLE (\d+)", header).group(1)) == MAX_PAIRS == 64

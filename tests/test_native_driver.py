@@ -1,7 +1,7 @@
 """The driver in C (vehicle_models/csrc/sbw_driver.c) against its Python reference.
 
 The C model of the future DriverNative.fmu must give the bits of the Python Driver FMU
-(fmu_src/driver.py, run in process) for every manoeuvre, and the errors of DriverParameters and
+(fmu_src/models/driver.py, run in process) for every manoeuvre, and the errors of DriverParameters and
 read_steering_csv word for word: the same inputs go to both, step by step, and every output and
 state is compared bit for bit (a failure reports the largest difference).
 """
@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmu_src.driver import Driver as DriverFmu
-from fmu_src.variables import describe_exception
+from fmu_src.models.driver import Driver as DriverFmu
+from fmu_src.runtime.variables import describe_exception
 from sbw_common.params import ParameterError
 from tests.native_c import REPO, build_library
 from vehicle_models.driver import MANEUVERS, Driver, DriverParameters, dlc_path, read_steering_csv

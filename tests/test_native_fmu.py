@@ -31,7 +31,8 @@ from fmu_host import Host
 from native_c import REGISTRY, mutable_globals
 from session_systems import system_on
 
-from fmu_src.native_fmu import MODEL_IDENTIFIER, cross_check_inputs
+from fmu_src.native.cross_check import cross_check_inputs
+from fmu_src.native.specs import MODEL_IDENTIFIER
 from sbw_estimator.estimator import FusionEstimator
 
 REPO = Path(__file__).resolve().parents[1]
@@ -237,7 +238,8 @@ def test_a_step_allocates_nothing(fmus, unzipped, tmp_path) -> None:
     source = tmp_path / "alloc_host.c"
     source.write_text(ALLOC_HOST, encoding="utf-8")
     exe = tmp_path / "alloc_host"
-    subprocess.run(["gcc", "-std=gnu99", "-O1", "-rdynamic", "-I", str(REPO / "fmu_src" / "shim"), "-o", str(exe),
+    subprocess.run(["gcc", "-std=gnu99", "-O1", "-rdynamic", "-I", str(REPO / "fmu_src" / "runtime" / "shim"),
+                    "-o", str(exe),
                     str(source), "-ldl"], check=True)
     so = Path(unzipped[NATIVE]) / "binaries" / "linux64" / f"{NATIVE}.so"
     guid = fmpy.read_model_description(str(fmus[NATIVE])).guid

@@ -51,7 +51,7 @@ from native_host_tools import (
     write_inputs,
 )
 
-from fmu_src.native_fmu import MINGW_GCC
+from fmu_src.builder.native_fmus import MINGW_GCC
 
 REPO = Path(__file__).resolve().parents[1]
 H = 1e-3
@@ -601,7 +601,8 @@ def test_a_step_allocates_nothing(built, unzipped, name, tmp_path) -> None:
     source = tmp_path / "alloc_host.c"
     source.write_text(ALLOC_HOST, encoding="utf-8")
     exe = tmp_path / "alloc_host"
-    subprocess.run(["gcc", "-std=gnu99", "-O1", "-rdynamic", "-I", str(REPO / "fmu_src" / "shim"), "-o", str(exe),
+    subprocess.run(["gcc", "-std=gnu99", "-O1", "-rdynamic", "-I", str(REPO / "fmu_src" / "runtime" / "shim"),
+                    "-o", str(exe),
                     str(source), "-ldl", "-lm"], check=True)
     interface = Interface.of(built[case.native])
     so = Path(unzipped[case.native]) / "binaries" / "linux64" / f"{case.native}.so"
@@ -637,7 +638,7 @@ def test_the_sources_compile_alone_into_a_library_of_libc_and_libm_without_mutab
 
 
 def test_the_shipped_c_matches_the_repository(built) -> None:
-    from fmu_src.native_fmu import NATIVE_FMUS
+    from fmu_src.native.specs import NATIVE_FMUS
 
     for name in CASES:
         with zipfile.ZipFile(built[name]) as zf:

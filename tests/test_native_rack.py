@@ -1,7 +1,7 @@
 """The rack actuator in C (vehicle_models/csrc/sbw_rack.c) against its Python reference.
 
 The C model of the future SbwRackActuatorNative.fmu must give the bits of the Python FMU
-(fmu_src/sbw_rack_actuator.py, run in process) and of RackActuator.advance_python: the same
+(fmu_src/models/sbw_rack_actuator.py, run in process) and of RackActuator.advance_python: the same
 inputs go to both, step by step, and every output and state is compared bit for bit (a failure
 reports the largest difference). The sensor's random draws come either from numpy itself (a
 replay generator compiled in: it isolates the model's use of the draws, their order and the
@@ -17,7 +17,7 @@ import math
 import numpy as np
 import pytest
 
-from fmu_src.sbw_rack_actuator import SbwRackActuator
+from fmu_src.models.sbw_rack_actuator import SbwRackActuator
 from tests.native_c import CSRC, build_library
 from vehicle_models.rack import CurrentSensorParameters, RackActuator, RackParameters
 from vehicle_models.steering import SteeringLinkage

@@ -2,7 +2,7 @@
 
 The reference is :class:`vehicle_models.plant.VehiclePlantModel` (with the compiled kernel, and
 with the Python equations under ``SBW_KERNELS=python``) and the outputs as the VehiclePlant FMU
-publishes them (``fmu_src.vehicle_plant.VehiclePlant._publish``). The C plant is filled with the
+publishes them (``fmu_src.models.vehicle_plant.VehiclePlant._publish``). The C plant is filled with the
 same parameter values, by name, through its table of parameters, driven with the same inputs, and
 every state, output and measurement compared: bit for bit on a flat road (the same equations in
 the same order on the same libm), and to rounding on an uneven road, whose tables the C builds by
@@ -158,7 +158,7 @@ def python_row(plant: VehiclePlantModel) -> list[float]:
 
 def python_fmu_outputs(plant: VehiclePlantModel, names: list[str]) -> dict[str, float]:
     """The outputs as VehiclePlant.fmu publishes them (its own _publish on a stand-in instance)."""
-    from fmu_src.vehicle_plant import VehiclePlant
+    from fmu_src.models.vehicle_plant import VehiclePlant
 
     published = types.SimpleNamespace(plant=plant)
     VehiclePlant._publish(published)
@@ -320,7 +320,7 @@ def test_the_magic_formula_unpacks_the_constants_in_the_declared_order():
 
 
 def test_the_tables_name_the_fmus_parameters_and_outputs_in_its_order(lib):
-    from fmu_src.vehicle_plant import VehiclePlant
+    from fmu_src.models.vehicle_plant import VehiclePlant
 
     slave = VehiclePlant(instance_name="native_vehicle_test")
     kinds = {"Real": 0, "Integer": 1, "String": 2}
@@ -369,7 +369,7 @@ def test_random_floats_are_formatted_as_python_repr(lib):
 
 def python_error(values: dict) -> str:
     """The message of the VehiclePlant FMU's initialisation with these parameter values."""
-    from fmu_src.vehicle_plant import VehiclePlant
+    from fmu_src.models.vehicle_plant import VehiclePlant
 
     slave = VehiclePlant(instance_name="native_vehicle_errors")
     for name, value in values.items():

@@ -62,7 +62,7 @@ def _macro(name: str) -> str:
 
 def _parameter_sets() -> list[tuple[str, type, str]]:
     """(group, dataclass, name prefix) of VehiclePlant.fmu's parameters, in the FMU's order
-    (fmu_src/vehicle_plant.py: VehiclePlant.define_variables)."""
+    (fmu_src/models/vehicle_plant.py: VehiclePlant.define_variables)."""
     from vehicle_models.plant import PlantSettings
     from vehicle_models.road import RoadParameters
     from vehicle_models.sensors import VehicleSensorParameters

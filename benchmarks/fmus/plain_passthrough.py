@@ -1,6 +1,6 @@
 """The benchmarks' trivial FMU: a plain pythonfmu slave, one Real input, one Real output (y = u).
 
-No project base class (not :class:`fmu_src.slave_base.SbwSlave`), nothing bundled, and built with
+No project base class (not :class:`fmu_src.runtime.slave_base.SbwSlave`), nothing bundled, and built with
 pythonfmu's own :class:`pythonfmu.FmuBuilder` (no project shim): its doStep is the floor of what a
 pythonfmu FMU costs, pythonfmu's C++ wrapper calling one Python method. Built afresh by the
 benchmarks (``bench_estimator_fmu.build_plain_fmu``) into a temporary folder; pythonfmu's stock

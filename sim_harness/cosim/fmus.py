@@ -94,7 +94,7 @@ def read_fmu_description(fmu: str | Path) -> tuple[Any, str | None]:
 #: The vendor annotation by which an FMU declares the longest communication step its fmi2DoStep
 #: accepts (FMI 2.0 has no attribute for it): in the modelDescription,
 #: ``<VendorAnnotations><Tool name="sbw-fusion"><MaxCommunicationStepSize value="1.0" unit="s"/>``.
-#: The bench's FMUs declare theirs (``max_step_size``; written by fmu_src.build, which names the
+#: The bench's FMUs declare theirs (``max_step_size``; written by fmu_src.builder.python_fmus, which names the
 #: same two strings); a run with a longer step is refused before any FMU is instantiated.
 MAX_STEP_TOOL, MAX_STEP_ELEMENT = "sbw-fusion", "MaxCommunicationStepSize"
 

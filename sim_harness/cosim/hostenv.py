@@ -1,7 +1,7 @@
 """The environment a host without Python of its own needs to load the bench's FMUs.
 
 A host such as Simulink on Linux is a C/C++ program that ``dlopen``\\ s the FMU's
-``binaries/linux64/<id>.so`` (our C shim, see ``fmu_src/shim/fmi2_shim.c``). The shim forwards
+``binaries/linux64/<id>.so`` (our C shim, see ``fmu_src/runtime/shim/fmi2_shim.c``). The shim forwards
 to pythonfmu's binary, which calls into libpython without linking it, and the FMU's Python
 code imports numpy, scipy and filterpy. Such a host therefore needs, in its environment:
 

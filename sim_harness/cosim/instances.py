@@ -19,7 +19,7 @@ from .system import CTYPES, FUNC, STATUS
 
 class InstanceCallError(FMICallException, RunError):
     """An FMU call of instance ``instance`` returned ``status`` > fmi2Warning (the host's side;
-    inside a Python FMU, the failure is :class:`fmu_src.values.SlaveCallError`)."""
+    inside a Python FMU, the failure is :class:`fmu_src.runtime.values.SlaveCallError`)."""
 
     def __init__(self, instance: Instance, function: str, status: int) -> None:
         super().__init__(function, status)

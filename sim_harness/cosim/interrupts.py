@@ -6,7 +6,7 @@ pythonfmu's C++ wrapper (the constructor during fmi2Instantiate, ``do_step``, a 
 handler's ``KeyboardInterrupt`` is then raised inside the FMU. The wrapper reports it as a failed
 call ("Failed to instantiate model", "Fatal py exception encountered: [doStep] ...
 KeyboardInterrupt()": the run stopped early, exit 1), and its exception handler drops a reference
-each to the slave, its class and its log queue that it does not own (fmu_src/pythonfmu_070.py);
+each to the slave, its class and its log queue that it does not own (fmu_src/runtime/pythonfmu_070.py);
 the slave's base class gives them back before its own exceptions, but an interrupt raised
 between two of its bytecodes is not one of those. A later garbage collection then frees them
 while in use: a segfault (seen at 0.35-0.65 s after start, while the FMUs start and step).

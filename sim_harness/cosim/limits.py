@@ -18,7 +18,7 @@ every parameter set) refuses a value outside what the FMU declares for the varia
   and the items of an Enumeration type;
 - the allowed range published at the end of the variable's description, ``"... (allowed
   (0.0, 1.5])"``, ``"(allowed [0, inf) kg)"`` or ``"(allowed one of 'dlc', 'sine')"``: the
-  format of this project's FMUs (``fmu_src/variables.py``, ``add_parameters_from``), which
+  format of this project's FMUs (``fmu_src/runtime/variables.py``, ``add_parameters_from``), which
   declare no ``min`` / ``max``. Only that exact format is read; any other description is
   ignored. The FMU still checks its own parameters at initialisation (and the rules between
   parameters, which no modelDescription can declare).

@@ -11,7 +11,7 @@ therefore leaves through :func:`exit_now`, which flushes Python's streams and sk
 C exit handlers. Everything it writes is already closed (result files are written to a
 temporary name and renamed).
 
-The bench's own FMUs no longer need it: their shim (``fmu_src/shim/fmi2_shim.c``) releases
+The bench's own FMUs no longer need it: their shim (``fmu_src/runtime/shim/fmi2_shim.c``) releases
 pythonfmu's state from an exit handler while it is alive, and a process that hosted them exits
 normally (``tests/test_fmu_shim.py`` checks it; the test session itself exits normally). The
 commands keep leaving through :func:`exit_now` as a guard for an FMU built with pythonfmu's own

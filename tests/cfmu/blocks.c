@@ -88,7 +88,7 @@
  * independent of each other (no global state).
  *
  * Build (see tests/cfmu_builder.py):
- *   gcc -std=c11 -O2 -fPIC -shared -fvisibility=hidden -I fmu_src/shim <definitions>
+ *   gcc -std=c11 -O2 -fPIC -shared -fvisibility=hidden -I fmu_src/runtime/shim <definitions>
  *       -o <modelIdentifier>.so tests/cfmu/blocks.c -lm
  */
 #include <math.h>

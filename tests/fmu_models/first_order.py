@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 from pythonfmu.default_experiment import DefaultExperiment
 
-from fmu_src.slave_base import SbwSlave
-from fmu_src.state_schema import Array, Generator, Real
+from fmu_src.runtime.slave_base import SbwSlave
+from fmu_src.runtime.state_schema import Array, Generator, Real
 from vehicle_models.params import quantity, validate
 
 
@@ -34,7 +34,7 @@ class FirstOrderParams:
 class FirstOrder(SbwSlave):
     """First-order lag with a noisy measurement and a hidden matrix recursion."""
 
-    description = "First-order lag test model for fmu_src.slave_base"
+    description = "First-order lag test model for fmu_src.runtime.slave_base"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=2.0, step_size=1e-2)
     #: the hidden state (params and A are the parameters')
     state_schema = {"rng": Generator(), "P": Array("<f8", (2, 2)), "x": Real()}

@@ -12,7 +12,7 @@ import os
 
 from pythonfmu.default_experiment import DefaultExperiment
 
-from fmu_src.slave_base import SbwSlave
+from fmu_src.runtime.slave_base import SbwSlave
 
 
 def _plan() -> tuple[str, int, int] | None:

@@ -1,6 +1,6 @@
 /*
  * fmu_host.c - a small FMI 2.0 co-simulation host for FMUs with native binaries, written
- * against the FMI 2.0 C API only (fmu_src/shim/fmi2_types.h), for the tests of
+ * against the FMI 2.0 C API only (fmu_src/runtime/shim/fmi2_types.h), for the tests of
  * tests/test_native_hosts.py. C99; builds with gcc on Linux (dlopen) and with
  * x86_64-w64-mingw32-gcc for win64 (LoadLibrary), where it also runs under Wine.
  *

@@ -1,4 +1,4 @@
-"""Registration of an FMU's variables: what :class:`~fmu_src.slave_base.SbwSlave` knows about
+"""Registration of an FMU's variables: what :class:`~fmu_src.runtime.slave_base.SbwSlave` knows about
 each parameter, input and output beyond pythonfmu's record (:class:`VariableInfo`)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from typing import Any
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Variability, Integer, Real, String
 
-from fmu_src.units import unit_exponents
+from fmu_src.runtime.units import unit_exponents
 
 _DIMENSIONLESS = ("", "1", "-")
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*$")
@@ -43,7 +43,7 @@ PLUMBING = frozenset(
 #: open bound at 0 lets a denormal such as 5e-324 through to a model that then fails every step
 #: ("not finite"). Only the estimator's are here: its package, sbw_estimator, stays as
 #: calibrated; the plant declares its own in vehicle_models. The native FMUs' tables take them
-#: from here too (fmu_src/native_fmu.py).
+#: from here too (fmu_src/native/variable_table.py).
 FMU_LOWER_BOUNDS: dict[str, dict[str, float]] = {
     "sbw_estimator.params.EstimatorParameters": {
         "mass": 1.0,  # kg: a 1:10 model car
@@ -72,7 +72,7 @@ def fmu_metadata(cls: Any) -> list[tuple[Any, dict[str, Any]]]:
 
 
 class Registration:
-    """The registration methods of :class:`~fmu_src.slave_base.SbwSlave` (a mixin: it needs
+    """The registration methods of :class:`~fmu_src.runtime.slave_base.SbwSlave` (a mixin: it needs
     pythonfmu's ``register_variable`` and the slave's ``_sbw_info`` and ``_sbw_by_name``)."""
 
     _sbw_info: dict[str, VariableInfo]

@@ -1,7 +1,7 @@
 """The declared dynamic state of an FMU: what its serialized state holds, checked as a whole.
 
 An FMU class declares in ``state_schema`` the attributes its model keeps (what
-:meth:`~fmu_src.slave_base.SbwSlave.initialize_model` builds) and, inside each, the fields that
+:meth:`~fmu_src.runtime.slave_base.SbwSlave.initialize_model` builds) and, inside each, the fields that
 change as the model runs: its dynamic state, each field with its type, shape and range. A
 serialized state holds the FMI flags, the variables and these fields, nothing else. What a model
 derives from its parameters (constants, tables, the road, compiled kernels, the factors cached
@@ -15,7 +15,7 @@ The specs: :class:`Real`, :class:`Integer`, :class:`Flag`, :class:`Text`, :class
 :class:`Items` (lists and tuples), :class:`Array` (numpy arrays), :class:`Generator` (numpy's
 PCG64 generator) and :class:`Fields` (an object of the model, filled in place, or built anew
 from its owner's parameters and the restored values). Nodes are those of
-:mod:`fmu_src.fmu_state` (plain JSON values and one-key objects), so a state written here
+:mod:`fmu_src.runtime.fmu_state` (plain JSON values and one-key objects), so a state written here
 decodes there.
 """
 
@@ -25,7 +25,7 @@ import math
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
-from fmu_src.fmu_state import DTYPES, StateFormatError
+from fmu_src.runtime.fmu_state import DTYPES, StateFormatError
 
 INT32 = (-(2**31), 2**31 - 1)
 """The range of an FMI 2.0 Integer (a C int)."""

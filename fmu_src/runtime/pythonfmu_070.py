@@ -6,7 +6,7 @@ by reading the wrapper's source (``PySlaveInstance.cpp`` of that release):
 - **References dropped on exceptions.** ``handle_py_exception`` drops one reference each to the
   instance, its class and its log queue, which it does not own; after a couple of failed calls
   they are freed while in use and the host dies. The project's C shim holds a reference to each
-  and gives them back after every failed call, whatever raised (``fmu_src/fast_path.py`` links
+  and gives them back after every failed call, whatever raised (``fmu_src/runtime/fast_path.py`` links
   the slave to it); without the shim (a host that loads pythonfmu's binary itself)
   :func:`balance_exception_references` gives them back before the base class raises.
 - **Every Python exception is fmi2Fatal**, never fmi2Error (the project's C shim turns it into
@@ -164,9 +164,9 @@ def entry_module_source(model: str, module: str, name: str, bundled: tuple[str, 
     per extraction.
     """
     return (
-        f'"""Entry module of {model}.fmu for pythonfmu\'s loader, written by fmu_src.build.\n\n'
+        f'"""Entry module of {model}.fmu for pythonfmu\'s loader, written by fmu_src.builder.python_fmus.\n\n'
         f"The model is {module}.{name}; this stub keeps the loader from leaking a class object\n"
-        f'per instance (see fmu_src/pythonfmu_070.py)."""\n\n'
+        f'per instance (see fmu_src/runtime/pythonfmu_070.py)."""\n\n'
         "def _forget_deleted(names, model):  # (the loader runs this with locals apart from globals)\n"
         "    import sys\n"
         "    from os.path import dirname, exists\n\n"
@@ -188,6 +188,6 @@ def entry_module_source(model: str, module: str, name: str, bundled: tuple[str, 
         "        del owners[folder]  # (one entry per extraction otherwise)\n\n\n"
         f"_forget_deleted({tuple(bundled)!r}, {model!r})\n"
         "del _forget_deleted\n\n"
-        "from fmu_src.pythonfmu_070 import entry_point  # noqa: E402\n\n"
+        "from fmu_src.runtime.pythonfmu_070 import entry_point  # noqa: E402\n\n"
         f"entry_point(globals(), locals(), {module!r}, {name!r})\n"
     )

@@ -14,15 +14,15 @@ does the FMI plumbing:
   is refused.
 - **FMU states** hold every instance attribute (random generators, matrices, model objects),
   deep-copied, so a restored state reproduces a run bit for bit. A serialized state
-  (:mod:`fmu_src.fmu_state`, which never runs code) holds the FMI flags, the variables and the
-  dynamic state the class declares in :attr:`SbwSlave.state_schema` (:mod:`fmu_src.state_schema`),
+  (:mod:`fmu_src.runtime.fmu_state`, which never runs code) holds the FMI flags, the variables and the
+  dynamic state the class declares in :attr:`SbwSlave.state_schema` (:mod:`fmu_src.runtime.state_schema`),
   nothing else: reading one rebuilds the model from its parameters and fills that in, every value
   checked. A state that does not fit is refused with fmi2Error and changes nothing, not even the
   instance's FMI state.
-- The modelDescription is completed by :mod:`fmu_src.model_description` (units,
+- The modelDescription is completed by :mod:`fmu_src.runtime.model_description` (units,
   dependencies, a stable GUID); Real and Boolean inputs and outputs are served by the C shim's
-  fast path (:mod:`fmu_src.fast_path`); what pythonfmu 0.7.0 gets wrong is worked around in
-  :mod:`fmu_src.pythonfmu_070`.
+  fast path (:mod:`fmu_src.runtime.fast_path`); what pythonfmu 0.7.0 gets wrong is worked around in
+  :mod:`fmu_src.runtime.pythonfmu_070`.
 """
 
 from __future__ import annotations
@@ -38,11 +38,11 @@ from pythonfmu import Fmi2Slave
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
-from fmu_src import fmu_state, model_description, pythonfmu_070
-from fmu_src.fast_path import Mirror, link
-from fmu_src.state_schema import INT32, Flag, Integer, Maybe, Real, Spec, Text
-from fmu_src.values import SlaveCallError, ValueAccess
-from fmu_src.variables import PLUMBING, Registration, VariableInfo, describe_exception
+from fmu_src.runtime import fmu_state, model_description, pythonfmu_070
+from fmu_src.runtime.fast_path import Mirror, link
+from fmu_src.runtime.state_schema import INT32, Flag, Integer, Maybe, Real, Spec, Text
+from fmu_src.runtime.values import SlaveCallError, ValueAccess
+from fmu_src.runtime.variables import PLUMBING, Registration, VariableInfo, describe_exception
 
 __all__ = ["ALLOWED", "PLUMBING", "STATES", "SbwSlave", "SlaveCallError", "VariableInfo",
            "describe_exception"]
@@ -168,7 +168,7 @@ class SbwSlave(Registration, ValueAccess, Fmi2Slave):
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=10.0, step_size=1e-3)
     #: The longest communication step (s) fmi2DoStep accepts: it bounds the work of one call.
     max_step_size = 1.0
-    #: The dynamic state of the model's attributes (see :mod:`fmu_src.state_schema`): what a
+    #: The dynamic state of the model's attributes (see :mod:`fmu_src.runtime.state_schema`): what a
     #: serialized state holds besides the FMI flags and the variables. Attributes it does not
     #: name are derived from the parameters (rebuilt by :meth:`initialize_model` when a state is
     #: read). None: the class declares none, and its states cannot be serialized.

@@ -3,21 +3,23 @@
 ``sbw-fusion build [--dest DIR]`` builds ``VehiclePlant.fmu``, ``SbwRackActuator.fmu``,
 ``Driver.fmu`` and ``SbwTorqueEstimator.fmu`` into ``build/fmus/`` (scripts that do not exist yet
 are skipped with a message), then the native FMUs (``SbwTorqueEstimatorNative.fmu``, the
-estimator in C, ...), each with its Python twin's interface (:mod:`fmu_src.native_fmu`).
+estimator in C, ...), each with its Python twin's interface (:mod:`fmu_src.builder.native_fmus`).
 
 Inside an FMU, pythonfmu's wrapper puts ``resources/`` first on ``sys.path`` and imports the
 module named in ``resources/slavemodule.txt``, so the project packages are laid out there as in
-the repository: ``resources/fmu_src/`` (the modules the script and the base class import) and
-``resources/vehicle_models/`` (whole package with ``data/``), never ``__pycache__``. The script
+the repository: ``resources/fmu_src/`` (the modules of ``fmu_src/runtime/`` and
+``fmu_src/models/`` the script and the base class import, with the ``__init__.py`` of each
+package on their way) and ``resources/vehicle_models/`` (whole package with ``data/``), never
+``__pycache__``. The script
 itself is bundled as ``resources/<stem>_impl.py``; the module pythonfmu loads,
 ``resources/<stem>.py``, is a stub (pythonfmu 0.7.0's loader leaks what that module defines:
-see ``fmu_src/pythonfmu_070.py``). Every built modelDescription is checked with
+see ``fmu_src/runtime/pythonfmu_070.py``). Every built modelDescription is checked with
 ``fmpy.validation.validate_fmu``; its GUID is a hash of the bundled sources (see
-``fmu_src.model_description.stable_guid``), so an unchanged model keeps its GUID. Set
+``fmu_src.runtime.model_description.stable_guid``), so an unchanged model keeps its GUID. Set
 ``SOURCE_DATE_EPOCH`` to also pin ``generationDateAndTime``.
 
-After pythonfmu, :func:`add_shim` compiles ``fmu_src/shim/fmi2_shim.c`` with ``gcc``, with the
-FMU's model identifier and GUID compiled in, and makes it the FMU's Linux binary
+After pythonfmu, :func:`add_shim` compiles ``fmu_src/runtime/shim/fmi2_shim.c`` with ``gcc``,
+with the FMU's model identifier and GUID compiled in, and makes it the FMU's Linux binary
 ``binaries/linux64/<modelIdentifier>.so``; pythonfmu's binary moves next to it as
 ``<modelIdentifier>_pythonfmu.so`` and every call is forwarded to it, with fmi2Fatal from a live
 instance turned into fmi2Error, NULL log categories replaced, a foreign GUID refused at
@@ -43,18 +45,21 @@ from collections.abc import Sequence
 from pathlib import Path
 from xml.etree import ElementTree
 
-from fmu_src import pythonfmu_070
+from fmu_src import current_name
+from fmu_src.runtime import pythonfmu_070
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 FMU_SRC = REPO_ROOT / "fmu_src"
-SHIM_SOURCE = FMU_SRC / "shim" / "fmi2_shim.c"
+SHIM_SOURCE = FMU_SRC / "runtime" / "shim" / "fmi2_shim.c"
+#: the base class every model script builds on (bundled with the modules it imports)
+BASE_CLASS = FMU_SRC / "runtime" / "slave_base.py"
 
 #: model identifier (the FMU's file name) -> script in fmu_src/
 FMU_SCRIPTS = {
-    "VehiclePlant": "vehicle_plant.py",
-    "SbwRackActuator": "sbw_rack_actuator.py",
-    "Driver": "driver.py",
-    "SbwTorqueEstimator": "sbw_torque_estimator.py",
+    "VehiclePlant": "models/vehicle_plant.py",
+    "SbwRackActuator": "models/sbw_rack_actuator.py",
+    "Driver": "models/driver.py",
+    "SbwTorqueEstimator": "models/sbw_torque_estimator.py",
 }
 
 _IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", "*.pyo")
@@ -77,16 +82,37 @@ def _imported_modules(path: Path) -> set[str]:
     return names
 
 
-def _local_dependencies(script: Path) -> tuple[set[str], set[str]]:
-    """The ``fmu_src`` modules and the other repository packages ``script`` needs, transitively.
+def _fmu_src_files(name: str) -> list[Path]:
+    """The files of ``fmu_src`` that importing the dotted ``name`` (``fmu_src.<...>``) runs, as
+    paths relative to ``fmu_src/``: the ``__init__.py`` of each subpackage on the way and the
+    module itself (a name inside a module, ``fmu_src.runtime.values.ValueAccess``, is its module;
+    a former name, ``fmu_src.slave_base``, the module now in its place; a name that is no file of
+    ``fmu_src``, none)."""
+    files: list[Path] = []
+    folder = Path()
+    for part in current_name(name).split(".")[1:]:
+        if (FMU_SRC / folder / part / "__init__.py").is_file():
+            folder = folder / part
+            files.append(folder / "__init__.py")
+        elif (FMU_SRC / folder / f"{part}.py").is_file():
+            files.append(folder / f"{part}.py")
+            break
+        else:
+            break
+    return files
+
+
+def _local_dependencies(script: Path) -> tuple[set[Path], set[str]]:
+    """The ``fmu_src`` files and the other repository packages ``script`` needs, transitively.
 
     Returns
     -------
-    fmu_src_modules, packages
-        Module names inside ``fmu_src`` (e.g. ``{"slave_base"}``) and top-level repository
-        package names (e.g. ``{"vehicle_models"}``).
+    fmu_src_files, packages
+        Files inside ``fmu_src``, relative to it (e.g. ``{Path("runtime/__init__.py"),
+        Path("runtime/slave_base.py")}``), and top-level repository package names (e.g.
+        ``{"vehicle_models"}``).
     """
-    fmu_src_modules: set[str] = set()
+    fmu_src_files: set[Path] = set()
     packages: set[str] = set()
     todo = [script]
     seen: set[Path] = set()
@@ -96,28 +122,28 @@ def _local_dependencies(script: Path) -> tuple[set[str], set[str]]:
             continue
         seen.add(path)
         for name in _imported_modules(path):
-            top, _, rest = name.partition(".")
-            if top == "fmu_src" and rest:
-                module = rest.split(".")[0]
-                if (FMU_SRC / f"{module}.py").is_file():
-                    fmu_src_modules.add(module)
-                    todo.append(FMU_SRC / f"{module}.py")
-            elif top != "fmu_src" and (REPO_ROOT / top / "__init__.py").is_file():
+            top = name.partition(".")[0]
+            if top == "fmu_src":
+                for file in _fmu_src_files(name):
+                    fmu_src_files.add(file)
+                    todo.append(FMU_SRC / file)
+            elif (REPO_ROOT / top / "__init__.py").is_file():
                 if top not in packages:
                     packages.add(top)
                     todo.extend((REPO_ROOT / top).rglob("*.py"))
-    return fmu_src_modules, packages
+    return fmu_src_files, packages
 
 
 def _stage(script: Path, project_files: Sequence[Path], stage: Path) -> list[Path]:
     """Copy what the FMU needs under ``stage``; return the paths to hand to pythonfmu."""
-    modules, packages = _local_dependencies(script)
-    modules.update(_local_dependencies(FMU_SRC / "slave_base.py")[0] | {"slave_base"})
+    files, packages = _local_dependencies(script)
+    files.update(_local_dependencies(BASE_CLASS)[0] | set(_fmu_src_files("fmu_src.runtime.slave_base")))
     fmu_src = stage / "fmu_src"
     fmu_src.mkdir(parents=True)
     shutil.copy2(FMU_SRC / "__init__.py", fmu_src / "__init__.py")
-    for module in sorted(modules):
-        shutil.copy2(FMU_SRC / f"{module}.py", fmu_src / f"{module}.py")
+    for file in sorted(files):
+        (fmu_src / file).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(FMU_SRC / file, fmu_src / file)
     staged = [fmu_src]
     names = {"fmu_src", script.name}
     for package in sorted(packages):
@@ -139,7 +165,7 @@ def _stage(script: Path, project_files: Sequence[Path], stage: Path) -> list[Pat
 
 
 def build_fmu(script: Path, dest_dir: Path, project_files: Sequence[Path] = ()) -> Path:
-    """Build one FMU from an :class:`~fmu_src.slave_base.SbwSlave` script.
+    """Build one FMU from an :class:`~fmu_src.runtime.slave_base.SbwSlave` script.
 
     Parameters
     ----------
@@ -148,9 +174,9 @@ def build_fmu(script: Path, dest_dir: Path, project_files: Sequence[Path] = ()) 
     dest_dir
         Folder the FMU is written to (created if needed).
     project_files
-        Extra files or folders to bundle at the top of ``resources/``. ``fmu_src/slave_base.py``,
-        the ``fmu_src`` modules the script imports and the repository packages it imports
-        (``vehicle_models/``) are bundled without being listed.
+        Extra files or folders to bundle at the top of ``resources/``.
+        ``fmu_src/runtime/slave_base.py``, the ``fmu_src`` modules the script imports and the
+        repository packages it imports (``vehicle_models/``) are bundled without being listed.
 
     Returns
     -------
@@ -177,7 +203,7 @@ def build_fmu(script: Path, dest_dir: Path, project_files: Sequence[Path] = ()) 
             stage = Path(tmp)
             staged = _stage(script, project_files, stage / "resources")
             # The entry module pythonfmu loads is a stub; the model is <stem>_impl (see
-            # fmu_src/pythonfmu_070.py: the loader leaks what the entry module defines).
+            # fmu_src/runtime/pythonfmu_070.py: the loader leaks what the entry module defines).
             impl = f"{script.stem}_impl"
             shutil.copy2(script, stage / "resources" / f"{impl}.py")
             staged.append(stage / "resources" / f"{impl}.py")
@@ -361,7 +387,8 @@ def _validate(fmu: Path) -> None:
 
 def build_all(dest_dir: Path = Path("build/fmus")) -> list[Path]:
     """Build every FMU of :data:`FMU_SCRIPTS` whose script exists, then the native FMUs whose
-    twins were built (:func:`fmu_src.native_fmu.build_native_fmus`); return the FMU paths."""
+    twins were built (:func:`fmu_src.builder.native_fmus.build_native_fmus`); return the FMU
+    paths."""
     built = []
     for identifier, script_name in FMU_SCRIPTS.items():
         script = FMU_SRC / script_name
@@ -371,11 +398,12 @@ def build_all(dest_dir: Path = Path("build/fmus")) -> list[Path]:
         fmu = build_fmu(script, dest_dir)  # the packages it imports are found and bundled
         if fmu.name != f"{identifier}.fmu":
             raise FmuBuildError(
-                f"{script_name} built {fmu.name}; its SbwSlave subclass must be named {identifier}"
+                f"{script.name} built {fmu.name}; its SbwSlave subclass must be named {identifier}"
             )
         print(f"built {fmu}")
         built.append(fmu)
-    from fmu_src.native_fmu import NativeBuildError, build_native_fmus
+    from fmu_src.builder.native_fmus import build_native_fmus
+    from fmu_src.native.specs import NativeBuildError
 
     try:  # each takes its interface from its twin, built above
         native = build_native_fmus(dest_dir)

@@ -1,7 +1,7 @@
-"""The modelDescription of an :class:`~fmu_src.slave_base.SbwSlave`: what stock pythonfmu 0.7.0
+"""The modelDescription of an :class:`~fmu_src.runtime.slave_base.SbwSlave`: what stock pythonfmu 0.7.0
 writes, completed.
 
-- a ``unit`` on every Real variable and their ``UnitDefinitions`` (:mod:`fmu_src.units`);
+- a ``unit`` on every Real variable and their ``UnitDefinitions`` (:mod:`fmu_src.runtime.units`);
 - ``ModelStructure/Outputs`` with ``dependencies`` and ``InitialUnknowns``;
 - start values written with ``repr`` (pythonfmu's ``{:.16g}`` does not round-trip every double);
 - a GUID that is a hash of the FMU's sources, so an unchanged model keeps its GUID across
@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 from xml.etree.ElementTree import Element, SubElement
 
-from fmu_src.units import unit_element
+from fmu_src.runtime.units import unit_element
 
 
 def complete(slave: Any, root: Element) -> Element:

@@ -23,10 +23,10 @@ level is a dict of the instance's attributes.
 
 :func:`decode` checks the envelope and this grammar, nothing more; what a state of an FMU may
 hold (which attributes and fields, of which types, shapes and ranges) is its class's
-declaration, checked as a whole when the state is restored (:mod:`fmu_src.state_schema`).
+declaration, checked as a whole when the state is restored (:mod:`fmu_src.runtime.state_schema`).
 Decoding never imports or calls anything named in the bytes: a class name is only compared
 with the class of the object the rebuilt model has at that place.
-The C shim (``fmu_src/shim/fmi2_shim.c``) checks the same header before a state reaches Python.
+The C shim (``fmu_src/runtime/shim/fmi2_shim.c``) checks the same header before a state reaches Python.
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ class StateFormatError(ValueError):
 
 def frame(tree: Any, blob: bytes, model: str, guid: str) -> bytes:
     """The bytes of a state: the node ``tree`` (see the module docstring; for an FMU,
-    :mod:`fmu_src.state_schema` writes it) and the array bytes ``blob``, of model ``model`` with
+    :mod:`fmu_src.runtime.state_schema` writes it) and the array bytes ``blob``, of model ``model`` with
     GUID ``guid``."""
     text = json.dumps(tree, separators=(",", ":"), allow_nan=True).encode()
     payload = struct.pack("<Q", len(text)) + text + bytes(blob)

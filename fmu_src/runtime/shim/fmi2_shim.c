@@ -1,7 +1,7 @@
 /*
  * fmi2_shim.c - the FMU binary of the bench's pythonfmu FMUs (Linux).
  *
- * fmu_src/build.py compiles this file and puts it in the FMU as
+ * fmu_src/builder/python_fmus.py compiles this file and puts it in the FMU as
  * binaries/linux64/<modelIdentifier>.so; pythonfmu's own binary goes next to it as
  * binaries/linux64/<modelIdentifier>_pythonfmu.so. The shim exports the FMI 2.0
  * co-simulation API and forwards every call to the pythonfmu binary, fixing what pythonfmu
@@ -39,7 +39,7 @@
  *
  * The link. While pythonfmu constructs the Python slave (in fmi2Instantiate, and in fmi2Reset,
  * which makes pythonfmu construct a new slave) the slave calls sbw_shim_link() with an SbwLink
- * (fmu_src/fast_path.py): the objects to hold (see above), its variables' names by value
+ * (fmu_src/runtime/fast_path.py): the objects to hold (see above), its variables' names by value
  * reference (for the shim's messages) and, unless the fast path is off, its mirror. The slave
  * finds this function in the shim that is already loaded (dlopen with RTLD_NOLOAD, dlsym, and
  * dlclose at once), so it never adds a reference to the shim's file: the host's dlclose
@@ -48,7 +48,7 @@
  *
  * Fast path for Real and Boolean inputs and outputs. Every pythonfmu call costs microseconds
  * (a Python list per call, PyObject_CallMethod with a format string, the log buffer), most of a
- * small FMU's step. The Python slave (fmu_src/fast_path.py) therefore keeps a mirror of its
+ * small FMU's step. The Python slave (fmu_src/runtime/fast_path.py) therefore keeps a mirror of its
  * Real and Boolean inputs and outputs in plain memory (SbwMirror below) and hands it to the
  * shim in the link. While
  * the slave has set mirror->fast (after initialisation, until an error), fmi2GetReal and
@@ -115,7 +115,7 @@
 #include "fmi2_types.h"
 
 #ifndef SBW_MODEL_IDENTIFIER
-#define SBW_MODEL_IDENTIFIER "" /* fmu_src/build.py compiles the FMU's own in */
+#define SBW_MODEL_IDENTIFIER "" /* fmu_src/builder/python_fmus.py compiles the FMU's own in */
 #endif
 #ifndef SBW_GUID
 #define SBW_GUID "" /* the FMU's GUID; "" (a test build of the shim alone): not checked */
@@ -144,7 +144,7 @@ typedef struct {
 } RealApi;
 
 /* The slave's mirror of its Real and Boolean inputs and outputs (ctypes.Structure MirrorBlock
- * in fmu_src/fast_path.py: the same layout). Its memory belongs to the link object, which the
+ * in fmu_src/runtime/fast_path.py: the same layout). Its memory belongs to the link object, which the
  * shim holds a reference to as long as it may read the mirror. */
 #define MIRROR_MAGIC 0x4D574253u /* "SBWM" */
 #define MIRROR_VERSION 2u
@@ -166,7 +166,7 @@ typedef struct {
 } SbwMirror;
 
 /* What the slave hands the shim while it is constructed (ctypes.Structure LinkBlock in
- * fmu_src/fast_path.py: the same layout). The objects are PyObject pointers. */
+ * fmu_src/runtime/fast_path.py: the same layout). The objects are PyObject pointers. */
 #define LINK_MAGIC 0x4C574253u /* "SBWL" */
 #define LINK_VERSION 1u
 enum { GUARD_SLAVE, GUARD_CLASS, GUARD_QUEUE, GUARD_LINK, GUARDS };
@@ -912,7 +912,7 @@ SHIM_EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUst
 }
 
 /* ---- serialized FMU states ------------------------------------------------------------------
- * The header of fmu_src/fmu_state.py's format, checked here before the bytes reach Python, so
+ * The header of fmu_src/runtime/fmu_state.py's format, checked here before the bytes reach Python, so
  * that a foreign, truncated or corrupted state is refused by fmi2DeSerializeFMUstate itself
  * with a message (pythonfmu's wrapper calls the Python side on the class, which cannot log):
  *   magic "SBWSTATE" | uint32 version | uint32 model length | uint32 GUID length |

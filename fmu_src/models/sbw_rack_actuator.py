@@ -2,8 +2,8 @@
 
 from pythonfmu.default_experiment import DefaultExperiment
 
-from fmu_src.slave_base import SbwSlave
-from fmu_src.state_schema import NORMAL_DRAWS, Fields, Maybe, Real
+from fmu_src.runtime.slave_base import SbwSlave
+from fmu_src.runtime.state_schema import NORMAL_DRAWS, Fields, Maybe, Real
 
 
 def _colored_noise(actuator, values):

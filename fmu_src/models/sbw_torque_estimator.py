@@ -6,15 +6,15 @@ communication step on the inputs set before the step; the outputs after ``doStep
 the estimates from the samples at ``t`` (docs/fmu-reference.md). Parameters are the fields of
 :class:`sbw_estimator.params.EstimatorParameters`, with the calibrated defaults shipped in
 the FMU (``resources/sbw_estimator/data/``), and the array form of its two tables
-(``keq_table_points``, ``keq_table_lateral_accel_<i>``, ... : :mod:`fmu_src.tables`). It does
+(``keq_table_points``, ``keq_table_lateral_accel_<i>``, ... : :mod:`fmu_src.models.tables`). It does
 not import the plant models.
 """
 
 from pythonfmu.default_experiment import DefaultExperiment
 
-from fmu_src.slave_base import SbwSlave
-from fmu_src.state_schema import Fields, Flag, Maybe, Real
-from fmu_src.tables import MAX_BYTES, TablePoints, array_parameters, array_tables, table_rules
+from fmu_src.models.tables import MAX_BYTES, TablePoints, array_parameters, array_tables, table_rules
+from fmu_src.runtime.slave_base import SbwSlave
+from fmu_src.runtime.state_schema import Fields, Flag, Maybe, Real
 
 _RATE_FILTER = Fields("sbw_estimator.dr:_RateFilter", {"previous": Maybe(Real()), "smoothed": Real(), "rate": Real()})
 #: EstimatorParameters' fields added after the tables' array form: registered after the arrays, in

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import fmpy
 
-from fmu_src.build import FMU_SCRIPTS
+from fmu_src.builder.python_fmus import FMU_SCRIPTS
 
 BEGIN, END = "<!-- fmu-tables:begin -->", "<!-- fmu-tables:end -->"
 ORDER = ("input", "output", "parameter")

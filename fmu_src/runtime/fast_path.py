@@ -2,7 +2,7 @@
 in plain memory that the shim serves.
 
 While pythonfmu constructs a slave, the slave hands the project's shim
-(``fmu_src/shim/fmi2_shim.c``) a :class:`ShimLink` (:func:`link`): the objects the shim holds a
+(``fmu_src/runtime/shim/fmi2_shim.c``) a :class:`ShimLink` (:func:`link`): the objects the shim holds a
 reference to, so that pythonfmu 0.7.0's exception handler, which drops references it does not
 own, never frees them (the shim gives them back after each failed call), its variables' names
 for the shim's messages, and the mirror. The slave finds the shim already loaded in the process
@@ -33,7 +33,7 @@ from typing import Any
 
 
 class MirrorBlock(ctypes.Structure):
-    """``SbwMirror`` of fmu_src/shim/fmi2_shim.c (the same layout)."""
+    """``SbwMirror`` of fmu_src/runtime/shim/fmi2_shim.c (the same layout)."""
 
     _fields_ = [("magic", ctypes.c_uint32), ("version", ctypes.c_uint32), ("fast", ctypes.c_int32),
                 ("n", ctypes.c_uint32), ("real", ctypes.POINTER(ctypes.c_double)),
@@ -41,7 +41,7 @@ class MirrorBlock(ctypes.Structure):
 
 
 class LinkBlock(ctypes.Structure):
-    """``SbwLink`` of fmu_src/shim/fmi2_shim.c (the same layout)."""
+    """``SbwLink`` of fmu_src/runtime/shim/fmi2_shim.c (the same layout)."""
 
     _fields_ = [("magic", ctypes.c_uint32), ("version", ctypes.c_uint32), ("objects", ctypes.c_void_p * 4),
                 ("mirror", ctypes.POINTER(MirrorBlock)), ("n_names", ctypes.c_uint32),

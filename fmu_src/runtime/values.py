@@ -10,8 +10,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from typing import Any
 
-from fmu_src.fast_path import fetcher
-from fmu_src.variables import describe_exception
+from fmu_src.runtime.fast_path import fetcher
+from fmu_src.runtime.variables import describe_exception
 
 _BATCH_CACHE_SIZE = 256
 """Most lists of value references a slave remembers as checked (per type, get and set)."""
@@ -29,7 +29,7 @@ def _unsigned(vr: Any) -> Any:
 
 
 class ValueAccess:
-    """The value access of :class:`~fmu_src.slave_base.SbwSlave` (a mixin: it needs the slave's
+    """The value access of :class:`~fmu_src.runtime.slave_base.SbwSlave` (a mixin: it needs the slave's
     variables, FMI state and fast-path mirror)."""
 
     vars: dict[int, Any]

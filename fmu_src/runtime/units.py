@@ -1,6 +1,6 @@
 """Units of the bench's FMUs: unit strings, their FMI 2.0 base-unit exponents and ``<Unit>`` elements.
 
-Every Real variable of an :class:`~fmu_src.slave_base.SbwSlave` declares a unit; the
+Every Real variable of an :class:`~fmu_src.runtime.slave_base.SbwSlave` declares a unit; the
 modelDescription gets one ``UnitDefinitions/Unit`` per unit used, built here.
 """
 
@@ -82,7 +82,7 @@ def unit_exponents(unit: str) -> tuple[dict[str, int], float, float]:
             if match is None or match.group(1) not in UNITS:
                 raise ValueError(
                     f"unknown unit {unit!r}: symbol {token!r} is not one of {sorted(UNITS)}"
-                    " (add it to fmu_src.units.UNITS)"
+                    " (add it to fmu_src.runtime.units.UNITS)"
                 )
             exps, f, offset = UNITS[match.group(1)]
             if offset:

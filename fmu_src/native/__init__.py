@@ -1,0 +1,12 @@
+"""The native FMUs: C99 models on one FMI 2.0 layer, no Python at run time, each with the
+interface of its Python twin (``fmu_src/models/``).
+
+- ``fmi/``: the FMI 2.0 layer they share (the state chart, values, states);
+- ``sbw_core.c``, ``sbw_estimator_fmu.c``: the estimator's port and its adapter to the layer;
+  ``plants/``: the plants' adapters (their models are in ``vehicle_models/csrc/``);
+- ``specs.py``: one spec per native FMU (its sources, its data, its twin), ``NATIVE_FMUS``;
+- ``variable_table.py``: the generator of each FMU's table of variables (``sbw_variables.c``);
+- ``cross_check.py``: the estimator's FMI cross-check files.
+
+They are built by ``fmu_src/builder/native_fmus.py``.
+"""
