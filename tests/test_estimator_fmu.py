@@ -102,7 +102,7 @@ def test_parameters_are_the_packages_fields(plant_fmus) -> None:
     """One FMU parameter per EstimatorParameters field: same name, type and unit; then the
     tables' array form; then the fields added since (ADDED_PARAMETERS), so that every value
     reference before them stays."""
-    from fmu_src.sbw_torque_estimator import ADDED_PARAMETERS
+    from fmu_src.models.sbw_torque_estimator import ADDED_PARAMETERS
 
     md = fmpy.read_model_description(str(plant_fmus[NAME]))
     parameters = {v.name: v for v in md.modelVariables if v.causality == "parameter"}

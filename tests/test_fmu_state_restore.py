@@ -151,7 +151,7 @@ def test_the_declared_state_is_all_that_changes_as_the_model_runs(name, tmp_path
     model, _, variant = name.partition("-")
     module = {"VehiclePlant": "vehicle_plant", "SbwRackActuator": "sbw_rack_actuator", "Driver": "driver",
               "SbwTorqueEstimator": "sbw_torque_estimator"}[model]
-    cls = getattr(importlib.import_module(f"fmu_src.{module}"), model)
+    cls = getattr(importlib.import_module(f"fmu_src.models.{module}"), model)
     parameters = {}
     if variant == "csv":  # the driver's table is read from the file again, not restored
         table = tmp_path / "steer.csv"

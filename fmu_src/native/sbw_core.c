@@ -45,7 +45,7 @@ static double interpolate(const sbw_table *t, double x) {
 static int is_space(char c) { return c == ' ' || c == '\t' || c == '\n' || c == '\r' || c == '\v' || c == '\f'; }
 static int is_digit(char c) { return c >= '0' && c <= '9'; }
 
-/* A decimal number of the tables' grammar (fmu_src/models/tables.py, the Python FMU's): ASCII, as
+/* A decimal number of the tables' grammar (fmu_src/tables.py, the Python FMU's): ASCII, as
  * Python's float() reads it (surrounding blanks, a sign, digits with single underscores between
  * them, a fraction, an exponent), of any length the string allows; 0 and *out set, or -1. Names
  * such as "inf" and "nan" are refused here, as the tables refuse them after float(). strtod is
@@ -121,7 +121,7 @@ static int increasing(const double *v, int n) {
     return 1;
 }
 
-/* the tables' rules, worded as fmu_src/models/tables.py (KEQ_ALLOWED, GRIP_ALLOWED) words them */
+/* the tables' rules, worded as fmu_src/tables.py (KEQ_ALLOWED, GRIP_ALLOWED) words them */
 #define STR(x) #x
 #define TABLE_LIMITS(pairs, bytes) "at most " STR(pairs) " pairs and " STR(bytes) " bytes; numbers in ASCII decimal"
 #define LIMITS TABLE_LIMITS(64, 4095)
@@ -155,7 +155,7 @@ static int parse_grip(const char *text, sbw_table *t) {
     return 0;
 }
 
-/* the refusal of a table, as fmu_src/models/tables.py words it: the first 200 bytes of the value, each
+/* the refusal of a table, as fmu_src/tables.py words it: the first 200 bytes of the value, each
  * byte outside printable ASCII as '?', and "..." if it is longer */
 static void refuse_text(char *why, unsigned long n, const char *name, const char *value, const char *allowed) {
     char shown[201];
@@ -169,7 +169,7 @@ static void refuse_text(char *why, unsigned long n, const char *name, const char
              allowed);
 }
 
-/* --- the tables as arrays of Real parameters (fmu_src/models/tables.py: TableArrays, array_table) --- */
+/* --- the tables as arrays of Real parameters (fmu_src/tables.py: TableArrays, array_table) --- */
 
 typedef char sbw_array_pairs_are_the_worded_ones[SBW_ARRAY_PAIRS == 32 ? 1 : -1];
 typedef struct {

@@ -20,7 +20,7 @@
 
 #define SBW_MAX_TABLE 64    /* most pairs in keq_table or grip_table */
 #define SBW_MAX_STRING 4096 /* longest String parameter, bytes with the terminating NUL */
-#define SBW_ARRAY_PAIRS 32  /* most pairs of a table held in arrays (fmu_src/models/tables.py ARRAY_PAIRS) */
+#define SBW_ARRAY_PAIRS 32  /* most pairs of a table held in arrays (fmu_src/tables.py ARRAY_PAIRS) */
 
 /* The parameters: the fields of sbw_estimator.params.EstimatorParameters, same names and SI
  * units. The generated table sbw_model.h maps each FMU variable onto a field here. */
@@ -51,7 +51,7 @@ typedef struct {
     double min_speed;
     double max_steer_angle, max_speed, max_yaw_rate, max_lateral_accel, max_motor_current;
     double max_rack_position;
-    /* The tables' array form: the FMU's parameters, not EstimatorParameters' (fmu_src/models/tables.py).
+    /* The tables' array form: the FMU's parameters, not EstimatorParameters' (fmu_src/tables.py).
      * <table>_points = n > 0: pairs 0..n-1 of the two arrays are the table, the String is not
      * read. The variables keq_table_lateral_accel_1.._32 are keq_table_lateral_accel[0..31]. */
     int keq_table_points, grip_table_points;
@@ -149,7 +149,7 @@ typedef struct {
 int sbw_check_tables(const sbw_params *p, char *why, unsigned long n);
 
 /* Check the tables held in arrays (those with <table>_points > 0, the points' range [0, 32]
- * checked before) as fmu_src/models/tables.py's array_tables does: 0, or -1 with its message. */
+ * checked before) as fmu_src/tables.py's array_tables does: 0, or -1 with its message. */
 int sbw_check_table_arrays(const sbw_params *p, char *why, unsigned long n);
 
 /* Build the estimator from checked parameters (FusionEstimator(p)). */

@@ -45,7 +45,7 @@ static const sbw_field STATE_FIELDS[] = {
 
 static int check(const void *data, int group, char *why, size_t n) {
     const sbw_params *p = &((const sbw_estimator_model *)data)->p;
-    /* the twin's order: group 0, the tables' points (fmu_src/models/tables.py TablePoints), then their
+    /* the twin's order: group 0, the tables' points (fmu_src/tables.py TablePoints), then their
      * arrays; group 1, EstimatorParameters, then its tables (those not in arrays) and roll bound */
     return group == 0 ? sbw_check_table_arrays(p, why, (unsigned long)n) : sbw_check_tables(p, why, (unsigned long)n);
 }

@@ -4,7 +4,7 @@
  * for the native DriverNative.fmu.
  *
  * The Python (Driver, DriverParameters, read_steering_csv and the Driver FMU of
- * fmu_src/models/driver.py) stays the reference: every function here is written expression for
+ * fmu_src/driver.py) stays the reference: every function here is written expression for
  * expression in the same order as its Python twin, so that with the same libm the doubles are
  * the same bits, and the errors are worded as the Python's (tests/test_native_driver.py checks
  * both). The manoeuvres and their why are in vehicle_models/driver.py.

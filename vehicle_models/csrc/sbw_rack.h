@@ -2,7 +2,7 @@
  * The steer-by-wire rack actuator of vehicle_models.rack in C: rack, motor, friction, position
  * control and the current and position sensors, for the native SbwRackActuatorNative.fmu.
  *
- * The Python (RackActuator and the SbwRackActuator FMU of fmu_src/models/sbw_rack_actuator.py) stays
+ * The Python (RackActuator and the SbwRackActuator FMU of fmu_src/sbw_rack_actuator.py) stays
  * the reference: every function here is written expression for expression in the same order as
  * its Python twin, so that with the same libm the doubles are the same bits
  * (tests/test_native_rack.py checks that). The equations and their why are in

@@ -1,6 +1,6 @@
 /*
  * The vehicle plant in C: what VehiclePlantModel (vehicle_models/plant.py) and the VehiclePlant
- * FMU (fmu_src/models/vehicle_plant.py) compute, for the native plant FMU VehiclePlantNative.fmu.
+ * FMU (fmu_src/vehicle_plant.py) compute, for the native plant FMU VehiclePlantNative.fmu.
  *
  * The vehicle's equations are those of sbw_vehicle_kernel.h (the same C the Python plant's
  * compiled kernel runs), the road is sbw_road.h's, the sensors' noise is numpy's generator
@@ -75,7 +75,7 @@ typedef struct {
     int built;                       /* 1: the fields above are valid and own the road */
 } sbw_vehicle_plant_derived;
 
-/* The outputs of VehiclePlant.fmu (fmu_src/models/vehicle_plant.py: _OUTPUTS), in its order. */
+/* The outputs of VehiclePlant.fmu (fmu_src/vehicle_plant.py: _OUTPUTS), in its order. */
 #define SBW_VEHICLE_PLANT_OUTPUTS(X)                                                            \
     X(rack_force) X(feedback_torque_true) X(vehicle_speed) X(yaw_rate) X(lateral_accel) X(x)    \
     X(y) X(yaw) X(vehicle_speed_true) X(yaw_rate_true) X(lateral_accel_true)                    \

@@ -2,7 +2,7 @@
  * The FMI 2.0 co-simulation functions of every native FMU of the bench, for the model of
  * sbw_fmu.h (SBW_MODEL and its generated variable table).
  *
- * The behaviour is that of the Python FMUs (fmu_src/runtime/slave_base.py), the model's twins:
+ * The behaviour is that of the Python FMUs (fmu_src/slave_base.py), the model's twins:
  * - the FMI 2.0 state chart: a call outside it fails with fmi2Error and a message naming the
  *   function and the state; any fmi2Error puts the instance in the state error, from which
  *   only getters, FMU states, reset and free are allowed;
@@ -40,7 +40,7 @@
 
 #define INSTANCE_MAGIC 0x53424e49u /* "SBNI": tells a live instance from garbage */
 
-/* The time checks of the Python FMUs (fmu_src/runtime/slave_base.py): a step's communication point is the
+/* The time checks of the Python FMUs (fmu_src/slave_base.py): a step's communication point is the
  * end of the last one within TIME_TOLERANCE s plus TIME_ULPS spacings of doubles at that time,
  * and the step spans at least STEP_ULPS of those spacings (else t + h does not advance by h). */
 #define TIME_TOLERANCE 1e-9

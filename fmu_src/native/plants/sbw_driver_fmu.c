@@ -1,6 +1,6 @@
 /*
  * DriverNative: the driver of sbw_driver.c as a model of the FMI layer
- * (fmu_src/native/fmi/sbw_fmu.h), doing what the Python FMU Driver does (fmu_src/models/driver.py):
+ * (fmu_src/native/fmi/sbw_fmu.h), doing what the Python FMU Driver does (fmu_src/driver.py):
  *
  * - check: the maneuver's choices and the ranges are the layer's (maneuver first, as
  *   DriverParameters validates its fields in order), then the target_speed rule;

@@ -1,7 +1,7 @@
 /*
  * SbwRackActuatorNative: the rack actuator of sbw_rack.c as a model of the FMI layer
  * (fmu_src/native/fmi/sbw_fmu.h), doing what the Python FMU SbwRackActuator does
- * (fmu_src/models/sbw_rack_actuator.py):
+ * (fmu_src/sbw_rack_actuator.py):
  *
  * - check: none beyond the ranges (the three dataclasses only validate their fields);
  * - init: RackActuator(...) and the outputs published without a draw; no cache;

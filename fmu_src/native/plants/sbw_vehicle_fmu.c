@@ -1,7 +1,7 @@
 /*
  * VehiclePlantNative: the vehicle plant of sbw_vehicle_plant.c as a model of the FMI layer
  * (fmu_src/native/fmi/sbw_fmu.h), doing what the Python FMU VehiclePlant does
- * (fmu_src/models/vehicle_plant.py):
+ * (fmu_src/vehicle_plant.py):
  *
  * - check: none in the layer: sbw_vehicle_plant_derive checks every parameter in the order the
  *   twin builds its parameter sets (the tire first, and the tire_* parameters only without a
