@@ -11,7 +11,7 @@ interface of its Python twin (``fmu_src/models/``).
 They are built by ``fmu_src/builder/native_fmus.py``. Their C comments still name the Python
 files by the flat folder's paths (``fmu_src/slave_base.py`` for ``fmu_src/runtime/slave_base.py``,
 ``fmu_src/tables.py`` for ``fmu_src/models/tables.py``, ``fmu_src/native_fmu.py`` for this
-folder's Python modules: ``fmu_src.MOVED``): a native FMU's GUID hashes the bytes of its C
+folder's Python modules: ``fmu_src.MOVED`` and ``fmu_src.SPLIT``): a native FMU's GUID hashes the bytes of its C
 sources, and the calibration's key the plant FMUs' GUIDs, so the comments follow with the next
 change that gives these FMUs new GUIDs anyway.
 """
