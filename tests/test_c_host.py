@@ -37,7 +37,7 @@ from sim_harness.cosim.hostenv import (
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux shim")
 
-SHIM_DIR = Path(build.__file__).parent / "shim"
+SHIM_DIR = build.SHIM_SOURCE.parent  # fmu_src/runtime/shim
 
 C_HOST = r"""
 /* A host without Python: loads an FMU's linux64 binary with dlopen and runs it.

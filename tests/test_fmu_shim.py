@@ -24,7 +24,7 @@ from fmpy.validation import validate_fmu
 import fmu_src.builder.python_fmus as build
 from fmu_src.builder.python_fmus import FmuBuildError
 
-SHIM_DIR = Path(build.__file__).parent / "shim"
+SHIM_DIR = build.SHIM_SOURCE.parent  # fmu_src/runtime/shim
 PYTHONFMU_BINARIES = Path(__import__("pythonfmu").__file__).parent / "resources" / "binaries"
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux shim")
