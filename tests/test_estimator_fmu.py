@@ -102,7 +102,7 @@ def test_parameters_are_the_packages_fields(plant_fmus) -> None:
     """One FMU parameter per EstimatorParameters field: same name, type and unit; then the
     tables' array form; then the fields added since (ADDED_PARAMETERS), so that every value
     reference before them stays."""
-    from fmu_src.sbw_torque_estimator import ADDED_PARAMETERS
+    from fmu_src.models.sbw_torque_estimator import ADDED_PARAMETERS
 
     md = fmpy.read_model_description(str(plant_fmus[NAME]))
     parameters = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
@@ -297,7 +297,7 @@ def test_restored_state_reproduces_the_run_bit_for_bit(plant_fmus, unzipdirs) ->
 
 
 BAD_PARAMETERS = [
-    ("mass", -1.0, "[1.0, 100000.0] kg"),  # the FMU's own lower bound (fmu_src.variables)
+    ("mass", -1.0, "[1.0, 100000.0] kg"),  # the FMU's own lower bound (fmu_src.runtime.variables)
     ("rack_equivalent_mass", 0.0, "(0.0, 100000.0] kg"),
     ("steering_ratio", 0.0, "[1.0, 100.0]"),
     ("observer_bandwidth", math.nan, "a finite number in [0.1, 10000.0] rad/s"),
