@@ -14,16 +14,18 @@
   whole at the end, so no stale file survives and a run that raises leaves the previous result as
   it was. ``in_place`` (a resumable sweep) writes into the folder itself instead.
 - :func:`check_result_file` does the same for a single result file (``simulate --output``).
+
+The checks are in :mod:`~sim_harness.cosim.outdir_checks`, the lock in
+:mod:`~sim_harness.cosim.outdir_lock`, the temporary file of a result written whole in
+:mod:`~sim_harness.cosim.atomic`; this module puts them together, and every name stays importable
+from here.
 """
 
 from __future__ import annotations
 
-import errno
-import fcntl
 import json
 import os
 import shutil
-import stat
 import sys
 import tempfile
 import time
@@ -32,268 +34,22 @@ from pathlib import Path
 from typing import Any
 
 from . import interrupts
-from .errors import InputError
+from .atomic import private_temp
+from .outdir_checks import (
+    NAME_RESERVE,
+    PATH_RESERVE,
+    OutputBusyError,
+    OutputPathError,
+    check_output_dir,
+    check_output_file,
+    length_problem,
+    output_problem,
+)
+from .outdir_lock import LOCK_NAME, Lock, read_lock
 
-LOCK_NAME = ".sbw-fusion.lock"
 MARK_NAME = ".sbw-fusion.json"
 #: what a result folder may hold without being "not empty": our own bookkeeping
 _OURS = (LOCK_NAME, MARK_NAME)
-
-
-class OutputPathError(InputError):
-    """An output path cannot be written: a file in the way, a folder that is not writable, a
-    folder where a file goes, or a folder holding something else (message: path and problem)."""
-
-
-class OutputBusyError(OutputPathError):
-    """Another process is writing the same output (the message names its pid and command)."""
-
-
-# ------------------------------------------------------------------ checks before any work
-
-#: bytes a lock or temporary name adds to the name of the output it belongs to, at most
-#: (``.<name>.partial-XXXXXXXX`` beside a folder; ``.<stem>.meta.json.XXXXXXXX.part`` beside a CSV)
-NAME_RESERVE = 24
-#: bytes of the paths written inside an output folder, at most (a sweep's
-#: ``timeseries/run_id=<id>/.data.parquet.XXXXXXXX.part``)
-PATH_RESERVE = 256
-
-
-def _limit(folder: Path, name: str, default: int) -> int:
-    """The file system's ``pathconf`` limit ``name`` for ``folder`` (its nearest existing parent)."""
-    for p in (folder, *folder.parents):
-        try:
-            return os.pathconf(p, name)
-        except (OSError, ValueError):
-            continue
-    return default
-
-
-def length_problem(path: str | Path) -> str | None:
-    """Why ``path`` is too long to be written (with the lock and temporary files written beside it
-    and, for a folder, the files written in it), as the rest of a sentence naming it, or None: a
-    name longer than the file system's limit (``NAME_MAX``, 255 bytes on most) less
-    :data:`NAME_RESERVE`, a folder name above it longer than that limit, or a whole path longer
-    than ``PATH_MAX`` (4096 bytes) less :data:`PATH_RESERVE`."""
-    path = Path(os.path.abspath(path))
-    name_max = _limit(path.parent, "PC_NAME_MAX", 255)
-    path_max = _limit(path.parent, "PC_PATH_MAX", 4096)
-    size = len(os.fsencode(path.name))
-    if size > name_max - NAME_RESERVE:
-        return (f"its name is {size} bytes long: allowed at most {name_max - NAME_RESERVE} bytes (the file system's "
-                f"limit of {name_max} less {NAME_RESERVE} for the lock and temporary files written beside it)")
-    for part in path.parent.parts:
-        if len(os.fsencode(part)) > name_max:
-            return (f"the name of its folder {part[:40]}... is {len(os.fsencode(part))} bytes long: allowed at most "
-                    f"{name_max} bytes (the file system's limit)")
-    size = len(os.fsencode(str(path)))
-    if size > path_max - PATH_RESERVE:
-        return (f"the path is {size} bytes long: allowed at most {path_max - PATH_RESERVE} bytes (the file system's "
-                f"limit of {path_max} less {PATH_RESERVE} for the files written in it and beside it)")
-    return None
-
-
-def private_temp(path: Path, suffix: str = ".part") -> Path:
-    """A new, empty file beside ``path`` for it to be written to and renamed over ``path``:
-    ``.<name>.XXXXXXXX<suffix>``, created with ``O_EXCL`` under a random name (``mkstemp``: no
-    file, symbolic link or other process's temporary file is ever written through), with the
-    permissions a new file gets (the umask's, not mkstemp's 0600)."""
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
-    try:
-        os.fchmod(fd, 0o666 & ~_UMASK)
-    finally:
-        os.close(fd)
-    return Path(name)
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-_UMASK = _umask()
-
-
-def _probe(folder: Path) -> str | None:
-    """None if a file can be created in ``folder``, else why not (the OS's words)."""
-    try:
-        fd, name = tempfile.mkstemp(prefix=".sbw-probe-", dir=folder)
-    except OSError as exc:
-        return exc.strerror or str(exc)
-    os.close(fd)
-    os.unlink(name)
-    return None
-
-
-def output_problem(path: str | Path, *, folder: bool, beside: bool = True) -> str | None:
-    """Why ``path`` cannot be written as a folder (``folder``) or a file, as the rest of a
-    sentence naming it, or None: too long (:func:`length_problem`), a file in the way of it or
-    of a folder above it, an existing
-    folder where a file goes or a file where a folder goes, a folder that cannot be written
-    (an existing folder itself, and, with ``beside``, the folder it is in: a result is written
-    beside it and renamed)."""
-    path = Path(os.path.abspath(path))
-    too_long = length_problem(path)  # first: exists() raises for a name over the limit
-    if too_long:
-        return too_long
-    if path.exists() or path.is_symlink():
-        if folder and not path.is_dir():
-            return "exists and is not a folder (allowed: a folder, or a path that does not exist yet)"
-        if not folder and path.is_dir():
-            return "is an existing folder, where the result file goes (allowed: a file path)"
-    existing = next(p for p in (path, *path.parents) if p.exists() or p.is_symlink())
-    if existing != path and not existing.is_dir():
-        return f"{existing} is a file, in the way of the folder {path if folder else path.parent}"
-    writable = [path] if folder and existing == path else []
-    if beside or existing != path:
-        writable.append(existing if existing != path else path.parent)  # where it is created or renamed
-    for where in writable:
-        why = _probe(where)
-        if why:
-            return f"cannot write in the folder {where} ({why})"
-    return None
-
-
-def check_output_file(path: str | Path, *, option: str = "--output", also: Iterable[str | Path] = ()) -> None:
-    """Refuse an output file (and the files ``also`` written beside it) that cannot be written;
-    see :func:`output_problem`."""
-    for p in (path, *also):
-        problem = output_problem(p, folder=False)
-        if problem:
-            sep = ": " if problem.startswith(("its ", "the ")) else " "  # length_problem's sentences
-            raise OutputPathError(f"{option} {path}: {p}{sep}{problem}; nothing was run or written" if p != path
-                                  else f"{option} {path}: {problem}; nothing was run or written")
-
-
-def check_output_dir(path: str | Path, *, option: str = "--out", files: Iterable[str] = (),
-                     folders: Iterable[str] = (), in_place: bool = False) -> None:
-    """Refuse an output folder that cannot be written (:func:`output_problem`; ``in_place``:
-    written into, not beside and renamed), or holding a folder where one of ``files`` goes or a
-    file where one of ``folders`` goes (names relative to it)."""
-    path = Path(path)
-    problem = output_problem(path, folder=True, beside=not in_place)
-    if problem:
-        raise OutputPathError(f"{option} {path}: {problem}; nothing was run or written")
-    for name in files:
-        if (path / name).is_dir():
-            raise OutputPathError(f"{option} {path}: {path / name} is a folder, where the result file {name} goes; "
-                                  "nothing was run or written")
-    for name in folders:
-        if (path / name).exists() and not (path / name).is_dir():
-            raise OutputPathError(f"{option} {path}: {path / name} is a file, where the result folder {name} goes; "
-                                  "nothing was run or written")
-
-
-# ------------------------------------------------------------------ the lock
-
-def _holder_text(info: dict[str, Any] | None) -> str:
-    if not info:
-        return "pid unknown (it is starting)"
-    return (f"pid {info.get('pid', '?')}: {info.get('command', '?')}, started {info.get('started', '?')}"
-            + (f" on {info['host']}" if info.get("host") else ""))
-
-
-def read_lock(path: str | Path) -> dict[str, Any] | None:
-    """What the holder of the lock file ``path`` wrote into it (pid, command, started, host); None
-    if it is not a plain file of at most 64 KiB (a symbolic link is not followed) or not JSON."""
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
-    except OSError:
-        return None
-    try:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            return None
-        info = json.loads(os.read(fd, 1 << 16).decode("utf-8"))
-    except (OSError, ValueError):
-        return None
-    finally:
-        os.close(fd)
-    return info if isinstance(info, dict) else None
-
-
-def _not_ours(path: Path, what: str, kind: str) -> OutputPathError:
-    return OutputPathError(
-        f"{what}: its lock file {path} is {kind}, not a plain file sbw-fusion created; refusing to open or write "
-        "through it: remove it (a lock file left by a process that ended is reused as it is); nothing was run or "
-        "written")
-
-
-class Lock:
-    """An exclusive, non-blocking ``fcntl.flock`` on ``path`` (created if missing), holding
-    ``{"pid", "command", "started", "host"}``; refused at once if another process holds it
-    (:class:`OutputBusyError` naming that process and ``what``). Released (and the file removed)
-    by :meth:`release` or at the end of a ``with`` block."""
-
-    def __init__(self, path: str | Path, *, what: str, command: str | None = None):
-        self.path = Path(path)
-        self.what = what
-        self.command = command if command is not None else " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])
-        self._fd: int | None = None
-
-    def acquire(self) -> Lock:
-        """Take the lock. The file is opened with ``O_NOFOLLOW`` (a symbolic link planted at its
-        name is refused, never written through) and must be a plain file; one with other hard
-        links is never written into: its name is dropped and a new file made. A file left by a
-        process that ended (no ``flock``) is reused."""
-        while True:
-            try:
-                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC,
-                             0o644)
-            except OSError as exc:
-                if exc.errno == errno.ELOOP:
-                    raise _not_ours(self.path, self.what, "a symbolic link") from None
-                raise
-            try:
-                if not stat.S_ISREG(os.fstat(fd).st_mode):
-                    raise _not_ours(self.path, self.what, "not a plain file (a folder, FIFO or device)")
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError as exc:
-                os.close(fd)
-                if exc.errno not in (errno.EWOULDBLOCK, errno.EACCES, errno.EAGAIN):
-                    raise
-                raise OutputBusyError(
-                    f"{self.what} is in use by another sbw-fusion process ({_holder_text(read_lock(self.path))}); "
-                    "refusing to write into it at the same time: wait for that process to finish, or choose "
-                    f"another path (lock file {self.path})") from None
-            except BaseException:
-                os.close(fd)
-                raise
-            st = os.fstat(fd)
-            try:  # the file may have been removed by its previous holder between open and flock
-                same = st.st_ino == os.lstat(self.path).st_ino
-            except FileNotFoundError:
-                same = False
-            if same and st.st_nlink > 1:  # a hard link to a file of someone's: never written into
-                os.unlink(self.path)
-                same = False
-            if same:
-                break
-            os.close(fd)
-        info = {"pid": os.getpid(), "command": self.command, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                "host": os.uname().nodename}
-        os.ftruncate(fd, 0)
-        os.write(fd, (json.dumps(info) + "\n").encode())
-        self._fd = fd
-        return self
-
-    def release(self) -> None:
-        if self._fd is None:
-            return
-        try:
-            if os.fstat(self._fd).st_ino == os.lstat(self.path).st_ino:
-                os.unlink(self.path)
-        except FileNotFoundError:
-            pass
-        finally:
-            os.close(self._fd)  # drops the lock
-            self._fd = None
-
-    def __enter__(self) -> Lock:
-        return self.acquire()
-
-    def __exit__(self, *exc) -> None:
-        self.release()
 
 
 # ------------------------------------------------------------------ result folders
@@ -562,5 +318,6 @@ class ResultFile:
             self._release(failed=exc_type is not None)
 
 
-__all__ = ["LOCK_NAME", "MARK_NAME", "Lock", "OutputBusyError", "OutputPathError", "ResultFile", "ResultFolder",
-           "check_output_dir", "check_output_file", "output_problem", "read_lock", "read_mark", "write_mark"]
+__all__ = ["LOCK_NAME", "MARK_NAME", "NAME_RESERVE", "PATH_RESERVE", "Lock", "OutputBusyError", "OutputPathError",
+           "ResultFile", "ResultFolder", "check_output_dir", "check_output_file", "length_problem", "output_problem",
+           "private_temp", "read_lock", "read_mark", "write_mark"]
