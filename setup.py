@@ -27,7 +27,7 @@ setup(
             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math", "-fno-builtin-pow", "-std=c11"],
             libraries=["m"],
         ),
-        # the oracle's filter step (sim_harness/studies/oracle.py runs it when built); it calls the
+        # the oracle's filter step (sim_harness/studies/oracle/compiled.py runs it when built); it calls the
         # vehicle model through _kernels' C interface (vehicle_models/_kernels_api.h)
         Extension(
             "sim_harness.studies._oracle",

@@ -104,6 +104,20 @@ def test_the_paper_reports_modules_are_the_architecture_pages_list_in_order() ->
                 assert "re" not in names, f"{path.name} imports re"
 
 
+ORACLE = REPO / "sim_harness" / "studies" / "oracle"
+
+
+def test_the_oracles_modules_are_the_architecture_pages_list_in_order() -> None:
+    """The oracle: its settings, process model, filter, compiled twin and runner, a module each
+    (listed in docs/architecture.md, each importing only those before it, under 300 lines), and
+    no function over 80 lines."""
+    _listed_in_order("oracle", ORACLE, 300)
+    for path in ORACLE.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                assert node.end_lineno - node.lineno < 80, f"{path.name}: {node.name} is over 80 lines"
+
+
 def test_the_run_loop_modules_import_only_those_listed_before_them() -> None:
     text = (REPO / "docs" / "architecture.md").read_text(encoding="utf-8")
     block = text.split("<!-- run-loop:start -->", 1)[1].split("<!-- run-loop:end -->", 1)[0]

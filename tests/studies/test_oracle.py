@@ -1,4 +1,4 @@
-"""The oracle (sim_harness/studies/oracle.py) on recorded plant runs: accuracy, noise-free tracking, robustness.
+"""The oracle (sim_harness/studies/oracle/) on recorded plant runs: accuracy, noise-free tracking, robustness.
 
 The plant runs are short double lane changes (course at 10 m, so the steering starts within
 the first second) with the plant's default (noisy, biased) sensors: 80 km/h on mu 0.8, 14 m/s on
