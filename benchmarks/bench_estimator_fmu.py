@@ -411,7 +411,7 @@ def main(argv: list[str] | None = None) -> int:
         tmp = Path(tmp)
         built = time.perf_counter()
         # every pythonfmu build before any FMU is loaded in this process
-        paths = {"estimator": build_fmu(FMU_SRC / "sbw_torque_estimator.py", tmp / "fmus"),
+        paths = {"estimator": build_fmu(FMU_SRC / "models" / "sbw_torque_estimator.py", tmp / "fmus"),
                  "plain": build_plain_fmu(tmp / "plain"),
                  "sbwslave": build_pass_through_fmu(tmp / "pass_through")}
         built = time.perf_counter() - built

@@ -27,7 +27,7 @@ def build(folder: Path, estimator: Path | None = None) -> dict[str, Path]:
         from fmu_src.builder.native_fmus import build_native_fmu
         from fmu_src.builder.python_fmus import FMU_SRC, build_fmu
 
-        python_fmu = build_fmu(FMU_SRC / "sbw_torque_estimator.py", folder / "python")
+        python_fmu = build_fmu(FMU_SRC / "models" / "sbw_torque_estimator.py", folder / "python")
         estimator = build_native_fmu(folder, python_fmu, platforms=("linux64",))
     kinds = {"speed": with_units("ramp", {"y": "m/s"}), "steer": with_units("ramp", {"y": "rad"}),
              "yaw": with_units("ramp", {"y": "rad/s"}), "accel": with_units("ramp", {"y": "m/s2"}),
