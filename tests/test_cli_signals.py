@@ -143,3 +143,42 @@ def test_a_signal_at_any_moment_exits_130_or_143_and_leaves_nothing(plant_ssd, t
         check_stopped(done, signum, folder, f"{command}, {signum.name} at {moment:.3f} s")
         assert not (folder / "out").exists() and not (folder / "r.csv").exists()
     assert time.monotonic() - started < 30
+
+
+_SWALLOWED = """
+import gc, os, signal, sys, weakref
+from sim_harness.cosim import interrupts
+
+class Thing:
+    pass
+
+with interrupts.handling():
+    thing = Thing()
+    # the handler runs inside a weakref callback, where the interpreter swallows what it raises
+    # ("Exception ignored in ..."), as importlib's module-lock callback did during an import
+    keep = weakref.ref(thing, lambda ref: os.kill(os.getpid(), signal.SIGTERM))
+    del thing
+    gc.collect()
+    print("ran on", flush=True)
+    try:
+        interrupts.check()
+    except interrupts.Interrupted as exc:
+        print("raised again", exc.exit_status, flush=True)
+        try:
+            raise RuntimeError("a clean-up under way")
+        except RuntimeError:
+            interrupts.check()  # an exception being handled: remembered, not raised
+            print("clean-up not cut short", flush=True)
+"""
+
+
+def test_a_signal_the_interpreter_swallowed_is_raised_at_the_next_check() -> None:
+    """The run that exited 0 after a SIGTERM 20 ms into start-up: the handler had raised inside a
+    weakref callback during an import, the interpreter printed and dropped the exception, and the
+    signal counted as acted on. It is not counted until it propagates: the next check (between FMU
+    calls, in normal flow) raises it again, and a check inside an exception's handling does not."""
+    done = subprocess.run([str(ENTRY.parent / "python"), "-c", _SWALLOWED], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines() == ["ran on", "raised again 143", "clean-up not cut short"]
+    assert "Exception ignored in" in done.stderr and "Interrupted: interrupted (SIGTERM)" in done.stderr

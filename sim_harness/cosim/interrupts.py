@@ -86,13 +86,16 @@ def _handler(signum: int, frame) -> None:
         os.kill(os.getpid(), signum)
         return
     if _state.depth == 0:
-        _raise(signum)
+        _raise(signum, acted=False)
 
 
-def _raise(signum: int) -> None:
+def _raise(signum: int, acted: bool = True) -> None:
     """Raise the :class:`Interrupted` of the signals received so far (none again while the
-    command line is stopping: its clean-up runs to the end)."""
-    stopping, _state.acted = _state.stopping, _state.count
+    command line is stopping: its clean-up runs to the end). ``acted``: the signals count as
+    acted on; not so for the handler's own raise, which the interpreter may swallow (below)."""
+    stopping = _state.stopping
+    if acted:
+        _state.acted = _state.count
     if stopping:
         return
     _state.stopping = _state.handling
@@ -110,9 +113,20 @@ def received() -> int | None:
 
 def check() -> None:
     """Raise :class:`Interrupted` for a signal that came inside :func:`deferred` (call it where no
-    FMU call is under way). Off the main thread it does nothing: signals are the main thread's."""
-    if _main_thread() and _state.count > _state.acted:
-        _raise(_state.first or signal.SIGINT)
+    FMU call is under way). Off the main thread it does nothing: signals are the main thread's.
+
+    Also for one whose handler raised where the interpreter swallows exceptions: the handler runs
+    at whatever bytecode comes next, which may be a weakref callback or a finalizer (importlib's
+    module-lock callback during an import: "Exception ignored in ..."; the command then ran to
+    its end and exited 0). Such a signal is not counted as acted on; reached here in normal flow
+    (no exception being handled: a clean-up in an ``except`` or ``finally`` is not cut short), it
+    is raised again."""
+    if not _main_thread() or _state.count <= _state.acted:
+        return
+    if _state.stopping and sys.exc_info()[0] is None:
+        _state.acted = _state.count
+        raise Interrupted(_state.first or signal.SIGINT)
+    _raise(_state.first or signal.SIGINT)
 
 
 @contextlib.contextmanager
