@@ -124,8 +124,7 @@ def check() -> None:
     if not _main_thread() or _state.count <= _state.acted:
         return
     if _state.stopping and sys.exc_info()[0] is None:
-        _state.acted = _state.count
-        raise Interrupted(_state.first or signal.SIGINT)
+        _state.stopping = False  # the handler's raise did not propagate: the process is not stopping
     _raise(_state.first or signal.SIGINT)
 
 
